@@ -1,0 +1,32 @@
+# march_ros developer entry points. Every target that runs ROS code keeps DDS on
+# loopback (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST is exported here and set
+# again by test/conftest.py and march_ros.ros_env in every process).
+SHELL := /bin/bash
+PY := .venv/bin/python
+# per-test timeout in seconds (pytest-timeout)
+TEST_TIMEOUT ?= 300
+PYTEST_ARGS ?=
+BENCH_ARGS ?=
+
+export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
+export FASTDDS_DEFAULT_PROFILES_FILE := $(CURDIR)/config/fastdds_localhost.xml
+
+.PHONY: setup test demo bench clean
+
+setup:
+	bash scripts/setup.sh
+
+# pytest's exit code is passed through: 5 ("no tests collected") fails too.
+test: setup
+	$(PY) -m pytest -q test --timeout=$(TEST_TIMEOUT) $(PYTEST_ARGS)
+
+demo: setup
+	$(PY) -m march_ros.demo
+
+# runs bench/__main__.py
+bench: setup
+	$(PY) -m bench $(BENCH_ARGS)
+
+# removes the cmake build dir (not the venv)
+clean:
+	rm -rf build

@@ -1,0 +1,177 @@
+"""Control-affine dynamics ``x' = f(x) + g(x) u + k(x) d`` with box bounds.
+
+States are passed as a list of coordinate arrays, one per axis (the layout the
+evaluation core gathers); every method is vectorised over those arrays. A
+system's ``f`` returns one array per axis, ``g`` an ``ndim x control_dim``
+nested list and ``k`` an ``ndim x disturbance_dim`` nested list whose entries
+are arrays or scalars (a scalar 0.0 is how a structural zero is written).
+
+The Hamiltonian of viability (the control keeps the state safe, the
+disturbance works against it) is ``H(x, p) = max_u min_d p . (f + g u + k d)``.
+"""
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+
+__all__ = ["ControlAffineDynamics"]
+
+Array = np.ndarray
+States = Sequence[Array]
+
+
+class ControlAffineDynamics:
+    """Base class of control-affine systems with box control/disturbance bounds.
+
+    Subclasses set the class attributes below and implement :meth:`f` and
+    :meth:`g` (and :meth:`k` when there is a disturbance). Parameters passed as
+    keyword arguments override ``default_params``; unknown names are refused.
+    """
+
+    #: name used in configs and messages
+    name: str = "system"
+    axis_names: tuple = ()
+    axis_units: tuple = ()
+    periodic_axes: tuple = ()
+    control_names: tuple = ()
+    default_params: dict = {}
+
+    def __init__(self, **params):
+        unknown = sorted(set(params) - set(self.default_params))
+        if unknown:
+            raise ValueError(
+                f"system '{self.name}': unknown parameter(s) {unknown}; "
+                f"known: {sorted(self.default_params)}")
+        merged = dict(self.default_params)
+        for key, value in params.items():
+            default = self.default_params[key]
+            try:
+                merged[key] = (np.asarray(value, dtype=float).tolist()
+                               if isinstance(default, (list, tuple)) else float(value))
+            except (TypeError, ValueError):
+                raise ValueError(
+                    f"system '{self.name}': parameter '{key}' must be a number"
+                    f"{' list' if isinstance(default, (list, tuple)) else ''}, got {value!r}") from None
+        self.params = merged
+        self.validate()
+
+    # ---- to be provided by systems -------------------------------------
+    @property
+    def state_dim(self) -> int:
+        return len(self.axis_names)
+
+    @property
+    def control_lo(self) -> Array:
+        raise NotImplementedError
+
+    @property
+    def control_hi(self) -> Array:
+        raise NotImplementedError
+
+    @property
+    def disturbance_lo(self) -> Array:
+        return np.zeros(0)
+
+    @property
+    def disturbance_hi(self) -> Array:
+        return np.zeros(0)
+
+    def validate(self) -> None:
+        """Check parameters; raise ValueError naming the bad one."""
+        lo, hi = np.asarray(self.control_lo), np.asarray(self.control_hi)
+        if np.any(~np.isfinite(lo)) or np.any(~np.isfinite(hi)) or np.any(lo > hi):
+            raise ValueError(f"system '{self.name}': control bounds must be finite with lo <= hi, "
+                             f"got lo={lo.tolist()} hi={hi.tolist()}")
+
+    def f(self, x: States) -> list:
+        """Drift, one array (or scalar) per state axis."""
+        raise NotImplementedError
+
+    def g(self, x: States) -> list:
+        """Control matrix as ``[axis][control]`` arrays or scalars."""
+        raise NotImplementedError
+
+    def k(self, x: States) -> list:
+        """Disturbance matrix as ``[axis][disturbance]``; none by default."""
+        return [[] for _ in range(self.state_dim)]
+
+    # ---- derived quantities --------------------------------------------
+    @property
+    def control_dim(self) -> int:
+        return len(np.atleast_1d(self.control_lo))
+
+    @property
+    def disturbance_dim(self) -> int:
+        return len(np.atleast_1d(self.disturbance_lo))
+
+    def _affine_terms(self, x: States, p: Sequence[Array]):
+        """Return ``p.f``, the control coefficients ``b = g^T p`` and ``c = k^T p``."""
+        f = self.f(x)
+        g = self.g(x)
+        pf = sum(p[i] * f[i] for i in range(self.state_dim))
+        b = [sum(p[i] * g[i][j] for i in range(self.state_dim)) for j in range(self.control_dim)]
+        kk = self.k(x)
+        c = [sum(p[i] * kk[i][j] for i in range(self.state_dim)) for j in range(self.disturbance_dim)]
+        return pf, b, c
+
+    def hamiltonian(self, x: States, p: Sequence[Array]) -> Array:
+        """``max_u min_d p . (f + g u + k d)`` over the control and disturbance boxes."""
+        pf, b, c = self._affine_terms(x, p)
+        ulo, uhi = np.atleast_1d(self.control_lo), np.atleast_1d(self.control_hi)
+        h = pf + 0.0
+        for j, bj in enumerate(b):
+            h = h + np.maximum(bj * ulo[j], bj * uhi[j])
+        dlo, dhi = np.atleast_1d(self.disturbance_lo), np.atleast_1d(self.disturbance_hi)
+        for j, cj in enumerate(c):
+            h = h + np.minimum(cj * dlo[j], cj * dhi[j])
+        return h
+
+    def optimal_control(self, x: States, p: Sequence[Array]) -> Array:
+        """The bang-bang control maximising ``p . g u``; shape (control_dim, n)."""
+        _, b, _ = self._affine_terms(x, p)
+        ulo, uhi = np.atleast_1d(self.control_lo), np.atleast_1d(self.control_hi)
+        n = np.broadcast(*[np.asarray(a) for a in x]).shape
+        return np.array([np.broadcast_to(np.where(bj >= 0, uhi[j], ulo[j]), n) for j, bj in enumerate(b)])
+
+    def max_speed(self, x: States) -> list:
+        """Per-axis bound ``max_{u,d} |x_i'|`` at each state (Lax-Friedrichs alpha)."""
+        f = self.f(x)
+        g = self.g(x)
+        kk = self.k(x)
+        ulo, uhi = np.atleast_1d(self.control_lo), np.atleast_1d(self.control_hi)
+        dlo, dhi = np.atleast_1d(self.disturbance_lo), np.atleast_1d(self.disturbance_hi)
+        out = []
+        for i in range(self.state_dim):
+            centre = f[i] + sum(g[i][j] * (0.5 * (ulo[j] + uhi[j])) for j in range(self.control_dim))
+            centre = centre + sum(kk[i][j] * (0.5 * (dlo[j] + dhi[j])) for j in range(self.disturbance_dim))
+            radius = sum(np.abs(g[i][j]) * (0.5 * (uhi[j] - ulo[j])) for j in range(self.control_dim))
+            radius = radius + sum(np.abs(kk[i][j]) * (0.5 * (dhi[j] - dlo[j]))
+                                  for j in range(self.disturbance_dim))
+            out.append(np.abs(centre) + radius)
+        return out
+
+    def dynamics(self, x: Array, u: Array) -> Array:
+        """``f(x) + g(x) u`` for one state vector ``x`` and control ``u`` (no disturbance)."""
+        xs = [np.asarray(v, dtype=float) for v in np.asarray(x, dtype=float)]
+        f = self.f(xs)
+        g = self.g(xs)
+        u = np.atleast_1d(np.asarray(u, dtype=float))
+        return np.array([float(f[i] + sum(g[i][j] * u[j] for j in range(self.control_dim)))
+                         for i in range(self.state_dim)])
+
+    def drift_and_input(self, x: Array) -> tuple[Array, Array]:
+        """``f(x)`` (ndim,) and ``g(x)`` (ndim, control_dim) at one state vector."""
+        xs = [np.asarray(v, dtype=float) for v in np.asarray(x, dtype=float)]
+        f = np.array([float(v) for v in self.f(xs)])
+        g = np.array([[float(gij) for gij in row] for row in self.g(xs)]).reshape(
+            self.state_dim, self.control_dim)
+        return f, g
+
+    def describe(self) -> dict:
+        """Plain-data description: name, axes, units, periodic axes, parameters."""
+        return {"name": self.name, "axis_names": list(self.axis_names),
+                "axis_units": list(self.axis_units), "periodic_axes": list(self.periodic_axes),
+                "control_lo": np.atleast_1d(self.control_lo).tolist(),
+                "control_hi": np.atleast_1d(self.control_hi).tolist(),
+                "params": dict(self.params)}

@@ -1,0 +1,89 @@
+"""What a refinement returns: values, kernel, per-iteration stats, certificate."""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from .grid import Grid
+
+__all__ = ["IterationStats", "Certificate", "RefineResult"]
+
+
+@dataclass
+class IterationStats:
+    """One solver iteration (march iteration or global/local time step)."""
+
+    iteration: int
+    active_cells: int
+    leaky_cells: int
+    hamiltonians: int
+    kernel_cells: int
+    dt: float
+    wall_time: float
+
+
+@dataclass
+class Certificate:
+    """Independent check of a value grid: Hamiltonians recomputed on the whole band.
+
+    ``leaky_cells`` counts band cells (|V| < eps) whose numerical Hamiltonian
+    is below ``-tol``; 0 means no boundary cell leaks, i.e. the zero superlevel
+    set is control invariant to the tolerance of the scheme.
+    """
+
+    band_cells: int
+    leaky_cells: int
+    min_hamiltonian: float
+    tol: float
+    eps: float
+    scheme: str
+    excluded_cells: int = 0
+
+    @property
+    def passed(self) -> bool:
+        return self.leaky_cells == 0
+
+
+@dataclass
+class RefineResult:
+    """Output of a solver run."""
+
+    grid: Grid
+    values: np.ndarray
+    solver: str
+    scheme: str
+    stop_reason: str
+    iterations: list = field(default_factory=list)
+    wall_time: float = 0.0
+    certificate: Certificate | None = None
+    settings: dict = field(default_factory=dict)
+
+    @property
+    def kernel(self) -> np.ndarray:
+        """Boolean mask of the zero superlevel set (the viability kernel)."""
+        return self.values >= 0
+
+    @property
+    def kernel_cells(self) -> int:
+        return int(np.count_nonzero(self.values >= 0))
+
+    @property
+    def hamiltonians(self) -> int:
+        """Hamiltonians evaluated by the solver (cells x RK stages), certificate excluded."""
+        return int(sum(s.hamiltonians for s in self.iterations))
+
+    @property
+    def succeeded(self) -> bool:
+        return self.stop_reason in ("converged", "no_leaks")
+
+    def summary(self) -> dict:
+        """Plain-data summary for ``--json`` and logs."""
+        out = {"solver": self.solver, "scheme": self.scheme, "stop_reason": self.stop_reason,
+               "grid": list(self.grid.shape), "cells": self.grid.size,
+               "kernel_cells": self.kernel_cells, "hamiltonians": self.hamiltonians,
+               "iterations": len(self.iterations), "wall_time": round(self.wall_time, 4)}
+        if self.certificate is not None:
+            out["certificate"] = asdict(self.certificate)
+            out["leaky_cells"] = self.certificate.leaky_cells
+        return out

@@ -1,0 +1,131 @@
+"""Settings and shared machinery of the three solvers (global, local, march)."""
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass
+from typing import Callable
+
+import numpy as np
+
+from ..dynamics import ControlAffineDynamics
+from ..grid import Grid
+from ..hamiltonian import HamiltonianEvaluator
+from ..result import IterationStats, RefineResult
+from ..time_integration import RK_ORDERS
+
+__all__ = ["SolverSettings", "Solver", "Cancelled"]
+
+
+class Cancelled(Exception):
+    """Raised inside a solver when its progress callback asks to stop."""
+
+
+@dataclass
+class SolverSettings:
+    """Numerical settings shared by all solvers.
+
+    Attributes:
+        scheme: derivative scheme (first, eno2, weno3, weno5).
+        rk_order: TVD Runge-Kutta order (1, 2, 3).
+        cfl: Courant number of the time step.
+        eps: half-width of the boundary band ``|V| < eps`` (state-value units).
+        tol: Hamiltonian tolerance: a cell leaks when ``H_num < -tol``; global
+            and local stop when no cell near the zero level moves faster than tol.
+        boundary: ``linear`` or ``away_from_zero`` extrapolation past grid edges.
+        max_iterations: hard cap on iterations / time steps.
+        max_dt: optional cap on the time step.
+    """
+
+    scheme: str = "weno5"
+    rk_order: int = 3
+    cfl: float = 0.75
+    eps: float = 1.0
+    tol: float = 1e-3
+    boundary: str = "linear"
+    max_iterations: int = 100000
+    max_dt: float | None = None
+
+    def validate(self) -> None:
+        from ..finite_differences import get_scheme
+
+        get_scheme(self.scheme)
+        if self.rk_order not in RK_ORDERS:
+            raise ValueError(f"rk_order: must be one of {list(RK_ORDERS)}, got {self.rk_order!r}")
+        if not (isinstance(self.cfl, (int, float)) and 0 < self.cfl <= 1):
+            raise ValueError(f"cfl: must be in (0, 1], got {self.cfl!r}")
+        if not (isinstance(self.eps, (int, float)) and np.isfinite(self.eps) and self.eps > 0):
+            raise ValueError(f"eps: the band half-width must be a number > 0, got {self.eps!r}")
+        if not (isinstance(self.tol, (int, float)) and self.tol >= 0):
+            raise ValueError(f"tol: must be a number >= 0, got {self.tol!r}")
+        if int(self.max_iterations) < 1:
+            raise ValueError("max_iterations: must be >= 1")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+Progress = Callable[[IterationStats], bool | None]
+
+
+class Solver:
+    """Base of the solvers: owns the grid, dynamics, evaluator and bookkeeping.
+
+    ``progress(stats)`` is called after every iteration; returning False
+    cancels the run (raises :class:`Cancelled`).
+    """
+
+    name = "solver"
+
+    def __init__(self, grid: Grid, dynamics: ControlAffineDynamics, settings: SolverSettings | None = None,
+                 progress: Progress | None = None, show_progress: bool = False):
+        self.settings = settings or SolverSettings()
+        self.settings.validate()
+        self.grid = grid
+        self.dynamics = dynamics
+        self.evaluator = HamiltonianEvaluator(grid, dynamics, self.settings.scheme, self.settings.boundary)
+        self.progress = progress
+        self.show_progress = show_progress
+
+    def check_values(self, values: np.ndarray) -> np.ndarray:
+        """Validate initial values; return a float64 C-contiguous copy."""
+        v = np.asarray(values)
+        if v.shape != self.grid.shape:
+            raise ValueError(f"values: shape {v.shape} does not match the grid shape {self.grid.shape}; "
+                             "resample the values or fix grid.shape")
+        if not np.issubdtype(v.dtype, np.number):
+            raise ValueError(f"values: must be numeric, got dtype {v.dtype}")
+        bad = ~np.isfinite(v)
+        if bad.any():
+            first = np.unravel_index(int(np.flatnonzero(bad.reshape(-1))[0]), v.shape)
+            raise ValueError(f"values: {int(bad.sum())} NaN/Inf entries (first at index {tuple(map(int, first))}); "
+                             "the initial values must be finite everywhere")
+        return np.array(v, dtype=np.float64, order="C", copy=True)
+
+    def rate(self, values: np.ndarray, cells: np.ndarray) -> np.ndarray:
+        """``min(0, H_num)`` at cells: the viability time derivative."""
+        return np.minimum(self.evaluator.evaluate(values, cells).hamiltonian, 0.0)
+
+    def _report(self, stats: IterationStats, bar) -> None:
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(active=stats.active_cells, leaky=stats.leaky_cells, kernel=stats.kernel_cells)
+        if self.progress is not None and self.progress(stats) is False:
+            raise Cancelled(f"{self.name}: cancelled at iteration {stats.iteration}")
+
+    def _bar(self):
+        if not self.show_progress:
+            return None
+        from tqdm import tqdm
+
+        return tqdm(desc=self.name, unit="it", leave=False, mininterval=0.5)
+
+    def _finish(self, values, stop_reason, stats, t0, bar) -> RefineResult:
+        if bar is not None:
+            bar.close()
+        return RefineResult(grid=self.grid, values=values.reshape(self.grid.shape), solver=self.name,
+                            scheme=self.settings.scheme, stop_reason=stop_reason, iterations=stats,
+                            wall_time=time.perf_counter() - t0, settings=self.settings.to_dict())
+
+    @staticmethod
+    def now() -> float:
+        return time.perf_counter()

@@ -1,0 +1,61 @@
+"""Local reachability: update only changed cells and their neighbours."""
+from __future__ import annotations
+
+import numpy as np
+
+from ..result import IterationStats, RefineResult
+from ..time_integration import cfl_time_step, tvd_rk_update
+from .base import Solver
+
+__all__ = ["LocalReachability"]
+
+
+class LocalReachability(Solver):
+    """Active-set viability iteration (Bansal et al.-style local updates).
+
+    The active set starts at the changed cells (default: every cell whose
+    value is above ``-eps``) and is, after each step, the stencil dilation of
+    the cells whose value fell faster than ``tol``, excluding cells already
+    deeper than ``-eps`` in the failure set. Unlike the march there is no
+    upper band limit: the whole safe side keeps being updated while it moves.
+    """
+
+    name = "local"
+
+    def run(self, initial_values: np.ndarray, changed: np.ndarray | None = None) -> RefineResult:
+        s = self.settings
+        t0 = self.now()
+        v = self.check_values(initial_values).reshape(-1)
+        if changed is None:
+            q = np.flatnonzero(v > -s.eps)
+        else:
+            c = np.asarray(changed, dtype=bool)
+            if c.shape != self.grid.shape:
+                raise ValueError(f"changed: mask shape {c.shape} != grid shape {self.grid.shape}")
+            q = self.evaluator.neighbours(np.flatnonzero(c.reshape(-1)))
+        kernel = int(np.count_nonzero(v >= 0))
+        mark = np.zeros(self.grid.size, dtype=bool)
+        stats: list[IterationStats] = []
+        bar = self._bar()
+        stop = "max_iterations"
+        for it in range(int(s.max_iterations)):
+            if q.size == 0:
+                stop = "converged"
+                break
+            ti = self.now()
+            ev = self.evaluator.evaluate(v, q)
+            first = np.minimum(ev.hamiltonian, 0.0)
+            dt = cfl_time_step(s.cfl, float(ev.cfl_rate.max()), s.max_dt)
+            v0 = v[q]
+            before = int(np.count_nonzero(v0 >= 0))
+            count = q.size + tvd_rk_update(v, q, self.rate, dt, s.rk_order, first_rate=first)
+            moved = q[(v[q] - v0) < -s.tol * dt]
+            kernel += int(np.count_nonzero(v[q] >= 0)) - before
+            st = IterationStats(it, int(q.size), int(moved.size), int(count), kernel, dt, self.now() - ti)
+            stats.append(st)
+            self._report(st, bar)
+            d = self.evaluator.neighbours(moved, mark)
+            q = d[v[d] > -s.eps]
+        if kernel == 0:
+            stop = "empty_kernel"
+        return self._finish(v, stop, stats, t0, bar)

@@ -13,8 +13,8 @@ __all__ = ["certify"]
 
 def certify(grid: Grid, dynamics: ControlAffineDynamics, values: np.ndarray, scheme: str = "weno5",
             eps: float = 1.0, tol: float = 1e-3, boundary: str = "linear",
-            exclude: np.ndarray | None = None) -> Certificate:
-    """Count band cells (``|V| < eps``) of ``values`` whose Hamiltonian is below ``-tol``.
+            exclude: np.ndarray | None = None, below: float | None = None) -> Certificate:
+    """Count band cells (``-below < V < eps``, below defaults to eps) whose Hamiltonian is below ``-tol``.
 
     It shares no state with the solver that made ``values``: the band is found
     afresh and every band cell is evaluated. ``exclude`` (e.g. oracle-certified
@@ -23,7 +23,7 @@ def certify(grid: Grid, dynamics: ControlAffineDynamics, values: np.ndarray, sch
     v = np.asarray(values, dtype=np.float64)
     if v.shape != grid.shape:
         raise ValueError(f"values: shape {v.shape} does not match grid shape {grid.shape}")
-    band = np.abs(v) < eps
+    band = (v < eps) & (v > -(eps if below is None else below))
     excluded = 0
     if exclude is not None:
         ex = np.asarray(exclude, dtype=bool) & band
@@ -34,4 +34,5 @@ def certify(grid: Grid, dynamics: ControlAffineDynamics, values: np.ndarray, sch
     ham = ev.evaluate(np.ascontiguousarray(v).reshape(-1), cells).hamiltonian if cells.size else np.zeros(0)
     return Certificate(band_cells=int(cells.size), leaky_cells=int(np.count_nonzero(ham < -tol)),
                        min_hamiltonian=float(ham.min()) if ham.size else 0.0, tol=float(tol),
-                       eps=float(eps), scheme=scheme, excluded_cells=excluded)
+                       eps=float(eps), scheme=scheme, excluded_cells=excluded,
+                       below=float(eps if below is None else below))

@@ -27,7 +27,7 @@ class IterationStats:
 class Certificate:
     """Independent check of a value grid: Hamiltonians recomputed on the whole band.
 
-    ``leaky_cells`` counts band cells (|V| < eps) whose numerical Hamiltonian
+    ``leaky_cells`` counts band cells (-below < V < eps) whose numerical Hamiltonian
     is below ``-tol``; 0 means no boundary cell leaks, i.e. the zero superlevel
     set is control invariant to the tolerance of the scheme.
     """
@@ -39,6 +39,7 @@ class Certificate:
     eps: float
     scheme: str
     excluded_cells: int = 0
+    below: float = 0.0
 
     @property
     def passed(self) -> bool:

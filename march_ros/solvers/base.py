@@ -34,6 +34,10 @@ class SolverSettings:
         boundary: ``linear`` or ``away_from_zero`` extrapolation past grid edges.
         max_iterations: hard cap on iterations / time steps.
         max_dt: optional cap on the time step.
+        band_below: depth of the band on the failure side, ``-band_below < V``;
+            None (default) is Algorithm 1 as written, ``|V| < eps``. ``eps`` is
+            how deep the march may move the boundary inwards; ``band_below``
+            how far outside the zero level values keep being resolved.
     """
 
     scheme: str = "weno5"
@@ -44,6 +48,16 @@ class SolverSettings:
     boundary: str = "linear"
     max_iterations: int = 100000
     max_dt: float | None = None
+    band_below: float | None = None
+
+    @property
+    def below(self) -> float:
+        """Depth of the band under zero (``eps`` unless ``band_below`` is set)."""
+        return float(self.eps if self.band_below is None else self.band_below)
+
+    def in_band(self, v: np.ndarray) -> np.ndarray:
+        """Mask of the boundary band ``-below < v < eps``."""
+        return (v < self.eps) & (v > -self.below)
 
     def validate(self) -> None:
         from ..finite_differences import get_scheme
@@ -55,6 +69,9 @@ class SolverSettings:
             raise ValueError(f"cfl: must be in (0, 1], got {self.cfl!r}")
         if not (isinstance(self.eps, (int, float)) and np.isfinite(self.eps) and self.eps > 0):
             raise ValueError(f"eps: the band half-width must be a number > 0, got {self.eps!r}")
+        if self.band_below is not None and not (isinstance(self.band_below, (int, float))
+                                                and np.isfinite(self.band_below) and self.band_below > 0):
+            raise ValueError(f"band_below: must be a number > 0 or null, got {self.band_below!r}")
         if not (isinstance(self.tol, (int, float)) and self.tol >= 0):
             raise ValueError(f"tol: must be a number >= 0, got {self.tol!r}")
         if int(self.max_iterations) < 1:

@@ -14,7 +14,7 @@ class GlobalReachability(Solver):
     """Vanilla viability iteration on the whole grid, warm-started from given values.
 
     Converged when, in one step, the kernel did not change and no cell near
-    the zero level set (``|V| < eps``) moved faster than ``tol``
+    the zero level set (the band ``-band_below < V < eps``) moved faster than ``tol``
     (``max |min(0, H_num)| < tol``). Far from the zero level, first-order
     dissipation keeps lowering values for ever, so that region is not judged.
     """
@@ -34,7 +34,7 @@ class GlobalReachability(Solver):
         for it in range(int(s.max_iterations)):
             ti = self.now()
             first = self.rate(v, cells)
-            near = np.abs(v) < s.eps
+            near = s.in_band(v)
             moving = int(np.count_nonzero(first[near] < -s.tol))
             count = tvd_rk_update(v, cells, self.rate, dt, s.rk_order, first_rate=first) + cells.size
             new_kernel = v >= 0

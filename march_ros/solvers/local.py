@@ -14,9 +14,9 @@ class LocalReachability(Solver):
     """Active-set viability iteration (Bansal et al.-style local updates).
 
     The active set starts at the changed cells (default: every cell whose
-    value is above ``-eps``) and is, after each step, the stencil dilation of
+    value is above ``-band_below``) and is, after each step, the stencil dilation of
     the cells whose value fell faster than ``tol``, excluding cells already
-    deeper than ``-eps`` in the failure set. Unlike the march there is no
+    deeper than ``-band_below`` in the failure set. Unlike the march there is no
     upper band limit: the whole safe side keeps being updated while it moves.
     """
 
@@ -27,7 +27,7 @@ class LocalReachability(Solver):
         t0 = self.now()
         v = self.check_values(initial_values).reshape(-1)
         if changed is None:
-            q = np.flatnonzero(v > -s.eps)
+            q = np.flatnonzero(v > -s.below)
         else:
             c = np.asarray(changed, dtype=bool)
             if c.shape != self.grid.shape:
@@ -55,7 +55,7 @@ class LocalReachability(Solver):
             stats.append(st)
             self._report(st, bar)
             d = self.evaluator.neighbours(moved, mark)
-            q = d[v[d] > -s.eps]
+            q = d[v[d] > -s.below]
         if kernel == 0:
             stop = "empty_kernel"
         return self._finish(v, stop, stats, t0, bar)

@@ -1,6 +1,6 @@
 """HJ Boundary March (Algorithm 1 of the thesis), computed only on Q_k.
 
-    Q_0   = {|V_0| < eps} \\ C
+    Q_0   = {|V_0| < eps} \\ C        (band: -band_below < V < eps when band_below is set)
     loop: H = H_num(V_k) on Q_k;  Q_k^- = {x in Q_k : H < -tol}
           V_{k+1} = V_k + dt * min(0, H)   on Q_k^- only (TVD-RK stages on Q_k^-)
           Q_{k+1} = dilate(Q_k^-) within {|V_{k+1}| < eps}
@@ -33,7 +33,7 @@ class BoundaryMarch(Solver):
         s = self.settings
         t0 = self.now()
         v = self.check_values(initial_values).reshape(-1)
-        band0 = np.abs(v) < s.eps
+        band0 = s.in_band(v)
         if certified is not None:
             c = np.asarray(certified, dtype=bool)
             if c.shape != self.grid.shape:
@@ -68,7 +68,7 @@ class BoundaryMarch(Solver):
                 stop = "no_leaks"
                 break
             d = self.evaluator.neighbours(qm, mark)
-            q = d[np.abs(v[d]) < s.eps]
+            q = d[s.in_band(v[d])]
         if kernel == 0:
             stop = "empty_kernel"
         return self._finish(v, stop, stats, t0, bar)

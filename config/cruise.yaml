@@ -1,0 +1,25 @@
+# Active cruise control (thesis 5.1). Every key is documented in config/README.md.
+description: ACC keeps 40 <= r <= 60 m with |u| <= 0.3 g m
+system:
+  name: cruise                 # built-in system, or 'module:Class'
+  params:
+    mass: 1650.0               # kg
+    u_max: 4855.95             # N, |u| <= u_max (0.3 g m)
+    r_min: 40.0                # m, failure below
+    r_max: 60.0                # m, failure above
+grid:
+  lo: [-20.0, 20.0]            # (v [m/s], r [m])
+  hi: [20.0, 80.0]
+  shape: [75, 75]
+nominal:
+  type: failure_margin         # l(x) = min(r - r_min, r_max - r)
+solver:
+  name: march                  # march | global | local
+  scheme: weno5                # first | eno2 | weno3 | weno5
+  rk_order: 3                  # TVD-RK 1 | 2 | 3
+  cfl: 0.75
+  eps: 10.5                    # band reaches 10.5 m inside: deeper than any cell the kernel loses
+  band_below: 3.0              # and 3 m into the failure side (null: |V| < eps as in Algorithm 1)
+  tol: 1.0e-3                  # a cell leaks when H_num < -tol
+  boundary: linear             # extrapolation past non-periodic grid edges
+  max_iterations: 20000

@@ -1,0 +1,31 @@
+# Vertical quadcopter (thesis 5.2). Every key is documented in config/README.md.
+description: planar quadcopter keeps 1 <= z <= 9 m with 0 <= T1, T2 <= 0.75 g m
+system:
+  name: quadcopter
+  params:
+    mass: 2.5                  # kg
+    Cd_v: 0.25                 # vertical drag
+    Cd_phi: 0.02255            # rotational drag
+    gravity: 9.81              # m/s^2
+    Iyy: 1.0                   # kg m^2
+    arm: 1.0                   # m, rotor to centre
+    T_min: 0.0                 # N
+    T_max: 18.39375            # N (0.75 g m)
+    z_min: 1.0                 # m, failure below
+    z_max: 9.0                 # m, failure above
+grid:
+  lo: [0.0, -8.0, -3.141592653589793, -10.0]   # (z, v_z, phi, omega); phi is periodic
+  hi: [10.0, 8.0, 3.141592653589793, 10.0]
+  shape: [31, 25, 41, 25]
+nominal:
+  type: failure_margin         # l(x) = min(z - z_min, z_max - z)
+solver:
+  name: march
+  scheme: weno5
+  rk_order: 3
+  cfl: 0.75
+  eps: 4.5
+  band_below: 1.0
+  tol: 1.0e-3
+  boundary: linear
+  max_iterations: 20000

@@ -1,0 +1,135 @@
+"""A refined value grid as a file: atomic, checksummed ``.npz`` (``allow_pickle=False``).
+
+Keys: ``values``, ``lo``, ``hi``, ``shape``, ``periodic``, ``axis_0`` ...
+(coordinates of each axis), ``axis_names``, ``axis_units``, ``system``,
+``system_params_json``, ``control_lo``, ``control_hi``, ``meta_json``
+(solver, scheme, stop reason, kernel cells, certificate, problem hash, ...),
+per-iteration stats ``stats_<field>`` and ``checksum`` (sha256 of everything
+else), so a consumer needs nothing but the file.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .grid import Grid
+
+__all__ = ["ValueGrid", "STAT_FIELDS"]
+
+STAT_FIELDS = ("iteration", "active_cells", "leaky_cells", "hamiltonians", "kernel_cells", "dt", "wall_time")
+
+
+def _checksum(arrays: dict) -> str:
+    h = hashlib.sha256()
+    for key in sorted(arrays):
+        if key == "checksum":
+            continue
+        a = np.ascontiguousarray(arrays[key])
+        h.update(key.encode())
+        h.update(str(a.dtype).encode())
+        h.update(str(a.shape).encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
+@dataclass
+class ValueGrid:
+    """Values on a grid plus everything needed to use them as a CBF."""
+
+    grid: Grid
+    values: np.ndarray
+    system: str
+    system_params: dict
+    axis_names: list
+    axis_units: list
+    control_lo: np.ndarray
+    control_hi: np.ndarray
+    meta: dict = field(default_factory=dict)
+    stats: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        self.values = np.asarray(self.values, dtype=np.float64)
+        if self.values.shape != self.grid.shape:
+            raise ValueError(f"values: shape {self.values.shape} does not match grid shape {self.grid.shape}")
+        self.control_lo = np.atleast_1d(np.asarray(self.control_lo, dtype=float))
+        self.control_hi = np.atleast_1d(np.asarray(self.control_hi, dtype=float))
+
+    @classmethod
+    def from_result(cls, result, dynamics, meta: dict | None = None) -> "ValueGrid":
+        """Wrap a :class:`~march_ros.result.RefineResult` for saving or publishing."""
+        m = dict(result.summary())
+        m.update(meta or {})
+        stats = {f: np.array([getattr(s, f) for s in result.iterations]) for f in STAT_FIELDS}
+        return cls(grid=result.grid, values=result.values, system=dynamics.name,
+                   system_params=dict(dynamics.params), axis_names=list(dynamics.axis_names),
+                   axis_units=list(dynamics.axis_units), control_lo=dynamics.control_lo,
+                   control_hi=dynamics.control_hi, meta=m, stats=stats)
+
+    @property
+    def kernel_cells(self) -> int:
+        return int(np.count_nonzero(self.values >= 0))
+
+    def to_arrays(self) -> dict:
+        g = self.grid
+        arrays = {"values": self.values, "lo": np.array(g.lo), "hi": np.array(g.hi),
+                  "shape": np.array(g.shape, dtype=np.int64), "periodic": np.array(g.periodic, dtype=bool),
+                  "axis_names": np.array(self.axis_names, dtype=str),
+                  "axis_units": np.array(self.axis_units, dtype=str), "system": np.array(self.system),
+                  "system_params_json": np.array(json.dumps(self.system_params, sort_keys=True)),
+                  "control_lo": self.control_lo, "control_hi": self.control_hi,
+                  "meta_json": np.array(json.dumps(self.meta, sort_keys=True, default=float))}
+        for d, ax in enumerate(g.axes):
+            arrays[f"axis_{d}"] = ax
+        for key, col in self.stats.items():
+            arrays[f"stats_{key}"] = np.asarray(col)
+        arrays["checksum"] = np.array(_checksum(arrays))
+        return arrays
+
+    def save(self, path: str) -> str:
+        """Write atomically (temp file in the same folder, fsync, rename). Returns the path."""
+        path = os.path.abspath(path)
+        folder = os.path.dirname(path)
+        os.makedirs(folder, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".npz", dir=folder)
+        try:
+            with os.fdopen(fd, "wb") as fh:
+                np.savez(fh, **self.to_arrays())
+                fh.flush()
+                os.fsync(fh.fileno())
+            os.replace(tmp, path)
+        except BaseException:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+            raise
+        return path
+
+    @classmethod
+    def load(cls, path: str) -> "ValueGrid":
+        """Read and verify a file written by :meth:`save`; ValueError says what is wrong."""
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                arrays = {k: z[k] for k in z.files}
+        except FileNotFoundError:
+            raise
+        except Exception as exc:  # zip / format errors
+            raise ValueError(f"{path}: not a readable value-grid file ({exc})") from None
+        missing = [k for k in ("values", "lo", "hi", "periodic", "checksum") if k not in arrays]
+        if missing:
+            raise ValueError(f"{path}: missing keys {missing}; write it with ValueGrid.save or `march refine`")
+        if str(arrays["checksum"]) != _checksum(arrays):
+            raise ValueError(f"{path}: checksum mismatch, the file is corrupt or was edited; refine again")
+        values = arrays["values"]
+        grid = Grid(arrays["lo"], arrays["hi"], values.shape, arrays["periodic"])
+        stats = {k[len("stats_"):]: arrays[k] for k in arrays if k.startswith("stats_")}
+        return cls(grid=grid, values=values, system=str(arrays.get("system", "")),
+                   system_params=json.loads(str(arrays.get("system_params_json", "{}"))),
+                   axis_names=[str(a) for a in arrays.get("axis_names", [])],
+                   axis_units=[str(a) for a in arrays.get("axis_units", [])],
+                   control_lo=arrays.get("control_lo", np.zeros(0)),
+                   control_hi=arrays.get("control_hi", np.zeros(0)),
+                   meta=json.loads(str(arrays.get("meta_json", "{}"))), stats=stats)

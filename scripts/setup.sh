@@ -21,6 +21,11 @@ BUILD_STAMP="$VENV/.stamp-march-ros-build"
 FORCE="${MARCH_FORCE:-0}"
 VERBOSE="${VERBOSE:-0}"
 mkdir -p "$LOG_DIR"
+# Serialise concurrent runs in the same checkout (they share .venv and build/).
+if command -v flock >/dev/null 2>&1; then
+  exec 9>"$BUILD_DIR/.setup.lock"
+  flock 9
+fi
 
 say() { printf '[setup] %s\n' "$*"; }
 die() { printf '[setup] ERROR: %s\n' "$*" >&2; exit 1; }
@@ -29,11 +34,10 @@ die() { printf '[setup] ERROR: %s\n' "$*" >&2; exit 1; }
 run() {
   local name="$1" desc="$2"; shift 2
   local log="$LOG_DIR/$name.log"
+  local rc=0
   if [[ "$VERBOSE" == 1 ]]; then
-    "$@" 2>&1 | tee "$log"
-    local rc=${PIPESTATUS[0]}
+    "$@" 2>&1 </dev/null | tee "$log" || rc=$?
   else
-    local rc=0
     "$@" >"$log" 2>&1 </dev/null || rc=$?
   fi
   if [[ $rc -ne 0 ]]; then

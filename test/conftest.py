@@ -15,6 +15,11 @@ import pytest
 from ros_harness import NodeLauncher, RosTestEnv
 
 
+def pytest_configure(config: pytest.Config) -> None:
+    # lark (used by the ROS wheels' rosidl parser) imports the deprecated sre_* modules
+    config.addinivalue_line("filterwarnings", "ignore::DeprecationWarning:lark.*")
+
+
 @pytest.fixture(scope="session", autouse=True)
 def ros_env(tmp_path_factory: pytest.TempPathFactory):
     """Loopback ROS environment for this test run (set in os.environ)."""

@@ -90,8 +90,19 @@ class RosTestEnv:
 
     @classmethod
     def create(cls, base_dir: Path) -> "RosTestEnv":
-        """Allocate a domain id and a ROS log dir under ``base_dir``."""
-        dom, lock = allocate_domain_id()
+        """Allocate a domain id and a ROS log dir under ``base_dir``.
+
+        An ROS_DOMAIN_ID already in the environment (e.g. from .ci/run) is tried
+        first, but only taken if no other run on this machine holds it.
+        """
+        first = None
+        try:
+            first = int(os.environ.get("ROS_DOMAIN_ID", ""))
+        except ValueError:
+            pass
+        if first is not None and not 1 <= first <= 101:
+            first = None
+        dom, lock = allocate_domain_id(first=first)
         log_dir = Path(base_dir) / "ros_log"
         env = loopback_env(domain_id=dom, log_dir=str(log_dir), base=dict(os.environ))
         return cls(domain_id=dom, log_dir=log_dir, env=env, _lock=lock)

@@ -1,0 +1,716 @@
+"""Lifecycle node ``refiner``: refine a CBF on a grid (HJ Boundary March) and publish it.
+
+Run: ``python -m march_ros.nodes.refiner_node --ros-args -p config_file:=config/cruise.yaml``
+(or ``--params-file config/refiner.yaml``; every parameter is documented there).
+
+Interfaces (node name ``refiner``; ``~`` = ``/refiner``):
+
+* publishes ``value_grid`` (parameter ``publish_topic``), ``march_ros/msg/ValueGrid``,
+  latched: reliable, transient_local, keep_last depth 1. Only grids that
+  refined successfully (stop reason converged/no_leaks, kernel not empty,
+  certificate passed) are ever published; a failed refinement leaves the last
+  good grid as the latched one. ``header.stamp`` is the time the grid was
+  computed (kept when it is reloaded from the cache).
+* service ``~/refine`` (``march_ros/srv/Refine``): re-refine with overrides
+  (empty / 0 fields keep the node's value; ``force`` recomputes even when the
+  result is cached). Answers ``BUSY`` at once while another refinement runs.
+* action ``~/refine`` (``march_ros/action/Refine``): the same with feedback
+  (at most 10 Hz, plus the first iteration) and cancel (result ``CANCELED``).
+  **Busy policy:** a goal sent while a refinement runs is *rejected* (the
+  client sees ``accepted == False``); a goal that was accepted but lost the
+  race for the solver ends aborted with error_code ``BUSY``. Invalid goals are
+  accepted and end aborted with ``INVALID_REQUEST`` and a message naming the field.
+
+Result codes (service and action): OK, BUSY, INVALID_REQUEST, NO_VALID_CBF
+(empty kernel or failed certificate), CANCELED, FAILED (did not converge,
+could not write the file, unexpected exception). Every successful refinement
+is written atomically to ``<output_dir>/<problem_hash>.npz`` and then published.
+
+Parameters (changes are validated; a bad value is rejected with the reason):
+``config_file``, ``system``, ``grid_shape``, ``nominal_type``, ``scheme``,
+``solver``, ``eps``, ``tol`` define the problem and take effect at the next
+refinement (configure, service or action); ``output_dir`` and
+``refine_on_startup`` at the next configure; ``publish_topic`` is read-only;
+``autostart`` (configure + activate from ``main()``) only matters at start.
+A value that passes the per-parameter check but does not fit the problem
+(e.g. ``grid_shape`` with the wrong number of axes) makes ``configure`` fail
+with a log naming the parameter and the fix; the node stays up (unconfigured)
+and can be configured again after ``ros2 param set``.
+"""
+from __future__ import annotations
+
+import copy
+import math
+import os
+import sys
+import threading
+import time
+import traceback
+from dataclasses import dataclass
+from pathlib import Path
+
+import rclpy
+from builtin_interfaces.msg import Time as TimeMsg
+from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParametersResult
+from rclpy.action import ActionServer, CancelResponse, GoalResponse
+from rclpy.callback_groups import ReentrantCallbackGroup
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from march_ros.action import Refine as RefineAction
+from march_ros.finite_differences import SCHEMES
+from march_ros.msg import ValueGrid as ValueGridMsg
+from march_ros.nodes.conversions import value_grid_to_msg
+from march_ros.problem import NOMINAL_TYPES, RefineProblem, load_config
+from march_ros.ros_env import apply_loopback_env, source_root
+from march_ros.solvers import SOLVERS, Cancelled
+from march_ros.srv import Refine as RefineSrv
+from march_ros.systems import BUILTIN_SYSTEMS
+from march_ros.value_grid import ValueGrid
+
+__all__ = ["RefinerNode", "main", "default_config_file", "default_output_dir", "LATCHED_QOS",
+           "MAX_GRID_CELLS"]
+
+NODE_NAME = "refiner"
+#: Largest grid (number of nodes) a request or parameter may ask for.
+MAX_GRID_CELLS = 20_000_000
+#: Minimum time between two action feedback messages (10 Hz).
+FEEDBACK_PERIOD = 0.1
+#: QoS of the value-grid topic: a late subscriber still gets the last grid.
+LATCHED_QOS = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
+                         reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+OK, BUSY, INVALID_REQUEST, NO_VALID_CBF, CANCELED, FAILED = (
+    RefineSrv.Response.OK, RefineSrv.Response.BUSY, RefineSrv.Response.INVALID_REQUEST,
+    RefineSrv.Response.NO_VALID_CBF, RefineSrv.Response.CANCELED, RefineSrv.Response.FAILED)
+CODE_NAMES = {OK: "OK", BUSY: "BUSY", INVALID_REQUEST: "INVALID_REQUEST",
+              NO_VALID_CBF: "NO_VALID_CBF", CANCELED: "CANCELED", FAILED: "FAILED"}
+
+
+def default_config_file() -> str:
+    """The package's ``config/cruise.yaml``: source tree first, then ``share/march_ros``."""
+    candidates = []
+    root = source_root()
+    if root is not None:
+        candidates.append(root / "config" / "cruise.yaml")
+    for prefix in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep):
+        if prefix:
+            candidates.append(Path(prefix) / "share" / "march_ros" / "config" / "cruise.yaml")
+    candidates.append(Path(sys.prefix) / "share" / "march_ros" / "config" / "cruise.yaml")
+    for c in candidates:
+        if c.is_file():
+            return str(c.resolve())
+    return str(candidates[0]) if candidates else "config/cruise.yaml"
+
+
+def default_output_dir(user_log_dir: str | None = None) -> str:
+    """``<ROS_LOG_DIR>/march_ros/grids`` if the user set ROS_LOG_DIR, else ``~/.march_ros/grids``."""
+    if user_log_dir:
+        return os.path.join(user_log_dir, "march_ros", "grids")
+    return os.path.join(os.path.expanduser("~"), ".march_ros", "grids")
+
+
+@dataclass
+class Outcome:
+    """What one refinement request ended with (fills a Refine response / result)."""
+
+    code: int
+    msg: str = ""
+    kernel_cells: int = 0
+    hamiltonians: int = 0
+    iterations: int = 0
+    wall_time: float = 0.0
+    problem_hash: str = ""
+    output_path: str = ""
+    from_cache: bool = False
+
+    def fill(self, out):
+        out.error_code = int(self.code)
+        out.error_msg = self.msg
+        out.kernel_cells = int(self.kernel_cells)
+        out.hamiltonians = int(self.hamiltonians)
+        out.iterations = int(self.iterations)
+        out.wall_time = float(self.wall_time)
+        out.problem_hash = self.problem_hash
+        out.output_path = self.output_path
+        out.from_cache = bool(self.from_cache)
+        return out
+
+
+class RequestError(ValueError):
+    """A request (or parameter) that cannot be served; the message names the field."""
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def check_parameter(name: str, value) -> str | None:
+    """Per-parameter check; returns the reason (naming the parameter and the fix) or None."""
+    if name == "config_file":
+        if not isinstance(value, str) or not value:
+            return "parameter config_file: give the path of a problem YAML (e.g. config/cruise.yaml)"
+        if not os.path.isfile(value):
+            return (f"parameter config_file: file {value!r} not found; give the path of a problem "
+                    "YAML (e.g. config/cruise.yaml)")
+    elif name == "system":
+        if value and value not in BUILTIN_SYSTEMS and ":" not in value:
+            return (f"parameter system: unknown system {value!r}; use one of {sorted(BUILTIN_SYSTEMS)}, "
+                    "'module:Class', or '' for the config file's system")
+    elif name == "grid_shape":
+        if value is None:
+            return None
+        vals = list(value)
+        if any(not isinstance(v, int) or v < 2 for v in vals):
+            return f"parameter grid_shape: every entry must be an integer >= 2, got {vals}"
+        if vals and math.prod(vals) > MAX_GRID_CELLS:
+            return (f"parameter grid_shape: {vals} has {math.prod(vals)} nodes, more than "
+                    f"{MAX_GRID_CELLS}; use a coarser grid")
+    elif name == "nominal_type":
+        if value and value not in NOMINAL_TYPES:
+            return (f"parameter nominal_type: unknown {value!r}; choose one of {list(NOMINAL_TYPES)} "
+                    "or '' for the config file's value")
+    elif name == "scheme":
+        if value and value not in SCHEMES:
+            return (f"parameter scheme: unknown scheme {value!r}; choose one of {sorted(SCHEMES)} "
+                    "or '' for the config file's value")
+    elif name == "solver":
+        if value and value not in SOLVERS:
+            return (f"parameter solver: unknown solver {value!r}; choose one of {sorted(SOLVERS)} "
+                    "or '' for the config file's value")
+    elif name == "eps":
+        if not _is_number(value) or not math.isfinite(value) or value < 0:
+            return (f"parameter eps: the band half-width must be a number > 0 (or 0 for the config "
+                    f"file's value), got {value!r}")
+    elif name == "tol":
+        if not _is_number(value) or not math.isfinite(value):
+            return (f"parameter tol: must be a number >= 0 (or < 0 for the config file's value), "
+                    f"got {value!r}")
+    elif name in ("output_dir", "publish_topic"):
+        if not isinstance(value, str):
+            return f"parameter {name}: must be a string, got {value!r}"
+        if name == "publish_topic" and not value:
+            return "parameter publish_topic: must not be empty (default 'value_grid')"
+    elif name in ("refine_on_startup", "autostart"):
+        if not isinstance(value, bool):
+            return f"parameter {name}: must be true or false, got {value!r}"
+    return None
+
+
+class RefinerNode(LifecycleNode):
+    """The ``refiner`` lifecycle node (see the module docstring for its interfaces)."""
+
+    def __init__(self, user_log_dir: str | None = None, **kwargs):
+        """Declare parameters, the ``~/refine`` service and action (always available:
+        they answer FAILED "not configured" until the node is configured)."""
+        super().__init__(NODE_NAME, **kwargs)
+        self._user_log_dir = user_log_dir
+        self._declare_parameters()
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self._busy = threading.Lock()          # held while a refinement runs
+        self._running = ""                     # what is running (for BUSY messages)
+        self._abort = threading.Event()        # set on cleanup/shutdown: cancels the solver
+        self._grid: ValueGrid | None = None    # last good grid (the one being served)
+        self._grid_lock = threading.Lock()
+        self._pub = None
+        self._active = False
+        self._configured = False
+        self._output_dir = ""
+        self._worker: threading.Thread | None = None
+        self._cb = ReentrantCallbackGroup()
+        self._srv = self.create_service(RefineSrv, "~/refine", self._on_service, callback_group=self._cb)
+        self._action = ActionServer(self, RefineAction, "~/refine", execute_callback=self._on_execute,
+                                    goal_callback=self._on_goal, cancel_callback=self._on_cancel,
+                                    callback_group=self._cb)
+
+    # ------------------------------------------------------------ parameters
+    def _declare_parameters(self) -> None:
+        def desc(text, read_only=False, dynamic=False, ptype=None):
+            d = ParameterDescriptor(description=text, read_only=read_only, dynamic_typing=dynamic)
+            if ptype is not None:
+                d.type = ptype
+            return d
+
+        self.declare_parameter("config_file", default_config_file(), desc(
+            "Problem YAML (system/grid/nominal/solver sections), e.g. config/cruise.yaml"))
+        self.declare_parameter("system", "", desc(
+            "Override system.name (cruise, quadcopter, module:Class); '' = config file"))
+        self.declare_parameter("grid_shape", Parameter.Type.INTEGER_ARRAY, desc(
+            "Override grid.shape: nodes per state axis, e.g. [75, 75]; unset/[] = config file",
+            ptype=ParameterType.PARAMETER_INTEGER_ARRAY))
+        self.declare_parameter("nominal_type", "", desc(
+            f"Override nominal.type ({', '.join(NOMINAL_TYPES)}); '' = config file"))
+        self.declare_parameter("scheme", "", desc(
+            f"Override solver.scheme ({', '.join(sorted(SCHEMES))}); '' = config file"))
+        self.declare_parameter("solver", "", desc(
+            f"Override solver.name ({', '.join(sorted(SOLVERS))}); '' = config file"))
+        self.declare_parameter("eps", 0.0, desc(
+            "Override solver.eps (band half-width, > 0, state-value units); 0 = config file", dynamic=True))
+        self.declare_parameter("tol", -1.0, desc(
+            "Override solver.tol (a cell leaks when H_num < -tol, >= 0); < 0 = config file", dynamic=True))
+        self.declare_parameter("output_dir", "", desc(
+            "Folder of the result files <problem_hash>.npz (also the cache); '' = "
+            "$ROS_LOG_DIR/march_ros/grids or ~/.march_ros/grids. Applied at configure"))
+        self.declare_parameter("refine_on_startup", True, desc(
+            "At configure, refine (in a worker thread) when no cached result exists"))
+        self.declare_parameter("publish_topic", "value_grid", desc(
+            "Topic of the latched march_ros/msg/ValueGrid", read_only=True))
+        self.declare_parameter("autostart", True, desc(
+            "main() configures and activates the node itself (false: wait for a lifecycle manager)",
+            read_only=True))
+
+    def _param(self, name: str):
+        try:
+            value = self.get_parameter(name).value
+        except Exception:  # ParameterUninitializedException (grid_shape unset)
+            return None
+        return value
+
+    def _on_set_parameters(self, params: list) -> SetParametersResult:
+        for p in params:
+            value = p.value
+            if p.name == "grid_shape" and value is not None:
+                value = [int(v) for v in value] if p.type_ == Parameter.Type.INTEGER_ARRAY else value
+            reason = check_parameter(p.name, value)
+            if reason:
+                self.get_logger().warning(f"rejected: {reason}")
+                return SetParametersResult(successful=False, reason=reason)
+        return SetParametersResult(successful=True)
+
+    def _problem_from_parameters(self) -> RefineProblem:
+        """Build the node's base problem; RequestError names the parameter and the fix."""
+        names = ("config_file", "system", "grid_shape", "nominal_type", "scheme", "solver", "eps", "tol")
+        p = {n: self._param(n) for n in names}
+        if p["grid_shape"] is not None:
+            p["grid_shape"] = [int(v) for v in p["grid_shape"]]
+        for n in names:
+            reason = check_parameter(n, p[n])
+            if reason:
+                raise RequestError(reason)
+        path = p["config_file"]
+        try:
+            cfg = load_config(path)
+        except Exception as exc:
+            raise RequestError(f"parameter config_file: cannot read {path!r} ({exc}); fix the YAML") from None
+        cfg = copy.deepcopy(cfg)
+        if p["system"]:
+            sys_cfg = cfg.get("system")
+            name = sys_cfg if isinstance(sys_cfg, str) else (sys_cfg or {}).get("name")
+            if name != p["system"]:
+                cfg["system"] = {"name": p["system"]}
+        if p["nominal_type"]:
+            cfg["nominal"] = dict(cfg.get("nominal") or {}, type=p["nominal_type"])
+        try:
+            base = RefineProblem.from_dict(cfg)
+        except Exception as exc:
+            which = "config_file" + ("/system" if p["system"] else "") + \
+                ("/nominal_type" if p["nominal_type"] else "")
+            raise RequestError(f"parameter {which} ({path}): {exc}") from None
+        n = base.dynamics.state_dim
+        shape = p["grid_shape"] or None
+        if shape is not None and len(shape) != n:
+            raise RequestError(
+                f"parameter grid_shape: must have {n} entries (one per state axis "
+                f"{list(base.dynamics.axis_names)}), got {shape}; fix it or set [] for the config file's grid")
+        try:
+            return base.with_overrides(solver=p["solver"] or None, scheme=p["scheme"] or None,
+                                       grid_shape=shape, eps=p["eps"] or None,
+                                       tol=float(p["tol"]) if p["tol"] >= 0 else None)
+        except Exception as exc:
+            raise RequestError(f"parameters solver/scheme/eps/tol/grid_shape: {exc}") from None
+
+    @staticmethod
+    def _problem_for_request(base: RefineProblem, req) -> RefineProblem:
+        """Apply a request's overrides; RequestError names the request field and the fix."""
+        if req.solver and req.solver not in SOLVERS:
+            raise RequestError(f"request.solver: unknown solver {req.solver!r}; choose one of "
+                               f"{sorted(SOLVERS)} or '' for the node's value")
+        if req.scheme and req.scheme not in SCHEMES:
+            raise RequestError(f"request.scheme: unknown scheme {req.scheme!r}; choose one of "
+                               f"{sorted(SCHEMES)} or '' for the node's value")
+        eps = float(req.eps)
+        if not math.isfinite(eps) or eps < 0:
+            raise RequestError(f"request.eps: the band half-width must be > 0 (or 0 for the node's "
+                               f"value), got {eps}")
+        shape = [int(v) for v in req.grid_shape]
+        n = base.dynamics.state_dim
+        if shape:
+            if len(shape) != n:
+                raise RequestError(
+                    f"request.grid_shape: must have {n} entries (one per state axis "
+                    f"{list(base.dynamics.axis_names)}) or be empty for the node's grid, got {shape}")
+            bad = [i for i, v in enumerate(shape) if v < 2]
+            if bad:
+                raise RequestError(f"request.grid_shape[{bad[0]}]: must be >= 2 nodes, got {shape}")
+            if math.prod(shape) > MAX_GRID_CELLS:
+                raise RequestError(f"request.grid_shape: {shape} has {math.prod(shape)} nodes, more than "
+                                   f"{MAX_GRID_CELLS}; use a coarser grid")
+        try:
+            return base.with_overrides(solver=req.solver or None, scheme=req.scheme or None,
+                                       grid_shape=shape or None, eps=eps or None)
+        except Exception as exc:
+            raise RequestError(f"request: {exc}") from None
+
+    # ------------------------------------------------------------ lifecycle
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """unconfigured -> inactive: validate parameters and build the problem, create the
+        latched publisher, reload ``<output_dir>/<problem_hash>.npz`` if it exists and
+        verifies (checksum and problem hash), else (``refine_on_startup``) start the
+        refinement in a worker thread and return at once. A bad parameter -> FAILURE with
+        a log naming it and the fix; the node stays unconfigured and can be configured again."""
+        log = self.get_logger()
+        try:
+            problem = self._problem_from_parameters()
+            out = self._param("output_dir") or default_output_dir(self._user_log_dir)
+            try:
+                os.makedirs(out, exist_ok=True)
+                if not os.access(out, os.W_OK):
+                    raise OSError("not writable")
+            except OSError as exc:
+                raise RequestError(f"parameter output_dir: cannot use {out!r} ({exc}); give a writable "
+                                   "folder") from None
+        except RequestError as exc:
+            log.error(f"configure failed: {exc}. Set a valid value (ros2 param set /{NODE_NAME} ...) "
+                      "and configure again")
+            return TransitionCallbackReturn.FAILURE
+        except Exception as exc:  # never leave the node dead
+            log.error(f"configure failed: {type(exc).__name__}: {exc}")
+            return TransitionCallbackReturn.FAILURE
+        self._output_dir = os.path.abspath(out)
+        topic = self._param("publish_topic")
+        if self._pub is None:
+            self._pub = self.create_lifecycle_publisher(ValueGridMsg, topic, LATCHED_QOS)
+        self._abort.clear()
+        self._configured = True
+        h = problem.problem_hash()
+        log.info(f"configured: system={problem.dynamics.name} grid={list(problem.grid.shape)} "
+                 f"solver={problem.solver_name} scheme={problem.settings.scheme} hash={h} "
+                 f"output_dir={self._output_dir} topic={topic}")
+        cached = self._load_cache(problem)
+        if cached is not None:
+            self._set_grid(cached)
+        elif self._param("refine_on_startup"):
+            if self._busy.acquire(blocking=False):
+                self._running = f"startup refinement {h}"
+                self._worker = threading.Thread(target=self._startup_worker, args=(problem,),
+                                                name="refiner-startup", daemon=True)
+                self._worker.start()
+            else:
+                log.warning("refine_on_startup: a refinement is already running; not starting another")
+        else:
+            log.info("no cached result and refine_on_startup is false: call ~/refine to refine")
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """inactive -> active: activate the publisher and publish the current grid (if any;
+        a refinement still running publishes when it finishes)."""
+        ret = super().on_activate(state)
+        self._active = True
+        with self._grid_lock:
+            grid = self._grid
+        if grid is not None:
+            self._publish(grid)
+        return ret
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """active -> inactive: stop publishing (refinements may still run and are kept)."""
+        self._active = False
+        return super().on_deactivate(state)
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """inactive -> unconfigured: cancel a running refinement, drop the publisher and the grid."""
+        self._stop_worker()
+        self._configured = False
+        if self._pub is not None:
+            self.destroy_lifecycle_publisher(self._pub)
+            self._pub = None
+        with self._grid_lock:
+            self._grid = None
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """any -> finalized: cancel a running refinement and stop."""
+        self._stop_worker()
+        self._active = False
+        self._configured = False
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """error processing -> unconfigured: cancel any refinement; the node can be configured again."""
+        self.get_logger().error(f"error in state {state.label}; going back to unconfigured")
+        self._stop_worker()
+        self._active = False
+        self._configured = False
+        return TransitionCallbackReturn.SUCCESS
+
+    def _stop_worker(self, timeout: float = 10.0) -> None:
+        self._abort.set()
+        w = self._worker
+        if w is not None and w.is_alive() and w is not threading.current_thread():
+            w.join(timeout)
+        self._worker = None
+
+    def stop(self) -> None:
+        """Cancel any running refinement (used by main() before destroying the node)."""
+        self._stop_worker()
+
+    # ------------------------------------------------------------ refinement
+    def _startup_worker(self, problem: RefineProblem) -> None:
+        try:
+            out = self._refine(problem, force=False, progress=None, origin="startup")
+            self.get_logger().info(f"startup refinement: {CODE_NAMES[out.code]} {out.msg}".rstrip())
+        except Exception:  # never kill the process from a worker
+            self.get_logger().error("startup refinement crashed:\n" + traceback.format_exc())
+        finally:
+            self._running = ""
+            self._busy.release()
+
+    def _cache_path(self, h: str) -> str:
+        return os.path.join(self._output_dir, f"{h}.npz")
+
+    def _load_cache(self, problem: RefineProblem) -> ValueGrid | None:
+        """The cached good result of ``problem``, or None (corrupt files are logged and ignored)."""
+        h = problem.problem_hash()
+        path = self._cache_path(h)
+        if not os.path.exists(path):
+            return None
+        t0 = time.perf_counter()
+        try:
+            vg = ValueGrid.load(path)
+        except (ValueError, OSError) as exc:
+            self.get_logger().warning(f"cache file rejected, recomputing: {exc}")
+            return None
+        meta = vg.meta
+        if meta.get("problem_hash") != h or not meta.get("certified") or \
+                meta.get("stop_reason") not in ("converged", "no_leaks") or vg.grid.shape != problem.grid.shape:
+            self.get_logger().warning(
+                f"cache file rejected, recomputing: {path} is for problem {meta.get('problem_hash')!r} "
+                f"(certified={meta.get('certified')}, stop_reason={meta.get('stop_reason')!r}), "
+                f"expected a certified result of {h}")
+            return None
+        self.get_logger().info(f"reloaded from cache {path} (hash {h}, kernel_cells {vg.kernel_cells}, "
+                               f"load {time.perf_counter() - t0:.3f} s)")
+        return vg
+
+    def _outcome_from_grid(self, vg: ValueGrid, path: str, from_cache: bool) -> Outcome:
+        m = vg.meta
+        return Outcome(OK, "", vg.kernel_cells, int(m.get("hamiltonians", 0)), int(m.get("iterations", 0)),
+                       float(m.get("wall_time", 0.0)), str(m.get("problem_hash", "")), path, from_cache)
+
+    def _refine(self, problem: RefineProblem, force: bool, progress, origin: str) -> Outcome:
+        """Serve ``problem`` from the cache or solve it; publish only a good result.
+
+        The caller holds ``self._busy``."""
+        log = self.get_logger()
+        h = problem.problem_hash()
+        if not self._configured:
+            return Outcome(FAILED, f"node is not configured; trigger the lifecycle transition "
+                                   f"'configure' of /{NODE_NAME} first", problem_hash=h)
+        path = self._cache_path(h)
+        if not force:
+            cached = self._load_cache(problem)
+            if cached is not None:
+                self._set_grid(cached)
+                return self._outcome_from_grid(cached, path, True)
+        log.info(f"{origin}: refinement started: hash={h} grid={list(problem.grid.shape)} "
+                 f"solver={problem.solver_name} scheme={problem.settings.scheme}")
+        t0 = time.perf_counter()
+        last = {"stats": None}
+
+        def on_iteration(stats):
+            last["stats"] = stats
+            if self._abort.is_set():
+                return False
+            if progress is not None and progress(stats) is False:
+                return False
+            return True
+
+        try:
+            result = problem.solve(progress=on_iteration)
+        except Cancelled:
+            st = last["stats"]
+            it = (st.iteration + 1) if st is not None else 0
+            log.info(f"{origin}: refinement {h} canceled at iteration {it}")
+            return Outcome(CANCELED, f"canceled at iteration {it}", kernel_cells=st.kernel_cells if st else 0,
+                           iterations=it, wall_time=time.perf_counter() - t0, problem_hash=h)
+        except Exception as exc:
+            log.error(f"{origin}: refinement {h} failed:\n{traceback.format_exc()}")
+            return Outcome(FAILED, f"refinement failed: {type(exc).__name__}: {exc}",
+                           wall_time=time.perf_counter() - t0, problem_hash=h)
+        s = result.summary()
+        out = Outcome(OK, "", result.kernel_cells, result.hamiltonians, len(result.iterations),
+                      result.wall_time, h)
+        cert = result.certificate
+        if result.stop_reason == "empty_kernel" or result.kernel_cells == 0:
+            out.code, out.msg = NO_VALID_CBF, "no valid CBF: the viability kernel is empty"
+        elif cert is not None and not cert.passed:
+            out.code = NO_VALID_CBF
+            out.msg = (f"no valid CBF: the certificate failed ({cert.leaky_cells} leaky cells, min "
+                       f"Hamiltonian {cert.min_hamiltonian:.3g} < -tol {cert.tol:g}); try a finer grid or "
+                       "another scheme")
+        elif not result.succeeded:
+            out.code = FAILED
+            out.msg = (f"refinement did not converge (stop_reason {result.stop_reason!r} after "
+                       f"{len(result.iterations)} iterations); raise solver.max_iterations or eps")
+        if out.code != OK:
+            log.error(f"{origin}: {CODE_NAMES[out.code]}: {out.msg}; keeping the last good grid "
+                      f"({self._current_hash() or 'none'})")
+            return out
+        vg = problem.value_grid(result)
+        vg.meta["produced_at"] = time.time()
+        try:
+            vg.save(path)
+        except Exception as exc:
+            out.code = FAILED
+            out.msg = (f"could not write {path} ({exc}); set output_dir to a writable folder. "
+                       "The last good grid stays published")
+            log.error(f"{origin}: {out.msg}")
+            return out
+        out.output_path = path
+        log.info(f"{origin}: refinement done: hash={h} stop_reason={s['stop_reason']} "
+                 f"kernel_cells={s['kernel_cells']} iterations={s['iterations']} "
+                 f"wall_time={s['wall_time']:.3f} s certified=True -> {path}")
+        self._set_grid(vg)
+        return out
+
+    def _current_hash(self) -> str:
+        with self._grid_lock:
+            return str(self._grid.meta.get("problem_hash", "")) if self._grid is not None else ""
+
+    def _set_grid(self, vg: ValueGrid) -> None:
+        with self._grid_lock:
+            self._grid = vg
+        if self._active:
+            self._publish(vg)
+
+    def _publish(self, vg: ValueGrid) -> None:
+        pub = self._pub
+        if pub is None:
+            return
+        produced = float(vg.meta.get("produced_at", time.time()))
+        sec = int(produced)
+        stamp = TimeMsg(sec=sec, nanosec=min(int((produced - sec) * 1e9), 999_999_999))
+        msg = value_grid_to_msg(vg, stamp=stamp)
+        pub.publish(msg)
+        self.get_logger().info(f"published value grid {msg.problem_hash} shape={list(msg.shape)} "
+                               f"kernel_cells={msg.kernel_cells} certified={msg.certified}")
+
+    def _serve(self, req, progress, origin: str) -> Outcome:
+        """Shared body of the service and the action (caller holds ``self._busy``)."""
+        if not self._configured:
+            return Outcome(FAILED, f"node is not configured; trigger the lifecycle transition "
+                                   f"'configure' of /{NODE_NAME} first")
+        try:
+            base = self._problem_from_parameters()
+            problem = self._problem_for_request(base, req)
+        except RequestError as exc:
+            self.get_logger().warning(f"{origin}: INVALID_REQUEST: {exc}")
+            return Outcome(INVALID_REQUEST, str(exc))
+        self._running = f"{origin} {problem.problem_hash()}"
+        return self._refine(problem, bool(req.force), progress, origin)
+
+    # ------------------------------------------------------------ service
+    def _on_service(self, req, resp):
+        if not self._busy.acquire(blocking=False):
+            return Outcome(BUSY, f"busy: {self._running or 'a refinement'} is running; retry when it "
+                                 "is done (or cancel the action goal)").fill(resp)
+        try:
+            out = self._serve(req, None, "service")
+        except Exception as exc:
+            self.get_logger().error("service: unexpected error:\n" + traceback.format_exc())
+            out = Outcome(FAILED, f"unexpected error: {type(exc).__name__}: {exc}")
+        finally:
+            self._running = ""
+            self._busy.release()
+        return out.fill(resp)
+
+    # ------------------------------------------------------------ action
+    def _on_goal(self, goal) -> GoalResponse:
+        if self._busy.locked():
+            self.get_logger().warning(f"action: goal rejected, busy: {self._running or 'a refinement'} "
+                                      "is running")
+            return GoalResponse.REJECT
+        return GoalResponse.ACCEPT
+
+    def _on_cancel(self, goal_handle) -> CancelResponse:
+        return CancelResponse.ACCEPT
+
+    def _on_execute(self, goal_handle):
+        result = RefineAction.Result()
+        if not self._busy.acquire(blocking=False):
+            goal_handle.abort()
+            return Outcome(BUSY, f"busy: {self._running or 'a refinement'} is running; retry when it "
+                                 "is done").fill(result)
+        t0 = time.perf_counter()
+        try:
+            out = self._serve(goal_handle.request, self._make_feedback(goal_handle, t0), "action")
+        except Exception as exc:
+            self.get_logger().error("action: unexpected error:\n" + traceback.format_exc())
+            out = Outcome(FAILED, f"unexpected error: {type(exc).__name__}: {exc}")
+        finally:
+            self._running = ""
+            self._busy.release()
+        if out.code == OK:
+            goal_handle.succeed()
+        elif out.code == CANCELED and goal_handle.is_cancel_requested:
+            goal_handle.canceled()
+        else:
+            goal_handle.abort()
+        return out.fill(result)
+
+    @staticmethod
+    def _make_feedback(goal_handle, t0: float):
+        """Progress callback: feedback at most every FEEDBACK_PERIOD s; False on cancel."""
+        state = {"last": None, "hamiltonians": 0}
+
+        def progress(stats):
+            state["hamiltonians"] += int(stats.hamiltonians)
+            if goal_handle.is_cancel_requested:
+                return False
+            now = time.perf_counter()
+            if state["last"] is None or now - state["last"] >= FEEDBACK_PERIOD:
+                state["last"] = now
+                fb = RefineAction.Feedback()
+                fb.iteration = int(stats.iteration)
+                fb.active_cells = int(stats.active_cells)
+                fb.leaky_cells = int(stats.leaky_cells)
+                fb.kernel_cells = int(stats.kernel_cells)
+                fb.hamiltonians = state["hamiltonians"]
+                fb.elapsed = now - t0
+                goal_handle.publish_feedback(fb)
+            return True
+
+        return progress
+
+
+def main(args: list[str] | None = None) -> int:
+    """Run the ``refiner`` node (loopback-only DDS) until SIGINT."""
+    user_log_dir = os.environ.get("ROS_LOG_DIR") or None
+    apply_loopback_env()
+    rclpy.init(args=sys.argv if args is None else args)
+    node = RefinerNode(user_log_dir=user_log_dir)
+    executor = MultiThreadedExecutor(num_threads=4)
+    executor.add_node(node)
+    if node.get_parameter("autostart").value:
+        if node.trigger_configure() == TransitionCallbackReturn.SUCCESS:
+            node.trigger_activate()
+        else:
+            node.get_logger().error("autostart: configure failed; fix the parameter and trigger "
+                                    f"'configure' of /{NODE_NAME} again")
+    try:
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.stop()
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -277,9 +277,9 @@ def test_action_feedback_cancel_and_busy_goal(launch_node, rclpy_node, tmp_path)
     assert res2.result.output_path == ""
     msg = _latest_grid(node, executor, topic, proc)
     assert msg.problem_hash == good_hash and msg.kernel_cells == CRUISE_KERNEL_75
-    assert not list((tmp_path / "grids").glob("*.npz")) or all(
-        p.stem != RefineProblem.from_file(str(CRUISE)).with_overrides(grid_shape=[201, 201]).problem_hash()
-        for p in (tmp_path / "grids").glob("*.npz"))
+    big_hash = RefineProblem.from_file(str(CRUISE)).with_overrides(grid_shape=[201, 201]).problem_hash()
+    assert res2.result.problem_hash == big_hash
+    assert not (tmp_path / "grids" / f"{big_hash}.npz").exists()
     # the node is free again
     res3 = _wait(executor, _wait(executor, ac.send_goal_async(_request(cls=RefineAction.Goal)), proc)
                  .get_result_async(), proc)
@@ -389,6 +389,12 @@ def test_bad_parameter_fails_configure_then_reconfigures(launch_node, rclpy_node
     the node stays up, answers FAILED, and after a fix configures/activates over the
     lifecycle services and publishes."""
     topic = _topic()
+    # a launch value of the wrong type does not kill the node either
+    typo = _start(launch_node, tmp_path / "grids", topic, "refine_on_startup:=7")
+    typo.wait_for_log(r"configure failed: parameter refine_on_startup: must be true or false, got 7",
+                      timeout=60)
+    assert typo.alive()
+    typo.stop()
     proc = _start(launch_node, tmp_path / "grids", topic, "grid_shape:=[51,51,51]")
     proc.wait_for_log(r"configure failed: parameter grid_shape: must have 2 entries", timeout=60)
     node, executor = rclpy_node

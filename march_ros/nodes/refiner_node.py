@@ -54,6 +54,7 @@ from builtin_interfaces.msg import Time as TimeMsg
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParametersResult
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import ReentrantCallbackGroup
+from rclpy.exceptions import InvalidParameterTypeException
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.parameter import Parameter
@@ -163,9 +164,11 @@ def check_parameter(name: str, value) -> str | None:
     elif name == "grid_shape":
         if value is None:
             return None
+        if isinstance(value, (str, bytes)) or not hasattr(value, "__iter__"):
+            return f"parameter grid_shape: give an integer array like [75, 75] (or []), got {value!r}"
         vals = list(value)
-        if any(not isinstance(v, int) or v < 2 for v in vals):
-            return f"parameter grid_shape: every entry must be an integer >= 2, got {vals}"
+        if any(isinstance(v, bool) or not isinstance(v, int) or v < 2 for v in vals):
+            return f"parameter grid_shape: every entry must be an integer >= 2, like [75, 75], got {vals}"
         if vals and math.prod(vals) > MAX_GRID_CELLS:
             return (f"parameter grid_shape: {vals} has {math.prod(vals)} nodes, more than "
                     f"{MAX_GRID_CELLS}; use a coarser grid")
@@ -227,7 +230,21 @@ class RefinerNode(LifecycleNode):
                                     callback_group=self._cb)
 
     # ------------------------------------------------------------ parameters
+    def declare_parameter(self, name, value=None, descriptor=None, ignore_override=False):
+        """Declare like rclpy, but a launch value of the wrong type does not kill the node:
+        the parameter is re-declared dynamically typed with that value, and configure
+        then fails with a message naming the parameter and the expected type."""
+        try:
+            return super().declare_parameter(name, value, descriptor, ignore_override)
+        except InvalidParameterTypeException as exc:
+            self.__dict__.setdefault("_type_errors", {})[name] = str(exc).split(":")[0]
+            d = ParameterDescriptor(description=descriptor.description, read_only=descriptor.read_only,
+                                    dynamic_typing=True)
+            return super().declare_parameter(name, None, d, ignore_override)
+
     def _declare_parameters(self) -> None:
+        self.__dict__.setdefault("_type_errors", {})
+
         def desc(text, read_only=False, dynamic=False, ptype=None):
             d = ParameterDescriptor(description=text, read_only=read_only, dynamic_typing=dynamic)
             if ptype is not None:
@@ -272,8 +289,8 @@ class RefinerNode(LifecycleNode):
     def _on_set_parameters(self, params: list) -> SetParametersResult:
         for p in params:
             value = p.value
-            if p.name == "grid_shape" and value is not None:
-                value = [int(v) for v in value] if p.type_ == Parameter.Type.INTEGER_ARRAY else value
+            if p.name == "grid_shape" and p.type_ == Parameter.Type.INTEGER_ARRAY:
+                value = [int(v) for v in value]
             reason = check_parameter(p.name, value)
             if reason:
                 self.get_logger().warning(f"rejected: {reason}")
@@ -284,12 +301,14 @@ class RefinerNode(LifecycleNode):
         """Build the node's base problem; RequestError names the parameter and the fix."""
         names = ("config_file", "system", "grid_shape", "nominal_type", "scheme", "solver", "eps", "tol")
         p = {n: self._param(n) for n in names}
+        for n in names + ("output_dir", "refine_on_startup", "publish_topic"):
+            reason = check_parameter(n, p[n] if n in p else self._param(n))
+            if reason:
+                if n in self._type_errors:
+                    reason += f" ({self._type_errors[n]})"
+                raise RequestError(reason)
         if p["grid_shape"] is not None:
             p["grid_shape"] = [int(v) for v in p["grid_shape"]]
-        for n in names:
-            reason = check_parameter(n, p[n])
-            if reason:
-                raise RequestError(reason)
         path = p["config_file"]
         try:
             cfg = load_config(path)
@@ -581,8 +600,14 @@ class RefinerNode(LifecycleNode):
             return str(self._grid.meta.get("problem_hash", "")) if self._grid is not None else ""
 
     def _set_grid(self, vg: ValueGrid) -> None:
+        """Make ``vg`` the served grid and publish it (not again if it is the same grid)."""
         with self._grid_lock:
+            cur = self._grid
+            same = cur is not None and all(cur.meta.get(k) == vg.meta.get(k)
+                                           for k in ("problem_hash", "produced_at"))
             self._grid = vg
+        if same:
+            return
         if self._active:
             self._publish(vg)
 

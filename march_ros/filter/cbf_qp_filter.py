@@ -1,0 +1,682 @@
+"""CBF-QP safety filter: the QP, the fail-closed filter logic and its fallbacks (no ROS).
+
+The QP (one state, control dimension m)::
+
+    min_u  (u - u_nom)^T R (u - u_nom)
+    s.t.   gradV(x) . (f(x) + g(x) u) >= -gamma * (V(x) - margin)
+           u_lo <= u <= u_hi
+
+is written as ``a . u + b >= 0`` with ``a = g^T gradV`` and
+``b = gradV . f + gamma (V - margin)``; ``a . u + b`` at the returned control is
+the *constraint slack*. Before solving, the control is rescaled to
+``w = (u - c) / s`` (``c`` the box centre, ``s`` the half-width) and the
+constraint row normalised, so the solver sees O(1) numbers whatever the units
+(cruise forces are ~5e3 N). Feasibility is decided exactly beforehand: the
+largest slack over the box is ``a . c + sum |a_j s_j| + b``; if that is below
+``-tol`` the QP is infeasible and the maximiser (bang-bang) is returned.
+
+If ``u_nom`` is inside the box and already satisfies the constraint it *is*
+the QP optimum and is returned unchanged (``status="inactive"``, no solver
+call). Every solver answer is verified: inside the bounds (after clipping
+round-off of at most 1e-9 of the half-width) and slack >= -1e-6, else the
+solution is reported as failed.
+
+Two solver paths, same maths: :func:`cbf_qp_filter` calls
+``qpsolvers.solve_problem(..., solver="osqp")`` (a fresh OSQP setup per call,
+warm-started through ``initvals``); :class:`CachedOsqpQp` keeps one
+``osqp.OSQP`` object per grid and only updates ``q``, ``A``'s data and the
+bounds each call (warm-started with the previous solution). bench/filter_compute.py
+measures both; :class:`SafetyFilter` uses the cached one by default.
+
+:class:`SafetyFilter` is the logic the ROS filter node wraps; it is FAIL-CLOSED:
+every fault (reasons in :data:`FAULT_REASONS`) publishes a fallback control,
+never the unchecked nominal one.
+
+Fallback control (``fallback_mode="safest"``, the default): the grid's safest
+control ``argmax_u gradV(x) . g(x) u`` over the box, i.e. bang-bang per
+component, evaluated at the best state known (the state itself; a stale
+state; a state outside the grid clamped to the grid box). Components whose
+coefficient is zero (no preference) and the case where no gradient is
+available at all (no grid yet, NaN state) use the *blind* fallback: the
+configured ``fallback_command``, else the midpoint of the control bounds of the
+configured system (for cruise that is u = 0 N: keep the current relative
+velocity, which at a start inside the kernel with v = 0 keeps the gap; a hard
+brake would instead drive the gap out of 40..60 m within a few seconds).
+``fallback_mode="command"`` always publishes ``fallback_command``.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+
+from ..systems import make_system
+from ..value_grid import ValueGrid
+from .value_function import ValueFunction
+
+__all__ = ["FilterSolution", "cbf_qp_filter", "CachedOsqpQp", "FilterConfig", "Decision",
+           "SafetyFilter", "FAULT_REASONS", "NORMAL_REASONS", "SLACK_TOL"]
+
+#: Reasons of fail-closed outcomes (the fallback control is published).
+FAULT_REASONS = ("no_grid", "bad_input", "stale_state", "state_outside_grid", "qp_infeasible", "qp_failed")
+#: Reasons of normal outcomes: the nominal control was safe ("inactive") or the QP changed it ("ok").
+NORMAL_REASONS = ("inactive", "ok")
+#: A solution must satisfy the CBF constraint with slack >= -SLACK_TOL.
+SLACK_TOL = 1e-6
+_OSQP_SETTINGS = dict(eps_abs=1e-9, eps_rel=1e-9, polish=True, max_iter=4000, verbose=False)
+
+
+@dataclass
+class FilterSolution:
+    """Result of one CBF-QP.
+
+    Attributes:
+        u: the control (the QP solution; for ``infeasible`` the box maximiser of
+            the constraint, the best one can do; for ``failed`` the raw solver
+            output or None).
+        status: ``"inactive"`` (u_nom was feasible), ``"solved"``, ``"infeasible"``, ``"failed"``.
+        success: True for inactive / solved (u satisfies bounds and constraint).
+        slack: ``a . u + b`` at ``u`` (``nan`` if no u).
+        solver_status: the solver's own status text ("" when no solver ran).
+        detail: why it failed ("" on success).
+    """
+
+    u: np.ndarray | None
+    status: str
+    success: bool
+    slack: float
+    solver_status: str = ""
+    detail: str = ""
+
+
+def _as_vec(value, name: str, m: int | None = None) -> np.ndarray:
+    try:
+        arr = np.asarray(value, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}: must be a list of numbers, got {value!r}") from None
+    if m is not None and arr.size != m:
+        raise ValueError(f"{name}: expected {m} entries, got {arr.size}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name}: contains NaN/Inf")
+    return arr
+
+
+class _Box:
+    """Control box with its centre ``c``, half-width ``s`` and normalised bounds (fixed per grid)."""
+
+    __slots__ = ("lo", "hi", "c", "s", "wlo", "whi")
+
+    def __init__(self, lo, hi):
+        self.lo, self.hi = lo, hi
+        self.c = 0.5 * (lo + hi)
+        half = 0.5 * (hi - lo)
+        self.s = np.where(half > 0, half, 1.0)
+        self.wlo = (lo - self.c) / self.s
+        self.whi = (hi - self.c) / self.s
+
+
+class _Prepared:
+    """The constraint ``a.u + b >= 0`` and the box, with the normalisation of the QP."""
+
+    __slots__ = ("a", "b", "lo", "hi", "c", "s", "wlo", "whi", "row", "rhs", "degenerate")
+
+    def __init__(self, a, b, box: _Box):
+        self.a, self.b = a, b
+        self.lo, self.hi, self.c, self.s, self.wlo, self.whi = box.lo, box.hi, box.c, box.s, box.wlo, box.whi
+        row = a * self.s
+        nrm = math.sqrt(float(row @ row))
+        self.degenerate = not nrm > 1e-14 * max(1.0, abs(b))
+        if self.degenerate:
+            self.row = np.zeros_like(row)
+            self.rhs = -np.inf
+        else:
+            self.row = row / nrm
+            self.rhs = (-b - float(a @ self.c)) / nrm
+
+    def best(self, tie: np.ndarray | None = None) -> np.ndarray:
+        """argmax over the box of ``a . u`` (bang-bang); zero coefficients take ``tie`` (default centre)."""
+        u = np.where(self.a > 0, self.hi, self.lo)
+        zero = np.abs(self.a * self.s) <= 1e-12
+        if zero.any():
+            u = np.where(zero, self.c if tie is None else tie, u)
+        return u
+
+    def slack(self, u) -> float:
+        return float(self.a @ u + self.b)
+
+    def finish(self, w, solver_status: str) -> FilterSolution:
+        """Map a normalised solver answer back and verify it."""
+        if w is None or not np.isfinite(w).all():
+            return FilterSolution(None, "failed", False, math.nan, solver_status,
+                                  f"solver returned no solution ({solver_status})")
+        u = self.c + self.s * np.asarray(w, dtype=np.float64).reshape(-1)
+        tol = 1e-9 * self.s
+        if (u < self.lo - tol).any() or (u > self.hi + tol).any():
+            return FilterSolution(u, "failed", False, self.slack(u), solver_status,
+                                  f"solution {u.tolist()} violates the control bounds")
+        u = np.clip(u, self.lo, self.hi)
+        sl = self.slack(u)
+        if not sl >= -SLACK_TOL:
+            return FilterSolution(u, "failed", False, sl, solver_status,
+                                  f"solution violates the CBF constraint (slack {sl:.3g} < -{SLACK_TOL:g})")
+        return FilterSolution(u, "solved", True, sl, solver_status)
+
+
+def _prepare(u_nom, V, gradV, f, g, u_lo, u_hi, gamma, R):
+    gradV = _as_vec(gradV, "gradV")
+    n = gradV.size
+    f = _as_vec(f, "f", n)
+    try:
+        g = np.asarray(g, dtype=np.float64).reshape(n, -1)
+    except (TypeError, ValueError):
+        raise ValueError(f"g: must be an array of shape ({n}, m)") from None
+    if not np.all(np.isfinite(g)):
+        raise ValueError("g: contains NaN/Inf")
+    m = g.shape[1]
+    u_nom = _as_vec(u_nom, "u_nom", m)
+    lo = _as_vec(u_lo, "u_lo", m)
+    hi = _as_vec(u_hi, "u_hi", m)
+    if np.any(lo > hi):
+        raise ValueError(f"u_lo/u_hi: need u_lo <= u_hi, got {lo.tolist()} / {hi.tolist()}")
+    V = float(V)
+    gamma = float(gamma)
+    if not (math.isfinite(V) and math.isfinite(gamma)):
+        raise ValueError("V/gamma: must be finite numbers")
+    if gamma < 0:
+        raise ValueError(f"gamma: must be >= 0, got {gamma}")
+    if R is None:
+        R = np.eye(m)
+    else:
+        R = np.asarray(R, dtype=np.float64)
+        if R.ndim == 1:
+            R = np.diag(R)
+        if R.shape != (m, m) or not np.all(np.isfinite(R)):
+            raise ValueError(f"R: must be a finite ({m}, {m}) matrix or {m} diagonal entries")
+        R = 0.5 * (R + R.T)
+        if np.linalg.eigvalsh(R).min() <= 0:
+            raise ValueError("R: must be positive definite (all diagonal entries > 0)")
+    a = g.T @ gradV
+    b = float(gradV @ f) + gamma * V
+    return u_nom, _Prepared(a, b, _Box(lo, hi)), R
+
+
+def _precheck(u_nom, prep: _Prepared) -> FilterSolution | None:
+    """Exact shortcut answers: nominal feasible, or QP infeasible. None = solve."""
+    if (u_nom >= prep.lo).all() and (u_nom <= prep.hi).all():
+        sl = prep.slack(u_nom)
+        if sl >= 0.0:
+            return FilterSolution(u_nom.copy(), "inactive", True, sl)
+    best = prep.best()
+    sl_best = prep.slack(best)
+    if sl_best < -SLACK_TOL:
+        return FilterSolution(best, "infeasible", False, sl_best, "",
+                              f"no control in the bounds satisfies the CBF constraint "
+                              f"(best slack {sl_best:.3g})")
+    return None
+
+
+def _qp_matrices(R, prep: _Prepared):
+    """Normalised cost P (dense), scale; q is built per call by ``_q``."""
+    SRS = prep.s[:, None] * R * prep.s[None, :]
+    scale = float(np.max(np.abs(np.diag(SRS))))
+    return 2.0 * SRS / scale, scale
+
+
+def cbf_qp_filter(u_nom, V, gradV, f, g, u_lo, u_hi, gamma, R=None, warm_start=None,
+                  margin: float = 0.0) -> FilterSolution:
+    """Solve the CBF-QP of the module docstring with ``qpsolvers`` (solver="osqp").
+
+    Args:
+        u_nom: nominal control (m,).
+        V: value (CBF) at the state; gradV: its gradient (n,).
+        f, g: drift (n,) and input matrix (n, m) at the state.
+        u_lo, u_hi: control box (m,).
+        gamma: linear class-K gain (>= 0) of ``-gamma (V - margin)``.
+        R: cost weight, (m, m) positive definite or (m,) diagonal; default identity.
+        warm_start: previous solution (m,) passed to OSQP as initial values.
+        margin: CBF offset, the constraint keeps ``V - margin`` nonnegative.
+
+    Returns:
+        FilterSolution (see there); never raises for numerical trouble.
+
+    Raises:
+        ValueError: for malformed inputs (names the argument).
+    """
+    import qpsolvers
+
+    u_nom, prep, R = _prepare(u_nom, float(V) - float(margin), gradV, f, g, u_lo, u_hi, gamma, R)
+    early = _precheck(u_nom, prep)
+    if early is not None:
+        return early
+    P, scale = _qp_matrices(R, prep)
+    q = 2.0 * prep.s * (R @ (prep.c - u_nom)) / scale
+    G = -prep.row[None, :] if not prep.degenerate else None
+    h = np.array([-prep.rhs]) if not prep.degenerate else None
+    init = None
+    if warm_start is not None:
+        try:
+            ws = np.asarray(warm_start, dtype=np.float64).reshape(-1)
+            if ws.size == u_nom.size and np.all(np.isfinite(ws)):
+                init = np.clip((ws - prep.c) / prep.s, prep.wlo, prep.whi)
+        except (TypeError, ValueError):
+            init = None
+    problem = qpsolvers.Problem(sp.csc_matrix(P), q, sp.csc_matrix(G) if G is not None else None, h,
+                                lb=prep.wlo, ub=prep.whi)
+    try:
+        sol = qpsolvers.solve_problem(problem, solver="osqp", initvals=init, **_OSQP_SETTINGS)
+    except Exception as exc:  # solver crash -> failed, never propagate
+        return FilterSolution(None, "failed", False, math.nan, "exception", f"qpsolvers: {exc}")
+    info = sol.extras.get("info") if isinstance(sol.extras, dict) else None
+    status = str(getattr(info, "status", "found" if sol.found else "not found"))
+    if not sol.found:
+        kind = "infeasible" if "infeasible" in status else "failed"
+        return FilterSolution(None, kind, False, math.nan, status, f"OSQP: {status}")
+    return prep.finish(sol.x, status)
+
+
+class CachedOsqpQp:
+    """One ``osqp.OSQP`` problem reused for every state of a grid (same m, R, bounds).
+
+    Variables are the normalised controls ``w`` (see module docstring);
+    constraints ``A = [row; I]`` with a fixed sparsity pattern, so each call is
+    ``update(q, l, u, Ax)`` + ``warm_start`` + ``solve``.
+    """
+
+    def __init__(self, u_lo, u_hi, R=None):
+        import osqp
+
+        lo = _as_vec(u_lo, "u_lo")
+        hi = _as_vec(u_hi, "u_hi", lo.size)
+        m = lo.size
+        self.m = m
+        self.R = np.eye(m) if R is None else (np.diag(R) if np.ndim(R) == 1 else np.asarray(R, float))
+        dummy = _Prepared(np.ones(m), 0.0, _Box(lo, hi))
+        self.lo, self.hi = lo, hi
+        P, self.scale = _qp_matrices(self.R, dummy)
+        self._P = sp.triu(sp.csc_matrix(P), format="csc")
+        # A: column j holds row 0 (CBF row) and row j+1 (identity), explicit entries kept
+        indptr = np.arange(0, 2 * m + 1, 2)
+        indices = np.ravel(np.column_stack([np.zeros(m, dtype=np.int64), np.arange(1, m + 1)]))
+        data = np.ravel(np.column_stack([np.ones(m), np.ones(m)]))
+        self._A = sp.csc_matrix((data, indices, indptr), shape=(m + 1, m))
+        self._Ax = data.copy()
+        self._l = np.concatenate([[-np.inf], dummy.wlo])
+        self._u = np.concatenate([[np.inf], dummy.whi])
+        self._prob = osqp.OSQP()
+        self._prob.setup(self._P, np.zeros(m), self._A, self._l, self._u, **_OSQP_SETTINGS)
+        self._last_w = None
+
+    def solve(self, u_nom: np.ndarray, prep: _Prepared, warm_start=None) -> FilterSolution:
+        q = 2.0 * prep.s * (self.R @ (prep.c - u_nom)) / self.scale
+        self._Ax[0::2] = prep.row
+        self._l[0] = prep.rhs
+        try:
+            self._prob.update(q=q, l=self._l, u=self._u, Ax=self._Ax)
+            w0 = None
+            if warm_start is not None:
+                w0 = np.clip((np.asarray(warm_start, float) - prep.c) / prep.s, prep.wlo, prep.whi)
+            elif self._last_w is not None:
+                w0 = self._last_w
+            if w0 is not None:
+                self._prob.warm_start(x=w0)
+            res = self._prob.solve()
+        except Exception as exc:
+            return FilterSolution(None, "failed", False, math.nan, "exception", f"osqp: {exc}")
+        status = str(res.info.status)
+        if status not in ("solved", "solved inaccurate"):
+            kind = "infeasible" if "infeasible" in status else "failed"
+            return FilterSolution(None, kind, False, math.nan, status, f"OSQP: {status}")
+        self._last_w = np.array(res.x, dtype=np.float64)
+        return prep.finish(res.x, status)
+
+
+# ============================================================== SafetyFilter
+BACKENDS = ("osqp_cached", "qpsolvers")
+FALLBACK_MODES = ("safest", "command")
+
+
+@dataclass
+class FilterConfig:
+    """Settings of :class:`SafetyFilter`; :meth:`validate` names the bad field.
+
+    Attributes:
+        gamma: class-K gain of the CBF constraint (1/s), >= 0.
+        R_diag: diagonal of the QP cost weight (one entry > 0 per control); None = identity.
+        state_timeout: a state older than this (s) is stale.
+        fallback_command: blind fallback control (see module docstring); None = bounds midpoint.
+        fallback_mode: "safest" (bang-bang from the grid) or "command" (always fallback_command).
+        margin: CBF offset; the filter keeps ``V - margin >= 0`` (same units as the values).
+        backend: "osqp_cached" or "qpsolvers".
+        system: expected system name (grids of another system are refused); None = any.
+        system_params: its parameters (for the control bounds before a grid arrives).
+    """
+
+    gamma: float = 1.0
+    R_diag: tuple | None = None
+    state_timeout: float = 0.5
+    fallback_command: tuple | None = None
+    fallback_mode: str = "safest"
+    margin: float = 0.0
+    backend: str = "osqp_cached"
+    system: str | None = "cruise"
+    system_params: dict = field(default_factory=dict)
+
+    def validate(self) -> None:
+        if not (isinstance(self.gamma, (int, float)) and math.isfinite(self.gamma) and self.gamma >= 0):
+            raise ValueError(f"gamma: must be a finite number >= 0, got {self.gamma!r}")
+        if not (math.isfinite(self.state_timeout) and self.state_timeout > 0):
+            raise ValueError(f"state_timeout: must be > 0 seconds, got {self.state_timeout!r}")
+        if not math.isfinite(self.margin):
+            raise ValueError(f"margin: must be finite, got {self.margin!r}")
+        if self.backend not in BACKENDS:
+            raise ValueError(f"backend: unknown {self.backend!r}; choose one of {list(BACKENDS)}")
+        if self.fallback_mode not in FALLBACK_MODES:
+            raise ValueError(f"fallback_mode: unknown {self.fallback_mode!r}; choose one of {list(FALLBACK_MODES)}")
+        if self.R_diag is not None:
+            r = np.asarray(self.R_diag, dtype=float).reshape(-1)
+            if r.size == 0 or not np.all(np.isfinite(r)) or np.any(r <= 0):
+                raise ValueError(f"R_diag: entries must be finite and > 0, got {list(self.R_diag)}")
+        if self.fallback_command is not None:
+            fc = np.asarray(self.fallback_command, dtype=float).reshape(-1)
+            if fc.size == 0 or not np.all(np.isfinite(fc)):
+                raise ValueError(f"fallback_command: must be finite numbers, got {list(self.fallback_command)}")
+        if self.fallback_mode == "command" and self.fallback_command is None:
+            raise ValueError("fallback_command: required when fallback_mode is 'command'")
+        if self.system is None and self.fallback_command is None:
+            raise ValueError("system/fallback_command: give the system name (for the control bounds) "
+                             "or a fallback_command, else there is no safe command before a grid arrives")
+        if self.system is not None:
+            dyn = make_system(self.system, self.system_params)  # raises ValueError naming the field
+            m = dyn.control_dim
+            for name, val in (("fallback_command", self.fallback_command), ("R_diag", self.R_diag)):
+                if val is not None and np.asarray(val).size != m:
+                    raise ValueError(f"{name}: system '{self.system}' has {m} control(s), got "
+                                     f"{np.asarray(val).size} entries")
+            if self.fallback_command is not None:
+                fc = np.asarray(self.fallback_command, dtype=float)
+                if np.any(fc < dyn.control_lo) or np.any(fc > dyn.control_hi):
+                    raise ValueError(f"fallback_command: {fc.tolist()} outside the control bounds "
+                                     f"{np.asarray(dyn.control_lo).tolist()}..{np.asarray(dyn.control_hi).tolist()}")
+
+
+@dataclass
+class Decision:
+    """One filter step's outcome (what the node publishes)."""
+
+    u_safe: np.ndarray
+    intervened: bool
+    fallback: bool
+    reason: str
+    value: float
+    constraint_slack: float
+    qp_status: str
+    compute_time: float
+    u_nominal: np.ndarray
+    state_age: float
+    detail: str = ""
+    #: message to log (set once per fault kind per episode and when an episode ends), else None
+    log: str | None = None
+    log_level: str = "warn"
+
+
+class _Active:
+    """Everything derived from one accepted grid; replaced as a whole (atomic swap)."""
+
+    __slots__ = ("vg", "vf", "dyn", "lo", "hi", "box", "tie", "R", "qp", "n", "m", "problem_hash")
+
+    def __init__(self, vg, vf, dyn, lo, hi, tie, R, qp):
+        self.vg, self.vf, self.dyn, self.lo, self.hi, self.tie, self.R, self.qp = vg, vf, dyn, lo, hi, tie, R, qp
+        self.box = _Box(lo, hi)
+        self.n, self.m = vf.ndim, lo.size
+        self.problem_hash = str(vg.meta.get("problem_hash", "")) if isinstance(vg.meta, dict) else ""
+
+
+class SafetyFilter:
+    """Fail-closed CBF-QP filter over a swappable value grid (see module docstring).
+
+    Args:
+        config: :class:`FilterConfig` (validated here; ValueError names the field).
+        value_grid: optional first grid.
+    """
+
+    def __init__(self, config: FilterConfig | None = None, value_grid: ValueGrid | None = None):
+        self.config = config or FilterConfig()
+        self.config.validate()
+        cfg = self.config
+        self._sys_dyn = make_system(cfg.system, cfg.system_params) if cfg.system is not None else None
+        if cfg.fallback_command is not None:
+            self._blind = np.asarray(cfg.fallback_command, dtype=float).reshape(-1)
+        else:
+            self._blind = 0.5 * (np.asarray(self._sys_dyn.control_lo, float)
+                                 + np.asarray(self._sys_dyn.control_hi, float))
+        self._active: _Active | None = None
+        self.fault_counts = {r: 0 for r in FAULT_REASONS}
+        self.grid_rejections = 0
+        self.interventions = 0
+        self.fallbacks = 0
+        self.steps = 0
+        self._episode: dict[str, int] = {}
+        self._last_u: np.ndarray | None = None
+        if value_grid is not None:
+            self.set_grid(value_grid)
+
+    # ---- grid -----------------------------------------------------------
+    @property
+    def has_grid(self) -> bool:
+        return self._active is not None
+
+    @property
+    def problem_hash(self) -> str:
+        a = self._active
+        return a.problem_hash if a is not None else ""
+
+    @property
+    def value_function(self) -> ValueFunction | None:
+        a = self._active
+        return a.vf if a is not None else None
+
+    @property
+    def blind_fallback(self) -> np.ndarray:
+        """The control published when there is no usable gradient (before any grid, NaN state)."""
+        return self._blind.copy()
+
+    def set_grid(self, vg: ValueGrid) -> str:
+        """Validate ``vg`` and swap it in with one reference assignment.
+
+        On any problem the current grid stays and ValueError (naming the field
+        and the fix) is raised. Returns a one-line summary of the accepted grid.
+        """
+        try:
+            active = self._build(vg)
+        except ValueError:
+            self.grid_rejections += 1
+            raise
+        except Exception as exc:  # anything else is still a rejected grid, never a crash
+            self.grid_rejections += 1
+            raise ValueError(f"ValueGrid: cannot be used ({type(exc).__name__}: {exc})") from None
+        self._active = active  # the atomic swap
+        self._last_u = None
+        return (f"system={vg.system} shape={list(vg.grid.shape)} kernel_cells={vg.kernel_cells} "
+                f"problem_hash={active.problem_hash or '-'}")
+
+    def _build(self, vg: ValueGrid) -> _Active:
+        cfg = self.config
+        if not isinstance(vg, ValueGrid):
+            raise ValueError(f"ValueGrid: expected a ValueGrid, got {type(vg).__name__}")
+        if cfg.system is not None and vg.system != cfg.system:
+            raise ValueError(f"ValueGrid.system: grid is for system {vg.system!r}, this filter controls "
+                             f"{cfg.system!r}; publish a grid refined for {cfg.system!r} or set the system parameter")
+        try:
+            dyn = make_system(vg.system, vg.system_params)
+        except ValueError as exc:
+            raise ValueError(f"ValueGrid.system/system_params_json: {exc}") from None
+        if vg.grid.ndim != dyn.state_dim:
+            raise ValueError(f"ValueGrid.shape: {vg.grid.ndim} axes, system {vg.system!r} has "
+                             f"{dyn.state_dim} states")
+        m = dyn.control_dim
+        lo = np.asarray(vg.control_lo, dtype=float).reshape(-1)
+        hi = np.asarray(vg.control_hi, dtype=float).reshape(-1)
+        if lo.size != m or hi.size != m:
+            raise ValueError(f"ValueGrid.control_lo/control_hi: have {lo.size}/{hi.size} entries, system "
+                             f"{vg.system!r} has {m} control(s)")
+        if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(lo <= hi)):
+            raise ValueError(f"ValueGrid.control_lo/control_hi: need finite bounds with lo <= hi, got "
+                             f"{lo.tolist()} / {hi.tolist()}")
+        vf = ValueFunction(vg)  # checks finite values and shape
+        if not np.any(vg.values >= cfg.margin):
+            raise ValueError(f"ValueGrid.values: no node has value >= {cfg.margin} (empty safe set); "
+                             "refine with a larger domain or other bounds")
+        tie = 0.5 * (lo + hi)
+        if cfg.fallback_command is not None:
+            fc = np.asarray(cfg.fallback_command, dtype=float).reshape(-1)
+            if fc.size != m:
+                raise ValueError(f"fallback_command: has {fc.size} entries, the grid's system has {m} control(s)")
+            if np.any(fc < lo) or np.any(fc > hi):
+                raise ValueError(f"fallback_command: {fc.tolist()} outside the grid's control bounds "
+                                 f"{lo.tolist()}..{hi.tolist()}")
+            tie = fc
+        R = None
+        if cfg.R_diag is not None:
+            R = np.asarray(cfg.R_diag, dtype=float).reshape(-1)
+            if R.size != m:
+                raise ValueError(f"R_diag: has {R.size} entries, the grid's system has {m} control(s)")
+        qp = CachedOsqpQp(lo, hi, R) if cfg.backend == "osqp_cached" else None
+        return _Active(vg, vf, dyn, lo, hi, tie, np.diag(R) if R is not None else np.eye(m), qp)
+
+    # ---- filtering ------------------------------------------------------
+    def filter(self, x, u_nom, state_age: float = 0.0) -> Decision:
+        """Filter one nominal control at state ``x`` measured ``state_age`` seconds ago. Never raises.
+
+        ``x=None`` means no state was received yet (stale_state), ``u_nom=None``
+        no nominal command yet (bad_input).
+        """
+        t0 = time.perf_counter()
+        act = self._active  # one read: a concurrent swap cannot mix two grids
+        self.steps += 1
+        try:
+            return self._filter(act, x, u_nom, state_age, t0)
+        except Exception as exc:  # a bug must not crash the node nor fail open
+            u = self._blind.copy()
+            return self._fault(act, "qp_failed", u, math.nan, math.nan, "exception",
+                               f"internal error {type(exc).__name__}: {exc}", t0,
+                               np.full(u.size, math.nan), float(state_age) if _isnum(state_age) else math.nan)
+
+    def _filter(self, act, x, u_nom, state_age, t0) -> Decision:
+        cfg = self.config
+        xa = _to_vec(x)
+        un = _to_vec(u_nom)
+        age = float(state_age) if _isnum(state_age) else math.nan
+        un_pub = un if un is not None else np.zeros(0)
+        if act is None:
+            return self._fault(None, "no_grid", self._blind.copy(), math.nan, math.nan, "",
+                               "no value grid received yet", t0, un_pub, age)
+        if x is None:
+            return self._fault(act, "stale_state", self._blind.copy(), math.nan, math.nan, "",
+                               "no state received yet", t0, un_pub, age)
+        if u_nom is None:
+            u, val = self._safest(act, xa) if abs(age) <= cfg.state_timeout else (self._blind.copy(), math.nan)
+            return self._fault(act, "bad_input", u, val, math.nan, "", "no nominal command received yet",
+                               t0, un_pub, age)
+        x_ok = xa is not None and xa.size == act.n and bool(np.isfinite(xa).all())
+        u_ok = un is not None and un.size == act.m and bool(np.isfinite(un).all())
+        age_ok = math.isfinite(age)
+        if not (x_ok and u_ok and age_ok):
+            problems = []
+            if not x_ok:
+                problems.append(f"state x must have {act.n} finite entries, got "
+                                f"{xa.tolist() if xa is not None else repr(x)}")
+            if not u_ok:
+                problems.append(f"nominal u must have {act.m} finite entries, got "
+                                f"{un.tolist() if un is not None else repr(u_nom)}")
+            if not age_ok:
+                problems.append(f"state age must be finite, got {state_age!r}")
+            u = self._safest(act, xa) if (x_ok and age_ok and abs(age) <= cfg.state_timeout) else None
+            return self._fault(act, "bad_input", self._blind.copy() if u is None else u[0],
+                               u[1] if u else math.nan, math.nan, "", "; ".join(problems), t0, un_pub, age)
+        if abs(age) > cfg.state_timeout:
+            u, val = self._safest(act, xa)
+            return self._fault(act, "stale_state", u, val, math.nan, "",
+                               f"state is {age:.3f} s old (state_timeout {cfg.state_timeout} s)", t0, un, age)
+        if not act.vf.contains(xa):
+            u, val = self._safest(act, xa)
+            return self._fault(act, "state_outside_grid", u, val, math.nan, "",
+                               f"state {xa.tolist()} outside the grid box {list(act.vf.grid.lo)}.."
+                               f"{list(act.vf.grid.hi)}", t0, un, age)
+        V, dV = act.vf.value_and_gradient(xa)
+        f, g = act.dyn.drift_and_input(xa)
+        a = g.T @ dV
+        b = float(dV @ f) + cfg.gamma * (V - cfg.margin)
+        prep = _Prepared(a, b, act.box)
+        sol = _precheck(un, prep)
+        if sol is None:
+            if act.qp is not None:
+                sol = act.qp.solve(un, prep, self._last_u)
+            else:
+                sol = cbf_qp_filter(un, V, dV, f, g, act.lo, act.hi, cfg.gamma, act.R, self._last_u,
+                                    margin=cfg.margin)
+        if not sol.success:
+            reason = "qp_infeasible" if sol.status == "infeasible" else "qp_failed"
+            u = prep.best(act.tie) if cfg.fallback_mode == "safest" else self._blind.copy()
+            return self._fault(act, reason, u, V, prep.slack(u), sol.solver_status or sol.status,
+                               sol.detail, t0, un, age)
+        u = sol.u
+        self._last_u = u
+        intervened = sol.status != "inactive" and bool((np.abs(u - un) > 1e-9 * np.maximum(1.0, np.abs(un))).any())
+        if intervened:
+            self.interventions += 1
+        log = None
+        if self._episode:
+            log = (f"recovered: normal filtering resumed after {sum(self._episode.values())} fallback(s) "
+                   f"({', '.join(f'{k} x{v}' for k, v in self._episode.items())})")
+            self._episode = {}
+        return Decision(u, intervened, False, "ok" if intervened else "inactive", V, sol.slack,
+                        sol.solver_status or sol.status, time.perf_counter() - t0, un, age,
+                        log=log, log_level="info")
+
+    def _safest(self, act, xa):
+        """(safest control at the best known state, value there) or the blind fallback."""
+        if self.config.fallback_mode == "command" or act is None or xa is None or xa.size != act.n \
+                or not np.all(np.isfinite(xa)):
+            return self._blind.copy(), math.nan
+        xc = act.vf.clamp(xa)
+        V, dV = act.vf.value_and_gradient(xc)
+        f, g = act.dyn.drift_and_input(xc)
+        prep = _Prepared(g.T @ dV, float(dV @ f), act.box)
+        return prep.best(act.tie), V
+
+    def _fault(self, act, reason, u, value, slack, qp_status, detail, t0, un, age) -> Decision:
+        self.fault_counts[reason] += 1
+        self.fallbacks += 1
+        log = None
+        if reason not in self._episode:
+            log = (f"FAIL-CLOSED {reason}: {detail}; publishing fallback u={np.round(u, 6).tolist()} "
+                   f"(fault #{self.fault_counts[reason]} of this kind; logged once per episode)")
+            self._episode[reason] = 0
+        self._episode[reason] += 1
+        un_arr = un if un is not None else np.zeros(0)
+        intervened = not (un_arr.size == u.size and bool((un_arr == u).all()))
+        return Decision(np.asarray(u, dtype=float), intervened, True, reason, value, slack, qp_status,
+                        time.perf_counter() - t0, un_arr, age, detail=detail, log=log, log_level="warn")
+
+    def counters(self) -> dict:
+        """Plain-data counters (for diagnostics)."""
+        return {"steps": self.steps, "interventions": self.interventions, "fallbacks": self.fallbacks,
+                "grid_rejections": self.grid_rejections, **self.fault_counts}
+
+
+def _isnum(v) -> bool:
+    try:
+        float(v)
+        return True
+    except (TypeError, ValueError):
+        return False
+
+
+def _to_vec(v) -> np.ndarray | None:
+    try:
+        return np.asarray(v, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError):
+        return None

@@ -1,0 +1,413 @@
+"""Lifecycle node ``cbf_filter``: the fail-closed CBF-QP safety filter over DDS.
+
+Wraps :class:`march_ros.filter.SafetyFilter` (all filtering logic lives there).
+
+Topics (names are parameters):
+  * subscribes ``value_grid`` (march_ros/ValueGrid; reliable, transient_local,
+    depth 1: a grid published before this node started is still received),
+    ``state`` (march_ros/State), ``nominal_command`` (march_ros/Control);
+  * publishes ``safe_command`` (march_ros/Control; header.stamp copied from the
+    state used, so stamp-to-receipt is the end-to-end latency),
+    ``filter_status`` (march_ros/FilterStatus, one per filtered command) and
+    ``/diagnostics`` (diagnostic_msgs/DiagnosticArray, every
+    ``diagnostics_period`` s, with the fault counters).
+
+Publishing trigger (``trigger``): ``nominal`` = once per nominal command (with
+the latest state), ``state`` = once per state (with the latest nominal),
+``timer`` = at ``rate`` Hz. Missing inputs are faults like any other: no state
+yet -> ``stale_state``, no nominal yet -> ``bad_input``; the fallback is
+published either way (fail-closed).
+
+Parameters (all validated in on_configure; an invalid one makes configure fail
+with an error naming the parameter and the fix; the node stays alive in
+``unconfigured``): system, system_params_json, gamma, R_diag, state_timeout,
+fallback_command, fallback_mode, margin, backend, trigger, rate,
+value_grid_topic, state_topic, nominal_topic, command_topic, status_topic,
+diagnostics_period, grid_file, autostart. ``gamma``, ``state_timeout`` and
+``margin`` may be changed at runtime (validated; a bad value is refused with
+the reason); the others take effect at the next configure.
+
+Nothing that arrives on a topic can crash the node: a broken grid message is
+rejected with a logged error and the last good grid stays in use; bad states
+or commands give a ``bad_input`` fallback.
+"""
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+
+from march_ros.ros_env import apply_loopback_env
+
+__all__ = ["main", "PARAMETERS"]
+
+#: name -> (default, description). None = not set (dynamic typing).
+PARAMETERS = {
+    "system": ("cruise", "system the filter protects (grids of another system are refused)"),
+    "system_params_json": ("{}", "parameters of that system as a JSON object (control bounds before a grid)"),
+    "gamma": (1.0, "class-K gain of the CBF constraint gradV.(f+gu) >= -gamma (V - margin), 1/s, >= 0"),
+    "R_diag": (None, "diagonal of the QP cost weight, one entry > 0 per control; unset = identity"),
+    "state_timeout": (0.5, "a state older than this many seconds is stale -> fallback"),
+    "fallback_command": (None, "blind fallback control (no grid yet / no gradient); unset = bounds midpoint"),
+    "fallback_mode": ("safest", "'safest' = bang-bang argmax gradV.g u from the grid, 'command' = fallback_command"),
+    "margin": (0.0, "CBF offset: keep V - margin >= 0"),
+    "backend": ("osqp_cached", "QP path: 'osqp_cached' (one OSQP object per grid) or 'qpsolvers'"),
+    "trigger": ("nominal", "publish on each 'nominal' command, each 'state', or on a 'timer' at rate Hz"),
+    "rate": (100.0, "publishing rate in Hz when trigger is 'timer'"),
+    "value_grid_topic": ("value_grid", "topic of the refined value grid (latched)"),
+    "state_topic": ("state", "topic of the measured state"),
+    "nominal_topic": ("nominal_command", "topic of the nominal (unsafe) command"),
+    "command_topic": ("safe_command", "topic the filtered command is published on"),
+    "status_topic": ("filter_status", "topic of the per-command FilterStatus"),
+    "diagnostics_period": (1.0, "seconds between /diagnostics messages"),
+    "grid_file": ("", "optional .npz value-grid file loaded at configure (a published grid replaces it)"),
+    "autostart": (True, "configure and activate right after start"),
+}
+TRIGGERS = ("nominal", "state", "timer")
+
+
+def _num(name, value, lo=None, lo_open=False):
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ValueError(f"parameter {name}: must be a finite number, got {value!r}")
+    value = float(value)
+    if lo is not None and (value <= lo if lo_open else value < lo):
+        raise ValueError(f"parameter {name}: must be {'>' if lo_open else '>='} {lo}, got {value}")
+    return value
+
+
+def _str(name, value, choices=None):
+    if not isinstance(value, str):
+        raise ValueError(f"parameter {name}: must be a string, got {value!r}")
+    if choices is not None and value not in choices:
+        raise ValueError(f"parameter {name}: must be one of {list(choices)}, got {value!r}")
+    return value
+
+
+def _vec(name, value):
+    if value is None:
+        return None
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        value = [value]
+    try:
+        out = tuple(float(v) for v in value)
+    except (TypeError, ValueError):
+        raise ValueError(f"parameter {name}: must be a list of numbers, e.g. [0.0], got {value!r}") from None
+    if not out:
+        return None
+    if not all(math.isfinite(v) for v in out):
+        raise ValueError(f"parameter {name}: entries must be finite, got {list(out)}")
+    return out
+
+
+def parse_parameters(values: dict):
+    """Validate raw parameter values -> (FilterConfig, node settings dict). ValueError names the parameter."""
+    from march_ros.filter import FilterConfig
+
+    s = {}
+    s["trigger"] = _str("trigger", values["trigger"], TRIGGERS)
+    s["rate"] = _num("rate", values["rate"], 0.0, lo_open=True)
+    for key in ("value_grid_topic", "state_topic", "nominal_topic", "command_topic", "status_topic"):
+        s[key] = _str(key, values[key])
+        if not s[key]:
+            raise ValueError(f"parameter {key}: must not be empty")
+    s["diagnostics_period"] = _num("diagnostics_period", values["diagnostics_period"], 0.0, lo_open=True)
+    s["grid_file"] = _str("grid_file", values["grid_file"])
+    system = _str("system", values["system"])
+    try:
+        params = json.loads(_str("system_params_json", values["system_params_json"]) or "{}")
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"parameter system_params_json: not valid JSON ({exc}); "
+                         'give an object like {"mass": 1650.0}') from None
+    if not isinstance(params, dict):
+        raise ValueError("parameter system_params_json: must be a JSON object like {\"mass\": 1650.0}")
+    cfg = FilterConfig(
+        gamma=_num("gamma", values["gamma"], 0.0),
+        R_diag=_vec("R_diag", values["R_diag"]),
+        state_timeout=_num("state_timeout", values["state_timeout"], 0.0, lo_open=True),
+        fallback_command=_vec("fallback_command", values["fallback_command"]),
+        fallback_mode=_str("fallback_mode", values["fallback_mode"]),
+        margin=_num("margin", values["margin"]),
+        backend=_str("backend", values["backend"]),
+        system=system or None,
+        system_params=params,
+    )
+    try:
+        cfg.validate()
+    except ValueError as exc:
+        raise ValueError(f"parameter {exc}") from None
+    return cfg, s
+
+
+def main(argv: list[str] | None = None) -> int:
+    apply_loopback_env()
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+    from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    from march_ros.filter import FAULT_REASONS, SafetyFilter
+    from march_ros.msg import Control, FilterStatus, State
+    from march_ros.msg import ValueGrid as ValueGridMsg
+    from march_ros.nodes.conversions import msg_to_value_grid
+    from march_ros.value_grid import ValueGrid
+
+    grid_qos = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE,
+                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+    class FilterNode(LifecycleNode):
+        """The ``cbf_filter`` lifecycle node (see module docstring)."""
+
+        def __init__(self):
+            super().__init__("cbf_filter")
+            for name, (default, desc) in PARAMETERS.items():
+                self.declare_parameter(name, default, ParameterDescriptor(description=desc, dynamic_typing=True))
+            self.add_on_set_parameters_callback(self._on_set_parameters)
+            self.filter: SafetyFilter | None = None
+            self.settings: dict = {}
+            self._entities = []
+            self._timers = []
+            self._active = False
+            self._state = None          # (x list, stamp msg, stamp seconds)
+            self._nominal = None        # list of floats
+            self.get_logger().info("cbf_filter created (unconfigured)")
+
+        # ---------------------------------------------------- parameters
+        def _values(self) -> dict:
+            return {name: self.get_parameter(name).value for name in PARAMETERS}
+
+        def _on_set_parameters(self, params):
+            """Validate runtime changes; gamma/state_timeout/margin apply at once, others at next configure."""
+            values = self._values()
+            for p in params:
+                values[p.name] = p.value
+            try:
+                cfg, _ = parse_parameters(values)
+            except ValueError as exc:
+                self.get_logger().error(f"refused parameter change: {exc}")
+                return SetParametersResult(successful=False, reason=str(exc))
+            if self.filter is not None:
+                self.filter.config.gamma = cfg.gamma
+                self.filter.config.state_timeout = cfg.state_timeout
+                self.filter.config.margin = cfg.margin
+            return SetParametersResult(successful=True)
+
+        # ---------------------------------------------------- lifecycle
+        def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+            """unconfigured -> inactive: validate parameters, build the SafetyFilter, optionally load
+            ``grid_file``, create subscriptions (the latched grid arrives already while inactive) and
+            the lifecycle publishers. Any invalid parameter: log the error, return FAILURE (stays
+            unconfigured, alive)."""
+            try:
+                cfg, s = parse_parameters(self._values())
+                flt = SafetyFilter(cfg)
+                if s["grid_file"]:
+                    try:
+                        summary = flt.set_grid(ValueGrid.load(s["grid_file"]))
+                    except (OSError, ValueError) as exc:
+                        raise ValueError(f"parameter grid_file: {exc}") from None
+                    self.get_logger().info(f"loaded grid file {s['grid_file']}: {summary}")
+            except ValueError as exc:
+                self.get_logger().error(f"configure failed: {exc}")
+                return TransitionCallbackReturn.FAILURE
+            self.filter, self.settings = flt, s
+            self._state = None
+            self._nominal = None
+            self.pub_cmd = self.create_lifecycle_publisher(Control, s["command_topic"], 10)
+            self.pub_status = self.create_lifecycle_publisher(FilterStatus, s["status_topic"], 10)
+            self.pub_diag = self.create_lifecycle_publisher(DiagnosticArray, "/diagnostics", 10)
+            self._entities = [
+                self.create_subscription(ValueGridMsg, s["value_grid_topic"], self._on_grid, grid_qos),
+                self.create_subscription(State, s["state_topic"], self._on_state, 10),
+                self.create_subscription(Control, s["nominal_topic"], self._on_nominal, 10),
+            ]
+            self.get_logger().info(
+                f"configured: system={cfg.system} gamma={cfg.gamma} state_timeout={cfg.state_timeout} "
+                f"trigger={s['trigger']} fallback={flt.blind_fallback.tolist()} mode={cfg.fallback_mode} "
+                f"backend={cfg.backend}")
+            return super().on_configure(state)
+
+        def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+            """inactive -> active: enable the publishers, start the diagnostics (and rate) timers;
+            from now on every trigger publishes a command (the fallback if there is no grid yet)."""
+            ret = super().on_activate(state)
+            self._active = True
+            self._timers.append(self.create_timer(self.settings["diagnostics_period"], self._publish_diagnostics))
+            if self.settings["trigger"] == "timer":
+                self._timers.append(self.create_timer(1.0 / self.settings["rate"], self._step))
+            self.get_logger().info("activated: filtering "
+                                   f"{self.settings['nominal_topic']} -> {self.settings['command_topic']}")
+            return ret
+
+        def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+            """active -> inactive: stop publishing (timers cancelled); grid and counters are kept."""
+            self._active = False
+            self._destroy_timers()
+            self.get_logger().info("deactivated: no commands are published")
+            return super().on_deactivate(state)
+
+        def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+            """inactive -> unconfigured: drop subscriptions, publishers, the filter and its grid."""
+            self._teardown()
+            self.get_logger().info("cleaned up")
+            return TransitionCallbackReturn.SUCCESS
+
+        def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+            """any -> finalized: stop publishing and release everything."""
+            self._active = False
+            self._teardown()
+            self.get_logger().info("shut down")
+            return TransitionCallbackReturn.SUCCESS
+
+        def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
+            """Error in a transition: stop publishing, release everything, go to unconfigured."""
+            self._active = False
+            self._teardown()
+            self.get_logger().error("error during a transition; cleaned up to unconfigured")
+            return TransitionCallbackReturn.SUCCESS
+
+        def _destroy_timers(self):
+            for t in self._timers:
+                self.destroy_timer(t)
+            self._timers = []
+
+        def _teardown(self):
+            self._destroy_timers()
+            for sub in self._entities:
+                self.destroy_subscription(sub)
+            self._entities = []
+            for name in ("pub_cmd", "pub_status", "pub_diag"):
+                pub = getattr(self, name, None)
+                if pub is not None:
+                    self.destroy_lifecycle_publisher(pub)
+                    setattr(self, name, None)
+            self.filter = None
+
+        # ---------------------------------------------------- callbacks
+        def _on_grid(self, msg):
+            flt = self.filter
+            if flt is None:
+                return
+            old = flt.problem_hash or "none"
+            try:
+                vg = msg_to_value_grid(msg)
+                summary = flt.set_grid(vg)
+            except Exception as exc:  # ValueError from validation; anything else is rejected too
+                if not isinstance(exc, ValueError):
+                    flt.grid_rejections += 1
+                self.get_logger().error(f"rejected ValueGrid message: {exc}; keeping the last good grid "
+                                        f"(problem_hash {old})")
+                return
+            self.get_logger().info(f"accepted ValueGrid: {summary}")
+
+        def _on_state(self, msg):
+            st = msg.header.stamp
+            self._state = (list(msg.x), st, st.sec + 1e-9 * st.nanosec)
+            if self.settings.get("trigger") == "state":
+                self._step()
+
+        def _on_nominal(self, msg):
+            self._nominal = list(msg.u)
+            if self.settings.get("trigger") == "nominal":
+                self._step()
+
+        def _step(self):
+            flt = self.filter
+            if not self._active or flt is None:
+                return
+            try:
+                self._step_inner(flt)
+            except Exception as exc:  # never let a bad message kill the node
+                self.get_logger().error(f"filter step failed: {type(exc).__name__}: {exc}",
+                                        throttle_duration_sec=5.0)
+
+        def _step_inner(self, flt):
+            now = self.get_clock().now()
+            now_s = now.nanoseconds * 1e-9
+            st = self._state
+            if st is None:
+                x, stamp, age = None, now.to_msg(), math.inf
+            else:
+                x, stamp, age = st[0], st[1], now_s - st[2]
+            u_nom = self._nominal
+            d = flt.filter(x, u_nom, age)
+            if d.log:
+                (self.get_logger().warning if d.log_level == "warn" else self.get_logger().info)(d.log)
+            cmd = Control()
+            cmd.header.stamp = stamp
+            cmd.u = [float(v) for v in d.u_safe]
+            self.pub_cmd.publish(cmd)
+            s = FilterStatus()
+            s.header.stamp = now.to_msg()
+            s.intervened = bool(d.intervened)
+            s.fallback = bool(d.fallback)
+            s.reason = d.reason
+            s.value = float(d.value)
+            s.constraint_slack = float(d.constraint_slack)
+            s.qp_status = d.qp_status
+            s.compute_time = float(d.compute_time)
+            s.u_nominal = [float(v) for v in d.u_nominal]
+            s.u_safe = cmd.u
+            s.interventions = flt.interventions
+            s.fallbacks = flt.fallbacks
+            s.fault_names = list(FAULT_REASONS)
+            s.fault_counts = [int(flt.fault_counts[r]) for r in FAULT_REASONS]
+            s.problem_hash = flt.problem_hash
+            s.state_age = float(age) if math.isfinite(age) else -1.0
+            self.pub_status.publish(s)
+
+        def _publish_diagnostics(self):
+            flt = self.filter
+            if not self._active or flt is None:
+                return
+            arr = DiagnosticArray()
+            arr.header.stamp = self.get_clock().now().to_msg()
+            st = DiagnosticStatus()
+            st.name = "march_ros: cbf_filter"
+            st.hardware_id = flt.config.system or ""
+            faults = sum(flt.fault_counts.values())
+            if not flt.has_grid:
+                st.level, st.message = DiagnosticStatus.ERROR, "no value grid: publishing the fallback"
+            elif faults:
+                st.level, st.message = DiagnosticStatus.WARN, f"{faults} fail-closed fallback(s) so far"
+            else:
+                st.level, st.message = DiagnosticStatus.OK, "filtering"
+            st.values = [KeyValue(key=k, value=str(v)) for k, v in flt.counters().items()]
+            st.values.append(KeyValue(key="problem_hash", value=flt.problem_hash))
+            arr.status = [st]
+            self.pub_diag.publish(arr)
+
+    rclpy.init(args=sys.argv if argv is None else argv)
+    node = FilterNode()
+    executor = None
+    try:
+        from rclpy.experimental import EventsExecutor
+        executor = EventsExecutor()
+    except Exception:  # pragma: no cover - older rclpy
+        executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    if node.get_parameter("autostart").value is True:
+        if node.trigger_configure() == TransitionCallbackReturn.SUCCESS:
+            node.trigger_activate()
+        else:
+            node.get_logger().error("autostart: configure failed (see above); staying unconfigured. Fix the "
+                                    "parameter and call /cbf_filter/change_state configure")
+    print(f"FILTER_NODE_READY {time.time():.3f}", flush=True)
+    try:
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        try:
+            executor.shutdown()
+        except Exception:
+            pass
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,109 @@
+"""Node ``grid_server``: loads or computes a refined value grid and publishes it latched.
+
+A small stand-in for the full lifecycle refiner node (march_ros/nodes/refiner_node.py).
+If ``grid_file`` names an existing .npz value-grid file it is loaded (and
+verified by its checksum); otherwise the problem in ``config`` (default
+config/cruise.yaml, resolved against the source tree or
+share/march_ros/config) is refined with :class:`~march_ros.problem.RefineProblem`
+(~0.3-0.5 s for 75 x 75 cruise) and, when ``grid_file`` is set, saved there.
+The grid is published once on ``topic`` (march_ros/ValueGrid; reliable,
+transient_local, depth 1, so late subscribers get it) and the node then spins.
+Prints ``GRID_PUBLISHED {json}`` (kernel cells, shape, problem hash).
+A failure to load/compute is logged with the reason and the process exits 2.
+"""
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+__all__ = ["main", "resolve_config", "load_or_compute"]
+
+
+def resolve_config(path: str) -> str:
+    """Absolute path of a problem file: as given, else relative to the repo / share/march_ros."""
+    p = Path(path)
+    if p.is_file():
+        return str(p.resolve())
+    from march_ros.ros_env import source_root
+
+    roots = []
+    root = source_root()
+    if root is not None:
+        roots.append(root)
+    roots += [Path(pref) / "share" / "march_ros" for pref in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep)
+              if pref]
+    roots.append(Path(sys.prefix) / "share" / "march_ros")
+    for r in roots:
+        if (r / p).is_file():
+            return str((r / p).resolve())
+    raise FileNotFoundError(f"config: {path!r} not found (looked in . and {[str(r) for r in roots]})")
+
+
+def load_or_compute(config: str, grid_file: str = "", grid_shape=None):
+    """Return (ValueGrid, how) where how is 'loaded' or 'computed'."""
+    from march_ros.problem import RefineProblem
+    from march_ros.value_grid import ValueGrid
+
+    if grid_file and os.path.isfile(grid_file):
+        return ValueGrid.load(grid_file), "loaded"
+    problem = RefineProblem.from_file(resolve_config(config))
+    if grid_shape:
+        problem = problem.with_overrides(grid_shape=list(grid_shape))
+    result = problem.solve()
+    vg = problem.value_grid(result)
+    if grid_file:
+        vg.save(grid_file)
+    return vg, "computed"
+
+
+def main(argv: list[str] | None = None) -> int:
+    from march_ros.ros_env import apply_loopback_env
+
+    apply_loopback_env()
+    import rclpy
+    from rcl_interfaces.msg import ParameterDescriptor
+    from rclpy.executors import ExternalShutdownException
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    from march_ros.msg import ValueGrid as ValueGridMsg
+    from march_ros.nodes.conversions import value_grid_to_msg
+
+    rclpy.init(args=sys.argv if argv is None else argv)
+    node = rclpy.create_node("grid_server")
+    desc = ParameterDescriptor
+    config = node.declare_parameter("config", "config/cruise.yaml", desc(description="problem YAML")).value
+    grid_file = node.declare_parameter("grid_file", "", desc(description=".npz to load, or to save to")).value
+    topic = node.declare_parameter("topic", "value_grid", desc(description="latched ValueGrid topic")).value
+    shape = node.declare_parameter("grid_shape", [0], desc(description="override grid shape ([0] = config)")).value
+    shape = [int(s) for s in shape] if shape and all(int(s) > 0 for s in shape) else None
+    t0 = time.perf_counter()
+    try:
+        vg, how = load_or_compute(config, grid_file, shape)
+    except (OSError, ValueError) as exc:
+        node.get_logger().error(f"grid_server: cannot provide a grid: {exc}")
+        node.destroy_node()
+        rclpy.try_shutdown()
+        return 2
+    qos = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    pub = node.create_publisher(ValueGridMsg, topic, qos)
+    pub.publish(value_grid_to_msg(vg, stamp=node.get_clock().now().to_msg()))
+    info = {"how": how, "seconds": round(time.perf_counter() - t0, 3), "shape": list(vg.grid.shape),
+            "kernel_cells": vg.kernel_cells, "problem_hash": vg.meta.get("problem_hash", ""), "topic": topic}
+    node.get_logger().info(f"published value grid: {info}")
+    print("GRID_PUBLISHED " + json.dumps(info), flush=True)
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

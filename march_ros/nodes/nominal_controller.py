@@ -1,0 +1,111 @@
+"""Node ``nominal_controller``: an aggressive cruise controller that ignores safety.
+
+It tracks a target gap that jumps between ``target_low`` (35 m) and
+``target_high`` (65 m) every ``period`` seconds (both targets are outside the
+safe band 40..60 m) with a high-gain PD law saturated at the force bound::
+
+    u = clip(mass * (kp * (r - r_target(t)) - kd * v), -u_max, u_max)
+
+(``r'' = -u/m``, so this drives ``r`` to the target with natural frequency
+sqrt(kp)). Without the safety filter the loop leaves 40 <= r <= 60 within a
+few seconds from any start. ``t`` is the time since the first state received
+(from the state stamps), plus ``phase``.
+
+The control law is the pure function :func:`nominal_control` (no ROS), which
+the Monte Carlo test and the demo import. Subscribes ``state``
+(march_ros/State), publishes ``nominal_command`` (march_ros/Control, stamp
+copied from the state) once per state.
+"""
+from __future__ import annotations
+
+import math
+import sys
+
+import numpy as np
+
+__all__ = ["NOMINAL_DEFAULTS", "target_gap", "nominal_control", "nominal_control_batch", "main"]
+
+NOMINAL_DEFAULTS = {"target_low": 35.0, "target_high": 65.0, "period": 4.0, "kp": 2.0, "kd": 1.0,
+                    "mass": 1650.0, "u_max": 4855.95, "phase": 0.0}
+
+
+def target_gap(t: float, target_low: float = 35.0, target_high: float = 65.0, period: float = 4.0) -> float:
+    """Target gap at time t: ``target_low`` in even periods, ``target_high`` in odd ones."""
+    return target_low if int(math.floor(t / period)) % 2 == 0 else target_high
+
+
+def nominal_control(x, t: float, params: dict | None = None) -> float:
+    """Aggressive nominal force (N) at state ``x = (v, r)`` and time ``t`` (see module docstring)."""
+    p = NOMINAL_DEFAULTS if params is None else {**NOMINAL_DEFAULTS, **params}
+    v, r = float(x[0]), float(x[1])
+    rt = target_gap(t + p["phase"], p["target_low"], p["target_high"], p["period"])
+    u = p["mass"] * (p["kp"] * (r - rt) - p["kd"] * v)
+    return float(min(max(u, -p["u_max"]), p["u_max"]))
+
+
+def nominal_control_batch(x: np.ndarray, t: np.ndarray, params: dict | None = None) -> np.ndarray:
+    """Vectorised :func:`nominal_control` for states (k, 2) and times (k,)."""
+    p = NOMINAL_DEFAULTS if params is None else {**NOMINAL_DEFAULTS, **params}
+    x = np.asarray(x, dtype=float)
+    tt = np.asarray(t, dtype=float) + p["phase"]
+    rt = np.where(np.floor(tt / p["period"]).astype(np.int64) % 2 == 0, p["target_low"], p["target_high"])
+    u = p["mass"] * (p["kp"] * (x[:, 1] - rt) - p["kd"] * x[:, 0])
+    return np.clip(u, -p["u_max"], p["u_max"])
+
+
+def main(argv: list[str] | None = None) -> int:
+    from march_ros.ros_env import apply_loopback_env
+
+    apply_loopback_env()
+    import rclpy
+    from rcl_interfaces.msg import ParameterDescriptor
+    from rclpy.executors import ExternalShutdownException
+    from rclpy.node import Node
+    from rclpy.qos import qos_profile_sensor_data  # noqa: F401
+
+    from march_ros.msg import Control, State
+
+    class NominalController(Node):
+        def __init__(self):
+            super().__init__("nominal_controller")
+            self.p = {}
+            for key, default in NOMINAL_DEFAULTS.items():
+                self.p[key] = float(self.declare_parameter(
+                    key, default, ParameterDescriptor(description=f"nominal law parameter {key}")).value)
+            if self.p["period"] <= 0 or self.p["mass"] <= 0 or self.p["u_max"] <= 0:
+                raise ValueError("period, mass and u_max must be > 0")
+            state_topic = self.declare_parameter("state_topic", "state").value
+            cmd_topic = self.declare_parameter("command_topic", "nominal_command").value
+            self.t0 = None
+            self.pub = self.create_publisher(Control, cmd_topic, 10)
+            self.create_subscription(State, state_topic, self.on_state, 10)
+            self.get_logger().info(f"nominal_controller ready: {state_topic} -> {cmd_topic}, {self.p}")
+
+        def on_state(self, msg):
+            x = list(msg.x)
+            if len(x) != 2 or not all(math.isfinite(v) for v in x):
+                self.get_logger().warn(f"state.x must be 2 finite numbers (v, r), got {x}",
+                                       throttle_duration_sec=5.0)
+                return
+            t = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+            if self.t0 is None:
+                self.t0 = t
+            out = Control()
+            out.header.stamp = msg.header.stamp
+            out.u = [nominal_control(x, t - self.t0, self.p)]
+            self.pub.publish(out)
+
+    rclpy.init(args=sys.argv if argv is None else argv)
+    node = NominalController()
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

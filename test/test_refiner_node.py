@@ -417,3 +417,36 @@ def test_bad_parameter_fails_configure_then_reconfigures(launch_node, rclpy_node
     assert list(msg.shape) == [41, 41] and msg.certified and msg.kernel_cells > 0
     want = RefineProblem.from_file(str(CRUISE)).with_overrides(grid_shape=[41, 41]).problem_hash()
     assert msg.problem_hash == want
+
+
+def test_params_file_runs_node_and_documents_every_parameter(launch_node, rclpy_node, tmp_path):
+    """config/refiner.yaml works with --params-file and lists (set or commented) every
+    parameter the node declares; values set there arrive in the node."""
+    import re
+
+    from rcl_interfaces.srv import GetParameters, ListParameters
+
+    params_file = REPO_ROOT / "config" / "refiner.yaml"
+    doc = yaml.safe_load(params_file.read_text())["refiner"]["ros__parameters"]
+    commented = set(re.findall(r"^\s*#\s*([a-z_]+):\s", params_file.read_text(), re.M))
+    documented = set(doc) | commented
+    topic = _topic()
+    proc = launch_node(MODULE, ros_args=["--params-file", str(params_file), "-p", f"output_dir:={tmp_path}",
+                                         "-p", f"publish_topic:={topic}", "-p", "scheme:=eno2"],
+                       name="refiner")
+    proc.wait_for_log(r"published value grid", timeout=60)
+    node, executor = rclpy_node
+    lst = node.create_client(ListParameters, "/refiner/list_parameters")
+    assert lst.wait_for_service(timeout_sec=30)
+    declared = set(_wait(executor, lst.call_async(ListParameters.Request()), proc).result.names)
+    declared -= {"use_sim_time", "start_type_description_service"}
+    assert declared == documented, (declared ^ documented)
+    get = node.create_client(GetParameters, "/refiner/get_parameters")
+    assert get.wait_for_service(timeout_sec=30)
+    req = GetParameters.Request()
+    req.names = ["tol", "eps", "refine_on_startup", "scheme"]
+    vals = _wait(executor, get.call_async(req), proc).values
+    assert vals[0].double_value == doc["tol"] and vals[1].double_value == doc["eps"]
+    assert vals[2].bool_value is True and vals[3].string_value == "eno2"
+    msg = _latest_grid(node, executor, topic, proc)
+    assert msg.scheme == "eno2" and list(msg.shape) == [75, 75] and msg.certified

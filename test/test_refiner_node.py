@@ -255,13 +255,13 @@ def test_action_feedback_cancel_and_busy_goal(launch_node, rclpy_node, tmp_path)
     assert all(f.active_cells > 0 for f in feedback)
     good_hash = res.result.problem_hash
 
-    # a long goal (201x201), canceled after the first feedback
+    # a long goal (201x201: ~400 iterations), canceled after three feedback messages
     fb2 = []
     big = _request(shape=(201, 201), force=True, cls=RefineAction.Goal)
     gh2 = _wait(executor, ac.send_goal_async(big, feedback_callback=lambda f: fb2.append(f.feedback)), proc)
     assert gh2.accepted
     deadline = time.monotonic() + 30
-    while not fb2:
+    while len(fb2) < 3:
         executor.spin_once(timeout_sec=0.02)
         assert time.monotonic() < deadline, proc.log_text()[-3000:]
     # meanwhile: another goal is rejected, a service call answers BUSY
@@ -275,6 +275,9 @@ def test_action_feedback_cancel_and_busy_goal(launch_node, rclpy_node, tmp_path)
     assert res2.result.error_code == R.CANCELED and "canceled" in res2.result.error_msg
     assert 0 < res2.result.iterations
     assert res2.result.output_path == ""
+    # feedback is throttled to <= 10 Hz (gaps measured on the node's own clock)
+    gaps = [b.elapsed - a.elapsed for a, b in zip(fb2, fb2[1:])]
+    assert all(g >= 0.099 for g in gaps), gaps
     msg = _latest_grid(node, executor, topic, proc)
     assert msg.problem_hash == good_hash and msg.kernel_cells == CRUISE_KERNEL_75
     big_hash = RefineProblem.from_file(str(CRUISE)).with_overrides(grid_shape=[201, 201]).problem_hash()
@@ -316,6 +319,15 @@ def test_empty_kernel_is_no_valid_cbf_and_last_grid_stays(launch_node, rclpy_nod
     res = _wait(executor, gh.get_result_async(), proc)
     assert res.status == GoalStatus.STATUS_ABORTED and res.result.error_code == R.NO_VALID_CBF
     ac.destroy()
+    # quadcopter whose two rotors together cannot lift it (2 T_max = 20 N < m g = 24.5 N)
+    qcfg = yaml.safe_load((REPO_ROOT / "config" / "quadcopter.yaml").read_text())
+    qcfg["system"]["params"]["T_max"] = 10.0
+    weak = tmp_path / "weak_quad.yaml"
+    weak.write_text(yaml.safe_dump(qcfg))
+    assert _set_param(node, executor, proc, Parameter("config_file", Parameter.Type.STRING, str(weak))).successful
+    resp = _call(node, executor, proc, _request(shape=(11, 9, 11, 9)), timeout=120)
+    assert resp.error_code == R.NO_VALID_CBF, resp.error_msg
+    assert "viability kernel is empty" in resp.error_msg and resp.kernel_cells == 0
     time.sleep(0.3)
     still = _latest_grid(node, executor, topic, proc)
     assert still.problem_hash == good.problem_hash and still.kernel_cells == CRUISE_KERNEL_75

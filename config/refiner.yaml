@@ -22,8 +22,8 @@ refiner:
 
     # Override grid.shape: grid nodes per state axis, one entry per axis, each >= 2,
     # at most 20 000 000 nodes in total, e.g. [75, 75] for cruise.
-    # Leave unset to keep the config file's grid (an empty list [] cannot be
-    # written in a params file; `ros2 param set /refiner grid_shape "[]"` works).
+    # Leave unset to keep the config file's grid (an empty list [] has no type in a
+    # params file; at runtime an empty integer array also means "config file's grid").
     # grid_shape: [75, 75]
 
     # Override nominal.type: failure_margin | boxes | grid_file; "" keeps the file's.

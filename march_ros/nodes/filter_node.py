@@ -63,6 +63,7 @@ PARAMETERS = {
     "diagnostics_period": (1.0, "seconds between /diagnostics messages"),
     "grid_file": ("", "optional .npz value-grid file loaded at configure (a published grid replaces it)"),
     "autostart": (True, "configure and activate right after start"),
+    "executor": ("single", "'single' (SingleThreadedExecutor) or 'events' (rclpy.experimental.EventsExecutor)"),
 }
 TRIGGERS = ("nominal", "state", "timer")
 
@@ -137,6 +138,20 @@ def parse_parameters(values: dict):
     except ValueError as exc:
         raise ValueError(f"parameter {exc}") from None
     return cfg, s
+
+
+def _make_executor(kind, node):
+    from rclpy.executors import SingleThreadedExecutor
+
+    if kind == "events":
+        try:
+            from rclpy.experimental import EventsExecutor
+            return EventsExecutor()
+        except Exception as exc:  # pragma: no cover
+            node.get_logger().warning(f"EventsExecutor unavailable ({exc}); using SingleThreadedExecutor")
+    elif kind != "single":
+        node.get_logger().warning(f"parameter executor: unknown {kind!r}; using 'single'")
+    return SingleThreadedExecutor()
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -381,19 +396,14 @@ def main(argv: list[str] | None = None) -> int:
 
     rclpy.init(args=sys.argv if argv is None else argv)
     node = FilterNode()
-    executor = None
-    try:
-        from rclpy.experimental import EventsExecutor
-        executor = EventsExecutor()
-    except Exception:  # pragma: no cover - older rclpy
-        executor = SingleThreadedExecutor()
-    executor.add_node(node)
     if node.get_parameter("autostart").value is True:
         if node.trigger_configure() == TransitionCallbackReturn.SUCCESS:
             node.trigger_activate()
         else:
             node.get_logger().error("autostart: configure failed (see above); staying unconfigured. Fix the "
                                     "parameter and call /cbf_filter/change_state configure")
+    executor = _make_executor(node.get_parameter("executor").value, node)
+    executor.add_node(node)
     print(f"FILTER_NODE_READY {time.time():.3f}", flush=True)
     try:
         executor.spin()

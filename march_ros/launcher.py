@@ -1,0 +1,271 @@
+"""Start the cruise closed loop as separate node processes, all on loopback DDS.
+
+Processes (each ``python -m <module> --ros-args ...``, own process group, log file):
+
+1. grid publisher: the lifecycle refiner node ``march_ros.nodes.refiner_node``
+   when that module exists and imports, else ``march_ros.nodes.grid_server``;
+   both publish the refined cruise grid latched on ``value_grid``;
+2. ``march_ros.nodes.filter_node`` (``cbf_filter``): nominal_command + state -> safe_command;
+3. ``march_ros.nodes.nominal_controller``: state -> nominal_command (aggressive, unsafe);
+4. ``march_ros.nodes.cruise_plant``: safe_command -> state (or nominal_command
+   directly when ``use_filter=False``: the loop without the filter).
+
+Start order: grid publisher and filter first; once the filter logs that it
+accepted the grid, the nominal controller and then the plant (with
+``wait_for_command:=true``, so the simulation starts when the loop is
+connected). Every child gets the loopback environment
+(:func:`march_ros.ros_env.loopback_env`: ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST,
+its own ROS_DOMAIN_ID, ROS_LOG_DIR, the Fast DDS loopback profile) and the same
+parameters launch/closed_loop.launch.py gives (:func:`node_parameters`).
+
+No rclpy in this module.
+"""
+from __future__ import annotations
+
+import importlib.util
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .ros_env import loopback_env, source_root
+
+__all__ = ["LoopConfig", "ClosedLoop", "ChildProcess", "node_parameters", "grid_publisher_module",
+           "REFINER_MODULE", "GRID_SERVER_MODULE"]
+
+REFINER_MODULE = "march_ros.nodes.refiner_node"
+GRID_SERVER_MODULE = "march_ros.nodes.grid_server"
+FILTER_MODULE = "march_ros.nodes.filter_node"
+NOMINAL_MODULE = "march_ros.nodes.nominal_controller"
+PLANT_MODULE = "march_ros.nodes.cruise_plant"
+
+
+@dataclass
+class LoopConfig:
+    """Parameters of one closed-loop run (same meaning as the node parameters)."""
+
+    rate: float = 100.0                 # plant rate (Hz), dt = 1/rate
+    duration: float = 20.0              # simulated seconds
+    initial_state: tuple = (0.0, 50.0)  # (v, r)
+    use_filter: bool = True             # False: nominal_command goes straight to the plant
+    gamma: float = 1.0
+    state_timeout: float = 0.5
+    fallback_command: tuple = (0.0,)    # cruise blind fallback: coast (u = 0 N)
+    trigger: str = "nominal"
+    command_timeout: float = 0.2
+    config_file: str = "config/cruise.yaml"
+    grid_source: str = "auto"           # auto | refiner | grid_server
+    grid_cache_dir: str = ""            # where grids are cached ('' = <log_dir>/grids)
+    nominal_phase: float = 0.0
+    nominal_period: float = 4.0
+    extra_filter_args: tuple = ()       # more "-p name:=value" for the filter
+    trajectory_file: str = ""           # plant CSV ('' = <log_dir>/trajectory.csv)
+
+
+def _p(name, value) -> list:
+    if isinstance(value, bool):
+        v = "true" if value else "false"
+    elif isinstance(value, (list, tuple)):
+        v = "[" + ", ".join(repr(float(x)) for x in value) + "]"
+    else:
+        v = str(value)
+    return ["-p", f"{name}:={v}"]
+
+
+def node_parameters(cfg: LoopConfig, config_file: str, cache_dir: str, trajectory_file: str) -> dict:
+    """Parameter dicts per node (the launch file gives the same)."""
+    return {
+        "grid_server": {"config": config_file, "grid_file": os.path.join(cache_dir, "cruise_grid.npz"),
+                        "topic": "value_grid"},
+        "refiner": {"config_file": config_file, "output_dir": cache_dir, "publish_topic": "value_grid",
+                    "autostart": True, "refine_on_startup": True},
+        "cbf_filter": {"system": "cruise", "gamma": cfg.gamma, "state_timeout": cfg.state_timeout,
+                       "fallback_command": list(cfg.fallback_command), "trigger": cfg.trigger},
+        "nominal_controller": {"phase": cfg.nominal_phase, "period": cfg.nominal_period},
+        "cruise_plant": {"rate": cfg.rate, "duration": cfg.duration, "initial_state": list(cfg.initial_state),
+                         "command_topic": "safe_command" if cfg.use_filter else "nominal_command",
+                         "command_timeout": cfg.command_timeout, "wait_for_command": True,
+                         "log_file": trajectory_file},
+    }
+
+
+def _args(params: dict) -> list:
+    out = []
+    for k, v in params.items():
+        out += _p(k, v)
+    return out
+
+
+def grid_publisher_module(env: dict, choice: str = "auto") -> str:
+    """The refiner node if its file exists and its module imports (checked in a child), else grid_server."""
+    if choice == "grid_server":
+        return GRID_SERVER_MODULE
+    spec = importlib.util.find_spec(REFINER_MODULE)
+    ok = spec is not None and spec.origin is not None and os.path.isfile(spec.origin)
+    if ok:
+        try:
+            r = subprocess.run([sys.executable, "-c", f"import {REFINER_MODULE}"], env=env, timeout=60,
+                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL)
+            ok = r.returncode == 0
+        except (OSError, subprocess.SubprocessError):
+            ok = False
+    if choice == "refiner" and not ok:
+        raise RuntimeError(f"grid_source=refiner but {REFINER_MODULE} does not import")
+    return REFINER_MODULE if ok else GRID_SERVER_MODULE
+
+
+class ChildProcess:
+    """``python -m module [--ros-args ...]`` in its own process group, output to a log file."""
+
+    def __init__(self, name: str, module: str, ros_args: list, env: dict, log_dir: Path):
+        self.name, self.module = name, module
+        self.log_path = Path(log_dir) / f"{name}.log"
+        self.log_path.parent.mkdir(parents=True, exist_ok=True)
+        self._log = open(self.log_path, "wb")
+        self.cmd = [sys.executable, "-m", module, "--ros-args", *ros_args]
+        cwd = str(source_root() or os.getcwd())
+        self.popen = subprocess.Popen(self.cmd, env=env, cwd=cwd, stdin=subprocess.DEVNULL, stdout=self._log,
+                                      stderr=subprocess.STDOUT, start_new_session=True)
+
+    @property
+    def pid(self) -> int:
+        return self.popen.pid
+
+    def alive(self) -> bool:
+        return self.popen.poll() is None
+
+    def log_text(self) -> str:
+        try:
+            return self.log_path.read_text(errors="replace")
+        except FileNotFoundError:
+            return ""
+
+    def wait_for(self, pattern: str, timeout: float) -> re.Match:
+        rx = re.compile(pattern, re.M)
+        deadline = time.monotonic() + timeout
+        while True:
+            m = rx.search(self.log_text())
+            if m:
+                return m
+            if not self.alive():
+                raise RuntimeError(f"{self.name} exited ({self.popen.returncode}) before /{pattern}/:\n"
+                                   f"{self.log_text()[-3000:]}")
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"{self.name}: no /{pattern}/ within {timeout:.0f} s:\n{self.log_text()[-3000:]}")
+            time.sleep(0.05)
+
+    def stop(self, timeout: float = 10.0) -> int:
+        if self.alive():
+            try:
+                self.popen.send_signal(signal.SIGINT)
+                self.popen.wait(timeout=timeout)
+            except subprocess.TimeoutExpired:
+                try:
+                    os.killpg(self.popen.pid, signal.SIGKILL)
+                except ProcessLookupError:
+                    pass
+                self.popen.wait(timeout=10)
+        if not self._log.closed:
+            self._log.close()
+        return self.popen.returncode
+
+
+class ClosedLoop:
+    """The closed loop of :class:`LoopConfig`; use as a context manager or call start()/stop().
+
+    Args:
+        cfg: the run's settings.
+        log_dir: folder of the node logs, trajectory and ROS logs (default: a temp dir).
+        domain_id: ROS_DOMAIN_ID of every child (default: from the environment, else from the pid).
+        env: base environment (default os.environ); the loopback variables are always set on top.
+    """
+
+    def __init__(self, cfg: LoopConfig | None = None, log_dir: str | None = None, domain_id: int | None = None,
+                 env: dict | None = None):
+        self.cfg = cfg or LoopConfig()
+        self.log_dir = Path(log_dir or tempfile.mkdtemp(prefix="march_ros_loop_"))
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        base = dict(os.environ if env is None else env)
+        if domain_id is None and base.get("ROS_DOMAIN_ID"):
+            domain_id = int(base["ROS_DOMAIN_ID"])
+        self.env = loopback_env(domain_id=domain_id, log_dir=str(self.log_dir / "ros_log"), base=base)
+        self.env["PYTHONUNBUFFERED"] = "1"
+        self.children: list[ChildProcess] = []
+        self.grid_module = ""
+
+    # --------------------------------------------------------------------
+    def start(self, timeout: float = 60.0) -> "ClosedLoop":
+        cfg = self.cfg
+        config_file = cfg.config_file
+        root = source_root()
+        if not os.path.isabs(config_file) and root is not None and (root / config_file).is_file():
+            config_file = str(root / config_file)
+        cache = cfg.grid_cache_dir or str(self.log_dir / "grids")
+        os.makedirs(cache, exist_ok=True)
+        traj = cfg.trajectory_file or str(self.log_dir / "trajectory.csv")
+        self.trajectory_file = traj
+        params = node_parameters(cfg, config_file, cache, traj)
+        try:
+            self.grid_module = grid_publisher_module(self.env, cfg.grid_source)
+            gp = "refiner" if self.grid_module == REFINER_MODULE else "grid_server"
+            self._spawn(gp, self.grid_module, _args(params[gp]))
+            flt = None
+            if cfg.use_filter:
+                flt = self._spawn("cbf_filter", FILTER_MODULE,
+                                  _args(params["cbf_filter"]) + list(cfg.extra_filter_args))
+                flt.wait_for(r"accepted ValueGrid", timeout)
+            self._spawn("nominal_controller", NOMINAL_MODULE, _args(params["nominal_controller"])).wait_for(
+                r"nominal_controller ready", timeout)
+            self._spawn("cruise_plant", PLANT_MODULE, _args(params["cruise_plant"])).wait_for(
+                r"cruise_plant: x0=", timeout)
+        except BaseException:
+            self.stop()
+            raise
+        return self
+
+    def _spawn(self, name: str, module: str, ros_args: list) -> ChildProcess:
+        child = ChildProcess(name, module, ros_args, self.env, self.log_dir)
+        self.children.append(child)
+        return child
+
+    def child(self, name: str) -> ChildProcess:
+        for c in self.children:
+            if c.name == name:
+                return c
+        raise KeyError(name)
+
+    def wait_done(self, timeout: float | None = None) -> dict:
+        """Wait for the plant's PLANT_SUMMARY (duration reached) and return it as a dict."""
+        if timeout is None:
+            timeout = self.cfg.duration * 2.0 + 30.0
+        m = self.child("cruise_plant").wait_for(r"^PLANT_SUMMARY (\{.*\})$", timeout)
+        return json.loads(m.group(1))
+
+    def filter_status_counts(self) -> dict:
+        """Counts parsed from the filter log (accepted grids, FAIL-CLOSED lines per reason)."""
+        try:
+            text = self.child("cbf_filter").log_text()
+        except KeyError:
+            return {}
+        out = {"accepted_grids": text.count("accepted ValueGrid")}
+        for reason in re.findall(r"FAIL-CLOSED (\w+):", text):
+            out[reason] = out.get(reason, 0) + 1
+        return out
+
+    def stop(self) -> dict:
+        codes = {}
+        for c in reversed(self.children):
+            codes[c.name] = c.stop()
+        return codes
+
+    def __enter__(self) -> "ClosedLoop":
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()

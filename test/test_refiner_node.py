@@ -290,8 +290,9 @@ def test_action_feedback_cancel_and_busy_goal(launch_node, rclpy_node, tmp_path)
     ac.destroy()
 
 
-def test_empty_kernel_is_no_valid_cbf_and_last_grid_stays(launch_node, rclpy_node, tmp_path):
-    """A problem whose kernel is empty -> NO_VALID_CBF; nothing written or published."""
+def test_failed_refinements_keep_last_good_grid(launch_node, rclpy_node, tmp_path):
+    """Empty kernel (cruise, quadcopter) or failed certificate -> NO_VALID_CBF, no
+    convergence -> FAILED; nothing written or published, the latched grid is unchanged."""
     topic = _topic()
     proc = _start(launch_node, tmp_path / "grids", topic)
     proc.wait_for_log(r"published value grid", timeout=60)
@@ -319,6 +320,23 @@ def test_empty_kernel_is_no_valid_cbf_and_last_grid_stays(launch_node, rclpy_nod
     res = _wait(executor, gh.get_result_async(), proc)
     assert res.status == GoalStatus.STATUS_ABORTED and res.result.error_code == R.NO_VALID_CBF
     ac.destroy()
+    # certificate with zero tolerance: the march's own tol (1e-3) leaves cells it rejects
+    strict = tmp_path / "strict.yaml"
+    strict.write_text(yaml.safe_dump(dict(yaml.safe_load(CRUISE.read_text()), certificate={"tol": 0.0})))
+    assert _set_param(node, executor, proc, Parameter("config_file", Parameter.Type.STRING, str(strict))).successful
+    resp = _call(node, executor, proc, _request())
+    assert resp.error_code == R.NO_VALID_CBF, resp.error_msg
+    assert "certificate failed" in resp.error_msg and resp.kernel_cells == CRUISE_KERNEL_75
+    assert not (tmp_path / "grids" / f"{resp.problem_hash}.npz").exists()
+    # stopped by max_iterations: FAILED, naming the setting to raise
+    short = yaml.safe_load(CRUISE.read_text())
+    short["solver"]["max_iterations"] = 5
+    (tmp_path / "short.yaml").write_text(yaml.safe_dump(short))
+    assert _set_param(node, executor, proc,
+                      Parameter("config_file", Parameter.Type.STRING, str(tmp_path / "short.yaml"))).successful
+    resp = _call(node, executor, proc, _request())
+    assert resp.error_code == R.FAILED and "max_iterations" in resp.error_msg, resp.error_msg
+    assert resp.iterations == 5 and resp.output_path == ""
     # quadcopter whose two rotors together cannot lift it (2 T_max = 20 N < m g = 24.5 N)
     qcfg = yaml.safe_load((REPO_ROOT / "config" / "quadcopter.yaml").read_text())
     qcfg["system"]["params"]["T_max"] = 10.0
@@ -334,6 +352,23 @@ def test_empty_kernel_is_no_valid_cbf_and_last_grid_stays(launch_node, rclpy_nod
     assert _stamp(still) == _stamp(good)
     assert proc.log_text().count("published value grid") == 1
     assert proc.alive()
+    # back to a good problem: works again
+    assert _set_param(node, executor, proc, Parameter("config_file", Parameter.Type.STRING, str(CRUISE))).successful
+    ok = _call(node, executor, proc, _request(shape=(41, 41)))
+    assert ok.error_code == R.OK and ok.kernel_cells > 0
+
+
+def test_sigint_during_refinement_exits_cleanly(launch_node, tmp_path):
+    """SIGINT while the startup refinement runs: the solver is canceled, exit code 0."""
+    proc = _start(launch_node, tmp_path / "grids", _topic(), "grid_shape:=[401,401]")  # ~10-20 s
+    proc.wait_for_log(r"startup: refinement started", timeout=60)
+    time.sleep(0.3)
+    assert proc.alive()
+    assert proc.stop(timeout=20) == 0, proc.log_text()[-3000:]
+    log = proc.log_text()
+    assert "Traceback" not in log and "context is invalid" not in log, log[-3000:]
+    assert "startup refinement: CANCELED canceled at iteration" in log, log[-3000:]
+    assert not list((tmp_path / "grids").glob("*.npz"))
 
 
 def test_restart_reloads_cache_and_corrupt_cache_recomputes(launch_node, rclpy_node, tmp_path):

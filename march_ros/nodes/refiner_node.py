@@ -42,6 +42,7 @@ from __future__ import annotations
 import copy
 import math
 import os
+import signal
 import sys
 import threading
 import time
@@ -58,6 +59,7 @@ from rclpy.exceptions import InvalidParameterTypeException
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.parameter import Parameter
+from rclpy.signals import SignalHandlerOptions
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from march_ros.action import Refine as RefineAction
@@ -565,15 +567,15 @@ class RefinerNode(LifecycleNode):
         cert = result.certificate
         if result.stop_reason == "empty_kernel" or result.kernel_cells == 0:
             out.code, out.msg = NO_VALID_CBF, "no valid CBF: the viability kernel is empty"
-        elif cert is not None and not cert.passed:
-            out.code = NO_VALID_CBF
-            out.msg = (f"no valid CBF: the certificate failed ({cert.leaky_cells} leaky cells, min "
-                       f"Hamiltonian {cert.min_hamiltonian:.3g} < -tol {cert.tol:g}); try a finer grid or "
-                       "another scheme")
         elif not result.succeeded:
             out.code = FAILED
             out.msg = (f"refinement did not converge (stop_reason {result.stop_reason!r} after "
-                       f"{len(result.iterations)} iterations); raise solver.max_iterations or eps")
+                       f"{len(result.iterations)} iterations); raise solver.max_iterations")
+        elif cert is not None and not cert.passed:
+            out.code = NO_VALID_CBF
+            out.msg = (f"no valid CBF: the certificate failed ({cert.leaky_cells} leaky cells, min "
+                       f"Hamiltonian {cert.min_hamiltonian:.3g} < -tol {cert.tol:g}); try a finer grid, "
+                       "another scheme or check certificate.tol")
         if out.code != OK:
             log.error(f"{origin}: {CODE_NAMES[out.code]}: {out.msg}; keeping the last good grid "
                       f"({self._current_hash() or 'none'})")
@@ -715,7 +717,14 @@ def main(args: list[str] | None = None) -> int:
     """Run the ``refiner`` node (loopback-only DDS) until SIGINT."""
     user_log_dir = os.environ.get("ROS_LOG_DIR") or None
     apply_loopback_env()
-    rclpy.init(args=sys.argv if args is None else args)
+    # Our own SIGINT/SIGTERM handling: stop the solver while the context is still valid.
+    rclpy.init(args=sys.argv if args is None else args, signal_handler_options=SignalHandlerOptions.NO)
+
+    def _interrupt(signum, frame):
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGINT, _interrupt)
+    signal.signal(signal.SIGTERM, _interrupt)
     node = RefinerNode(user_log_dir=user_log_dir)
     executor = MultiThreadedExecutor(num_threads=4)
     executor.add_node(node)
@@ -726,7 +735,8 @@ def main(args: list[str] | None = None) -> int:
             node.get_logger().error("autostart: configure failed; fix the parameter and trigger "
                                     f"'configure' of /{NODE_NAME} again")
     try:
-        executor.spin()
+        while rclpy.ok():
+            executor.spin_once(timeout_sec=0.2)  # returns regularly so SIGINT is seen
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

@@ -24,6 +24,7 @@ import numpy as np
 from .dynamics import ControlAffineDynamics
 from .finite_differences import Scheme, get_scheme
 from .grid import Grid
+from . import fused_derivatives as fused
 
 __all__ = ["HamiltonianEvaluator", "Evaluation", "BOUNDARY_CONDITIONS"]
 
@@ -51,10 +52,12 @@ class HamiltonianEvaluator:
         boundary: ``linear`` (linear extrapolation past the edge) or
             ``away_from_zero`` (the ghost values grow in magnitude, as in
             hj_reachability's default).
+        backend: ``numba`` (fused compiled gathers + derivatives, default
+            when numba imports) or ``numpy`` (vectorised gathers; the reference).
     """
 
     def __init__(self, grid: Grid, dynamics: ControlAffineDynamics, scheme: str | Scheme = "weno5",
-                 boundary: str = "linear"):
+                 boundary: str = "linear", backend: str = "auto"):
         if dynamics.state_dim != grid.ndim:
             raise ValueError(f"system '{dynamics.name}' has {dynamics.state_dim} state axes but the "
                              f"grid has {grid.ndim}; give one grid entry per axis {dynamics.axis_names}")
@@ -67,6 +70,11 @@ class HamiltonianEvaluator:
         self.boundary = boundary
         self._strides = grid.strides
         self._h = grid.spacing
+        if backend == "auto":
+            backend = "numba" if fused.AVAILABLE else "numpy"
+        if backend not in ("numba", "numpy") or (backend == "numba" and not fused.AVAILABLE):
+            raise ValueError(f"backend: {backend!r} is not available; use 'numpy' or install numba")
+        self.backend = backend
 
     @property
     def radius(self) -> int:
@@ -122,6 +130,9 @@ class HamiltonianEvaluator:
     def derivatives(self, values: np.ndarray, cells: np.ndarray, index: list[np.ndarray] | None = None):
         """Left and right derivatives ``(p_minus, p_plus)``, lists over axes of ``(M,)`` arrays."""
         cells = np.asarray(cells, dtype=np.int64)
+        if self.backend == "numba":
+            return fused.fused_derivatives(values, cells, self.grid, self.scheme.name, self.scheme.radius,
+                                           self.boundary)
         index = self.grid.unravel(cells) if index is None else index
         pm, pp = [], []
         for d in range(self.grid.ndim):
@@ -134,7 +145,7 @@ class HamiltonianEvaluator:
     def _evaluate_chunk(self, values: np.ndarray, cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         index = self.grid.unravel(cells)
         x = self.grid.coordinates(cells, index)
-        pm, pp = self.derivatives(values, cells, index)
+        pm, pp = self.derivatives(values, cells, None if self.backend == "numba" else index)
         pbar = [0.5 * (a + b) for a, b in zip(pm, pp)]
         ham = self.dynamics.hamiltonian(x, pbar)
         alpha = self.dynamics.max_speed(x)

@@ -1,0 +1,125 @@
+"""Fused stencil gather + upwind derivatives, compiled with numba.
+
+The same arithmetic as :mod:`march_ros.finite_differences` plus the gathers
+of :class:`march_ros.hamiltonian.HamiltonianEvaluator`, done per cell in one
+compiled loop (no ``(2r+1, M)`` temporaries, one pass over memory). The numpy
+path stays as the reference; tests check the two agree to rounding.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+try:  # numba is a dependency, but the core still works without it
+    import numba as nb
+except ImportError:  # pragma: no cover
+    nb = None
+
+__all__ = ["AVAILABLE", "fused_derivatives", "SCHEME_IDS"]
+
+AVAILABLE = nb is not None
+SCHEME_IDS = {"first": 0, "eno2": 1, "weno3": 2, "weno5": 3}
+BOUNDARY_IDS = {"linear": 0, "away_from_zero": 1}
+
+if AVAILABLE:
+    @nb.njit(cache=True, inline="always")
+    def _weno3_side(a, b, c):
+        phi0 = 0.5 * (3.0 * b - a)
+        phi1 = 0.5 * (b + c)
+        beta0 = (b - a) ** 2
+        beta1 = (c - b) ** 2
+        eps = 1e-6 * max(a * a, b * b, c * c) + 1e-99
+        a0 = (1.0 / 3.0) / (eps + beta0) ** 2
+        a1 = (2.0 / 3.0) / (eps + beta1) ** 2
+        return (a0 * phi0 + a1 * phi1) / (a0 + a1)
+
+    @nb.njit(cache=True, inline="always")
+    def _weno5_side(v1, v2, v3, v4, v5):
+        phi1 = v1 / 3.0 - 7.0 * v2 / 6.0 + 11.0 * v3 / 6.0
+        phi2 = -v2 / 6.0 + 5.0 * v3 / 6.0 + v4 / 3.0
+        phi3 = v3 / 3.0 + 5.0 * v4 / 6.0 - v5 / 6.0
+        s1 = 13.0 / 12.0 * (v1 - 2 * v2 + v3) ** 2 + 0.25 * (v1 - 4 * v2 + 3 * v3) ** 2
+        s2 = 13.0 / 12.0 * (v2 - 2 * v3 + v4) ** 2 + 0.25 * (v2 - v4) ** 2
+        s3 = 13.0 / 12.0 * (v3 - 2 * v4 + v5) ** 2 + 0.25 * (3 * v3 - 4 * v4 + v5) ** 2
+        eps = 1e-6 * max(v1 * v1, v2 * v2, v3 * v3, v4 * v4, v5 * v5) + 1e-99
+        a1 = 0.1 / (s1 + eps) ** 2
+        a2 = 0.6 / (s2 + eps) ** 2
+        a3 = 0.3 / (s3 + eps) ** 2
+        return (a1 * phi1 + a2 * phi2 + a3 * phi3) / (a1 + a2 + a3)
+
+    @nb.njit(cache=True, parallel=True, fastmath=False)
+    def _kernel(values, cells, shape, strides, periodic, h, scheme, radius, boundary, pm, pp):
+        ndim = shape.size
+        m = cells.size
+        for t in nb.prange(m):
+            c = cells[t]
+            s = np.empty(7)
+            for d in range(ndim):
+                n = shape[d]
+                st = strides[d]
+                i = (c // st) % n
+                for o in range(-radius, radius + 1):
+                    j = i + o
+                    if periodic[d]:
+                        if j < 0:
+                            j += n
+                        elif j >= n:
+                            j -= n
+                        s[o + radius] = values[c + (j - i) * st]
+                    elif j < 0 or j >= n:
+                        if j < 0:
+                            e = 0
+                            inner = 1
+                            k = -j
+                        else:
+                            e = n - 1
+                            inner = n - 2
+                            k = j - (n - 1)
+                        ve = values[c + (e - i) * st]
+                        vi = values[c + (inner - i) * st]
+                        if boundary == 0:
+                            s[o + radius] = ve + k * (ve - vi)
+                        else:
+                            sg = 1.0 if ve > 0 else (-1.0 if ve < 0 else 0.0)
+                            s[o + radius] = ve + k * sg * abs(ve - vi)
+                    else:
+                        s[o + radius] = values[c + o * st]
+                hd = h[d]
+                r = radius
+                if scheme == 0:
+                    pm[d, t] = (s[r] - s[r - 1]) / hd
+                    pp[d, t] = (s[r + 1] - s[r]) / hd
+                elif scheme == 1:
+                    d2m = (s[r] - 2 * s[r - 1] + s[r - 2]) / (hd * hd)
+                    d20 = (s[r + 1] - 2 * s[r] + s[r - 1]) / (hd * hd)
+                    d2p = (s[r + 2] - 2 * s[r + 1] + s[r]) / (hd * hd)
+                    left = d2m if abs(d2m) <= abs(d20) else d20
+                    right = d20 if abs(d20) <= abs(d2p) else d2p
+                    pm[d, t] = (s[r] - s[r - 1]) / hd + 0.5 * hd * left
+                    pp[d, t] = (s[r + 1] - s[r]) / hd - 0.5 * hd * right
+                elif scheme == 2:
+                    dm0 = (s[r - 1] - s[r - 2]) / hd
+                    dm1 = (s[r] - s[r - 1]) / hd
+                    dm2 = (s[r + 1] - s[r]) / hd
+                    dp2 = (s[r + 2] - s[r + 1]) / hd
+                    pm[d, t] = _weno3_side(dm0, dm1, dm2)
+                    pp[d, t] = _weno3_side(dp2, dm2, dm1)
+                else:
+                    q0 = (s[1] - s[0]) / hd
+                    q1 = (s[2] - s[1]) / hd
+                    q2 = (s[3] - s[2]) / hd
+                    q3 = (s[4] - s[3]) / hd
+                    q4 = (s[5] - s[4]) / hd
+                    q5 = (s[6] - s[5]) / hd
+                    pm[d, t] = _weno5_side(q0, q1, q2, q3, q4)
+                    pp[d, t] = _weno5_side(q5, q4, q3, q2, q1)
+
+
+def fused_derivatives(values, cells, grid, scheme_name: str, radius: int, boundary: str):
+    """``(p_minus, p_plus)`` as ``(ndim, M)`` arrays, computed by the compiled kernel."""
+    m = cells.size
+    pm = np.empty((grid.ndim, m))
+    pp = np.empty((grid.ndim, m))
+    _kernel(values, cells, np.asarray(grid.shape, dtype=np.int64), grid.strides,
+            np.asarray(grid.periodic, dtype=np.bool_), grid.spacing, SCHEME_IDS[scheme_name], radius,
+            BOUNDARY_IDS[boundary], pm, pp)
+    return pm, pp

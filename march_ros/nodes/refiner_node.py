@@ -385,6 +385,11 @@ class RefinerNode(LifecycleNode):
         log = self.get_logger()
         try:
             problem = self._problem_from_parameters()
+            try:
+                h = problem.problem_hash()
+            except Exception as exc:  # e.g. nominal grid_file missing
+                raise RequestError(f"parameter config_file: cannot hash the problem ({exc}); fix "
+                                   "the nominal section") from None
             out = self._param("output_dir") or default_output_dir(self._user_log_dir)
             try:
                 os.makedirs(out, exist_ok=True)
@@ -403,10 +408,14 @@ class RefinerNode(LifecycleNode):
         self._output_dir = os.path.abspath(out)
         topic = self._param("publish_topic")
         if self._pub is None:
-            self._pub = self.create_lifecycle_publisher(ValueGridMsg, topic, LATCHED_QOS)
+            try:
+                self._pub = self.create_lifecycle_publisher(ValueGridMsg, topic, LATCHED_QOS)
+            except Exception as exc:
+                log.error(f"configure failed: parameter publish_topic: cannot publish on {topic!r} ({exc}); "
+                          "give a valid topic name (read-only: set it at launch)")
+                return TransitionCallbackReturn.FAILURE
         self._abort.clear()
         self._configured = True
-        h = problem.problem_hash()
         log.info(f"configured: system={problem.dynamics.name} grid={list(problem.grid.shape)} "
                  f"solver={problem.solver_name} scheme={problem.settings.scheme} hash={h} "
                  f"output_dir={self._output_dir} topic={topic}")

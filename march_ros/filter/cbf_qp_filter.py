@@ -35,8 +35,10 @@ never the unchecked nominal one.
 Fallback control (``fallback_mode="safest"``, the default): the grid's safest
 control ``argmax_u gradV(x) . g(x) u`` over the box, i.e. bang-bang per
 component, evaluated at the best state known (the state itself; a stale
-state; a state outside the grid clamped to the grid box). Components whose
-coefficient is zero (no preference) and the case where no gradient is
+state; a state outside the grid clamped to the grid box). Gradient components
+below 1% of the grid's largest gradient count as zero (outside the refinement
+band the values are clipped flat and their gradient is solver residual).
+Components whose coefficient is zero (no preference) and the case where no gradient is
 available at all (no grid yet, NaN state) use the *blind* fallback: the
 configured ``fallback_command``, else the midpoint of the control bounds of the
 configured system (for cruise that is u = 0 N: keep the current relative
@@ -66,7 +68,7 @@ FAULT_REASONS = ("no_grid", "bad_input", "stale_state", "state_outside_grid", "q
 NORMAL_REASONS = ("inactive", "ok")
 #: A solution must satisfy the CBF constraint with slack >= -SLACK_TOL.
 SLACK_TOL = 1e-6
-_OSQP_SETTINGS = dict(eps_abs=1e-9, eps_rel=1e-9, polish=True, max_iter=4000, verbose=False)
+_OSQP_SETTINGS = dict(eps_abs=1e-9, eps_rel=1e-9, polishing=True, max_iter=4000, verbose=False)
 
 
 @dataclass
@@ -309,6 +311,14 @@ class CachedOsqpQp:
         self._prob.setup(self._P, np.zeros(m), self._A, self._l, self._u, **_OSQP_SETTINGS)
         self._last_w = None
 
+    def filter(self, u_nom, V, gradV, f, g, gamma, margin: float = 0.0, warm_start=None) -> FilterSolution:
+        """Same contract as :func:`cbf_qp_filter` (bounds and R fixed at construction)."""
+        u_nom, prep, _ = _prepare(u_nom, float(V) - float(margin), gradV, f, g, self.lo, self.hi, gamma, None)
+        early = _precheck(u_nom, prep)
+        if early is not None:
+            return early
+        return self.solve(u_nom, prep, warm_start)
+
     def solve(self, u_nom: np.ndarray, prep: _Prepared, warm_start=None) -> FilterSolution:
         q = 2.0 * prep.s * (self.R @ (prep.c - u_nom)) / self.scale
         self._Ax[0::2] = prep.row
@@ -322,7 +332,7 @@ class CachedOsqpQp:
                 w0 = self._last_w
             if w0 is not None:
                 self._prob.warm_start(x=w0)
-            res = self._prob.solve()
+            res = self._prob.solve(raise_error=False)
         except Exception as exc:
             return FilterSolution(None, "failed", False, math.nan, "exception", f"osqp: {exc}")
         status = str(res.info.status)
@@ -425,13 +435,22 @@ class Decision:
 class _Active:
     """Everything derived from one accepted grid; replaced as a whole (atomic swap)."""
 
-    __slots__ = ("vg", "vf", "dyn", "lo", "hi", "box", "tie", "R", "qp", "n", "m", "problem_hash")
+    __slots__ = ("vg", "vf", "dyn", "lo", "hi", "box", "tie", "R", "qp", "n", "m", "problem_hash", "grad_eps")
 
     def __init__(self, vg, vf, dyn, lo, hi, tie, R, qp):
         self.vg, self.vf, self.dyn, self.lo, self.hi, self.tie, self.R, self.qp = vg, vf, dyn, lo, hi, tie, R, qp
         self.box = _Box(lo, hi)
+        # gradient components below 1% of the largest one on the grid carry no control
+        # preference (e.g. where the refined values are clipped flat outside the band their
+        # gradient is solver residual ~1e-4): the fallback takes the tie command there
+        self.grad_eps = 1e-2 * float(np.max(np.abs(vf._data[:, 1:]))) if vf._data.size else 0.0
         self.n, self.m = vf.ndim, lo.size
         self.problem_hash = str(vg.meta.get("problem_hash", "")) if isinstance(vg.meta, dict) else ""
+
+    def bang_bang(self, dV, g) -> np.ndarray:
+        """argmax_u gradV . g u over the box; components without preference take the tie command."""
+        dV = np.where(np.abs(dV) <= self.grad_eps, 0.0, dV)
+        return _Prepared(g.T @ dV, 0.0, self.box).best(self.tie)
 
 
 class SafetyFilter:
@@ -619,7 +638,7 @@ class SafetyFilter:
                                     margin=cfg.margin)
         if not sol.success:
             reason = "qp_infeasible" if sol.status == "infeasible" else "qp_failed"
-            u = prep.best(act.tie) if cfg.fallback_mode == "safest" else self._blind.copy()
+            u = act.bang_bang(dV, g) if cfg.fallback_mode == "safest" else self._blind.copy()
             return self._fault(act, reason, u, V, prep.slack(u), sol.solver_status or sol.status,
                                sol.detail, t0, un, age)
         u = sol.u
@@ -643,9 +662,8 @@ class SafetyFilter:
             return self._blind.copy(), math.nan
         xc = act.vf.clamp(xa)
         V, dV = act.vf.value_and_gradient(xc)
-        f, g = act.dyn.drift_and_input(xc)
-        prep = _Prepared(g.T @ dV, float(dV @ f), act.box)
-        return prep.best(act.tie), V
+        _, g = act.dyn.drift_and_input(xc)
+        return act.bang_bang(dV, g), V
 
     def _fault(self, act, reason, u, value, slack, qp_status, detail, t0, un, age) -> Decision:
         self.fault_counts[reason] += 1

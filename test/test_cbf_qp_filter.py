@@ -1,0 +1,312 @@
+"""CBF-QP against brute-force search of the control box; SafetyFilter faults -> fail-closed fallbacks."""
+from __future__ import annotations
+
+import copy
+import math
+
+import numpy as np
+import pytest
+
+from march_ros.filter import FAULT_REASONS, FilterConfig, SafetyFilter, cbf_qp_filter
+from march_ros.filter.cbf_qp_filter import SLACK_TOL, CachedOsqpQp
+from march_ros.problem import RefineProblem
+
+U_MAX = 4855.95
+# qpsolvers calls OSQP.solve() without raise_error; osqp 1.1 warns about its future default
+pytestmark = pytest.mark.filterwarnings("ignore:The default value of raise_error")
+
+
+@pytest.fixture(scope="module")
+def cruise_grid():
+    problem = RefineProblem.from_file("config/cruise.yaml")
+    return problem.value_grid(problem.solve())
+
+
+def _random_instance(rng, m, scale):
+    """A constraint a.u + b >= 0 that the nominal violates but some box control satisfies."""
+    lo = -scale * rng.uniform(0.5, 2.0, m)
+    hi = scale * rng.uniform(0.5, 2.0, m)
+    while True:
+        a = rng.normal(size=m) / scale
+        u_nom = rng.uniform(lo, hi) * 1.5
+        best = np.where(a > 0, hi, lo)
+        # b between -a.best (just feasible) and -a.u_nom (nominal just infeasible)
+        lo_b, hi_b = -a @ best, -a @ np.clip(u_nom, lo, hi)
+        if hi_b > lo_b + 1e-3:
+            b = rng.uniform(lo_b + 0.05 * (hi_b - lo_b), hi_b)
+            return u_nom, a, b, lo, hi
+
+
+def _brute_force(u_nom, a, b, lo, hi, Rd, n):
+    axes = [np.linspace(lo[j], hi[j], n) for j in range(len(lo))]
+    U = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, len(lo))
+    feas = U @ a + b >= 0
+    cost = ((U - u_nom) ** 2 * Rd).sum(axis=1)
+    cost[~feas] = np.inf
+    k = int(np.argmin(cost))
+    return U[k], cost[k], feas.any()
+
+
+@pytest.mark.parametrize("m,n", [(1, 200001), (2, 801)])
+def test_qp_matches_brute_force_search(m, n):
+    rng = np.random.default_rng(10 + m)
+    for trial in range(25):
+        scale = [1.0, U_MAX][trial % 2]
+        u_nom, a, b, lo, hi = _random_instance(rng, m, scale)
+        Rd = rng.uniform(0.2, 5.0, m)
+        # express the constraint as gradV.(f + g u) + gamma V with n = m + 1 states
+        gradV = np.concatenate([[1.0], a])
+        f = np.concatenate([[b - 0.5], np.zeros(m)])
+        g = np.vstack([np.zeros((1, m)), np.eye(m)])
+        V, gamma = 0.25, 2.0  # gamma V = 0.5
+        u_bf, c_bf, feasible = _brute_force(u_nom, a, b, lo, hi, Rd, n)
+        assert feasible
+        sol = cbf_qp_filter(u_nom, V, gradV, f, g, lo, hi, gamma, R=Rd)
+        cached = CachedOsqpQp(lo, hi, Rd).filter(u_nom, V, gradV, f, g, gamma)
+        for s in (sol, cached):
+            assert s.success and s.status == "solved", (s.status, s.detail)
+            assert s.slack >= -SLACK_TOL
+            assert s.slack == pytest.approx(a @ s.u + b, abs=1e-9)
+            assert np.all(s.u >= lo) and np.all(s.u <= hi)
+            cost = float(((s.u - u_nom) ** 2 * Rd).sum())
+            # the QP optimum is no worse than any feasible grid point ...
+            assert cost <= c_bf * (1 + 1e-7) + 1e-9 * scale ** 2
+            # ... and the best grid point is only a grid step worse
+            spacing = (hi - lo) / (n - 1)
+            d = 2.0 * float(np.linalg.norm(spacing))
+            gc = float(np.linalg.norm(2 * Rd * (s.u - u_nom)))
+            assert c_bf - cost <= gc * d + Rd.max() * d * d + 1e-9 * scale ** 2
+            if m == 1:  # in 1-D the optimum is unique on the grid line too
+                assert abs(s.u[0] - u_bf[0]) <= 2 * spacing[0] + 1e-6 * scale, (s.u, u_bf)
+        np.testing.assert_allclose(sol.u, cached.u, rtol=0, atol=1e-6 * scale)
+
+
+def test_feasible_nominal_is_returned_unchanged_and_infeasible_gives_bang_bang():
+    lo, hi = np.array([-2.0, -1.0]), np.array([3.0, 1.0])
+    gradV, f, g = np.array([1.0, 0.5]), np.array([0.0, 0.0]), np.eye(2)
+    sol = cbf_qp_filter([0.3, -0.2], 1.0, gradV, f, g, lo, hi, 1.0)
+    assert sol.status == "inactive" and sol.success and list(sol.u) == [0.3, -0.2]
+    # V = -10, gamma 1: need u0 + 0.5 u1 >= 10, but at most 3 + 0.5 = 3.5 is possible
+    sol = cbf_qp_filter([0.0, 0.0], -10.0, gradV, f, g, lo, hi, 1.0)
+    assert sol.status == "infeasible" and not sol.success
+    assert list(sol.u) == [3.0, 1.0]
+    assert sol.slack == pytest.approx(3.5 - 10.0)
+    u_bf, c_bf, feasible = _brute_force(np.zeros(2), np.array([1.0, 0.5]), -10.0, lo, hi, np.ones(2), 201)
+    assert not feasible
+    # warm start is accepted and gives the same answer
+    a = cbf_qp_filter([3.0, 0.0], 0.0, np.array([-1.0, 0.0]), f, g, lo, hi, 1.0)
+    b = cbf_qp_filter([3.0, 0.0], 0.0, np.array([-1.0, 0.0]), f, g, lo, hi, 1.0, warm_start=[0.1, 0.0])
+    assert a.success and b.success
+    np.testing.assert_allclose(a.u, [0.0, 0.0], atol=1e-6)
+    np.testing.assert_allclose(a.u, b.u, atol=1e-6)
+
+
+def test_malformed_qp_inputs_name_the_argument():
+    g = np.eye(1)
+    with pytest.raises(ValueError, match="u_lo/u_hi"):
+        cbf_qp_filter([0.0], 1.0, [1.0], [0.0], g, [1.0], [-1.0], 1.0)
+    with pytest.raises(ValueError, match="u_nom"):
+        cbf_qp_filter([0.0, 1.0], 1.0, [1.0], [0.0], g, [-1.0], [1.0], 1.0)
+    with pytest.raises(ValueError, match="gamma"):
+        cbf_qp_filter([0.0], 1.0, [1.0], [0.0], g, [-1.0], [1.0], -1.0)
+    with pytest.raises(ValueError, match="R"):
+        cbf_qp_filter([0.0], 1.0, [1.0], [0.0], g, [-1.0], [1.0], 1.0, R=[-1.0])
+    with pytest.raises(ValueError, match="gradV"):
+        cbf_qp_filter([0.0], 1.0, [float("nan")], [0.0], g, [-1.0], [1.0], 1.0)
+
+
+# ------------------------------------------------------------ SafetyFilter
+def test_no_grid_publishes_configured_or_midpoint_fallback(cruise_grid):
+    sf = SafetyFilter(FilterConfig())
+    d = sf.filter([0.0, 50.0], [4000.0], 0.0)
+    assert (d.reason, d.fallback, list(d.u_safe)) == ("no_grid", True, [0.0])  # cruise bounds midpoint
+    assert d.intervened and d.log and "no_grid" in d.log
+    sf2 = SafetyFilter(FilterConfig(fallback_command=(-100.0,)))
+    d = sf2.filter([0.0, 50.0], [4000.0], 0.0)
+    assert d.reason == "no_grid" and list(d.u_safe) == [-100.0]
+    assert sf2.fault_counts["no_grid"] == 1 and sf2.fallbacks == 1
+
+
+def test_normal_filtering_inactive_and_active(cruise_grid):
+    sf = SafetyFilter(FilterConfig(gamma=1.0), cruise_grid)
+    d = sf.filter([0.0, 50.0], [100.0], 0.01)
+    assert (d.reason, d.fallback, d.intervened, list(d.u_safe)) == ("inactive", False, False, [100.0])
+    assert d.value > 0 and d.constraint_slack >= 0
+    # closing in at 5 m/s, 46 m gap, full throttle: the QP must cut the force
+    d = sf.filter([5.0, 46.0], [U_MAX], 0.01)
+    assert d.reason == "ok" and not d.fallback and d.intervened
+    assert d.u_safe[0] < U_MAX - 1.0 and -U_MAX <= d.u_safe[0]
+    assert d.constraint_slack >= -SLACK_TOL
+    # brute-force check of that QP from the filter's own V, gradV, f, g
+    vf = sf.value_function
+    V, dV = vf.value_and_gradient(np.array([5.0, 46.0]))
+    a = dV[0] / 1650.0
+    b = -dV[1] * 5.0 + 1.0 * V
+    u_bf, _, _ = _brute_force(np.array([U_MAX]), np.array([a]), b, np.array([-U_MAX]), np.array([U_MAX]),
+                              np.ones(1), 400001)
+    assert d.u_safe[0] == pytest.approx(u_bf[0], abs=0.05)
+    assert d.u_safe[0] == pytest.approx(-b / a, rel=1e-6)  # active constraint: a u + b = 0
+
+
+def _safest(sf, x, tie=0.0):
+    vf = sf.value_function
+    _, dV = vf.value_and_gradient(vf.clamp(np.asarray(x, float)))
+    if abs(dV[0]) < 1e-2 * np.abs(vf._data[:, 1:]).max():
+        return np.array([tie])  # flat values (clipped outside the band): no preference
+    return np.array([U_MAX if dV[0] > 0 else -U_MAX])  # g = (1/m, 0)
+
+
+def test_each_fault_publishes_the_fallback_with_its_reason(cruise_grid):
+    sf = SafetyFilter(FilterConfig(state_timeout=0.5, fallback_command=(0.0,)), cruise_grid)
+    x = [5.0, 46.0]
+    assert list(_safest(sf, x)) == [-U_MAX]  # closing in: brake
+    cases = [
+        (dict(x=x, u=[U_MAX], age=0.8), "stale_state", [-U_MAX]),
+        (dict(x=x, u=[U_MAX], age=-0.8), "stale_state", [-U_MAX]),
+        (dict(x=None, u=[U_MAX], age=math.inf), "stale_state", [0.0]),
+        (dict(x=[25.0, 45.0], u=[U_MAX], age=0.0), "state_outside_grid", [0.0]),  # flat there
+        (dict(x=[4.0, 19.0], u=[U_MAX], age=0.0), "state_outside_grid", list(_safest(sf, [4.0, 19.0]))),
+        (dict(x=[float("nan"), 50.0], u=[0.0], age=0.0), "bad_input", [0.0]),
+        (dict(x=[1.0, float("inf")], u=[0.0], age=0.0), "bad_input", [0.0]),
+        (dict(x=x, u=[float("nan")], age=0.0), "bad_input", [-U_MAX]),
+        (dict(x=x, u=None, age=0.0), "bad_input", [-U_MAX]),
+        (dict(x=[1.0, 2.0, 3.0], u=[0.0], age=0.0), "bad_input", [0.0]),
+        (dict(x=x, u=[0.0, 1.0], age=0.0), "bad_input", [-U_MAX]),
+        (dict(x=x, u=[0.0], age=float("nan")), "bad_input", [0.0]),
+        (dict(x="garbage", u=object(), age="x"), "bad_input", [0.0]),
+        (dict(x=[6.0, 45.0], u=[U_MAX], age=0.0), "qp_infeasible", [-U_MAX]),  # just outside the kernel
+        (dict(x=[15.0, 41.0], u=[U_MAX], age=0.0), "qp_infeasible", [0.0]),  # deep outside: flat values
+    ]
+    for kw, reason, u_expected in cases:
+        d = sf.filter(kw["x"], kw["u"], kw["age"])
+        assert d.reason == reason, (kw, d.reason, d.detail)
+        assert d.fallback and d.reason in FAULT_REASONS
+        assert list(d.u_safe) == u_expected, (kw, d.u_safe)
+    assert sf.fault_counts["stale_state"] == 3 and sf.fault_counts["bad_input"] == 8
+    assert sf.fault_counts["state_outside_grid"] == 2 and sf.fault_counts["qp_infeasible"] == 2
+    assert sf.fallbacks == len(cases)
+    # the infeasible case reports the slack of the published control (< 0)
+    d = sf.filter([6.0, 45.0], [U_MAX], 0.0)
+    assert d.constraint_slack < -SLACK_TOL and d.qp_status == "infeasible"
+
+
+def test_solver_failure_and_unverified_solution_are_qp_failed(cruise_grid):
+    sf = SafetyFilter(FilterConfig(), cruise_grid)
+    sf._active.qp._prob.update_settings(max_iter=1, polishing=False)  # a real OSQP failure
+    d = sf.filter([5.0, 46.0], [U_MAX], 0.0)
+    assert d.reason == "qp_failed" and d.fallback and list(d.u_safe) == [-U_MAX]
+    assert "maximum iterations" in d.qp_status
+    # loose tolerances: OSQP reports "solved" but the answer violates the CBF constraint;
+    # the verification must catch every such answer
+    sf = SafetyFilter(FilterConfig(), cruise_grid)
+    sf._active.qp._prob.update_settings(eps_abs=0.3, eps_rel=0.3, polishing=False, max_iter=2)
+    caught = 0
+    for v in np.linspace(2.0, 8.0, 13):
+        r = 40.0 + v * v / (2 * 2.943) + 1.5
+        d = sf.filter([v, r], [U_MAX], 0.0)
+        if d.reason == "qp_failed":
+            caught += 1
+            assert list(d.u_safe) == [-U_MAX]
+        else:
+            assert d.reason in ("ok", "qp_infeasible")
+            if d.reason == "ok":
+                assert d.constraint_slack >= -SLACK_TOL
+    assert caught > 0
+
+
+def test_fault_logged_once_per_episode(cruise_grid):
+    sf = SafetyFilter(FilterConfig())
+    assert sf.filter([0.0, 50.0], [0.0], 0.0).log is not None
+    assert sf.filter([0.0, 50.0], [0.0], 0.0).log is None
+    sf.set_grid(cruise_grid)
+    d = sf.filter([0.0, 50.0], [0.0], 0.0)
+    assert d.reason == "inactive" and d.log and d.log.startswith("recovered") and "no_grid x2" in d.log
+    assert sf.filter([0.0, 50.0], [0.0], 0.0).log is None
+    logs = [sf.filter([0.0, 50.0], [0.0], 5.0).log for _ in range(3)]
+    assert logs[0] and "stale_state" in logs[0] and logs[1:] == [None, None]
+    d = sf.filter([0.0, 90.0], [0.0], 0.0)  # a new kind within the same episode is logged
+    assert d.reason == "state_outside_grid" and d.log
+    assert sf.filter([0.0, 90.0], [0.0], 0.0).log is None
+    d = sf.filter([0.0, 50.0], [0.0], 0.0)
+    assert d.log and "stale_state x3" in d.log and "state_outside_grid x2" in d.log
+    assert sf.counters()["stale_state"] == 3 and sf.counters()["no_grid"] == 2
+
+
+def test_bad_grid_is_rejected_and_the_old_one_kept(cruise_grid):
+    sf = SafetyFilter(FilterConfig(), cruise_grid)
+    good_hash = sf.problem_hash
+    before = sf.filter([5.0, 46.0], [U_MAX], 0.0).u_safe.copy()
+
+    def variant(**changes):
+        vg = copy.deepcopy(cruise_grid)
+        for k, v in changes.items():
+            setattr(vg, k, v)
+        vg.meta = dict(vg.meta, problem_hash="other")
+        return vg
+
+    nan_values = cruise_grid.values.copy()
+    nan_values[3, 3] = np.nan
+    bad = [
+        (variant(values=nan_values), "NaN"),
+        (variant(system="quadcopter"), "ValueGrid.system"),
+        (variant(control_lo=np.zeros(0)), "control_lo"),
+        (variant(control_lo=np.array([10.0]), control_hi=np.array([-10.0])), "lo <= hi"),
+        (variant(values=-np.abs(cruise_grid.values) - 1.0), "empty safe set"),
+        (variant(system_params={"mass": -1.0}), "mass"),
+        (variant(system_params={"bogus": 1.0}), "unknown parameter"),
+        ("not a grid", "expected a ValueGrid"),
+    ]
+    for vg, msg in bad:
+        with pytest.raises(ValueError, match=msg):
+            sf.set_grid(vg)
+        assert sf.problem_hash == good_hash
+        np.testing.assert_array_equal(sf.filter([5.0, 46.0], [U_MAX], 0.0).u_safe, before)
+    assert sf.grid_rejections == len(bad)
+    new = variant()
+    new.values = cruise_grid.values - 0.5  # a smaller kernel, valid
+    sf.set_grid(new)
+    assert sf.problem_hash == "other"
+    assert sf.value_function.value([0.0, 50.0]) == pytest.approx(
+        SafetyFilter(FilterConfig(), cruise_grid).value_function.value([0.0, 50.0]) - 0.5)
+
+
+def test_config_validation_names_the_field():
+    cases = [
+        (dict(gamma=-1.0), "gamma"),
+        (dict(gamma=float("nan")), "gamma"),
+        (dict(R_diag=(0.0,)), "R_diag"),
+        (dict(R_diag=(1.0, 1.0)), "R_diag"),
+        (dict(fallback_command=(1e6,)), "fallback_command"),
+        (dict(fallback_command=(0.0, 0.0)), "fallback_command"),
+        (dict(backend="cvx"), "backend"),
+        (dict(fallback_mode="pray"), "fallback_mode"),
+        (dict(fallback_mode="command"), "fallback_command"),
+        (dict(state_timeout=0.0), "state_timeout"),
+        (dict(system="nosuch"), "system"),
+        (dict(system_params={"mass": 0.0}), "mass"),
+    ]
+    for kw, field in cases:
+        with pytest.raises(ValueError, match=field):
+            SafetyFilter(FilterConfig(**kw))
+
+
+def test_fallback_mode_command_always_publishes_the_command(cruise_grid):
+    sf = SafetyFilter(FilterConfig(fallback_mode="command", fallback_command=(-500.0,)), cruise_grid)
+    for x, age in (([5.0, 46.0], 9.0), ([25.0, 45.0], 0.0), ([6.0, 45.0], 0.0)):
+        d = sf.filter(x, [U_MAX], age)
+        assert d.fallback and list(d.u_safe) == [-500.0]
+
+
+def test_qpsolvers_backend_gives_the_same_decisions(cruise_grid):
+    a = SafetyFilter(FilterConfig(backend="osqp_cached"), cruise_grid)
+    b = SafetyFilter(FilterConfig(backend="qpsolvers"), cruise_grid)
+    rng = np.random.default_rng(5)
+    n_ok = 0
+    for _ in range(200):
+        x = [rng.uniform(-10, 10), rng.uniform(40, 60)]
+        u = [rng.uniform(-U_MAX, U_MAX)]
+        da, db = a.filter(x, u, 0.0), b.filter(x, u, 0.0)
+        assert da.reason == db.reason
+        n_ok += da.reason == "ok"
+        np.testing.assert_allclose(da.u_safe, db.u_safe, atol=1e-3)
+    assert n_ok > 10

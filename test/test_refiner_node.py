@@ -465,6 +465,20 @@ def test_bad_parameter_fails_configure_then_reconfigures(launch_node, rclpy_node
     want = RefineProblem.from_file(str(CRUISE)).with_overrides(grid_shape=[41, 41]).problem_hash()
     assert msg.problem_hash == want
 
+    # inactive: a refinement is served (and written) but only published on activate
+    req = ChangeState.Request()
+    req.transition.id = Transition.TRANSITION_DEACTIVATE
+    assert _wait(executor, change.call_async(req), proc).success
+    resp = _call(node, executor, proc, _request(shape=(31, 31)))
+    assert resp.error_code == R.OK and Path(resp.output_path).is_file()
+    assert _latest_grid(node, executor, topic, proc).problem_hash == want
+    req.transition.id = Transition.TRANSITION_ACTIVATE
+    assert _wait(executor, change.call_async(req), proc).success
+    deadline = time.monotonic() + 30
+    while (msg := _latest_grid(node, executor, topic, proc)).problem_hash != resp.problem_hash:
+        assert time.monotonic() < deadline, "grid refined while inactive was not published on activate"
+    assert list(msg.shape) == [31, 31]
+
 
 def test_params_file_runs_node_and_documents_every_parameter(launch_node, rclpy_node, tmp_path):
     """config/refiner.yaml works with --params-file and lists (set or commented) every

@@ -46,8 +46,7 @@ if AVAILABLE:
         a3 = 0.3 / (s3 + eps) ** 2
         return (a1 * phi1 + a2 * phi2 + a3 * phi3) / (a1 + a2 + a3)
 
-    @nb.njit(cache=True, parallel=True, fastmath=False)
-    def _kernel(values, cells, shape, strides, periodic, h, scheme, radius, boundary, pm, pp):
+    def _kernel_py(values, cells, shape, strides, periodic, h, scheme, radius, boundary, pm, pp):
         ndim = shape.size
         m = cells.size
         for t in nb.prange(m):
@@ -114,12 +113,23 @@ if AVAILABLE:
                     pp[d, t] = _weno5_side(q5, q4, q3, q2, q1)
 
 
+if AVAILABLE:
+    # one serial and one threaded build of the same loop: thread start-up costs
+    # milliseconds per call, which small active sets cannot amortise
+    _kernel_serial = nb.njit(cache=True)(_kernel_py)
+    _kernel_parallel = nb.njit(cache=True, parallel=True)(_kernel_py)
+
+#: below this many cells the serial build is used
+PARALLEL_MIN_CELLS = 50_000
+
+
 def fused_derivatives(values, cells, grid, scheme_name: str, radius: int, boundary: str):
     """``(p_minus, p_plus)`` as ``(ndim, M)`` arrays, computed by the compiled kernel."""
     m = cells.size
     pm = np.empty((grid.ndim, m))
     pp = np.empty((grid.ndim, m))
-    _kernel(values, cells, np.asarray(grid.shape, dtype=np.int64), grid.strides,
+    kernel = _kernel_parallel if m >= PARALLEL_MIN_CELLS else _kernel_serial
+    kernel(values, cells, np.asarray(grid.shape, dtype=np.int64), grid.strides,
             np.asarray(grid.periodic, dtype=np.bool_), grid.spacing, SCHEME_IDS[scheme_name], radius,
             BOUNDARY_IDS[boundary], pm, pp)
     return pm, pp

@@ -1,0 +1,197 @@
+"""``march``: refine, verify, compare and plot value grids from the command line.
+
+    march refine --system cruise --solver march --grid 75,75 --scheme weno5 --out R.npz [--json]
+    march verify R.npz
+    march compare A.npz B.npz
+    march plot R.npz [--against G.npz] --out fig.png
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+import numpy as np
+
+__all__ = ["main"]
+
+_HERE = os.path.dirname(os.path.abspath(__file__))
+
+
+def default_config(system: str) -> str | None:
+    """The shipped YAML for a built-in system (source tree or share/march_ros/config)."""
+    for base in (os.path.join(_HERE, "..", "config"),
+                 os.path.join(sys.prefix, "share", "march_ros", "config")):
+        path = os.path.normpath(os.path.join(base, f"{system}.yaml"))
+        if os.path.exists(path):
+            return path
+    return None
+
+
+def _ints(text: str) -> list[int]:
+    try:
+        return [int(t) for t in text.split(",") if t.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--grid: expected comma-separated integers like 75,75, got {text!r}")
+
+
+def _problem(args):
+    from .problem import RefineProblem, load_config
+
+    path = args.config or default_config(args.system)
+    if path is None:
+        raise ValueError(f"--system: no shipped config for {args.system!r}; pass --config FILE")
+    cfg = load_config(path)
+    if args.config is None and args.system:
+        cfg["system"] = dict(cfg.get("system") or {}, name=args.system)
+    extra = {}
+    if args.tol is not None:
+        extra["tol"] = args.tol
+    if args.rk is not None:
+        extra["rk_order"] = args.rk
+    if args.max_iterations is not None:
+        extra["max_iterations"] = args.max_iterations
+    if args.band_below is not None:
+        extra["band_below"] = args.band_below
+    return RefineProblem.from_dict(cfg).with_overrides(solver=args.solver, scheme=args.scheme,
+                                                       grid_shape=args.grid, eps=args.eps, **extra)
+
+
+def cmd_refine(args) -> int:
+    problem = _problem(args)
+    result = problem.solve(show_progress=not args.json and sys.stderr.isatty() or args.progress)
+    vg = problem.value_grid(result)
+    if args.out:
+        vg.save(args.out)
+    summary = result.summary()
+    summary["problem_hash"] = vg.meta["problem_hash"]
+    summary["out"] = args.out
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        c = result.certificate
+        print(f"{result.solver}/{result.scheme} on {list(result.grid.shape)}: {result.stop_reason} after "
+              f"{len(result.iterations)} iterations, {result.hamiltonians} Hamiltonians, "
+              f"{result.wall_time:.2f} s; kernel {result.kernel_cells} cells; certificate: "
+              f"{c.leaky_cells} leaky of {c.band_cells} band cells" + (f"; wrote {args.out}" if args.out else ""))
+    return 0 if result.succeeded and result.certificate.passed else 3
+
+
+def _load(path):
+    from .value_grid import ValueGrid
+
+    return ValueGrid.load(path)
+
+
+def _rebuild(vg):
+    from .systems import make_system
+
+    return make_system(vg.system, vg.system_params)
+
+
+def cmd_verify(args) -> int:
+    from .certificate import certify
+
+    vg = _load(args.file)
+    s = vg.meta.get("certificate") or {}
+    eps = args.eps or s.get("eps") or 1.0
+    below = args.below or s.get("below") or eps
+    tol = args.tol if args.tol is not None else s.get("tol", 1e-3)
+    scheme = args.scheme or vg.meta.get("scheme") or "weno5"
+    boundary = (vg.meta.get("settings") or {}).get("boundary", "linear")
+    c = certify(vg.grid, _rebuild(vg), vg.values, scheme, eps, tol, boundary, below=below)
+    out = {"file": args.file, "kernel_cells": vg.kernel_cells, "band_cells": c.band_cells,
+           "leaky_cells": c.leaky_cells, "min_hamiltonian": c.min_hamiltonian, "scheme": scheme,
+           "eps": eps, "below": below, "tol": tol, "passed": c.passed}
+    print(json.dumps(out) if args.json else
+          f"{args.file}: {'CERTIFIED' if c.passed else 'LEAKY'}: {c.leaky_cells} leaky of {c.band_cells} band "
+          f"cells (scheme {scheme}, band -{below} < V < {eps}, tol {tol}); kernel {vg.kernel_cells} cells")
+    return 0 if c.passed else 3
+
+
+def kernel_iou(a: np.ndarray, b: np.ndarray) -> float:
+    """Intersection over union of two boolean masks (1.0 when both are empty)."""
+    union = np.count_nonzero(a | b)
+    return 1.0 if union == 0 else float(np.count_nonzero(a & b) / union)
+
+
+def cmd_compare(args) -> int:
+    a, b = _load(args.a), _load(args.b)
+    if a.grid.shape != b.grid.shape:
+        print(f"compare: grids differ ({a.grid.shape} vs {b.grid.shape}); compare files of one grid",
+              file=sys.stderr)
+        return 2
+    ka, kb = a.values >= 0, b.values >= 0
+    out = {"a": args.a, "b": args.b, "kernel_a": int(ka.sum()), "kernel_b": int(kb.sum()),
+           "iou": kernel_iou(ka, kb)}
+    if a.system == "cruise":
+        from .systems import cruise_exact_kernel
+
+        exact = cruise_exact_kernel(_rebuild(a), *a.grid.mesh())
+        out.update(exact_cells=int(exact.sum()), iou_a_exact=kernel_iou(ka, exact), iou_b_exact=kernel_iou(kb, exact))
+    print(json.dumps(out) if args.json else "\n".join(f"{k}: {v}" for k, v in out.items()))
+    return 0
+
+
+def cmd_plot(args) -> int:
+    from .plotting import plot_value_grid
+
+    vg = _load(args.file)
+    other = _load(args.against) if args.against else None
+    path = plot_value_grid(vg, args.out, against=other, slice_at=args.slice)
+    print(f"wrote {path}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="march", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = p.add_subparsers(dest="command", required=True)
+    r = sub.add_parser("refine", help="refine a nominal CBF and write R.npz")
+    r.add_argument("--system", default="cruise", help="cruise | quadcopter (uses config/<system>.yaml)")
+    r.add_argument("--config", help="problem YAML (overrides --system's default config)")
+    r.add_argument("--solver", choices=["march", "global", "local"])
+    r.add_argument("--grid", type=_ints, help="grid shape, e.g. 75,75")
+    r.add_argument("--scheme", choices=["first", "eno2", "weno3", "weno5"])
+    r.add_argument("--rk", type=int, choices=[1, 2, 3], help="TVD-RK order")
+    r.add_argument("--eps", type=float, help="band half-width")
+    r.add_argument("--band-below", type=float, help="band depth on the failure side")
+    r.add_argument("--tol", type=float, help="leak tolerance on H")
+    r.add_argument("--max-iterations", type=int)
+    r.add_argument("--out", help="output .npz")
+    r.add_argument("--json", action="store_true", help="print a JSON summary")
+    r.add_argument("--progress", action="store_true", help="show a progress bar even when not on a terminal")
+    r.set_defaults(func=cmd_refine)
+    v = sub.add_parser("verify", help="recompute the certificate of R.npz")
+    v.add_argument("file")
+    v.add_argument("--scheme")
+    v.add_argument("--eps", type=float)
+    v.add_argument("--below", type=float)
+    v.add_argument("--tol", type=float)
+    v.add_argument("--json", action="store_true")
+    v.set_defaults(func=cmd_verify)
+    c = sub.add_parser("compare", help="kernel IoU of two results (and vs the exact cruise kernel)")
+    c.add_argument("a")
+    c.add_argument("b")
+    c.add_argument("--json", action="store_true")
+    c.set_defaults(func=cmd_compare)
+    pl = sub.add_parser("plot", help="value function, kernel contours and Hamiltonians per iteration")
+    pl.add_argument("file")
+    pl.add_argument("--against", help="a second result (e.g. global) to overlay")
+    pl.add_argument("--slice", help="for >2-D grids: values of the other axes, e.g. 'v_z=0,omega=0'")
+    pl.add_argument("--out", required=True)
+    pl.set_defaults(func=cmd_plot)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except (ValueError, FileNotFoundError) as exc:
+        print(f"march {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,55 @@
+"""Grid geometry and signed distance in state units."""
+import numpy as np
+
+from march_ros import Grid, signed_distance
+from march_ros.problem import RefineProblem
+from march_ros.value_grid import ValueGrid
+
+
+def test_spacing_and_periodic_axes():
+    g = Grid([0, -np.pi], [10, np.pi], [11, 8], [False, True])
+    np.testing.assert_allclose(g.spacing, [1.0, np.pi / 4])
+    assert g.axes[0][-1] == 10 and g.axes[1][-1] < np.pi
+
+
+def test_signed_distance_is_in_state_units():
+    g = Grid([0, 0], [10, 1], [101, 11])
+    x, _ = g.mesh()
+    sd = signed_distance(g, x >= 4.0)
+    # the boundary lies half-way between 3.9 and 4.0, at 3.95
+    np.testing.assert_allclose(sd[60, 5], 2.05, atol=1e-9)
+    np.testing.assert_allclose(sd[20, 5], -1.95, atol=1e-9)
+
+
+def test_signed_distance_wraps_periodic_axes():
+    g = Grid([-np.pi, 0], [np.pi, 1], [40, 5], [True, False])
+    th, _ = g.mesh()
+    inside = np.abs(th) > 2.5  # one connected set across the wrap
+    sd = signed_distance(g, inside)
+    assert sd[0, 2] > 0 and sd[-1, 2] > 0 and abs(sd[0, 2] - sd[-1, 2]) < g.spacing[0] + 1e-9
+
+
+def test_boxes_nominal_matches_failure_margin():
+    base = {"system": {"name": "cruise"}, "grid": {"lo": [-20, 20], "hi": [20, 80], "shape": [41, 61]}}
+    a = RefineProblem.from_dict(dict(base, nominal={"type": "failure_margin"})).initial_values()
+    b = RefineProblem.from_dict(dict(base, nominal={"type": "boxes", "boxes": [
+        {"lo": [-20, 20], "hi": [20, 39.99]}, {"lo": [-20, 60.01], "hi": [20, 80]}]})).initial_values()
+    assert np.array_equal(a >= 0, b >= 0)
+    assert np.abs(a - b).max() <= 0.5 + 1e-9  # half a cell
+
+
+def test_value_grid_file_roundtrip_and_checksum(tmp_path):
+    p = RefineProblem.from_file("config/cruise.yaml").with_overrides(grid_shape=[31, 31])
+    r = p.solve()
+    path = p.value_grid(r).save(str(tmp_path / "r.npz"))
+    with np.load(path, allow_pickle=False) as z:
+        assert {"values", "lo", "hi", "periodic", "axis_0", "axis_1"} <= set(z.files)
+    vg = ValueGrid.load(path)
+    assert np.array_equal(vg.values, r.values) and vg.meta["problem_hash"] == p.problem_hash()
+    raw = dict(np.load(path, allow_pickle=False))
+    raw["values"] = raw["values"] + 1e-9
+    np.savez(tmp_path / "bad.npz", **raw)
+    import pytest
+
+    with pytest.raises(ValueError, match="checksum mismatch"):
+        ValueGrid.load(str(tmp_path / "bad.npz"))

@@ -1,0 +1,91 @@
+"""Solvers on the cruise problem against its exact kernel; march = global; certificate."""
+import numpy as np
+import pytest
+
+from march_ros import (BoundaryMarch, Cruise, GlobalReachability, Grid, LocalReachability, SolverSettings,
+                       certify, cruise_exact_kernel)
+from march_ros.cli import kernel_iou
+
+
+@pytest.fixture(scope="module")
+def cruise75():
+    sysm = Cruise()
+    g = Grid([-20, 20], [20, 80], [75, 75])
+    v, r = g.mesh()
+    st = SolverSettings(scheme="weno5", rk_order=3, eps=10.5, band_below=3.0, tol=1e-3)
+    l = sysm.failure_margin([v, r])
+    res = {name: cls(g, sysm, st).run(l) for name, cls in
+           (("march", BoundaryMarch), ("global", GlobalReachability), ("local", LocalReachability))}
+    return sysm, g, st, cruise_exact_kernel(sysm, v, r), res
+
+
+def test_march_kernel_matches_exact(cruise75):
+    _, _, _, exact, res = cruise75
+    assert res["march"].stop_reason == "no_leaks"
+    assert kernel_iou(res["march"].kernel, exact) >= 0.98
+
+
+def test_global_kernel_matches_exact(cruise75):
+    _, _, _, exact, res = cruise75
+    assert res["global"].stop_reason == "converged"
+    assert kernel_iou(res["global"].kernel, exact) >= 0.98
+
+
+def test_march_equals_global_with_fewer_hamiltonians(cruise75):
+    _, _, _, _, res = cruise75
+    assert kernel_iou(res["march"].kernel, res["global"].kernel) >= 0.99
+    assert res["global"].hamiltonians >= 5 * res["march"].hamiltonians
+    assert kernel_iou(res["local"].kernel, res["global"].kernel) >= 0.99
+
+
+def test_march_only_touches_the_band(cruise75):
+    sysm, g, st, _, res = cruise75
+    v0 = sysm.failure_margin(g.mesh())
+    changed = res["march"].values != v0
+    assert not np.any(changed & ~st.in_band(v0)), "the march changed a cell that never was in the band"
+    # Hamiltonians per iteration never exceed the band of that iteration
+    assert max(s.active_cells for s in res["march"].iterations) <= int(st.in_band(v0).sum())
+
+
+def test_certificate_passes_and_finds_planted_leak(cruise75):
+    sysm, g, st, _, res = cruise75
+    v = res["march"].values.copy()
+    c = certify(g, sysm, v, "weno5", st.eps, st.tol, below=st.below)
+    assert c.leaky_cells == 0 and c.band_cells > 0
+    # plant a leak: raise a patch outside the kernel (v = 15 m/s closing at r = 45 m) to positive values
+    i = np.argmin(np.abs(g.axes[0] - 15.0))
+    j = np.argmin(np.abs(g.axes[1] - 45.0))
+    v[i - 1:i + 2, j - 1:j + 2] = 0.5
+    c2 = certify(g, sysm, v, "weno5", st.eps, st.tol, below=st.below)
+    assert c2.leaky_cells > 0
+
+
+def test_march_first_order_also_matches_exact():
+    sysm = Cruise()
+    g = Grid([-20, 20], [20, 80], [75, 75])
+    v, r = g.mesh()
+    st = SolverSettings(scheme="first", rk_order=1, eps=10.5, band_below=3.0, tol=1e-3)
+    res = BoundaryMarch(g, sysm, st).run(sysm.failure_margin([v, r]))
+    assert kernel_iou(res.kernel, cruise_exact_kernel(sysm, v, r)) >= 0.97
+
+
+def test_empty_kernel_is_reported():
+    # with almost no braking force and a thin strip, nothing is viable
+    sysm = Cruise(u_max=1.0, r_min=49.0, r_max=51.0)
+    g = Grid([-20, 20], [20, 80], [41, 41])
+    v, r = g.mesh()
+    res = BoundaryMarch(g, sysm, SolverSettings(scheme="first", rk_order=1, eps=3.0, tol=1e-3)).run(
+        sysm.failure_margin([v, r]))
+    assert res.stop_reason == "empty_kernel" and res.kernel_cells == 0
+
+
+def test_certified_cells_leave_q0():
+    sysm = Cruise()
+    g = Grid([-20, 20], [20, 80], [41, 41])
+    v, r = g.mesh()
+    l = sysm.failure_margin([v, r])
+    st = SolverSettings(scheme="first", rk_order=1, eps=10.5, band_below=3.0, tol=1e-3)
+    c = (v < -15)  # say an oracle certified these
+    res = BoundaryMarch(g, sysm, st).run(l, certified=c)
+    full = BoundaryMarch(g, sysm, st).run(l)
+    assert res.iterations[0].active_cells == full.iterations[0].active_cells - int((c & st.in_band(l)).sum())

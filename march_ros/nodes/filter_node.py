@@ -20,12 +20,13 @@ published either way (fail-closed).
 
 Parameters (all validated in on_configure; an invalid one makes configure fail
 with an error naming the parameter and the fix; the node stays alive in
-``unconfigured``): system, system_params_json, gamma, R_diag, state_timeout,
-fallback_command, fallback_mode, margin, backend, trigger, rate,
-value_grid_topic, state_topic, nominal_topic, command_topic, status_topic,
-diagnostics_period, grid_file, autostart. ``gamma``, ``state_timeout`` and
-``margin`` may be changed at runtime (validated; a bad value is refused with
-the reason); the others take effect at the next configure.
+``unconfigured`` and can be fixed with set_parameters + change_state configure):
+system, system_params_json, gamma, R_diag, state_timeout, fallback_command,
+fallback_mode, margin, backend, trigger, rate, value_grid_topic, state_topic,
+nominal_topic, command_topic, status_topic, diagnostics_period, grid_file,
+autostart, executor. Runtime changes are checked one parameter at a time and a
+bad value is refused with the reason; ``gamma``, ``state_timeout`` and
+``margin`` apply at once, the others at the next configure.
 
 Nothing that arrives on a topic can crash the node: a broken grid message is
 rejected with a logged error and the last good grid stays in use; bad states
@@ -194,19 +195,23 @@ def main(argv: list[str] | None = None) -> int:
             return {name: self.get_parameter(name).value for name in PARAMETERS}
 
         def _on_set_parameters(self, params):
-            """Validate runtime changes; gamma/state_timeout/margin apply at once, others at next configure."""
-            values = self._values()
+            """Check each changed parameter on its own (against the defaults of the others, so two bad
+            values can be fixed one at a time); gamma/state_timeout/margin apply at once, the rest at
+            the next configure (which validates the whole set)."""
             for p in params:
+                if p.name not in PARAMETERS:
+                    continue
+                values = {k: d for k, (d, _) in PARAMETERS.items()}
                 values[p.name] = p.value
-            try:
-                cfg, _ = parse_parameters(values)
-            except ValueError as exc:
-                self.get_logger().error(f"refused parameter change: {exc}")
-                return SetParametersResult(successful=False, reason=str(exc))
+                try:
+                    parse_parameters(values)
+                except ValueError as exc:
+                    self.get_logger().error(f"refused parameter change: {exc}")
+                    return SetParametersResult(successful=False, reason=str(exc))
             if self.filter is not None:
-                self.filter.config.gamma = cfg.gamma
-                self.filter.config.state_timeout = cfg.state_timeout
-                self.filter.config.margin = cfg.margin
+                for p in params:
+                    if p.name in ("gamma", "state_timeout", "margin"):
+                        setattr(self.filter.config, p.name, float(p.value))
             return SetParametersResult(successful=True)
 
         # ---------------------------------------------------- lifecycle
@@ -308,10 +313,14 @@ def main(argv: list[str] | None = None) -> int:
             old = flt.problem_hash or "none"
             try:
                 vg = msg_to_value_grid(msg)
-                summary = flt.set_grid(vg)
-            except Exception as exc:  # ValueError from validation; anything else is rejected too
-                if not isinstance(exc, ValueError):
-                    flt.grid_rejections += 1
+            except Exception as exc:  # conversion refused the message (ValueError names the field)
+                flt.grid_rejections += 1
+                self.get_logger().error(f"rejected ValueGrid message: {exc}; keeping the last good grid "
+                                        f"(problem_hash {old})")
+                return
+            try:
+                summary = flt.set_grid(vg)  # counts its own rejections
+            except ValueError as exc:
                 self.get_logger().error(f"rejected ValueGrid message: {exc}; keeping the last good grid "
                                         f"(problem_hash {old})")
                 return
@@ -348,8 +357,6 @@ def main(argv: list[str] | None = None) -> int:
                 x, stamp, age = st[0], st[1], now_s - st[2]
             u_nom = self._nominal
             d = flt.filter(x, u_nom, age)
-            if d.log:
-                (self.get_logger().warning if d.log_level == "warn" else self.get_logger().info)(d.log)
             cmd = Control()
             cmd.header.stamp = stamp
             cmd.u = [float(v) for v in d.u_safe]
@@ -372,6 +379,11 @@ def main(argv: list[str] | None = None) -> int:
             s.problem_hash = flt.problem_hash
             s.state_age = float(age) if math.isfinite(age) else -1.0
             self.pub_status.publish(s)
+            if d.log:  # after publishing: logging can never delay or block the command
+                if d.log_level == "warn":
+                    self.get_logger().warning(d.log)
+                else:
+                    self.get_logger().info(d.log)
 
         def _publish_diagnostics(self):
             flt = self.filter

@@ -1,0 +1,101 @@
+"""March vs local vs global on one engine, measured side by side in one run.
+
+    .venv/bin/python bench/march_vs_global.py                 # cruise 75^2 and 201^2
+    .venv/bin/python bench/march_vs_global.py --quad-small    # + quadcopter 31x25x41x25 (minutes)
+    .venv/bin/python bench/march_vs_global.py --quad-full     # + quadcopter 75x41x75x41 (long)
+
+Prints, per problem: Hamiltonians, wall time and kernel cells of each solver,
+global/march ratios, kernel IoU between them and (cruise) against the exact
+kernel. (A side-by-side hj_reachability timing is not implemented yet; the
+README quotes hj_reachability figures measured separately on this machine kind.)
+Numba kernels are compiled (warm-up) before anything is timed.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+
+import numpy as np  # noqa: E402
+
+from march_ros.cli import kernel_iou  # noqa: E402
+from march_ros.problem import RefineProblem  # noqa: E402
+from march_ros.systems import cruise_exact_kernel  # noqa: E402
+
+ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..")
+
+
+def warm_up(problem: RefineProblem) -> None:
+    small = problem.with_overrides(grid_shape=[max(9, min(n, 9)) for n in problem.grid.shape], max_iterations=2)
+    for solver in ("march", "global"):
+        small.with_overrides(solver=solver).solve()
+
+
+def run(config: str, shape, solvers=("march", "local", "global"), scheme=None, **over):
+    base = RefineProblem.from_file(os.path.join(ROOT, "config", config)).with_overrides(
+        grid_shape=shape, scheme=scheme, **over)
+    warm_up(base)
+    res = {}
+    for s in solvers:
+        r = base.with_overrides(solver=s).solve()
+        res[s] = r
+        print(f"  {s:6s} {r.stop_reason:12s} it={len(r.iterations):5d} H={r.hamiltonians:13,d} "
+              f"t={r.wall_time:8.2f}s kernel={r.kernel_cells:9d} cert_leaky={r.certificate.leaky_cells}",
+              flush=True)
+    row = {"problem": f"{config.split('.')[0]} {'x'.join(map(str, shape))}", "scheme": base.settings.scheme}
+    for s, r in res.items():
+        row[f"H_{s}"] = r.hamiltonians
+        row[f"t_{s}"] = round(r.wall_time, 3)
+        row[f"kernel_{s}"] = r.kernel_cells
+        row[f"leaky_{s}"] = r.certificate.leaky_cells
+    if "global" in res:
+        g = res["global"]
+        for s in res:
+            if s != "global":
+                row[f"H_ratio_global/{s}"] = round(g.hamiltonians / max(res[s].hamiltonians, 1), 2)
+                row[f"t_ratio_global/{s}"] = round(g.wall_time / max(res[s].wall_time, 1e-9), 2)
+                row[f"iou_{s}_global"] = round(kernel_iou(res[s].kernel, g.kernel), 5)
+    if base.dynamics.name == "cruise":
+        exact = cruise_exact_kernel(base.dynamics, *base.grid.mesh())
+        row["exact_cells"] = int(exact.sum())
+        for s, r in res.items():
+            row[f"iou_{s}_exact"] = round(kernel_iou(r.kernel, exact), 5)
+    return row
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--quad-small", action="store_true")
+    ap.add_argument("--quad-full", action="store_true")
+    ap.add_argument("--scheme", default=None)
+    ap.add_argument("--json", help="also write the rows to this JSON file")
+    args = ap.parse_args()
+    rows = []
+    for shape in ([75, 75], [201, 201]):
+        print(f"cruise {shape}", flush=True)
+        rows.append(run("cruise.yaml", shape, scheme=args.scheme))
+    if args.quad_small:
+        print("quadcopter 31x25x41x25", flush=True)
+        rows.append(run("quadcopter.yaml", [31, 25, 41, 25], solvers=("march", "global"), scheme=args.scheme))
+    if args.quad_full:
+        print("quadcopter 75x41x75x41", flush=True)
+        rows.append(run("quadcopter.yaml", [75, 41, 75, 41], solvers=("march",), scheme=args.scheme))
+    print()
+    keys = ["problem", "scheme", "H_march", "H_global", "H_ratio_global/march", "t_march", "t_global",
+            "t_ratio_global/march", "iou_march_global", "iou_march_exact", "iou_global_exact", "H_local",
+            "H_ratio_global/local", "iou_local_global"]
+    print("| " + " | ".join(keys) + " |")
+    print("|" + "---|" * len(keys))
+    for row in rows:
+        print("| " + " | ".join(str(row.get(k, "")) for k in keys) + " |")
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump(rows, fh, indent=1)
+
+
+if __name__ == "__main__":
+    main()

@@ -36,7 +36,7 @@ def _refiner(context, *args, **kwargs):
     params.append(overrides)
     return [LifecycleNode(
         package="march_ros",
-        executable="refine_node",  # see executables.txt
+        executable="refiner_node",  # see executables.txt
         name="refiner",
         namespace=LaunchConfiguration("namespace").perform(context),
         parameters=params,

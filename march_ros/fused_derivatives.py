@@ -20,6 +20,8 @@ AVAILABLE = nb is not None
 SCHEME_IDS = {"first": 0, "eno2": 1, "weno3": 2, "weno5": 3}
 BOUNDARY_IDS = {"linear": 0, "away_from_zero": 1}
 
+_BLOCK = 2048
+
 if AVAILABLE:
     @nb.njit(cache=True, inline="always")
     def _weno3_side(a, b, c):
@@ -46,71 +48,128 @@ if AVAILABLE:
         a3 = 0.3 / (s3 + eps) ** 2
         return (a1 * phi1 + a2 * phi2 + a3 * phi3) / (a1 + a2 + a3)
 
+    @nb.njit(cache=True, inline="always")
+    def _axis_derivatives(values, c, d, shape, strides, periodic, h, scheme, radius, boundary, s):
+        """Left/right derivative along axis d at flat cell c (s: scratch of length 7)."""
+        n = shape[d]
+        st = strides[d]
+        i = (c // st) % n
+        for o in range(-radius, radius + 1):
+            j = i + o
+            if periodic[d]:
+                if j < 0:
+                    j += n
+                elif j >= n:
+                    j -= n
+                s[o + radius] = values[c + (j - i) * st]
+            elif j < 0 or j >= n:
+                if j < 0:
+                    e = 0
+                    inner = 1
+                    k = -j
+                else:
+                    e = n - 1
+                    inner = n - 2
+                    k = j - (n - 1)
+                ve = values[c + (e - i) * st]
+                vi = values[c + (inner - i) * st]
+                if boundary == 0:
+                    s[o + radius] = ve + k * (ve - vi)
+                else:
+                    sg = 1.0 if ve > 0 else (-1.0 if ve < 0 else 0.0)
+                    s[o + radius] = ve + k * sg * abs(ve - vi)
+            else:
+                s[o + radius] = values[c + o * st]
+        hd = h[d]
+        r = radius
+        if scheme == 0:
+            return (s[r] - s[r - 1]) / hd, (s[r + 1] - s[r]) / hd
+        elif scheme == 1:
+            d2m = (s[r] - 2 * s[r - 1] + s[r - 2]) / (hd * hd)
+            d20 = (s[r + 1] - 2 * s[r] + s[r - 1]) / (hd * hd)
+            d2p = (s[r + 2] - 2 * s[r + 1] + s[r]) / (hd * hd)
+            left = d2m if abs(d2m) <= abs(d20) else d20
+            right = d20 if abs(d20) <= abs(d2p) else d2p
+            return ((s[r] - s[r - 1]) / hd + 0.5 * hd * left,
+                    (s[r + 1] - s[r]) / hd - 0.5 * hd * right)
+        elif scheme == 2:
+            dm0 = (s[r - 1] - s[r - 2]) / hd
+            dm1 = (s[r] - s[r - 1]) / hd
+            dm2 = (s[r + 1] - s[r]) / hd
+            dp2 = (s[r + 2] - s[r + 1]) / hd
+            return _weno3_side(dm0, dm1, dm2), _weno3_side(dp2, dm2, dm1)
+        else:
+            q0 = (s[1] - s[0]) / hd
+            q1 = (s[2] - s[1]) / hd
+            q2 = (s[3] - s[2]) / hd
+            q3 = (s[4] - s[3]) / hd
+            q4 = (s[5] - s[4]) / hd
+            q5 = (s[6] - s[5]) / hd
+            return _weno5_side(q0, q1, q2, q3, q4), _weno5_side(q5, q4, q3, q2, q1)
+
     def _kernel_py(values, cells, shape, strides, periodic, h, scheme, radius, boundary, pm, pp):
         ndim = shape.size
         m = cells.size
-        for t in nb.prange(m):
+        for blk in nb.prange((m + _BLOCK - 1) // _BLOCK):
+            s = np.empty(7)  # scratch per block, not per cell
+            for t in range(blk * _BLOCK, min(m, (blk + 1) * _BLOCK)):
+                for d in range(ndim):
+                    a, b = _axis_derivatives(values, cells[t], d, shape, strides, periodic, h, scheme, radius,
+                                             boundary, s)
+                    pm[d, t] = a
+                    pp[d, t] = b
+
+    def _hamiltonian_py(values, cells, shape, strides, periodic, h, scheme, radius, boundary,
+                        f, g, ulo, uhi, k, dlo, dhi, ham, rate):
+        """Fused: derivatives, H(x, p_bar) over the control/disturbance boxes, local LF, CFL rate."""
+        ndim = shape.size
+        nu = ulo.size
+        nd = dlo.size
+        m = cells.size
+        for blk in nb.prange((m + _BLOCK - 1) // _BLOCK):
+            s = np.empty(7)  # scratch per block, not per cell
+            pbar = np.empty(ndim)
+            jump = np.empty(ndim)
+            for t in range(blk * _BLOCK, min(m, (blk + 1) * _BLOCK)):
+                for d in range(ndim):
+                    a, b = _axis_derivatives(values, cells[t], d, shape, strides, periodic, h, scheme, radius,
+                                             boundary, s)
+                    pbar[d] = 0.5 * (a + b)
+                    jump[d] = 0.5 * (b - a)
+                hv = 0.0
+                rt = 0.0
+                for d in range(ndim):
+                    hv += pbar[d] * f[d, t]
+                for j in range(nu):
+                    bj = 0.0
+                    for d in range(ndim):
+                        bj += pbar[d] * g[d, j, t]
+                    hv += max(bj * ulo[j], bj * uhi[j])
+                for j in range(nd):
+                    cj = 0.0
+                    for d in range(ndim):
+                        cj += pbar[d] * k[d, j, t]
+                    hv += min(cj * dlo[j], cj * dhi[j])
+                for d in range(ndim):
+                    centre = f[d, t]
+                    radius_ = 0.0
+                    for j in range(nu):
+                        centre += g[d, j, t] * 0.5 * (ulo[j] + uhi[j])
+                        radius_ += abs(g[d, j, t]) * 0.5 * (uhi[j] - ulo[j])
+                    for j in range(nd):
+                        centre += k[d, j, t] * 0.5 * (dlo[j] + dhi[j])
+                        radius_ += abs(k[d, j, t]) * 0.5 * (dhi[j] - dlo[j])
+                    alpha = abs(centre) + radius_
+                    hv += alpha * jump[d]
+                    rt += alpha / h[d]
+                ham[t] = hv
+                rate[t] = rt
+
+    def _coordinates_py(cells, shape, strides, lo, h, x):
+        for t in nb.prange(cells.size):
             c = cells[t]
-            s = np.empty(7)
-            for d in range(ndim):
-                n = shape[d]
-                st = strides[d]
-                i = (c // st) % n
-                for o in range(-radius, radius + 1):
-                    j = i + o
-                    if periodic[d]:
-                        if j < 0:
-                            j += n
-                        elif j >= n:
-                            j -= n
-                        s[o + radius] = values[c + (j - i) * st]
-                    elif j < 0 or j >= n:
-                        if j < 0:
-                            e = 0
-                            inner = 1
-                            k = -j
-                        else:
-                            e = n - 1
-                            inner = n - 2
-                            k = j - (n - 1)
-                        ve = values[c + (e - i) * st]
-                        vi = values[c + (inner - i) * st]
-                        if boundary == 0:
-                            s[o + radius] = ve + k * (ve - vi)
-                        else:
-                            sg = 1.0 if ve > 0 else (-1.0 if ve < 0 else 0.0)
-                            s[o + radius] = ve + k * sg * abs(ve - vi)
-                    else:
-                        s[o + radius] = values[c + o * st]
-                hd = h[d]
-                r = radius
-                if scheme == 0:
-                    pm[d, t] = (s[r] - s[r - 1]) / hd
-                    pp[d, t] = (s[r + 1] - s[r]) / hd
-                elif scheme == 1:
-                    d2m = (s[r] - 2 * s[r - 1] + s[r - 2]) / (hd * hd)
-                    d20 = (s[r + 1] - 2 * s[r] + s[r - 1]) / (hd * hd)
-                    d2p = (s[r + 2] - 2 * s[r + 1] + s[r]) / (hd * hd)
-                    left = d2m if abs(d2m) <= abs(d20) else d20
-                    right = d20 if abs(d20) <= abs(d2p) else d2p
-                    pm[d, t] = (s[r] - s[r - 1]) / hd + 0.5 * hd * left
-                    pp[d, t] = (s[r + 1] - s[r]) / hd - 0.5 * hd * right
-                elif scheme == 2:
-                    dm0 = (s[r - 1] - s[r - 2]) / hd
-                    dm1 = (s[r] - s[r - 1]) / hd
-                    dm2 = (s[r + 1] - s[r]) / hd
-                    dp2 = (s[r + 2] - s[r + 1]) / hd
-                    pm[d, t] = _weno3_side(dm0, dm1, dm2)
-                    pp[d, t] = _weno3_side(dp2, dm2, dm1)
-                else:
-                    q0 = (s[1] - s[0]) / hd
-                    q1 = (s[2] - s[1]) / hd
-                    q2 = (s[3] - s[2]) / hd
-                    q3 = (s[4] - s[3]) / hd
-                    q4 = (s[5] - s[4]) / hd
-                    q5 = (s[6] - s[5]) / hd
-                    pm[d, t] = _weno5_side(q0, q1, q2, q3, q4)
-                    pp[d, t] = _weno5_side(q5, q4, q3, q2, q1)
+            for d in range(shape.size):
+                x[d, t] = lo[d] + h[d] * ((c // strides[d]) % shape[d])
 
 
 if AVAILABLE:
@@ -118,6 +177,10 @@ if AVAILABLE:
     # milliseconds per call, which small active sets cannot amortise
     _kernel_serial = nb.njit(cache=True)(_kernel_py)
     _kernel_parallel = nb.njit(cache=True, parallel=True)(_kernel_py)
+    _hamiltonian_serial = nb.njit(cache=True)(_hamiltonian_py)
+    _hamiltonian_parallel = nb.njit(cache=True, parallel=True)(_hamiltonian_py)
+    _coordinates_serial = nb.njit(cache=True)(_coordinates_py)
+    _coordinates_parallel = nb.njit(cache=True, parallel=True)(_coordinates_py)
 
 #: below this many cells the serial build is used
 PARALLEL_MIN_CELLS = 50_000
@@ -133,3 +196,28 @@ def fused_derivatives(values, cells, grid, scheme_name: str, radius: int, bounda
             np.asarray(grid.periodic, dtype=np.bool_), grid.spacing, SCHEME_IDS[scheme_name], radius,
             BOUNDARY_IDS[boundary], pm, pp)
     return pm, pp
+
+
+def _grid_args(grid):
+    return (np.asarray(grid.shape, dtype=np.int64), grid.strides, np.asarray(grid.periodic, dtype=np.bool_),
+            grid.spacing)
+
+
+def fused_coordinates(cells, grid) -> np.ndarray:
+    """State coordinates ``(ndim, M)`` of flat cells."""
+    x = np.empty((grid.ndim, cells.size))
+    kernel = _coordinates_parallel if cells.size >= PARALLEL_MIN_CELLS else _coordinates_serial
+    kernel(cells, np.asarray(grid.shape, dtype=np.int64), grid.strides, np.asarray(grid.lo), grid.spacing, x)
+    return x
+
+
+def fused_hamiltonian(values, cells, grid, scheme_name, radius, boundary, f, g, ulo, uhi, k, dlo, dhi):
+    """Numerical LLF Hamiltonian and CFL rate at cells, from per-cell ``f (n,M)``, ``g (n,m,M)``, ``k (n,d,M)``."""
+    m = cells.size
+    ham = np.empty(m)
+    rate = np.empty(m)
+    shape, strides, periodic, h = _grid_args(grid)
+    kernel = _hamiltonian_parallel if m >= PARALLEL_MIN_CELLS else _hamiltonian_serial
+    kernel(values, cells, shape, strides, periodic, h, SCHEME_IDS[scheme_name], radius, BOUNDARY_IDS[boundary],
+           f, g, ulo, uhi, k, dlo, dhi, ham, rate)
+    return ham, rate

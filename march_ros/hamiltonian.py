@@ -143,6 +143,8 @@ class HamiltonianEvaluator:
 
     # ---- Hamiltonians ---------------------------------------------------
     def _evaluate_chunk(self, values: np.ndarray, cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if self.backend == "numba":
+            return self._evaluate_fused(values, cells)
         index = self.grid.unravel(cells)
         x = self.grid.coordinates(cells, index)
         pm, pp = self.derivatives(values, cells, None if self.backend == "numba" else index)
@@ -154,6 +156,29 @@ class HamiltonianEvaluator:
             ham = ham + 0.5 * alpha[d] * (pp[d] - pm[d])
             rate = rate + alpha[d] / self._h[d]
         return np.broadcast_to(ham, cells.shape).astype(float, copy=False), rate
+
+    def _evaluate_fused(self, values: np.ndarray, cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Compiled path: coordinates, then f/g/k in numpy, then one fused loop."""
+        dyn = self.dynamics
+        n, m, nd = self.grid.ndim, dyn.control_dim, dyn.disturbance_dim
+        xa = fused.fused_coordinates(cells, self.grid)
+        x = list(xa)
+        f = np.empty((n, cells.size))
+        for i, fi in enumerate(dyn.f(x)):
+            f[i] = fi
+        g = np.empty((n, m, cells.size))
+        for i, row in enumerate(dyn.g(x)):
+            for j, gij in enumerate(row):
+                g[i, j] = gij
+        k = np.empty((n, nd, cells.size))
+        for i, row in enumerate(dyn.k(x)):
+            for j, kij in enumerate(row):
+                k[i, j] = kij
+        return fused.fused_hamiltonian(
+            values, cells, self.grid, self.scheme.name, self.scheme.radius, self.boundary, f, g,
+            np.atleast_1d(np.asarray(dyn.control_lo, dtype=float)), np.atleast_1d(np.asarray(dyn.control_hi, dtype=float)),
+            k, np.atleast_1d(np.asarray(dyn.disturbance_lo, dtype=float)),
+            np.atleast_1d(np.asarray(dyn.disturbance_hi, dtype=float)))
 
     def evaluate(self, values: np.ndarray, cells: np.ndarray) -> Evaluation:
         """Numerical Hamiltonian and CFL rate at flat ``cells`` of the flat ``values``."""

@@ -86,3 +86,14 @@ def test_hamiltonian_matches_brute_force_over_controls():
                   (t2 - t1) - 0.02255 * x[3]]
             best = np.maximum(best, sum(pi * xi for pi, xi in zip(p, xd)))
     np.testing.assert_allclose(h, best, rtol=1e-9, atol=1e-9)
+
+
+@pytest.mark.parametrize("scheme", list(ORDERS))
+def test_fused_hamiltonian_matches_numpy_reference(scheme):
+    g = Grid([0, -8, -np.pi, -10], [10, 8, np.pi, 10], [9, 8, 10, 7], [False, False, True, False])
+    v = np.random.default_rng(2).normal(size=g.shape).reshape(-1)
+    cells = np.arange(g.size)
+    a = HamiltonianEvaluator(g, Quadcopter(), scheme, backend="numpy").evaluate(v, cells)
+    b = HamiltonianEvaluator(g, Quadcopter(), scheme, backend="numba").evaluate(v, cells)
+    np.testing.assert_allclose(b.hamiltonian, a.hamiltonian, rtol=1e-12, atol=1e-10)
+    np.testing.assert_allclose(b.cfl_rate, a.cfl_rate, rtol=1e-12)

@@ -54,6 +54,8 @@ def _problem(args):
         extra["max_iterations"] = args.max_iterations
     if args.band_below is not None:
         extra["band_below"] = args.band_below
+    if args.warm_start:
+        cfg["nominal"] = {"type": "grid_file", "path": args.warm_start}
     return RefineProblem.from_dict(cfg).with_overrides(solver=args.solver, scheme=args.scheme,
                                                        grid_shape=args.grid, eps=args.eps, **extra)
 
@@ -158,6 +160,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--band-below", type=float, help="band depth on the failure side")
     r.add_argument("--tol", type=float, help="leak tolerance on H")
     r.add_argument("--max-iterations", type=int)
+    r.add_argument("--warm-start", metavar="FILE", help="start from the values of a .npz (nominal.type grid_file)")
     r.add_argument("--out", help="output .npz")
     r.add_argument("--json", action="store_true", help="print a JSON summary")
     r.add_argument("--progress", action="store_true", help="show a progress bar even when not on a terminal")

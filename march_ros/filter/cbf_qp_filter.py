@@ -324,7 +324,7 @@ class CachedOsqpQp:
         self._Ax[0::2] = prep.row
         self._l[0] = prep.rhs
         try:
-            self._prob.update(q=q, l=self._l, u=self._u, Ax=self._Ax)
+            self._prob.update(q=q, l=self._l, Ax=self._Ax)  # u (upper bounds) never changes
             w0 = None
             if warm_start is not None:
                 w0 = np.clip((np.asarray(warm_start, float) - prep.c) / prep.s, prep.wlo, prep.whi)

@@ -26,6 +26,7 @@ No ROS imports here.
 from __future__ import annotations
 
 import itertools
+import math
 
 import numpy as np
 
@@ -85,6 +86,10 @@ class ValueFunction:
         self._bits = np.array(list(itertools.product((0, 1), repeat=n)), dtype=np.int64)
         self._bitsb = self._bits.astype(bool)
         self._offsets = self._bits @ self._strides  # corner flat offsets without wrapping
+        self._lo_l, self._inv_h_l = self._lo.tolist(), self._inv_h.tolist()
+        self._t_max_l, self._i0_max_l = self._t_max.tolist(), self._i0_max.tolist()
+        self._strides_l = self._strides.tolist()
+        self._hi_l, self._per_l = self._hi.tolist(), self._periodic.tolist()
         self._nbits = ~self._bitsb
         grads = gradient_grids(grid, values)
         self._data = np.ascontiguousarray(
@@ -108,21 +113,30 @@ class ValueFunction:
         return idx, wt
 
     def _point(self, x: np.ndarray) -> np.ndarray:
-        """(n+1,) = value and gradient at one state (fast path, no batching)."""
-        t = (x - self._lo) * self._inv_h
+        """(n+1,) = value and gradient at one state (fast path: Python scalars, one gather)."""
         if self._any_periodic:
+            t = (x - self._lo) * self._inv_h
             t = np.where(self._periodic, np.mod(t, self._shape), t)
-        t = np.clip(t, 0.0, self._t_max)
-        i0 = np.minimum(t.astype(np.int64), self._i0_max)
-        w = t - i0
-        if self._any_periodic:
+            t = np.clip(t, 0.0, self._t_max)
+            i0 = np.minimum(t.astype(np.int64), self._i0_max)
+            w = t - i0
             i1 = np.where(self._periodic, (i0 + 1) % self._shape, i0 + 1)
             idx = np.where(self._bitsb, i1, i0) @ self._strides
-        else:
-            idx = int(i0 @ self._strides) + self._offsets
-        wm = np.where(self._bitsb, w, 1.0 - w)
-        wt = wm.prod(axis=1)
-        return wt @ self._data[idx]
+            wt = np.where(self._bitsb, w, 1.0 - w).prod(axis=1)
+            return wt @ self._data[idx]
+        base = 0
+        wt = [1.0]
+        for xd, lo, ih, tmax, imax, st in zip(x.tolist(), self._lo_l, self._inv_h_l, self._t_max_l,
+                                               self._i0_max_l, self._strides_l):
+            t = (xd - lo) * ih
+            t = 0.0 if t < 0.0 else (tmax if t > tmax else t)
+            i = int(t)
+            if i > imax:
+                i = imax
+            w = t - i
+            base += i * st
+            wt = [a * b for a in wt for b in (1.0 - w, w)]
+        return np.dot(wt, self._data[self._offsets + base])
 
     def value_and_gradient(self, x) -> tuple:
         """``(V(x), gradV(x))``: float and (n,) for one state; (k,) and (k, n) for a batch (k, n)."""
@@ -150,9 +164,14 @@ class ValueFunction:
     def contains(self, x) -> bool:
         """True if ``x`` has ``ndim`` finite entries inside the grid box (periodic axes always)."""
         xa = np.asarray(x, dtype=np.float64).reshape(-1)
-        if xa.size != self.ndim or not np.isfinite(xa).all():
+        if xa.size != self.ndim:
             return False
-        return bool((((xa >= self._lo) & (xa <= self._hi)) | self._periodic).all())
+        for xd, lo, hi, per in zip(xa.tolist(), self._lo_l, self._hi_l, self._per_l):
+            if not math.isfinite(xd):
+                return False
+            if not per and not lo <= xd <= hi:
+                return False
+        return True
 
     def clamp(self, x) -> np.ndarray:
         """Nearest point of the grid box (periodic coordinates wrapped into [lo, hi))."""

@@ -1,0 +1,129 @@
+"""In-process cruise closed-loop simulation with the real SafetyFilter (no ROS).
+
+Used by the Monte Carlo test, the demo and the benchmarks. The plant step is
+the exact double-integrator step of march_ros/nodes/cruise_plant.py and the
+nominal law is the pure function of march_ros/nodes/nominal_controller.py, so
+the in-process loop differs from the DDS loop only by transport delay.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..value_grid import ValueGrid
+from .cbf_qp_filter import FilterConfig, SafetyFilter
+
+__all__ = ["sample_kernel_starts", "simulate_filtered", "simulate_unfiltered", "simulate_filtered_parallel"]
+
+
+def sample_kernel_starts(vg: ValueGrid, k: int, seed: int = 0, min_value: float = 0.0) -> np.ndarray:
+    """``k`` uniform random states with interpolated V >= min_value (inside the refined kernel)."""
+    from .value_function import ValueFunction
+
+    vf = ValueFunction(vg)
+    rng = np.random.default_rng(seed)
+    lo, hi = np.array(vg.grid.lo), np.array(vg.grid.hi)
+    out = []
+    while sum(len(o) for o in out) < k:
+        x = rng.uniform(lo, hi, size=(4 * k, lo.size))
+        out.append(x[vf.value(x) >= min_value])
+    return np.concatenate(out)[:k]
+
+
+def _nominal_params(phase: float, params: dict | None) -> dict:
+    p = dict(params or {})
+    p["phase"] = float(phase) + float(p.get("phase", 0.0))
+    return p
+
+
+def simulate_filtered(vg: ValueGrid, starts: np.ndarray, phases: np.ndarray, steps: int, dt: float,
+                      config: FilterConfig | None = None, nominal_params: dict | None = None,
+                      r_band=(40.0, 60.0), keep_trajectories: bool = False) -> dict:
+    """Run each start through nominal -> SafetyFilter.filter -> exact plant step for ``steps`` steps."""
+    from ..nodes.cruise_plant import cruise_step
+    from ..nodes.nominal_controller import nominal_control
+
+    sf = SafetyFilter(config or FilterConfig(), vg)
+    mass = float(vg.system_params.get("mass", 1650.0))
+    lo, hi = float(sf._active.lo[0]), float(sf._active.hi[0])
+    viol = np.zeros(len(starts), dtype=bool)
+    rmin = np.full(len(starts), np.inf)
+    rmax = np.full(len(starts), -np.inf)
+    reasons: dict[str, int] = {}
+    trajs = []
+    u_nom = np.zeros(1)
+    for i, (x0, ph) in enumerate(zip(starts, phases)):
+        p = _nominal_params(ph, nominal_params)
+        x = (float(x0[0]), float(x0[1]))
+        traj = [x] if keep_trajectories else None
+        for k in range(steps):
+            u_nom[0] = nominal_control(x, k * dt, p)
+            d = sf.filter(np.array(x), u_nom, 0.0)
+            reasons[d.reason] = reasons.get(d.reason, 0) + 1
+            u = min(max(float(d.u_safe[0]), lo), hi)
+            x = cruise_step(x, u, dt, mass)
+            r = x[1]
+            if r < rmin[i]:
+                rmin[i] = r
+            if r > rmax[i]:
+                rmax[i] = r
+            if traj is not None:
+                traj.append(x)
+        viol[i] = rmin[i] < r_band[0] or rmax[i] > r_band[1]
+        if traj is not None:
+            trajs.append(np.array(traj))
+    return {"violating_starts": int(viol.sum()), "violating": viol, "min_r": rmin, "max_r": rmax,
+            "reasons": reasons, "interventions": sf.interventions, "fallbacks": sf.fallbacks,
+            "steps": steps * len(starts), "trajectories": trajs}
+
+
+def _worker(args):
+    path, starts, phases, steps, dt, cfg_kwargs, nominal_params = args
+    res = simulate_filtered(ValueGrid.load(path), starts, phases, steps, dt, FilterConfig(**cfg_kwargs),
+                            nominal_params)
+    res.pop("trajectories")
+    return res
+
+
+def simulate_filtered_parallel(grid_path: str, starts, phases, steps, dt, cfg_kwargs: dict | None = None,
+                               nominal_params: dict | None = None, workers: int = 2) -> dict:
+    """:func:`simulate_filtered` split over ``workers`` spawned processes (grid loaded from ``grid_path``)."""
+    import multiprocessing as mp
+
+    chunks = np.array_split(np.arange(len(starts)), workers)
+    jobs = [(grid_path, starts[c], phases[c], steps, dt, dict(cfg_kwargs or {}), nominal_params) for c in chunks]
+    if workers == 1:
+        parts = [_worker(jobs[0])]
+    else:
+        with mp.get_context("spawn").Pool(workers) as pool:
+            parts = pool.map(_worker, jobs)
+    reasons: dict[str, int] = {}
+    for p in parts:
+        for k, v in p["reasons"].items():
+            reasons[k] = reasons.get(k, 0) + v
+    return {"violating_starts": sum(p["violating_starts"] for p in parts),
+            "violating": np.concatenate([p["violating"] for p in parts]),
+            "min_r": np.concatenate([p["min_r"] for p in parts]),
+            "max_r": np.concatenate([p["max_r"] for p in parts]),
+            "reasons": reasons, "interventions": sum(p["interventions"] for p in parts),
+            "fallbacks": sum(p["fallbacks"] for p in parts), "steps": sum(p["steps"] for p in parts)}
+
+
+def simulate_unfiltered(starts: np.ndarray, phases: np.ndarray, steps: int, dt: float, mass: float = 1650.0,
+                        u_max: float = 4855.95, nominal_params: dict | None = None, r_band=(40.0, 60.0)) -> dict:
+    """The nominal controller straight to the plant, vectorised over all starts."""
+    from ..nodes.cruise_plant import cruise_step_batch
+    from ..nodes.nominal_controller import nominal_control_batch
+
+    x = np.array(starts, dtype=float)
+    rmin, rmax = x[:, 1].copy(), x[:, 1].copy()
+    base = dict(nominal_params or {})
+    ph = np.asarray(phases, dtype=float) + float(base.pop("phase", 0.0))
+    base["phase"] = 0.0
+    for k in range(steps):
+        u = np.clip(nominal_control_batch(x, k * dt + ph, base), -u_max, u_max)
+        x = cruise_step_batch(x, u, dt, mass)
+        rmin = np.minimum(rmin, x[:, 1])
+        rmax = np.maximum(rmax, x[:, 1])
+    viol = (rmin < r_band[0]) | (rmax > r_band[1])
+    return {"violating_starts": int(viol.sum()), "violating": viol, "min_r": rmin, "max_r": rmax,
+            "steps": steps * len(starts)}

@@ -1,0 +1,51 @@
+"""Nominal CBF source from a trained MLP barrier (thesis section 5.2.1).
+
+The failure set is ``L := {h < 0}`` on the grid, and the initial values are
+re-initialised to the signed distance to ``L`` (positive where ``h >= 0``),
+in state units with the periodic phi axis wrapped.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..grid import Grid, signed_distance
+from .mlp import MLP, STATE_DIM
+
+__all__ = ["mlp_values_on_grid", "mlp_initial_values"]
+
+
+def _as_mlp(mlp_path) -> MLP:
+    if isinstance(mlp_path, MLP):
+        return mlp_path
+    if not isinstance(mlp_path, str) or not mlp_path:
+        raise ValueError(f"nominal.path: give the MLP .npz path for nominal.type mlp, got {mlp_path!r}")
+    return MLP.load(mlp_path)
+
+
+def mlp_values_on_grid(grid: Grid, mlp_path, batch: int = 200000) -> np.ndarray:
+    """``h`` at every grid point (shape ``grid.shape``); ``mlp_path`` is a path or an MLP."""
+    if grid.ndim != STATE_DIM:
+        raise ValueError(f"nominal.type mlp: the grid must be 4-D (z, v_z, phi, omega), "
+                         f"got {grid.ndim}-D; use the quadcopter system")
+    mlp = _as_mlp(mlp_path)
+    out = np.empty(grid.shape)
+    flat = out.reshape(-1)
+    cells = np.arange(grid.size)
+    for s in range(0, grid.size, batch):
+        x = np.stack(grid.coordinates(cells[s:s + batch]), axis=1)
+        flat[s:s + batch] = mlp.value(x)
+    return out
+
+
+def mlp_initial_values(grid: Grid, mlp_path) -> np.ndarray:
+    """``V_0`` = signed distance to ``L = {h < 0}`` (thesis 5.2.1), shape ``grid.shape``.
+
+    Raises ValueError (naming ``nominal.path``) when the file is missing or when
+    ``h`` has one sign on the whole grid (no boundary to measure to).
+    """
+    h = mlp_values_on_grid(grid, mlp_path)
+    inside = h >= 0
+    if inside.all() or not inside.any():
+        raise ValueError(f"nominal.path: the MLP barrier is {'>= 0' if inside.all() else '< 0'} on the whole "
+                         "grid, so L = {h < 0} has no boundary; check the network and grid.lo/hi")
+    return signed_distance(grid, inside)

@@ -160,6 +160,13 @@ class ChildProcess:
                 raise TimeoutError(f"{self.name}: no /{pattern}/ within {timeout:.0f} s:\n{self.log_text()[-3000:]}")
             time.sleep(0.05)
 
+    def wait_for_or_none(self, pattern: str, timeout: float) -> re.Match | None:
+        """Like :meth:`wait_for` but returns None on timeout or exit (no exception)."""
+        try:
+            return self.wait_for(pattern, timeout)
+        except (TimeoutError, RuntimeError):
+            return None
+
     def stop(self, timeout: float = 10.0) -> int:
         if self.alive():
             try:

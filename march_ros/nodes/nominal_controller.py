@@ -8,8 +8,11 @@ safe band 40..60 m) with a high-gain PD law saturated at the force bound::
 
 (``r'' = -u/m``, so this drives ``r`` to the target with natural frequency
 sqrt(kp)). Without the safety filter the loop leaves 40 <= r <= 60 within a
-few seconds from any start. ``t`` is the time since the first state received
-(from the state stamps), plus ``phase``.
+few seconds from any start. ``t`` is the time (from the state stamps) since
+the plant started moving, plus ``phase``: while the received state still
+equals the first one (a plant holding its initial state until the loop is
+connected) the clock is re-anchored, so the target schedule starts with the
+simulation and not with discovery.
 
 The control law is the pure function :func:`nominal_control` (no ROS), which
 the Monte Carlo test and the demo import. Subscribes ``state``
@@ -77,6 +80,7 @@ def main(argv: list[str] | None = None) -> int:
             state_topic = self.declare_parameter("state_topic", "state").value
             cmd_topic = self.declare_parameter("command_topic", "nominal_command").value
             self.t0 = None
+            self.x_first = None
             self.pub = self.create_publisher(Control, cmd_topic, 10)
             self.create_subscription(State, state_topic, self.on_state, 10)
             self.get_logger().info(f"nominal_controller ready: {state_topic} -> {cmd_topic}, {self.p}")
@@ -88,8 +92,8 @@ def main(argv: list[str] | None = None) -> int:
                                        throttle_duration_sec=5.0)
                 return
             t = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
-            if self.t0 is None:
-                self.t0 = t
+            if self.t0 is None or x == self.x_first:
+                self.t0, self.x_first = t, x
             out = Control()
             out.header.stamp = msg.header.stamp
             out.u = [nominal_control(x, t - self.t0, self.p)]

@@ -1,0 +1,77 @@
+"""The closed loop as real processes over loopback DDS (march_ros.launcher).
+
+grid publisher (refiner node, or grid_server) + cbf_filter + nominal_controller
++ cruise_plant. From starts inside the exact kernel the filtered loop never
+leaves 40 <= r <= 60 while the nominal law pushes against the band; the same
+loop with the nominal command wired straight to the plant violates it.
+"""
+from __future__ import annotations
+
+import pytest
+
+from ros_harness import assert_loopback, proc_environ
+
+pytest.importorskip("rclpy")
+pytest.importorskip("march_ros.msg")
+
+from march_ros.launcher import ClosedLoop, LoopConfig  # noqa: E402
+from march_ros.systems import Cruise, cruise_exact_kernel  # noqa: E402
+
+DURATION = 6.0
+
+
+@pytest.mark.parametrize("x0,phase", [((0.0, 50.0), 0.0), ((-4.0, 55.0), 4.0)])
+def test_filtered_loop_stays_in_the_band(x0, phase, ros_env, tmp_path, rclpy_node):
+    from march_ros.msg import FilterStatus
+
+    node, executor = rclpy_node
+    status = []
+    node.create_subscription(FilterStatus, "/filter_status", status.append, 100)
+    assert cruise_exact_kernel(Cruise(), x0[0], x0[1])
+    cfg = LoopConfig(duration=DURATION, initial_state=x0, use_filter=True, nominal_phase=phase,
+                     grid_cache_dir=str(tmp_path / "grids"))
+    loop = ClosedLoop(cfg, log_dir=str(tmp_path / "loop"), domain_id=ros_env.domain_id)
+    try:
+        loop.start(timeout=90)
+        envs = {c.name: proc_environ(c.pid) for c in loop.children}
+        plant = loop.child("cruise_plant")
+        while not plant.wait_for_or_none(r"^PLANT_SUMMARY ", 0.0):
+            executor.spin_once(timeout_sec=0.02)
+            assert plant.alive(), plant.log_text()[-2000:]
+        summary = loop.wait_done(timeout=90)
+        flt_log = loop.child("cbf_filter").log_text()
+    finally:
+        codes = loop.stop()
+    print(f"\n{x0}: {summary} grid from {loop.grid_module}")
+    assert summary["steps"] == int(round(DURATION * cfg.rate))
+    assert summary["violations"] == 0, summary
+    assert 40.0 <= summary["min_r"] and summary["max_r"] <= 60.0
+    # the filter did real work: it changed the nominal command on many steps, and only
+    # boundary round-off (qp_infeasible -> bang-bang) may appear among its faults
+    moving = [s for s in status if s.reason != "no_grid"]
+    assert len(moving) >= summary["steps"] * 0.9
+    n_int = sum(s.intervened for s in moving)
+    assert n_int > 50, [s.reason for s in moving[:20]]
+    assert {s.reason for s in moving} <= {"ok", "inactive", "qp_infeasible"}, {s.reason for s in moving}
+    assert all(s.constraint_slack >= -1e-6 for s in moving if s.reason == "ok")
+    print(f"interventions {n_int} of {len(moving)} filtered commands")
+    assert summary["commands"] >= summary["steps"] * 0.9 and summary["bad_commands"] == 0
+    assert "accepted ValueGrid" in flt_log and "Traceback" not in flt_log
+    assert all(code == 0 for code in codes.values()), codes
+    for name, env in envs.items():
+        assert_loopback(env, ros_env.domain_id, who=name)
+
+
+def test_unfiltered_loop_violates(ros_env, tmp_path):
+    cfg = LoopConfig(duration=DURATION, initial_state=(0.0, 50.0), use_filter=False,
+                     grid_cache_dir=str(tmp_path / "grids"))
+    loop = ClosedLoop(cfg, log_dir=str(tmp_path / "loop"), domain_id=ros_env.domain_id)
+    try:
+        loop.start(timeout=90)
+        summary = loop.wait_done(timeout=90)
+    finally:
+        loop.stop()
+    print(f"\nunfiltered: {summary}")
+    assert summary["steps"] == int(round(DURATION * cfg.rate))
+    assert summary["violations"] > 0 and summary["first_violation_t"] < 4.0
+    assert summary["min_r"] < 40.0

@@ -66,6 +66,7 @@ class LoopConfig:
     nominal_period: float = 4.0
     extra_filter_args: tuple = ()       # more "-p name:=value" for the filter
     trajectory_file: str = ""           # plant CSV ('' = <log_dir>/trajectory.csv)
+    executor: str = "single"            # single | events (filter, nominal, plant)
 
 
 def _p(name, value) -> list:
@@ -86,12 +87,14 @@ def node_parameters(cfg: LoopConfig, config_file: str, cache_dir: str, trajector
         "refiner": {"config_file": config_file, "output_dir": cache_dir, "publish_topic": "value_grid",
                     "autostart": True, "refine_on_startup": True},
         "cbf_filter": {"system": "cruise", "gamma": cfg.gamma, "state_timeout": cfg.state_timeout,
-                       "fallback_command": list(cfg.fallback_command), "trigger": cfg.trigger},
-        "nominal_controller": {"phase": cfg.nominal_phase, "period": cfg.nominal_period},
+                       "fallback_command": list(cfg.fallback_command), "trigger": cfg.trigger,
+                       "executor": cfg.executor},
+        "nominal_controller": {"phase": cfg.nominal_phase, "period": cfg.nominal_period,
+                               "executor": cfg.executor},
         "cruise_plant": {"rate": cfg.rate, "duration": cfg.duration, "initial_state": list(cfg.initial_state),
                          "command_topic": "safe_command" if cfg.use_filter else "nominal_command",
                          "command_timeout": cfg.command_timeout, "wait_for_command": True,
-                         "log_file": trajectory_file},
+                         "log_file": trajectory_file, "executor": cfg.executor},
     }
 
 

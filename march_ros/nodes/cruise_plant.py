@@ -19,7 +19,8 @@ With ``wait_for_command`` true the plant republishes the initial state without
 integrating until the first command arrives (so a test or demo starts once the
 loop is connected). After ``duration`` s of simulated time (0 = forever) it
 stops integrating, prints ``PLANT_SUMMARY {json}`` (steps, min/max r,
-violations of r_min <= r <= r_max, ...) and writes the trajectory to
+violations of r_min <= r <= r_max, achieved rate, and the p50/p99 latency
+from the state stamp carried by each received command to its receipt) and writes the trajectory to
 ``log_file`` (CSV t,v,r,u) when set. The violation count is also published on
 ``violations`` (std_msgs/UInt64) every step.
 """
@@ -49,6 +50,19 @@ def cruise_step_batch(x: np.ndarray, u: np.ndarray, dt: float, mass: float = 165
     a = np.asarray(u, dtype=float) / mass
     v, r = x[:, 0], x[:, 1]
     return np.column_stack([v + a * dt, r - v * dt - 0.5 * a * dt * dt])
+
+
+def _make_executor(kind, node):
+    """'single' = SingleThreadedExecutor, 'events' = rclpy.experimental.EventsExecutor."""
+    from rclpy.executors import SingleThreadedExecutor
+
+    if kind == "events":
+        try:
+            from rclpy.experimental import EventsExecutor
+            return EventsExecutor()
+        except Exception as exc:  # pragma: no cover
+            node.get_logger().warning(f"EventsExecutor unavailable ({exc}); using SingleThreadedExecutor")
+    return SingleThreadedExecutor()
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -98,6 +112,8 @@ def main(argv: list[str] | None = None) -> int:
                           "timeouts": 0, "commands": 0}
             self.rmin = self.rmax = x0[1]
             self.traj = [(0.0, x0[0], x0[1], 0.0)]
+            self.latency_ns = []
+            self.wall_start = None
             self.pub = self.create_publisher(State, state_topic, 10)
             self.pub_v = self.create_publisher(UInt64, "violations", 10)
             self.create_subscription(Control, cmd_topic, self.on_cmd, 10)
@@ -115,6 +131,10 @@ def main(argv: list[str] | None = None) -> int:
                 return
             self.u_cmd = u[0]
             self.t_cmd = time.monotonic()
+            st = msg.header.stamp
+            if st.sec or st.nanosec:  # state stamp copied by the filter -> loop latency
+                now = self.get_clock().now().nanoseconds
+                self.latency_ns.append(now - (st.sec * 1_000_000_000 + st.nanosec))
             self.stats["commands"] += 1
             if not self.started:
                 self.started = True
@@ -132,6 +152,9 @@ def main(argv: list[str] | None = None) -> int:
             if not self.started:
                 self.publish_state()
                 return
+            if self.wall_start is None:
+                self.wall_start = time.monotonic()
+                self.latency_ns.clear()
             u = self.u_cmd
             if u is None or time.monotonic() - self.t_cmd > self.timeout:
                 if u is not None:
@@ -158,8 +181,14 @@ def main(argv: list[str] | None = None) -> int:
                 self.finish()
 
         def summary(self) -> dict:
+            wall = time.monotonic() - self.wall_start if self.wall_start is not None else 0.0
+            lat = np.array(self.latency_ns, dtype=float) * 1e-6
             return {"steps": self.steps, "sim_time": round(self.t, 6), "min_r": self.rmin, "max_r": self.rmax,
-                    "final_state": list(self.x), **self.stats}
+                    "final_state": list(self.x), **self.stats,
+                    "wall_time": round(wall, 4), "achieved_rate_hz": round(self.steps / wall, 2) if wall else 0.0,
+                    "latency_ms_p50": round(float(np.percentile(lat, 50)), 4) if lat.size else None,
+                    "latency_ms_p99": round(float(np.percentile(lat, 99)), 4) if lat.size else None,
+                    "latency_samples": int(lat.size)}
 
         def finish(self):
             self.done = True
@@ -172,8 +201,11 @@ def main(argv: list[str] | None = None) -> int:
 
     rclpy.init(args=sys.argv if argv is None else argv)
     node = CruisePlant()
+    kind = node.declare_parameter("executor", "single").value
+    executor = _make_executor(kind, node)
+    executor.add_node(node)
     try:
-        rclpy.spin(node)
+        executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

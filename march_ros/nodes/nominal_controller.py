@@ -56,6 +56,19 @@ def nominal_control_batch(x: np.ndarray, t: np.ndarray, params: dict | None = No
     return np.clip(u, -p["u_max"], p["u_max"])
 
 
+def _make_executor(kind, node):
+    """'single' = SingleThreadedExecutor, 'events' = rclpy.experimental.EventsExecutor."""
+    from rclpy.executors import SingleThreadedExecutor
+
+    if kind == "events":
+        try:
+            from rclpy.experimental import EventsExecutor
+            return EventsExecutor()
+        except Exception as exc:  # pragma: no cover
+            node.get_logger().warning(f"EventsExecutor unavailable ({exc}); using SingleThreadedExecutor")
+    return SingleThreadedExecutor()
+
+
 def main(argv: list[str] | None = None) -> int:
     from march_ros.ros_env import apply_loopback_env
 
@@ -101,8 +114,11 @@ def main(argv: list[str] | None = None) -> int:
 
     rclpy.init(args=sys.argv if argv is None else argv)
     node = NominalController()
+    kind = node.declare_parameter("executor", "single").value
+    executor = _make_executor(kind, node)
+    executor.add_node(node)
     try:
-        rclpy.spin(node)
+        executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

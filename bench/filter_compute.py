@@ -1,0 +1,73 @@
+"""In-process SafetyFilter.filter compute time: p50/p99 over many random states (no ROS).
+
+Prints one table row per QP path:
+  osqp_cached  one osqp.OSQP object per grid, update(q, l, A) + warm start per call (SafetyFilter default)
+  qpsolvers    qpsolvers.solve_problem(..., solver="osqp", initvals=...) per call (a fresh OSQP setup)
+for three state mixes: all (random states in the refined kernel, random nominal in the force box),
+qp (only calls where the QP had to be solved: reason ok) and fallback (states outside the kernel).
+Target: p99 <= 0.5 ms. Times are measured, never asserted.
+
+    PYTHONPATH=. .venv/bin/python bench/filter_compute.py [--n 20000]
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from march_ros.filter import FilterConfig, SafetyFilter  # noqa: E402
+from march_ros.filter.simulate import sample_kernel_starts  # noqa: E402
+from march_ros.problem import RefineProblem  # noqa: E402
+
+U_MAX = 4855.95
+
+
+def run(backend: str, vg, X, U) -> dict:
+    sf = SafetyFilter(FilterConfig(backend=backend), vg)
+    for x, u in zip(X[:200], U[:200]):  # warm-up
+        sf.filter(x, u, 0.0)
+    by: dict[str, list] = {}
+    wall = []
+    for x, u in zip(X, U):
+        t0 = time.perf_counter()
+        d = sf.filter(x, u, 0.0)
+        wall.append(time.perf_counter() - t0)
+        by.setdefault(d.reason, []).append(d.compute_time)
+    return {"all": np.array(wall), **{k: np.array(v) for k, v in by.items()}}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--n", type=int, default=20000)
+    args = ap.parse_args()
+    problem = RefineProblem.from_file(str(Path(__file__).resolve().parent.parent / "config" / "cruise.yaml"))
+    vg = problem.value_grid(problem.solve())
+    rng = np.random.default_rng(0)
+    X = sample_kernel_starts(vg, args.n, seed=1)
+    U = rng.uniform(-U_MAX, U_MAX, (args.n, 1))
+    Xout = np.column_stack([rng.uniform(-20, 20, args.n // 4), rng.uniform(20, 80, args.n // 4)])
+    print(f"SafetyFilter.filter on the refined cruise grid 75x75, {args.n} random kernel states + "
+          f"{len(Xout)} random box states")
+    print(f"{'backend':<13}{'mix':<16}{'calls':>8}{'p50 [us]':>11}{'p99 [us]':>11}{'max [us]':>11}  p99<=0.5ms")
+    for backend in ("osqp_cached", "qpsolvers"):
+        res = run(backend, vg, X, U)
+        res_out = run(backend, vg, Xout, U[:len(Xout)])
+        rows = [("all", res["all"]), ("qp (ok)", res.get("ok", np.zeros(0))),
+                ("inactive", res.get("inactive", np.zeros(0))),
+                ("box: fallback", np.concatenate([res_out.get(k, np.zeros(0)) for k in ("qp_infeasible", "qp_failed")]))]
+        for name, t in rows:
+            if t.size == 0:
+                continue
+            p50, p99, mx = (np.percentile(t, 50) * 1e6, np.percentile(t, 99) * 1e6, t.max() * 1e6)
+            print(f"{backend:<13}{name:<16}{t.size:>8}{p50:>11.1f}{p99:>11.1f}{mx:>11.1f}  "
+                  f"{'yes' if p99 <= 500 else 'NO'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

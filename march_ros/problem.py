@@ -24,7 +24,7 @@ from .value_grid import ValueGrid
 
 __all__ = ["RefineProblem", "load_config", "NOMINAL_TYPES"]
 
-NOMINAL_TYPES = ("failure_margin", "boxes", "grid_file")
+NOMINAL_TYPES = ("failure_margin", "boxes", "grid_file", "mlp")
 _SETTING_NAMES = {f.name for f in fields(SolverSettings)}
 
 
@@ -147,6 +147,8 @@ class RefineProblem:
                     inside &= (x[d] >= lo[d]) & (x[d] <= hi[d])
                 failure |= inside
             return signed_distance(self.grid, ~failure)
+        if kind == "mlp":
+            return self._mlp_initial_values()
         path = self.nominal.get("path")
         if not path:
             raise ValueError("nominal.path: give the .npz value-grid file for nominal.type grid_file")
@@ -156,12 +158,46 @@ class RefineProblem:
                              f"{self.grid.shape}; make them match")
         return vg.values.copy()
 
+    def _mlp_initial_values(self) -> np.ndarray:
+        """Thesis 5.2.1: L = {h < 0} (joined with the system's own failure set, so a network that
+        is positive somewhere in the failure set cannot put those cells in the kernel), values
+        re-initialised to the signed distance to L."""
+        from .neural.source import mlp_values_on_grid
+
+        path = self.nominal.get("path")
+        if not path:
+            raise ValueError("nominal.path: give the MLP .npz for nominal.type mlp")
+        inside = mlp_values_on_grid(self.grid, self._resolve(path)) >= 0
+        fm = getattr(self.dynamics, "failure_margin", None)
+        if fm is not None:
+            inside &= np.asarray(fm(self.grid.mesh())) >= 0
+        if inside.all() or not inside.any():
+            raise ValueError(f"nominal.path: {path}: h >= 0 on {'every' if inside.all() else 'no'} safe grid cell, "
+                             "so there is no boundary; check the network and grid.lo/hi")
+        return signed_distance(self.grid, inside)
+
+    @staticmethod
+    def _resolve(path: str) -> str:
+        """A relative nominal path is looked up as given, then next to the shipped configs."""
+        import os
+
+        if os.path.exists(path) or os.path.isabs(path):
+            return path
+        here = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "config")
+        for base in (here, os.path.join(os.sys.prefix, "share", "march_ros", "config")):
+            cand = os.path.normpath(os.path.join(base, path))
+            if os.path.exists(cand):
+                return cand
+        return path
+
     def problem_hash(self) -> str:
         """sha256 of everything that determines the result (file sources by checksum)."""
         nominal = dict(self.nominal)
-        if nominal["type"] == "grid_file" and nominal.get("path"):
-            with np.load(nominal["path"], allow_pickle=False) as z:
-                nominal["checksum"] = str(z["checksum"])
+        if nominal["type"] in ("grid_file", "mlp") and nominal.get("path"):
+            import hashlib as _h
+
+            with open(self._resolve(nominal["path"]), "rb") as fh:
+                nominal["file_sha256"] = _h.sha256(fh.read()).hexdigest()
             nominal.pop("path")
         desc = {"system": self.dynamics.name, "params": self.dynamics.params, "grid": self.grid.to_dict(),
                 "nominal": nominal, "solver": self.solver_name, "settings": self.settings.to_dict(),

@@ -1,0 +1,24 @@
+# Vertical quadcopter refined from the shipped leaky neural CBF (thesis 5.2).
+# Every key is documented in config/README.md.
+description: planar quadcopter, V_0 = signed distance to L = {h < 0} of config/neural/quadcopter_ncbf.npz
+system:
+  name: quadcopter
+  params: {mass: 2.5, Cd_v: 0.25, Cd_phi: 0.02255, gravity: 9.81, Iyy: 1.0, arm: 1.0,
+           T_min: 0.0, T_max: 18.39375, z_min: 1.0, z_max: 9.0}
+grid:
+  lo: [0.0, -8.0, -3.141592653589793, -10.0]
+  hi: [10.0, 8.0, 3.141592653589793, 10.0]
+  shape: [31, 25, 41, 25]
+nominal:
+  type: mlp
+  path: neural/quadcopter_ncbf.npz   # relative paths are also looked up next to the shipped configs
+solver:
+  name: march
+  scheme: weno5
+  rk_order: 3
+  cfl: 0.75
+  eps: 1.5
+  band_below: 0.5
+  tol: 1.0e-3
+  boundary: linear
+  max_iterations: 20000

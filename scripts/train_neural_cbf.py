@@ -50,7 +50,7 @@ def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n")[1])
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="config/neural/quadcopter_ncbf.npz")
-    p.add_argument("--n-init", type=int, default=6000, help="number of simulated trajectories")
+    p.add_argument("--n-init", type=int, default=20000, help="number of simulated trajectories")
     p.add_argument("--horizon", type=float, default=3.0, help="simulated seconds per trajectory")
     p.add_argument("--dt", type=float, default=0.02, help="RK4 step [s]")
     p.add_argument("--n-failure", type=int, default=20000,

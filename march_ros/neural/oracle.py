@@ -57,6 +57,11 @@ def _imul(al, au, bl, bu):
             np.maximum(np.maximum(p1, p2), np.maximum(p3, p4)))
 
 
+def _imul_pos(al, au, tl, tu):
+    """Interval product [al, au] * [tl, tu] when 0 <= tl <= tu (fewer operations)."""
+    return np.minimum(al * tl, al * tu), np.maximum(au * tl, au * tu)
+
+
 def _scale(al, au, c):
     """Interval [al, au] times a scalar or array ``c``."""
     a, b = al * c, au * c
@@ -102,13 +107,109 @@ def _tanh_prime_interval(zl, zu):
     return np.maximum(lo, 0.0), hi
 
 
-# ---- IBP through the MLP ---------------------------------------------------
-def ibp_value_gradient(mlp: MLP, lo: np.ndarray, hi: np.ndarray):
+# ---- bound propagation through the MLP -------------------------------------
+_TPP_ARG = float(np.arctanh(1.0 / np.sqrt(3.0)))   # tanh'' extremes at z = -+ this
+_TPP_MAX = 4.0 / (3.0 * np.sqrt(3.0))             # |tanh''| <= 4 / (3 sqrt 3)
+
+
+def _tpp(z):
+    t = np.tanh(z)
+    return -2.0 * t * (1.0 - t * t)
+
+
+def _tanh_second_interval(zl, zu):
+    """Interval of ``tanh''(z) = -2 tanh (1 - tanh^2)`` over ``[zl, zu]``."""
+    a, b = _tpp(zl), _tpp(zu)
+    lo, hi = np.minimum(a, b), np.maximum(a, b)
+    hi = np.where((zl <= -_TPP_ARG) & (zu >= -_TPP_ARG), _TPP_MAX, hi)
+    lo = np.where((zl <= _TPP_ARG) & (zu >= _TPP_ARG), -_TPP_MAX, lo)
+    return lo, hi
+
+
+def _sinusoid_interval(amp, shift, lo, hi):
+    """Exact interval of ``amp * sin(phi + shift)`` for phi in ``[lo, hi]``; amp >= 0.
+
+    ``amp`` and ``shift`` have shape (H,), ``lo``/``hi`` (N,); result (N, H).
+    """
+    sl, sh = interval_sin(lo[:, None] + shift[None, :], hi[:, None] + shift[None, :])
+    return amp * sl, amp * sh
+
+
+def _cmat(w, lo, hi):
+    """Interval of ``w @ x`` over axis 1 of x: x interval (N, in, k) -> (N, out, k)."""
+    c, r = 0.5 * (lo + hi), 0.5 * (hi - lo)
+    cc = np.tensordot(c, w, axes=([1], [1])).transpose(0, 2, 1)
+    rr = np.tensordot(r, np.abs(w), axes=([1], [1])).transpose(0, 2, 1)
+    return cc - rr, cc + rr
+
+
+# the 10 distinct entries (a <= b) of a symmetric 4 x 4 Hessian
+_PA, _PB = np.triu_indices(STATE_DIM)
+_PHIPHI = int(np.flatnonzero((_PA == 2) & (_PB == 2))[0])
+_DIAG = np.flatnonzero(_PA == _PB)
+
+
+def _first_layer(mlp: MLP, lo, hi):
+    """Pre-activation of layer 0 and its first/second state derivatives, as intervals.
+
+    ``W0 s(x)`` splits into an affine part in (z, v_z, omega) and the sinusoid
+    ``W0[:,2] sin phi + W0[:,3] cos phi = R sin(phi + theta)``, whose interval
+    (and that of its phi-derivatives) is computed exactly per neuron.
+    """
+    w, b = mlp.weights[0], mlp.biases[0]
+    off, sc = mlp.x_offset, mlp.x_scale
+    A = np.stack([w[:, 0] / sc[0], w[:, 1] / sc[1], w[:, 4] / sc[3]], axis=1)     # (H, 3)
+    const = b - A @ np.array([off[0], off[1], off[3]])
+    cl = np.stack([lo[:, 0], lo[:, 1], lo[:, 3]], axis=1)
+    ch = np.stack([hi[:, 0], hi[:, 1], hi[:, 3]], axis=1)
+    c, r = 0.5 * (cl + ch), 0.5 * (ch - cl)
+    zc = c @ A.T + const
+    zr = r @ np.abs(A).T
+    amp = np.hypot(w[:, 2], w[:, 3])
+    theta = np.arctan2(w[:, 3], w[:, 2])          # w2 sin p + w3 cos p = amp sin(p + theta)
+    sl, sh = _sinusoid_interval(amp, theta, lo[:, 2], hi[:, 2])
+    zl, zu = zc - zr + sl, zc + zr + sh
+    n, hdim = lo.shape[0], w.shape[0]
+    # d z / d x: columns (z, v_z, phi, omega); the phi column is amp cos(phi + theta)
+    jl = np.zeros((n, hdim, STATE_DIM))
+    ju = np.zeros((n, hdim, STATE_DIM))
+    for col, a_col in ((0, 0), (1, 1), (3, 2)):
+        jl[:, :, col] = A[:, a_col]
+        ju[:, :, col] = A[:, a_col]
+    pl, ph = _sinusoid_interval(amp, theta + 0.5 * np.pi, lo[:, 2], hi[:, 2])
+    jl[:, :, 2], ju[:, :, 2] = pl, ph
+    # d2 z / dx2: only (phi, phi) = -amp sin(phi + theta)
+    hl = np.zeros((n, hdim, _PA.size))
+    hu = np.zeros((n, hdim, _PA.size))
+    hl[:, :, _PHIPHI], hu[:, :, _PHIPHI] = -sh, -sl
+    return (zl, zu), (jl, ju), (hl, hu)
+
+
+def _outer_interval(jl, ju):
+    """Interval of ``J[..., a] J[..., b]`` for the 10 pairs a <= b; squares kept non-negative."""
+    ol, ou = _imul(jl[..., _PA], ju[..., _PA], jl[..., _PB], ju[..., _PB])
+    sq_hi = np.maximum(jl ** 2, ju ** 2)
+    sq_lo = np.where((jl <= 0) & (ju >= 0), 0.0, np.minimum(jl ** 2, ju ** 2))
+    ol[..., _DIAG] = sq_lo
+    ou[..., _DIAG] = sq_hi
+    return ol, ou
+
+
+def ibp_value_gradient(mlp: MLP, lo: np.ndarray, hi: np.ndarray, hessian: bool = True):
     """Sound intervals of ``h`` and ``grad h`` over the boxes ``[lo, hi]`` (N, 4) each.
 
     Returns ``(h_lo, h_hi, g_lo, g_hi)`` with shapes (N,), (N,), (N, 4), (N, 4);
     the gradient is w.r.t. the state coordinates ``(z, v_z, phi, omega)``.
-    ``h`` is the intersection of plain IBP and the mean-value form.
+
+    Each is the intersection of several sound enclosures:
+    * ``h``: plain interval propagation (IBP); the mean-value form
+      ``h(x_c) + [grad h] . (x - x_c)``; and (with ``hessian``) the second-order
+      form ``h(x_c) + grad h(x_c) . d + d^T [Hess h] d / 2``;
+    * ``grad h``: backward interval propagation through ``tanh' = 1 - tanh^2``;
+      forward-mode interval propagation; and (with ``hessian``) the mean-value
+      form ``grad h(x_c) + [Hess h] (x - x_c)``, the interval Hessian coming from
+      forward-mode propagation of second derivatives (``tanh''``).
+    The first layer is exact per neuron (its phi part is one sinusoid).
     """
     lo = np.asarray(lo, dtype=np.float64)
     hi = np.asarray(hi, dtype=np.float64)
@@ -116,50 +217,64 @@ def ibp_value_gradient(mlp: MLP, lo: np.ndarray, hi: np.ndarray):
         raise ValueError(f"ibp: lo and hi must both have shape (N, {STATE_DIM}), got {lo.shape}, {hi.shape}")
     if np.any(lo > hi):
         raise ValueError("ibp: every box needs lo <= hi")
-    off, sc = mlp.x_offset, mlp.x_scale
-    sin_l, sin_h = interval_sin(lo[:, 2], hi[:, 2])
-    cos_l, cos_h = interval_cos(lo[:, 2], hi[:, 2])
-    fl = np.stack([(lo[:, 0] - off[0]) / sc[0], (lo[:, 1] - off[1]) / sc[1], sin_l, cos_l,
-                   (lo[:, 3] - off[3]) / sc[3]], axis=1)
-    fh = np.stack([(hi[:, 0] - off[0]) / sc[0], (hi[:, 1] - off[1]) / sc[1], sin_h, cos_h,
-                   (hi[:, 3] - off[3]) / sc[3]], axis=1)
-    # forward
-    al, ah = fl, fh
-    pre = []
-    for w, b in zip(mlp.weights[:-1], mlp.biases[:-1]):
+    n = lo.shape[0]
+    (zl, zu), (jl, ju), (hl, hu) = _first_layer(mlp, lo, hi)
+    pre = [(zl, zu)]
+    nh = len(mlp.weights) - 1
+    for k in range(nh):
+        # activation of layer k and its derivatives (forward mode)
+        tl, tu = _tanh_prime_interval(zl, zu)
+        al, ah = np.tanh(zl), np.tanh(zu)
+        jal, jau = _imul_pos(jl, ju, tl[..., None], tu[..., None])
+        if hessian:
+            ql, qu = _tanh_second_interval(zl, zu)
+            ol, ou = _outer_interval(jl, ju)
+            x1 = _imul(ql[..., None], qu[..., None], ol, ou)
+            x2 = _imul_pos(hl, hu, tl[..., None], tu[..., None])
+            hal, hau = x1[0] + x2[0], x1[1] + x2[1]
+        w, b = mlp.weights[k + 1], mlp.biases[k + 1]
         c, r = 0.5 * (al + ah), 0.5 * (ah - al)
         zc, zr = c @ w.T + b, r @ np.abs(w).T
         zl, zu = zc - zr, zc + zr
-        pre.append((zl, zu))
-        al, ah = np.tanh(zl), np.tanh(zu)
-    w, b = mlp.weights[-1], mlp.biases[-1]
-    c, r = 0.5 * (al + ah), 0.5 * (ah - al)
-    h_lo = (c @ w.T + b - r @ np.abs(w).T)[:, 0]
-    h_hi = (c @ w.T + b + r @ np.abs(w).T)[:, 0]
-    # backward: delta = dh/da_k as an interval
-    n = lo.shape[0]
-    dl = np.broadcast_to(w, (n, w.shape[1])).copy()
+        jl, ju = _cmat(w, jal, jau)
+        if hessian:
+            hl, hu = _cmat(w, hal, hau)
+        if k + 1 < nh:
+            pre.append((zl, zu))
+    # output layer (linear): zl/zu, jl/ju, hl/hu now describe h itself (shape (N, 1, ...))
+    h_lo, h_hi = zl[:, 0], zu[:, 0]
+    g_lo, g_hi = jl[:, 0, :], ju[:, 0, :]
+    # backward interval propagation of dh/d(pre-activation 0), then chain to the state
+    w_out = mlp.weights[-1]
+    dl = np.broadcast_to(w_out, (n, w_out.shape[1])).copy()
     du = dl.copy()
-    for k in range(len(pre) - 1, -1, -1):
+    for k in range(nh - 1, -1, -1):
         tl, tu = _tanh_prime_interval(*pre[k])
-        ml, mu = _imul(dl, du, tl, tu)
-        wk = mlp.weights[k]
+        ml, mu = _imul_pos(dl, du, tl, tu)
+        if k == 0:
+            break
         mc, mr = 0.5 * (ml + mu), 0.5 * (mu - ml)
-        c2, r2 = mc @ wk, mr @ np.abs(wk)
-        dl, du = c2 - r2, c2 + r2
-    # dl, du: dh/ds over the box, (N, 5); chain rule to the state
-    g_lo = np.empty((n, STATE_DIM))
-    g_hi = np.empty((n, STATE_DIM))
-    g_lo[:, 0], g_hi[:, 0] = dl[:, 0] / sc[0], du[:, 0] / sc[0]
-    g_lo[:, 1], g_hi[:, 1] = dl[:, 1] / sc[1], du[:, 1] / sc[1]
-    g_lo[:, 3], g_hi[:, 3] = dl[:, 4] / sc[3], du[:, 4] / sc[3]
-    a_l, a_h = _imul(cos_l, cos_h, dl[:, 2], du[:, 2])
-    b_l, b_h = _imul(sin_l, sin_h, dl[:, 3], du[:, 3])
-    g_lo[:, 2], g_hi[:, 2] = a_l - b_h, a_h - b_l
-    # mean-value form for h: h(x_c) + [grad h] . (x - x_c)
+        wk = mlp.weights[k]
+        dl, du = mc @ wk - mr @ np.abs(wk), mc @ wk + mr @ np.abs(wk)
+    # ml/mu: dh/dz0 (N, H0); dz0/dx interval from the first layer
+    _, (j0l, j0u), _ = _first_layer(mlp, lo, hi)
+    prod = _imul(ml[..., None], mu[..., None], j0l, j0u)
+    g_lo = np.maximum(g_lo, prod[0].sum(axis=1))
+    g_hi = np.minimum(g_hi, prod[1].sum(axis=1))
     xc = 0.5 * (lo + hi)
     rad = 0.5 * (hi - lo)
-    hc = mlp.value(xc)
+    hc, gc = mlp.value_and_gradient(xc)
+    if hessian:
+        hpair = np.maximum(np.abs(hl[:, 0]), np.abs(hu[:, 0]))    # (N, 10)
+        habs = np.empty((n, STATE_DIM, STATE_DIM))
+        habs[:, _PA, _PB] = hpair
+        habs[:, _PB, _PA] = hpair
+        gspread = np.einsum("nab,nb->na", habs, rad)
+        g_lo = np.maximum(g_lo, gc - gspread)
+        g_hi = np.minimum(g_hi, gc + gspread)
+        h2 = np.sum(np.abs(gc) * rad, axis=1) + 0.5 * np.einsum("na,nab,nb->n", rad, habs, rad)
+        h_lo = np.maximum(h_lo, hc - h2)
+        h_hi = np.minimum(h_hi, hc + h2)
     spread = np.sum(np.maximum(np.abs(g_lo), np.abs(g_hi)) * rad, axis=1)
     h_lo = np.maximum(h_lo, hc - spread)
     h_hi = np.minimum(h_hi, hc + spread)
@@ -241,16 +356,58 @@ def _cell_boxes(grid: Grid, cells: np.ndarray, splits: int):
     h = grid.spacing
     if splits == 1:
         return x - 0.5 * h, x + 0.5 * h
+    return _split_boxes(x - 0.5 * h, x + 0.5 * h, splits)
+
+
+def _split_boxes(lo, hi, splits: int = 2):
+    """Each box (N, d) cut into ``splits**d`` equal sub-boxes: (N * splits**d, d), box-major."""
+    d = lo.shape[1]
     k = np.arange(splits)
-    offs = np.stack(np.meshgrid(*[k] * grid.ndim, indexing="ij"), axis=-1).reshape(-1, grid.ndim)
-    sub = h / splits
-    lo = (x[:, None, :] - 0.5 * h) + offs[None, :, :] * sub
-    return lo.reshape(-1, grid.ndim), (lo + sub).reshape(-1, grid.ndim)
+    offs = np.stack(np.meshgrid(*[k] * d, indexing="ij"), axis=-1).reshape(-1, d)
+    sub = (hi - lo) / splits
+    slo = lo[:, None, :] + offs[None, :, :] * sub[:, None, :]
+    shi = np.where(offs[None, :, :] == splits - 1, hi[:, None, :], slo + sub[:, None, :])
+    return slo.reshape(-1, d), shi.reshape(-1, d)
+
+
+class _BoxChecker:
+    """Branch and bound over boxes: bound, refute at the centre, bisect, recurse."""
+
+    def __init__(self, mlp, dynamics, gamma, batch):
+        from .leakiness import barrier_condition
+        self.mlp, self.dynamics, self.gamma, self.batch = mlp, dynamics, gamma, batch
+        self.condition = barrier_condition
+        self.boxes = 0
+        self.refuted_roots = 0
+
+    def bound(self, lo, hi):
+        out = np.empty(lo.shape[0])
+        for s in range(0, lo.shape[0], self.batch):
+            out[s:s + self.batch] = cell_condition_lower_bound(self.mlp, self.dynamics, lo[s:s + self.batch],
+                                                               hi[s:s + self.batch], self.gamma)[0]
+        self.boxes += lo.shape[0]
+        return out
+
+    def check(self, lo, hi, depth: int, root: bool = False):
+        ok = self.bound(lo, hi) >= 0.0
+        if depth <= 0:
+            return ok
+        idx = np.flatnonzero(~ok)
+        if idx.size:
+            centre = self.condition(self.mlp, self.dynamics, 0.5 * (lo[idx] + hi[idx]), self.gamma)
+            if root:
+                self.refuted_roots += int(np.count_nonzero(centre < 0))
+            idx = idx[centre >= 0]        # a violating centre: the box can never be certified
+        if idx.size:
+            clo, chi = _split_boxes(lo[idx], hi[idx], 2)
+            sub = self.check(clo, chi, depth - 1)
+            ok[idx] = sub.reshape(idx.size, -1).all(axis=1)
+        return ok
 
 
 def certify_band(mlp: MLP, dynamics, grid: Grid, values: np.ndarray, eps: float,
                  gamma: float | None = None, band: np.ndarray | None = None,
-                 batch: int = 20000, splits: int = 1):
+                 batch: int = 4000, splits: int = 1, depth: int = 2):
     """Algorithm 1 step 2: the oracle-certified mask C over the band ``|V_0| < eps``.
 
     Args:
@@ -261,12 +418,17 @@ def certify_band(mlp: MLP, dynamics, grid: Grid, values: np.ndarray, eps: float,
         eps: band half-width; cells with ``|V_0| < eps`` are checked.
         gamma: the CBF rate; default the network's training gamma (metadata).
         band: optional boolean mask of the cells to check instead of ``|V_0| < eps``.
-        batch: cells per vectorised batch.
-        splits: split each cell into ``splits**4`` sub-boxes (>= 1).
+        batch: boxes per vectorised batch (memory ~ 0.1 MB per box for a 2 x 32 net).
+        splits: cut every cell into ``splits**4`` sub-boxes before bounding (>= 1).
+        depth: adaptive refinement: a box whose bound is negative but whose centre
+            satisfies the condition is bisected on every axis (16 children), up to
+            ``depth`` times; it is certified when all its children are.
 
     Returns ``(certified, stats)``: a boolean mask of ``grid.shape`` (True only on
-    checked cells whose bound is >= 0) and a dict with ``cells_checked``,
-    ``certified``, ``fraction``, ``seconds``, ``gamma``, ``eps``, ``splits``.
+    checked cells whose every (sub-)box bound is >= 0) and a dict with
+    ``cells_checked``, ``certified``, ``fraction``, ``refuted`` (cells whose
+    centre violates the condition: certainly not certifiable), ``boxes_bounded``,
+    ``seconds``, ``gamma``, ``eps``, ``splits``, ``depth``.
     """
     t0 = time.perf_counter()
     if grid.ndim != STATE_DIM:
@@ -278,10 +440,15 @@ def certify_band(mlp: MLP, dynamics, grid: Grid, values: np.ndarray, eps: float,
         gamma = mlp.gamma
         if gamma is None:
             raise ValueError("oracle: gamma not given and the network's metadata has none; pass gamma=")
+    gamma = float(gamma)
+    if not np.isfinite(gamma) or gamma < 0:
+        raise ValueError(f"oracle: gamma must be a finite number >= 0, got {gamma}")
     if not (isinstance(splits, (int, np.integer)) and splits >= 1):
         raise ValueError(f"oracle: splits must be an integer >= 1, got {splits!r}")
-    if batch < 1:
-        raise ValueError(f"oracle: batch must be >= 1, got {batch}")
+    if not (isinstance(depth, (int, np.integer)) and depth >= 0):
+        raise ValueError(f"oracle: depth must be an integer >= 0, got {depth!r}")
+    if not (isinstance(batch, (int, np.integer)) and batch >= 1):
+        raise ValueError(f"oracle: batch must be an integer >= 1, got {batch!r}")
     if band is None:
         eps = float(eps)
         if not eps > 0:
@@ -293,18 +460,20 @@ def certify_band(mlp: MLP, dynamics, grid: Grid, values: np.ndarray, eps: float,
             raise ValueError(f"oracle: band mask shape {band.shape} != grid shape {grid.shape}")
     cells = np.flatnonzero(band.reshape(-1))
     ok = np.zeros(cells.size, dtype=bool)
-    per = max(1, int(batch) // (splits ** STATE_DIM))
+    checker = _BoxChecker(mlp, dynamics, gamma, int(batch))
+    per = max(1, 50000 // (splits ** STATE_DIM))
     for s in range(0, cells.size, per):
         chunk = cells[s:s + per]
         lo, hi = _cell_boxes(grid, chunk, splits)
-        lb, _ = cell_condition_lower_bound(mlp, dynamics, lo, hi, gamma)
-        lb = lb.reshape(chunk.size, -1).min(axis=1)
-        ok[s:s + per] = lb >= 0.0
+        sub = checker.check(lo, hi, int(depth), root=splits == 1)
+        ok[s:s + per] = sub.reshape(chunk.size, -1).all(axis=1)
     certified = np.zeros(grid.size, dtype=bool)
     certified[cells[ok]] = True
     n = int(cells.size)
     stats = {"cells_checked": n, "certified": int(ok.sum()),
              "fraction": float(ok.sum() / n) if n else 0.0,
-             "seconds": time.perf_counter() - t0, "gamma": float(gamma),
-             "eps": None if eps is None else float(eps), "splits": int(splits)}
+             "refuted": int(checker.refuted_roots) if splits == 1 else None,
+             "boxes_bounded": int(checker.boxes),
+             "seconds": time.perf_counter() - t0, "gamma": gamma,
+             "eps": None if eps is None else float(eps), "splits": int(splits), "depth": int(depth)}
     return certified.reshape(grid.shape), stats

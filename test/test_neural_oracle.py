@@ -172,3 +172,34 @@ def test_bad_input_errors():
         cell_condition_lower_bound(mlp, Cruise(), np.zeros((1, 4)), np.ones((1, 4)), 1.0)
     with pytest.raises(ValueError, match="lo <= hi"):
         ibp_value_gradient(mlp, np.ones((1, 4)), np.zeros((1, 4)))
+
+
+@pytest.mark.parametrize("hidden", [(7,), (12, 9), (9, 6, 4)])
+def test_numba_kernel_matches_numpy_reference(hidden):
+    from march_ros.neural import _oracle_kernel
+    if not _oracle_kernel.available():
+        pytest.skip("numba not installed")
+    mlp = random_mlp(len(hidden) + 10, hidden, 1.0)
+    dyn = Quadcopter()
+    lo, hi = random_boxes(np.random.default_rng(11), 500, CELL)
+    ref, ref_u = cell_condition_lower_bound(mlp, dyn, lo, hi, 0.9, backend="numpy")
+    fast, fast_u = cell_condition_lower_bound(mlp, dyn, lo, hi, 0.9, backend="numba")
+    np.testing.assert_allclose(fast, ref, rtol=1e-10, atol=1e-10)
+    assert np.mean(np.all(fast_u == ref_u, axis=1)) > 0.99
+    X = samples_in(lo, hi, np.random.default_rng(12), 50)
+    c = barrier_condition(mlp, dyn, X.reshape(-1, 4), 0.9).reshape(X.shape[:2])
+    assert np.all(fast <= c.min(axis=1) + 1e-12)
+
+
+def test_backends_certify_the_same_cells(band_sample):
+    from march_ros.neural import _oracle_kernel
+    if not _oracle_kernel.available():
+        pytest.skip("numba not installed")
+    grid, mlp, band = band_sample
+    v = np.zeros(grid.shape)
+    Cn, sn = certify_band(mlp, Quadcopter(), grid, v, 1.0, band=band, depth=1, backend="numpy")
+    Cb, sb = certify_band(mlp, Quadcopter(), grid, v, 1.0, band=band, depth=1, backend="numba")
+    assert sb["backend"] == "numba" and sn["backend"] == "numpy"
+    assert np.count_nonzero(Cn != Cb) <= 1          # equal bounds up to rounding at exactly 0
+    with pytest.raises(ValueError, match="backend must be"):
+        certify_band(mlp, Quadcopter(), grid, v, 1.0, band=band, backend="gpu")

@@ -307,11 +307,26 @@ def _control_candidates(ulo: np.ndarray, uhi: np.ndarray) -> np.ndarray:
     return np.stack([g.reshape(-1) for g in grid], axis=1)  # (9, 2)
 
 
-def cell_condition_lower_bound(mlp: MLP, dynamics, lo: np.ndarray, hi: np.ndarray, gamma: float):
+def _resolve_backend(backend: str) -> str:
+    from . import _oracle_kernel
+    if backend not in ("auto", "numba", "numpy"):
+        raise ValueError(f"oracle: backend must be 'auto', 'numba' or 'numpy', got {backend!r}")
+    if backend == "auto":
+        return "numba" if _oracle_kernel.available() else "numpy"
+    if backend == "numba" and not _oracle_kernel.available():
+        raise ValueError("oracle: backend 'numba' needs numba (pip install -r requirements.txt); "
+                         "or use backend='numpy'")
+    return backend
+
+
+def cell_condition_lower_bound(mlp: MLP, dynamics, lo: np.ndarray, hi: np.ndarray, gamma: float,
+                               backend: str = "numpy", _packed=None):
     """Sound lower bound over each box of ``max_u grad h . (f + g u) + gamma h``.
 
     ``lo``, ``hi``: (N, 4) box corners. Returns ``(bound (N,), best_u (N, 2))``
-    where ``best_u`` is the fixed control that achieved the bound.
+    where ``best_u`` is the fixed control that achieved the bound. ``backend``:
+    ``numpy`` (the vectorised reference, default), ``numba`` (the compiled
+    per-box kernel in ``_oracle_kernel``, same enclosures, ~8x faster) or ``auto``.
     """
     if getattr(dynamics, "name", None) != "quadcopter":
         raise ValueError(f"oracle: interval dynamics exist for 'quadcopter' only, got "
@@ -319,6 +334,17 @@ def cell_condition_lower_bound(mlp: MLP, dynamics, lo: np.ndarray, hi: np.ndarra
     gamma = float(gamma)
     if not np.isfinite(gamma) or gamma < 0:
         raise ValueError(f"oracle: gamma must be a finite number >= 0, got {gamma}")
+    if _resolve_backend(backend) == "numba":
+        lo = np.asarray(lo, dtype=np.float64)
+        hi = np.asarray(hi, dtype=np.float64)
+        if lo.ndim != 2 or lo.shape[1] != STATE_DIM or lo.shape != hi.shape:
+            raise ValueError(f"ibp: lo and hi must both have shape (N, {STATE_DIM}), got {lo.shape}, {hi.shape}")
+        if np.any(lo > hi):
+            raise ValueError("ibp: every box needs lo <= hi")
+        from . import _oracle_kernel
+        packed = _packed if _packed is not None else _oracle_kernel.pack(mlp)
+        return _oracle_kernel.bounds(mlp, packed, dynamics.params, np.atleast_1d(dynamics.control_lo),
+                                     np.atleast_1d(dynamics.control_hi), lo, hi, gamma)
     h_lo, h_hi, g_lo, g_hi = ibp_value_gradient(mlp, lo, hi)
     t = quadcopter_interval_terms(dynamics.params, lo, hi)
     # u-independent part: p_z v_z + p_v vdrift + p_phi omega + p_om odrift + gamma h
@@ -373,9 +399,14 @@ def _split_boxes(lo, hi, splits: int = 2):
 class _BoxChecker:
     """Branch and bound over boxes: bound, refute at the centre, bisect, recurse."""
 
-    def __init__(self, mlp, dynamics, gamma, batch):
+    def __init__(self, mlp, dynamics, gamma, batch, backend):
         from .leakiness import barrier_condition
         self.mlp, self.dynamics, self.gamma, self.batch = mlp, dynamics, gamma, batch
+        self.backend = _resolve_backend(backend)
+        self.packed = None
+        if self.backend == "numba":
+            from . import _oracle_kernel
+            self.packed = _oracle_kernel.pack(mlp)
         self.condition = barrier_condition
         self.boxes = 0
         self.refuted_roots = 0
@@ -383,31 +414,38 @@ class _BoxChecker:
     def bound(self, lo, hi):
         out = np.empty(lo.shape[0])
         for s in range(0, lo.shape[0], self.batch):
-            out[s:s + self.batch] = cell_condition_lower_bound(self.mlp, self.dynamics, lo[s:s + self.batch],
-                                                               hi[s:s + self.batch], self.gamma)[0]
+            out[s:s + self.batch] = cell_condition_lower_bound(
+                self.mlp, self.dynamics, lo[s:s + self.batch], hi[s:s + self.batch], self.gamma,
+                backend=self.backend, _packed=self.packed)[0]
         self.boxes += lo.shape[0]
         return out
 
-    def check(self, lo, hi, depth: int, root: bool = False):
+    def check(self, lo, hi, depth: int, group: int = 1, root: bool = False):
+        """Per box: certified? Boxes come in sibling groups of ``group``; a group with a
+        refuted member (violating centre) is dead, and none of its boxes is refined."""
         ok = self.bound(lo, hi) >= 0.0
         if depth <= 0:
             return ok
         idx = np.flatnonzero(~ok)
-        if idx.size:
-            centre = self.condition(self.mlp, self.dynamics, 0.5 * (lo[idx] + hi[idx]), self.gamma)
-            if root:
-                self.refuted_roots += int(np.count_nonzero(centre < 0))
-            idx = idx[centre >= 0]        # a violating centre: the box can never be certified
+        if idx.size == 0:
+            return ok
+        centre = self.condition(self.mlp, self.dynamics, 0.5 * (lo[idx] + hi[idx]), self.gamma)
+        refuted = np.zeros(ok.size, dtype=bool)
+        refuted[idx[centre < 0]] = True       # a violating centre: the box can never be certified
+        if root:
+            self.refuted_roots += int(refuted.sum())
+        dead = np.repeat(refuted.reshape(-1, group).any(axis=1), group) if group > 1 else refuted
+        idx = np.flatnonzero(~ok & ~dead)
         if idx.size:
             clo, chi = _split_boxes(lo[idx], hi[idx], 2)
-            sub = self.check(clo, chi, depth - 1)
+            sub = self.check(clo, chi, depth - 1, group=2 ** STATE_DIM)
             ok[idx] = sub.reshape(idx.size, -1).all(axis=1)
         return ok
 
 
 def certify_band(mlp: MLP, dynamics, grid: Grid, values: np.ndarray, eps: float,
                  gamma: float | None = None, band: np.ndarray | None = None,
-                 batch: int = 4000, splits: int = 1, depth: int = 2):
+                 batch: int = 4000, splits: int = 1, depth: int = 1, backend: str = "auto"):
     """Algorithm 1 step 2: the oracle-certified mask C over the band ``|V_0| < eps``.
 
     Args:
@@ -422,7 +460,10 @@ def certify_band(mlp: MLP, dynamics, grid: Grid, values: np.ndarray, eps: float,
         splits: cut every cell into ``splits**4`` sub-boxes before bounding (>= 1).
         depth: adaptive refinement: a box whose bound is negative but whose centre
             satisfies the condition is bisected on every axis (16 children), up to
-            ``depth`` times; it is certified when all its children are.
+            ``depth`` times; it is certified when all its children are. A box with a
+            violating child centre is given up at once.
+        backend: ``auto`` (numba when installed), ``numba`` or ``numpy`` (see
+            :func:`cell_condition_lower_bound`); both compute the same bounds.
 
     Returns ``(certified, stats)``: a boolean mask of ``grid.shape`` (True only on
     checked cells whose every (sub-)box bound is >= 0) and a dict with
@@ -460,12 +501,12 @@ def certify_band(mlp: MLP, dynamics, grid: Grid, values: np.ndarray, eps: float,
             raise ValueError(f"oracle: band mask shape {band.shape} != grid shape {grid.shape}")
     cells = np.flatnonzero(band.reshape(-1))
     ok = np.zeros(cells.size, dtype=bool)
-    checker = _BoxChecker(mlp, dynamics, gamma, int(batch))
+    checker = _BoxChecker(mlp, dynamics, gamma, int(batch), backend)
     per = max(1, 50000 // (splits ** STATE_DIM))
     for s in range(0, cells.size, per):
         chunk = cells[s:s + per]
         lo, hi = _cell_boxes(grid, chunk, splits)
-        sub = checker.check(lo, hi, int(depth), root=splits == 1)
+        sub = checker.check(lo, hi, int(depth), group=splits ** STATE_DIM, root=splits == 1)
         ok[s:s + per] = sub.reshape(chunk.size, -1).all(axis=1)
     certified = np.zeros(grid.size, dtype=bool)
     certified[cells[ok]] = True
@@ -475,5 +516,6 @@ def certify_band(mlp: MLP, dynamics, grid: Grid, values: np.ndarray, eps: float,
              "refuted": int(checker.refuted_roots) if splits == 1 else None,
              "boxes_bounded": int(checker.boxes),
              "seconds": time.perf_counter() - t0, "gamma": gamma,
-             "eps": None if eps is None else float(eps), "splits": int(splits), "depth": int(depth)}
+             "eps": None if eps is None else float(eps), "splits": int(splits), "depth": int(depth),
+             "backend": checker.backend}
     return certified.reshape(grid.shape), stats

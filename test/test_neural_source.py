@@ -99,3 +99,54 @@ def test_leakiness_of_the_shipped_candidate():
     assert 0.0 < out["fraction"] < 0.5          # the candidate is leaky, but not useless
     with pytest.raises(ValueError, match="method"):
         leakiness(mlp, Quadcopter(), method="grid")
+
+
+def test_shipped_report_matches_the_shipped_network():
+    import json
+    with open("config/neural/quadcopter_ncbf_report.json") as fh:
+        rep = json.load(fh)
+    mlp = MLP.load(NET)
+    assert rep["metadata"]["seed"] == mlp.metadata["seed"]
+    assert rep["metadata"]["gamma"] == mlp.gamma
+    assert rep["metadata"]["architecture"]["layers"] == mlp.layer_sizes
+    lk = rep["leakiness"]
+    again = leakiness(mlp, Quadcopter(), n_points=lk["points"], delta=lk["delta"], gamma=lk["gamma"],
+                      seed=lk["seed"], method=lk["method"])
+    assert again["leaky"] == lk["leaky"] and again["fraction"] == lk["fraction"]
+    # the candidate's L = {h < 0} covers (almost all of) the true failure set z < 1 or z > 9
+    assert rep["failure_set_check"]["fraction_h_nonneg_in_failure_set"] < 0.01
+
+
+def test_training_script_reproduces_the_shipped_network(tmp_path):
+    import os
+    import subprocess
+    py = ".venv-train/bin/python"
+    if not os.path.exists(py):
+        pytest.skip("no .venv-train (torch venv, see requirements-train.txt)")
+    out = tmp_path / "net.npz"
+    env = dict(os.environ, PYTHONPATH=".")
+    subprocess.run([py, "scripts/train_neural_cbf.py", "--out", str(out)], check=True, env=env,
+                   capture_output=True, timeout=300)
+    a, b = MLP.load(NET), MLP.load(str(out))
+    for wa, wb in zip(a.weights + a.biases, b.weights + b.biases):
+        np.testing.assert_array_equal(wa, wb)
+    assert a.metadata == b.metadata
+
+
+def test_oracle_command_line(tmp_path, capsys):
+    import json
+
+    import yaml
+
+    from march_ros.neural.oracle import main
+    with open("config/quadcopter.yaml") as fh:
+        cfg = yaml.safe_load(fh)
+    cfg["grid"]["shape"] = [9, 7, 11, 7]
+    p = tmp_path / "q.yaml"
+    p.write_text(yaml.safe_dump(cfg))
+    assert main(["--config", str(p), "--net", NET, "--eps", "1.0", "--depth", "0",
+                 "--out", str(tmp_path / "c.npy")]) == 0
+    stats = json.loads(capsys.readouterr().out)
+    C = np.load(tmp_path / "c.npy")
+    assert C.shape == (9, 7, 11, 7) and stats["certified"] == int(C.sum())
+    assert stats["grid_shape"] == [9, 7, 11, 7] and stats["cells_checked"] > 0

@@ -519,3 +519,39 @@ def certify_band(mlp: MLP, dynamics, grid: Grid, values: np.ndarray, eps: float,
              "eps": None if eps is None else float(eps), "splits": int(splits), "depth": int(depth),
              "backend": checker.backend}
     return certified.reshape(grid.shape), stats
+
+
+def main(argv=None) -> int:
+    """``python -m march_ros.neural.oracle``: certify the band of a config's grid, print JSON stats."""
+    import argparse
+    import json
+
+    from ..problem import RefineProblem
+    from .source import mlp_initial_values
+
+    p = argparse.ArgumentParser(description="Oracle (Algorithm 1 step 2) for an MLP barrier on a config's grid")
+    p.add_argument("--config", default="config/quadcopter.yaml")
+    p.add_argument("--net", default="config/neural/quadcopter_ncbf.npz")
+    p.add_argument("--eps", type=float, default=1.0, help="band |V_0| < eps")
+    p.add_argument("--gamma", type=float, default=None, help="default: the network's training gamma")
+    p.add_argument("--depth", type=int, default=1)
+    p.add_argument("--splits", type=int, default=1)
+    p.add_argument("--backend", default="auto")
+    p.add_argument("--out", default=None, help="save the certified mask (.npy)")
+    a = p.parse_args(argv)
+    prob = RefineProblem.from_file(a.config)
+    t0 = time.perf_counter()
+    v0 = mlp_initial_values(prob.grid, a.net)
+    t_init = time.perf_counter() - t0
+    C, stats = certify_band(MLP.load(a.net), prob.dynamics, prob.grid, v0, a.eps, gamma=a.gamma,
+                            depth=a.depth, splits=a.splits, backend=a.backend)
+    stats.update({"grid_shape": list(prob.grid.shape), "initial_values_seconds": t_init,
+                  "v0_nonneg_fraction": float(np.mean(v0 >= 0))})
+    if a.out:
+        np.save(a.out, C)
+    print(json.dumps(stats, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -278,3 +278,50 @@ def test_bad_parameters_fail_configure_and_node_stays_alive(launch_node, rclpy_n
     proc2.wait_for_log(r"configure failed: parameter gamma: must be a finite number, got 'fast'", timeout=60)
     time.sleep(0.5)
     assert proc2.alive() and "Traceback" not in proc2.log_text()
+
+
+def test_timer_and_state_triggers(launch_node, rclpy_node, grid_msg):
+    node, executor = rclpy_node
+    # timer trigger: commands are published with no input at all (fail-closed: the fallback)
+    prefix = f"/tft{os.getpid()}"
+    proc = launch_node(FILTER, ros_args=_filter_args(prefix, "-p", "trigger:=timer", "-p", "rate:=50.0",
+                                                      "-r", "__node:=cbf_filter_timer"), name="cbf_filter_timer")
+    proc.wait_for_log(r"activated: filtering", timeout=60)
+    peer = Peer(node, executor, prefix)
+    deadline = time.monotonic() + 20
+    while len(peer.status) < 5 and time.monotonic() < deadline:
+        peer.spin(0.05)
+    assert len(peer.status) >= 5, proc.log_text()[-2000:]
+    assert {s.reason for s in peer.status} == {"no_grid"}
+    assert all(list(c.u) == [BLIND] for c in peer.cmds)
+    # with a grid but no state yet: stale_state (never the nominal)
+    peer.pub_grid.publish(grid_msg)
+    proc.wait_for_log(r"accepted ValueGrid", timeout=30)
+    peer.status.clear()
+    deadline = time.monotonic() + 20
+    while not any(s.reason == "stale_state" for s in peer.status) and time.monotonic() < deadline:
+        peer.spin(0.05)
+    assert any(s.reason == "stale_state" and list(s.u_safe) == [BLIND] for s in peer.status)
+    assert "no state received yet" in proc.log_text()
+    assert proc.stop() == 0
+
+    # state trigger: one command per state; without any nominal command -> bad_input, safest control
+    prefix = f"/tfs{os.getpid()}"
+    proc = launch_node(FILTER, ros_args=_filter_args(prefix, "-p", "trigger:=state",
+                                                      "-r", "__node:=cbf_filter_state"), name="cbf_filter_state")
+    proc.wait_for_log(r"activated: filtering", timeout=60)
+    peer = Peer(node, executor, prefix)
+    peer.pub_grid.publish(grid_msg)
+    proc.wait_for_log(r"accepted ValueGrid", timeout=30)
+    deadline = time.monotonic() + 20
+    while not peer.status and time.monotonic() < deadline:
+        st = peer.State()
+        st.header.stamp = node.get_clock().now().to_msg()
+        st.x = [5.0, 46.0]
+        peer.pub_state.publish(st)
+        peer.spin(0.05)
+    assert peer.status, proc.log_text()[-2000:]
+    s = peer.status[0]
+    assert s.reason == "bad_input" and list(s.u_safe) == [-U_MAX]
+    assert "no nominal command received yet" in proc.log_text()
+    assert proc.stop() == 0

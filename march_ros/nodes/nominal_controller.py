@@ -61,6 +61,9 @@ def _make_executor(kind, node):
     from rclpy.executors import SingleThreadedExecutor
 
     if kind == "events":
+        node.get_logger().warning(
+            "executor 'events' (rclpy.experimental.EventsExecutor) is experimental: with the PyPI Kilted "
+            "wheels of this project it delivered no timer or subscription callbacks in our runs")
         try:
             from rclpy.experimental import EventsExecutor
             return EventsExecutor()

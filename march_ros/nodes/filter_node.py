@@ -16,7 +16,10 @@ Publishing trigger (``trigger``): ``nominal`` = once per nominal command (with
 the latest state), ``state`` = once per state (with the latest nominal),
 ``timer`` = at ``rate`` Hz. Missing inputs are faults like any other: no state
 yet -> ``stale_state``, no nominal yet -> ``bad_input``; the fallback is
-published either way (fail-closed).
+published either way (fail-closed). FilterStatus.reason is one of
+``inactive`` (nominal passed unchanged), ``ok`` (QP changed it) or a fault:
+``no_grid``, ``bad_input``, ``stale_state``, ``state_outside_grid``,
+``qp_infeasible``, ``qp_failed``; ``state_age`` is -1 when no state was received.
 
 Parameters (all validated in on_configure; an invalid one makes configure fail
 with an error naming the parameter and the fix; the node stays alive in

@@ -203,7 +203,13 @@ def main(argv: list[str] | None = None) -> int:
             print("PLANT_SUMMARY " + json.dumps(self.summary()), flush=True)
 
     rclpy.init(args=sys.argv if argv is None else argv)
-    node = CruisePlant()
+    try:
+        node = CruisePlant()
+    except Exception as exc:  # bad parameter (value or type): clear message, no traceback
+        print(f"cruise_plant: bad parameter: {exc}; fix it with -p <name>:=<value> (see the module docstring)",
+              file=sys.stderr, flush=True)
+        rclpy.try_shutdown()
+        return 2
     kind = node.declare_parameter("executor", "single").value
     executor = _make_executor(kind, node)
     executor.add_node(node)

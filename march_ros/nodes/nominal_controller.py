@@ -116,7 +116,13 @@ def main(argv: list[str] | None = None) -> int:
             self.pub.publish(out)
 
     rclpy.init(args=sys.argv if argv is None else argv)
-    node = NominalController()
+    try:
+        node = NominalController()
+    except Exception as exc:  # bad parameter (value or type): clear message, no traceback
+        print(f"nominal_controller: bad parameter: {exc}; fix it with -p <name>:=<value> (see the module docstring)",
+              file=sys.stderr, flush=True)
+        rclpy.try_shutdown()
+        return 2
     kind = node.declare_parameter("executor", "single").value
     executor = _make_executor(kind, node)
     executor.add_node(node)

@@ -359,9 +359,20 @@ if nb is not None:
             pcl, pcu = _mul(g_lo[1], g_hi[1], cl_ / m, ch_ / m)
             pol, pou = g_lo[3] * (arm / iyy), g_hi[3] * (arm / iyy)
             best = -np.inf
-            bmag = 0.0
             bu0 = 0.0
             bu1 = 0.0
+            # centred form pieces
+            Hl = np.empty((4, 4))
+            Hu = np.empty((4, 4))
+            for p in range(_NP):
+                Hl[pa[p], pb[p]] = hl[0, p]
+                Hl[pb[p], pa[p]] = hl[0, p]
+                Hu[pa[p], pb[p]] = hu[0, p]
+                Hu[pb[p], pa[p]] = hu[0, p]
+            snl, snh = _isin(lo[i, 2], hi[i, 2])
+            cosc = math.cos(xc[2])
+            Fl = np.empty(4)
+            Fu = np.empty(4)
             for i0 in range(3):
                 u0 = ulo[0] if i0 == 0 else (0.5 * (ulo[0] + uhi[0]) if i0 == 1 else uhi[0])
                 for i1 in range(3):
@@ -369,13 +380,54 @@ if nb is not None:
                     s_, d_ = u0 + u1, u1 - u0
                     al_, au_ = min(pcl * s_, pcu * s_), max(pcl * s_, pcu * s_)
                     bl_, bu_ = min(pol * d_, pou * d_), max(pol * d_, pou * d_)
-                    val = base + al_ + bl_
+                    direct = base + al_ + bl_
+                    direct -= 1e-9 * (1.0 + mag + max(abs(al_), abs(au_)) + max(abs(bl_), abs(bu_)))
+                    # centred form
+                    csl = min(cl_ / m * s_, ch_ / m * s_)
+                    csu = max(cl_ / m * s_, ch_ / m * s_)
+                    Fl[0], Fu[0] = vzl, vzu
+                    Fl[1], Fu[1] = vdl + csl, vdu + csu
+                    Fl[2], Fu[2] = oml, omu
+                    Fl[3], Fu[3] = odl + (arm / iyy) * d_, odu + (arm / iyy) * d_
+                    f0 = xc[1]
+                    f1 = k1 * xc[1] - grav + cosc * s_ / m
+                    f2 = xc[3]
+                    f3 = k2 * xc[3] + (arm / iyy) * d_
+                    c0, c1, c2, c3, c4 = gc[0] * f0, gc[1] * f1, gc[2] * f2, gc[3] * f3, gamma * hc
+                    cc = c0 + c1 + c2 + c3 + c4
+                    cmag = abs(c0) + abs(c1) + abs(c2) + abs(c3) + abs(c4)
+                    spread = 0.0
+                    for ax in range(4):
+                        tl = gamma * g_lo[ax]
+                        tu = gamma * g_hi[ax]
+                        for q in range(4):
+                            xl, xu = _mul(Hl[ax, q], Hu[ax, q], Fl[q], Fu[q])
+                            tl += xl
+                            tu += xu
+                        if ax == 1:
+                            tl += g_lo[0]
+                            tu += g_hi[0]
+                            tl += min(g_lo[1] * k1, g_hi[1] * k1)
+                            tu += max(g_lo[1] * k1, g_hi[1] * k1)
+                        elif ax == 2:
+                            e = -s_ / m
+                            sl2, su2 = min(snl * e, snh * e), max(snl * e, snh * e)
+                            xl, xu = _mul(g_lo[1], g_hi[1], sl2, su2)
+                            tl += xl
+                            tu += xu
+                        elif ax == 3:
+                            tl += g_lo[2]
+                            tu += g_hi[2]
+                            tl += min(g_lo[3] * k2, g_hi[3] * k2)
+                            tu += max(g_lo[3] * k2, g_hi[3] * k2)
+                        spread += max(abs(tl), abs(tu)) * rad[ax]
+                    centred = cc - spread - 1e-9 * (1.0 + cmag + spread)
+                    val = max(direct, centred)
                     if val > best:
                         best = val
-                        bmag = mag + max(abs(al_), abs(au_)) + max(abs(bl_), abs(bu_))
                         bu0 = u0
                         bu1 = u1
-            out[i] = best - 1e-9 * (1.0 + bmag)
+            out[i] = best
             out_u[i, 0] = bu0
             out_u[i, 1] = bu1
 

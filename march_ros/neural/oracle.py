@@ -19,14 +19,20 @@ How the bound is built (all vectorised over a batch of cells):
    an interval for the input gradient; the chain rule through the features
    (``dh/dphi = cos phi dh/dsin - sin phi dh/dcos`` in interval arithmetic) gives
    intervals for ``grad h`` in state coordinates.
-3. ``h`` is also bounded by the mean-value form ``h(x_c) + [grad h] . (x - x_c)``;
-   the intersection with the IBP interval is used.
+3. Forward-mode interval propagation of first and second state derivatives
+   (``tanh'`` and ``tanh''`` over each pre-activation interval) gives an interval
+   Hessian; ``grad h`` is intersected with ``grad h(x_c) + [Hess h] (x - x_c)`` and
+   ``h`` with the mean-value and second-order Taylor forms around the centre.
 4. The quadcopter's ``f`` and ``g`` over the box in interval arithmetic
    (``v_z``, ``omega`` intervals, ``cos phi`` over the phi interval).
 5. ``max_u`` is bounded below by fixing ``u``: for each of the 9 controls with
-   every component in {lo, mid, hi} the interval lower bound of ``c(x, u)`` over
-   the box is computed, and the largest is kept (any fixed ``u`` bounds the max
-   from below, so the max over candidates does too).
+   every component in {lo, mid, hi} a lower bound of ``c(x, u)`` over the box is
+   computed, and the largest is kept (any fixed ``u`` bounds the max from below,
+   so the max over candidates does too). For each ``u`` the bound is the better
+   of (a) direct interval evaluation of ``grad h . (f + g u) + gamma h`` and
+   (b) the centred form ``c(x_c, u) - sum_a max|[d c / d x_a]| r_a`` with
+   ``d c / d x = Hess h (f + g u) + (d (f + g u) / d x)^T grad h + gamma grad h``
+   in interval arithmetic (the interval Hessian of step 3).
 
 Everything is float64; the final bound is lowered by a rounding margin of
 ``1e-9 (1 + sum of |terms|)`` so that float rounding cannot turn a tiny
@@ -195,7 +201,8 @@ def _outer_interval(jl, ju):
     return ol, ou
 
 
-def ibp_value_gradient(mlp: MLP, lo: np.ndarray, hi: np.ndarray, hessian: bool = True):
+def ibp_value_gradient(mlp: MLP, lo: np.ndarray, hi: np.ndarray, hessian: bool = True,
+                       return_hessian: bool = False):
     """Sound intervals of ``h`` and ``grad h`` over the boxes ``[lo, hi]`` (N, 4) each.
 
     Returns ``(h_lo, h_hi, g_lo, g_hi)`` with shapes (N,), (N,), (N, 4), (N, 4);
@@ -278,6 +285,16 @@ def ibp_value_gradient(mlp: MLP, lo: np.ndarray, hi: np.ndarray, hessian: bool =
     spread = np.sum(np.maximum(np.abs(g_lo), np.abs(g_hi)) * rad, axis=1)
     h_lo = np.maximum(h_lo, hc - spread)
     h_hi = np.minimum(h_hi, hc + spread)
+    if return_hessian:
+        if not hessian:
+            raise ValueError("ibp: return_hessian needs hessian=True")
+        H_lo = np.empty((n, STATE_DIM, STATE_DIM))
+        H_hi = np.empty((n, STATE_DIM, STATE_DIM))
+        H_lo[:, _PA, _PB] = hl[:, 0]
+        H_lo[:, _PB, _PA] = hl[:, 0]
+        H_hi[:, _PA, _PB] = hu[:, 0]
+        H_hi[:, _PB, _PA] = hu[:, 0]
+        return h_lo, h_hi, g_lo, g_hi, H_lo, H_hi
     return h_lo, h_hi, g_lo, g_hi
 
 
@@ -345,8 +362,9 @@ def cell_condition_lower_bound(mlp: MLP, dynamics, lo: np.ndarray, hi: np.ndarra
         packed = _packed if _packed is not None else _oracle_kernel.pack(mlp)
         return _oracle_kernel.bounds(mlp, packed, dynamics.params, np.atleast_1d(dynamics.control_lo),
                                      np.atleast_1d(dynamics.control_hi), lo, hi, gamma)
-    h_lo, h_hi, g_lo, g_hi = ibp_value_gradient(mlp, lo, hi)
-    t = quadcopter_interval_terms(dynamics.params, lo, hi)
+    h_lo, h_hi, g_lo, g_hi, H_lo, H_hi = ibp_value_gradient(mlp, lo, hi, return_hessian=True)
+    P = dynamics.params
+    t = quadcopter_interval_terms(P, lo, hi)
     # u-independent part: p_z v_z + p_v vdrift + p_phi omega + p_om odrift + gamma h
     terms = [_imul(g_lo[:, 0], g_hi[:, 0], *t["vz"]),
              _imul(g_lo[:, 1], g_hi[:, 1], *t["vdrift"]),
@@ -358,21 +376,58 @@ def cell_condition_lower_bound(mlp: MLP, dynamics, lo: np.ndarray, hi: np.ndarra
     # p_v cos(phi)/m (T1 + T2) and p_om (l/Iyy) (T2 - T1)
     pc = _imul(g_lo[:, 1], g_hi[:, 1], *t["cos_m"])
     po = (g_lo[:, 3] * t["arm_I"], g_hi[:, 3] * t["arm_I"])
+    # centred (mean-value) form of c(., u): c(x_c, u) + [grad_x c(., u)] . (x - x_c), with
+    # grad_x c = Hess h (f + g u) + (d(f + g u)/dx)^T grad h + gamma grad h over the box
+    xc = 0.5 * (lo + hi)
+    rad = 0.5 * (hi - lo)
+    hc, gc = mlp.value_and_gradient(xc)
+    m, iyy = P["mass"], P["Iyy"]
+    kv, ko, grav, arm_i = -P["Cd_v"] / m, -P["Cd_phi"] / iyy, P["gravity"], P["arm"] / iyy
+    sin_l, sin_h = interval_sin(lo[:, 2], hi[:, 2])
+    cos_c = np.cos(xc[:, 2])
     cands = _control_candidates(np.atleast_1d(dynamics.control_lo), np.atleast_1d(dynamics.control_hi))
     best = np.full(lo.shape[0], -np.inf)
     best_u = np.zeros((lo.shape[0], 2))
-    best_mag = np.zeros(lo.shape[0])
     for u in cands:
         s, d = u[0] + u[1], u[1] - u[0]
         a = _scale(*pc, s)
         b = _scale(*po, d)
-        val = base + a[0] + b[0]
-        m2 = mag + np.maximum(np.abs(a[0]), np.abs(a[1])) + np.maximum(np.abs(b[0]), np.abs(b[1]))
+        direct = base + a[0] + b[0]
+        m_direct = mag + np.maximum(np.abs(a[0]), np.abs(a[1])) + np.maximum(np.abs(b[0]), np.abs(b[1]))
+        direct = direct - 1e-9 * (1.0 + m_direct)
+        # f + g u over the box (intervals) and at the centre
+        cs = _scale(t["cos_m"][0], t["cos_m"][1], s)
+        F = [t["vz"], (t["vdrift"][0] + cs[0], t["vdrift"][1] + cs[1]), t["om"],
+             (t["odrift"][0] + arm_i * d, t["odrift"][1] + arm_i * d)]
+        Fc = [xc[:, 1], kv * xc[:, 1] - grav + cos_c * s / m, xc[:, 3], ko * xc[:, 3] + arm_i * d]
+        cc_terms = [gc[:, i] * Fc[i] for i in range(STATE_DIM)] + [gamma * hc]
+        cc = sum(cc_terms)
+        spread = np.zeros(lo.shape[0])
+        for ax in range(STATE_DIM):
+            tl = gamma * g_lo[:, ax]
+            tu = gamma * g_hi[:, ax]
+            for i in range(STATE_DIM):
+                x = _imul(H_lo[:, ax, i], H_hi[:, ax, i], *F[i])
+                tl, tu = tl + x[0], tu + x[1]
+            if ax == 1:        # d z'/d v_z = 1, d v_z'/d v_z = -Cd_v/m
+                tl, tu = tl + g_lo[:, 0], tu + g_hi[:, 0]
+                x = _scale(g_lo[:, 1], g_hi[:, 1], kv)
+                tl, tu = tl + x[0], tu + x[1]
+            elif ax == 2:      # d v_z'/d phi = -sin(phi) (T1 + T2) / m
+                x = _imul(g_lo[:, 1], g_hi[:, 1], *_scale(sin_l, sin_h, -s / m))
+                tl, tu = tl + x[0], tu + x[1]
+            elif ax == 3:      # d phi'/d omega = 1, d omega'/d omega = -Cd_phi/Iyy
+                tl, tu = tl + g_lo[:, 2], tu + g_hi[:, 2]
+                x = _scale(g_lo[:, 3], g_hi[:, 3], ko)
+                tl, tu = tl + x[0], tu + x[1]
+            spread = spread + np.maximum(np.abs(tl), np.abs(tu)) * rad[:, ax]
+        centred = cc - spread
+        centred = centred - 1e-9 * (1.0 + sum(np.abs(v) for v in cc_terms) + spread)
+        val = np.maximum(direct, centred)
         better = val > best
         best = np.where(better, val, best)
-        best_mag = np.where(better, m2, best_mag)
         best_u[better] = u
-    return best - 1e-9 * (1.0 + best_mag), best_u
+    return best, best_u
 
 
 # ---- the band oracle -------------------------------------------------------

@@ -48,7 +48,11 @@ def test_filtered_loop_stays_in_the_band(x0, phase, ros_env, tmp_path, rclpy_nod
     assert 40.0 <= summary["min_r"] and summary["max_r"] <= 60.0
     # the filter did real work: it changed the nominal command on many steps, and only
     # boundary round-off (qp_infeasible -> bang-bang) may appear among its faults
-    moving = [s for s in status if s.reason != "no_grid"]
+    # at startup the nominal may see the plant's first states before the filter does
+    # ("stale_state: no state received yet" -> fallback); judge from the first normal command on
+    first = next(i for i, s in enumerate(status) if s.reason in ("ok", "inactive"))
+    assert all(s.fallback for s in status[:first])
+    moving = status[first:]
     assert len(moving) >= summary["steps"] * 0.5  # (the plant counted every command it got)
     n_int = sum(s.intervened for s in moving)
     assert n_int > 50, [s.reason for s in moving[:20]]

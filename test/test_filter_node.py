@@ -113,7 +113,8 @@ def test_filter_node_fail_closed_over_dds(launch_node, rclpy_node, ros_env, grid
     peer = Peer(node, executor, prefix)
 
     # 1. before any grid: the configured fallback, reason no_grid (never the nominal)
-    s, c, st = peer.exchange([0.0, 50.0], [1000.0], lambda s: s.reason == "no_grid", proc=proc)
+    s, c, st = peer.exchange([0.0, 50.0], [1000.0], lambda s: s.reason == "no_grid" and s.state_age >= 0,
+                             proc=proc)
     assert s.fallback and list(c.u) == [BLIND] and list(s.u_safe) == [BLIND] and s.problem_hash == ""
     assert list(s.u_nominal) == [1000.0]
     # the command carries the stamp of a state we sent (latency measurable end to end)
@@ -189,6 +190,7 @@ def test_filter_node_fail_closed_over_dds(launch_node, rclpy_node, ros_env, grid
     counts = dict(zip(names, s.fault_counts))
     assert counts["no_grid"] >= 1 and counts["stale_state"] >= 1 and counts["state_outside_grid"] >= 1
     assert counts["bad_input"] >= 4 and s.fallbacks >= sum(counts.values()) - 1
+    peer.diags.clear()
     deadline = time.monotonic() + 10
     diag = None
     while time.monotonic() < deadline and diag is None:
@@ -196,10 +198,11 @@ def test_filter_node_fail_closed_over_dds(launch_node, rclpy_node, ros_env, grid
         for arr in peer.diags:
             for st_ in arr.status:
                 kv = {k.key: k.value for k in st_.values}
-                if st_.name == "march_ros: cbf_filter" and int(kv.get("bad_input", 0)) >= 4:
+                if st_.name == "march_ros: cbf_filter" and int(kv.get("grid_rejections", 0)) >= 2:
                     diag = (st_, kv)
     assert diag is not None, "no /diagnostics with the fault counts"
     assert int(diag[1]["stale_state"]) >= 1 and int(diag[1]["grid_rejections"]) == 2
+    assert int(diag[1]["bad_input"]) >= 4 and int(diag[1]["no_grid"]) >= 1
     assert diag[1]["problem_hash"] == grid_msg.problem_hash
     log = proc.log_text()
     assert "Traceback" not in log

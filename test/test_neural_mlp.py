@@ -102,6 +102,6 @@ def test_bad_input_errors(tmp_path):
     np.savez(tmp_path / "bad.npz", foo=np.zeros(2))
     with pytest.raises(ValueError, match="has no W0"):
         MLP.load(str(tmp_path / "bad.npz"))
-    np.savez(tmp_path / "obj.npz", W0=np.array([{"a": 1}], dtype=object))
-    with pytest.raises(ValueError):
+    np.savez(tmp_path / "obj.npz", W0=np.array([{"a": 1}], dtype=object), b0=np.zeros(1))
+    with pytest.raises(ValueError, match="object arrays"):
         MLP.load(str(tmp_path / "obj.npz"))

@@ -171,22 +171,32 @@ class MLP:
         except ValueError as exc:
             raise ValueError(f"MLP: {path!r} is not a plain .npz ({exc}); re-save it with MLP.save") from None
         with z:
-            keys = set(z.files)
-            if "W0" not in keys:
-                raise ValueError(f"MLP: {path!r} has no W0; expected keys W0, b0, W1, b1, ..., "
-                                 "x_offset, x_scale, metadata")
-            fm = str(z["feature_map"]) if "feature_map" in keys else FEATURE_MAP
-            if fm != FEATURE_MAP:
-                raise ValueError(f"MLP: {path!r} has feature_map {fm!r}; this loader knows {FEATURE_MAP!r}")
-            weights, biases = [], []
-            k = 0
-            while f"W{k}" in keys:
-                if f"b{k}" not in keys:
-                    raise ValueError(f"MLP: {path!r} has W{k} but no b{k}")
-                weights.append(z[f"W{k}"])
-                biases.append(z[f"b{k}"])
-                k += 1
-            meta = json.loads(str(z["metadata"])) if "metadata" in keys else {}
-            off = z["x_offset"] if "x_offset" in keys else None
-            sc = z["x_scale"] if "x_scale" in keys else None
+            try:
+                return cls._from_npz(z, path)
+            except ValueError as exc:
+                if "allow_pickle" in str(exc) or "Object arrays" in str(exc):
+                    raise ValueError(f"MLP: {path!r} holds object arrays, which are refused "
+                                     "(allow_pickle=False); re-save plain float arrays with MLP.save") from None
+                raise
+
+    @classmethod
+    def _from_npz(cls, z, path: str) -> "MLP":
+        keys = set(z.files)
+        if "W0" not in keys:
+            raise ValueError(f"MLP: {path!r} has no W0; expected keys W0, b0, W1, b1, ..., "
+                             "x_offset, x_scale, metadata")
+        fm = str(z["feature_map"]) if "feature_map" in keys else FEATURE_MAP
+        if fm != FEATURE_MAP:
+            raise ValueError(f"MLP: {path!r} has feature_map {fm!r}; this loader knows {FEATURE_MAP!r}")
+        weights, biases = [], []
+        k = 0
+        while f"W{k}" in keys:
+            if f"b{k}" not in keys:
+                raise ValueError(f"MLP: {path!r} has W{k} but no b{k}")
+            weights.append(z[f"W{k}"])
+            biases.append(z[f"b{k}"])
+            k += 1
+        meta = json.loads(str(z["metadata"])) if "metadata" in keys else {}
+        off = z["x_offset"] if "x_offset" in keys else None
+        sc = z["x_scale"] if "x_scale" in keys else None
         return cls(weights, biases, off, sc, meta)

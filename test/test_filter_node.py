@@ -154,15 +154,20 @@ def test_filter_node_fail_closed_over_dds(launch_node, rclpy_node, ros_env, grid
     s, c, _ = peer.exchange([0.0, 90.0], [U_MAX], lambda s: s.reason == "state_outside_grid", proc=proc)
     assert s.fallback and c.u[0] != U_MAX
 
-    # 6. NaN state -> the blind fallback; NaN nominal at a good state -> the safest control
-    s, c, _ = peer.exchange([float("nan"), 50.0], [0.0], lambda s: s.reason == "bad_input", proc=proc)
+    # 6. NaN state -> the blind fallback; NaN nominal at a good state -> the safest control.
+    #    (state and nominal travel on two topics: a status may pair the new nominal with the
+    #    previous state, so wait for the status of this pair: reason + nominal length + fallback)
+    def bad(n_u, want):
+        return lambda s: s.reason == "bad_input" and len(s.u_nominal) == n_u and list(s.u_safe) == want
+
+    s, c, _ = peer.exchange([float("nan"), 50.0], [0.0], bad(1, [BLIND]), proc=proc)
     assert s.fallback and list(c.u) == [BLIND]
-    s, c, _ = peer.exchange([5.0, 46.0], [float("nan")], lambda s: s.reason == "bad_input", proc=proc)
-    assert s.fallback and list(c.u) == [-U_MAX]
-    s, c, _ = peer.exchange([5.0, 46.0, 1.0], [0.0], lambda s: s.reason == "bad_input", proc=proc)
+    s, c, _ = peer.exchange([5.0, 46.0], [float("nan")], bad(1, [-U_MAX]), proc=proc)
+    assert s.fallback and list(c.u) == [-U_MAX] and math.isnan(s.u_nominal[0])
+    s, c, _ = peer.exchange([5.0, 46.0, 1.0], [0.0], bad(1, [BLIND]), proc=proc)
     assert list(c.u) == [BLIND]
-    s, c, _ = peer.exchange([5.0, 46.0], [0.0, 1.0], lambda s: s.reason == "bad_input", proc=proc)
-    assert list(c.u) == [-U_MAX]
+    s, c, _ = peer.exchange([5.0, 46.0], [0.0, 1.0], bad(2, [-U_MAX]), proc=proc)
+    assert list(c.u) == [-U_MAX] and s.fallback
 
     # 7. a broken grid message is rejected, the last good grid stays
     from march_ros.msg import ValueGrid

@@ -69,8 +69,8 @@ def parse_args(argv=None):
     p.add_argument("--m-l", type=float, default=0.0, help="derivative-condition hinge margin")
     p.add_argument("--kp-z", type=float, default=1.5)
     p.add_argument("--kd-z", type=float, default=2.0)
-    p.add_argument("--kp-phi", type=float, default=6.0)
-    p.add_argument("--kd-phi", type=float, default=3.0)
+    p.add_argument("--kp-phi", type=float, default=20.0)
+    p.add_argument("--kd-phi", type=float, default=8.0)
     return p.parse_args(argv)
 
 

@@ -310,3 +310,44 @@ def test_qpsolvers_backend_gives_the_same_decisions(cruise_grid):
         n_ok += da.reason == "ok"
         np.testing.assert_allclose(da.u_safe, db.u_safe, atol=1e-3)
     assert n_ok > 10
+
+
+def test_quadcopter_grid_two_controls_and_periodic_axis():
+    """SafetyFilter is generic: 4-D state with a periodic angle, 2 thrust controls."""
+    from march_ros.grid import Grid
+    from march_ros.systems import Quadcopter
+    from march_ros.value_grid import ValueGrid
+
+    dyn = Quadcopter()
+    grid = Grid([0.0, -8.0, -math.pi, -10.0], [10.0, 8.0, math.pi, 10.0], [11, 9, 16, 9],
+                [False, False, True, False])
+    z, vz, phi, om = grid.mesh()
+    # a smooth candidate CBF: room to the floor/ceiling, minus speed and tilt penalties
+    values = np.minimum(z - 1.0, 9.0 - z) - 0.1 * vz ** 2 - 0.5 * (1 - np.cos(phi)) - 0.01 * om ** 2
+    vg = ValueGrid(grid=grid, values=values, system="quadcopter", system_params=dict(dyn.params),
+                   axis_names=list(dyn.axis_names), axis_units=list(dyn.axis_units),
+                   control_lo=dyn.control_lo, control_hi=dyn.control_hi, meta={"problem_hash": "quad"})
+    cfg = dict(system="quadcopter", gamma=2.0)
+    a = SafetyFilter(FilterConfig(**cfg), vg)
+    b = SafetyFilter(FilterConfig(backend="qpsolvers", **cfg), vg)
+    rng = np.random.default_rng(3)
+    seen = {}
+    T = dyn.params["T_max"]
+    for _ in range(300):
+        x = [rng.uniform(1.5, 8.5), rng.uniform(-3, 3), rng.uniform(-3 * math.pi, 3 * math.pi), rng.uniform(-5, 5)]
+        u = [rng.uniform(-5, T + 5), rng.uniform(-5, T + 5)]  # may even violate the bounds
+        da, db = a.filter(x, u, 0.0), b.filter(x, u, 0.0)
+        seen[da.reason] = seen.get(da.reason, 0) + 1
+        assert da.reason == db.reason and da.reason in ("ok", "inactive", "qp_infeasible")
+        assert np.all(da.u_safe >= 0.0) and np.all(da.u_safe <= T)
+        if da.reason == "ok":
+            assert da.constraint_slack >= -SLACK_TOL
+            np.testing.assert_allclose(da.u_safe, db.u_safe, atol=1e-4)
+        if da.reason == "inactive":
+            assert list(da.u_safe) == u
+    assert seen.get("ok", 0) > 20 and seen.get("inactive", 0) > 20, seen
+    # periodic angle: phi and phi + 2 pi give the same decision
+    d1 = a.filter([5.0, 1.0, 0.3, 0.0], [T, 0.0], 0.0)
+    d2 = a.filter([5.0, 1.0, 0.3 + 2 * math.pi, 0.0], [T, 0.0], 0.0)
+    assert d1.reason == d2.reason and d1.value == pytest.approx(d2.value)
+    np.testing.assert_allclose(d1.u_safe, d2.u_safe, atol=1e-6)

@@ -355,7 +355,7 @@ class FilterConfig:
     Attributes:
         gamma: class-K gain of the CBF constraint (1/s), >= 0.
         R_diag: diagonal of the QP cost weight (one entry > 0 per control); None = identity.
-        state_timeout: a state older than this (s) is stale.
+        state_timeout: a state older than this (s), or stamped more than this in the future, is stale.
         fallback_command: blind fallback control (see module docstring); None = bounds midpoint.
         fallback_mode: "safest" (bang-bang from the grid) or "command" (always fallback_command).
         margin: CBF offset; the filter keeps ``V - margin >= 0`` (same units as the values).

@@ -80,7 +80,6 @@ def main(argv: list[str] | None = None) -> int:
     from rcl_interfaces.msg import ParameterDescriptor
     from rclpy.executors import ExternalShutdownException
     from rclpy.node import Node
-    from rclpy.qos import qos_profile_sensor_data  # noqa: F401
 
     from march_ros.msg import Control, State
 

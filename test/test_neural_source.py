@@ -150,3 +150,22 @@ def test_oracle_command_line(tmp_path, capsys):
     C = np.load(tmp_path / "c.npy")
     assert C.shape == (9, 7, 11, 7) and stats["certified"] == int(C.sum())
     assert stats["grid_shape"] == [9, 7, 11, 7] and stats["cells_checked"] > 0
+
+
+def test_certify_for_problem_uses_the_march_band():
+    import yaml
+
+    from march_ros.neural.oracle import certify_for_problem
+    from march_ros.problem import RefineProblem
+    with open("config/quadcopter.yaml") as fh:
+        cfg = yaml.safe_load(fh)
+    cfg["grid"]["shape"] = [9, 7, 11, 7]
+    prob = RefineProblem.from_dict(cfg)
+    v0 = mlp_initial_values(prob.grid, NET)
+    C, st = certify_for_problem(prob, NET, depth=0)
+    band = prob.settings.in_band(v0.reshape(-1)).reshape(prob.grid.shape)
+    assert st["cells_checked"] == int(band.sum()) and not np.any(C & ~band)
+    C2, _ = certify_for_problem(prob, MLP.load(NET), values=v0, depth=0)
+    np.testing.assert_array_equal(C, C2)
+    with pytest.raises(ValueError, match="values shape"):
+        certify_for_problem(prob, NET, values=np.zeros((2, 2)))

@@ -50,7 +50,7 @@ from ..grid import Grid
 from .mlp import MLP, STATE_DIM
 
 __all__ = ["interval_sin", "interval_cos", "ibp_value_gradient", "cell_condition_lower_bound",
-           "certify_band", "quadcopter_interval_terms"]
+           "certify_band", "certify_for_problem", "quadcopter_interval_terms"]
 
 TWO_PI = 2.0 * np.pi
 
@@ -574,6 +574,27 @@ def certify_band(mlp: MLP, dynamics, grid: Grid, values: np.ndarray, eps: float,
              "eps": None if eps is None else float(eps), "splits": int(splits), "depth": int(depth),
              "backend": checker.backend}
     return certified.reshape(grid.shape), stats
+
+
+def certify_for_problem(problem, mlp_path: str, values: np.ndarray | None = None, depth: int = 1,
+                        backend: str = "auto", gamma: float | None = None):
+    """Oracle mask C for a ``RefineProblem`` on exactly the march's Q_0 band.
+
+    ``values`` default: :func:`march_ros.neural.source.mlp_initial_values` on the
+    problem's grid. The band is ``problem.settings.in_band`` (``-band_below < V_0 <
+    eps``), so ``problem.solve(certified=C)`` removes every certified cell from Q_0.
+    Returns ``(C, stats)`` as :func:`certify_band`.
+    """
+    from .source import mlp_initial_values
+
+    grid = problem.grid
+    v0 = mlp_initial_values(grid, mlp_path) if values is None else np.asarray(values, dtype=np.float64)
+    if v0.shape != grid.shape:
+        raise ValueError(f"oracle: values shape {v0.shape} != grid shape {grid.shape}")
+    band = problem.settings.in_band(v0.reshape(-1)).reshape(grid.shape)
+    mlp = mlp_path if isinstance(mlp_path, MLP) else MLP.load(mlp_path)
+    return certify_band(mlp, problem.dynamics, grid, v0, problem.settings.eps, gamma=gamma, band=band,
+                        depth=depth, backend=backend)
 
 
 def main(argv=None) -> int:

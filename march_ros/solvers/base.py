@@ -118,6 +118,13 @@ class Solver:
                              "the initial values must be finite everywhere")
         return np.array(v, dtype=np.float64, order="C", copy=True)
 
+    def check_mask(self, mask: np.ndarray, name: str) -> np.ndarray:
+        """A boolean cell mask of the grid's shape, flattened; ValueError names ``name``."""
+        m = np.asarray(mask, dtype=bool)
+        if m.shape != self.grid.shape:
+            raise ValueError(f"{name}: mask shape {m.shape} != grid shape {self.grid.shape}")
+        return m.reshape(-1)
+
     def rate(self, values: np.ndarray, cells: np.ndarray) -> np.ndarray:
         """``min(0, H_num)`` at cells: the viability time derivative."""
         return np.minimum(self.evaluator.evaluate(values, cells).hamiltonian, 0.0)

@@ -29,10 +29,7 @@ class LocalReachability(Solver):
         if changed is None:
             q = np.flatnonzero(v > -s.below)
         else:
-            c = np.asarray(changed, dtype=bool)
-            if c.shape != self.grid.shape:
-                raise ValueError(f"changed: mask shape {c.shape} != grid shape {self.grid.shape}")
-            q = self.evaluator.neighbours(np.flatnonzero(c.reshape(-1)))
+            q = self.evaluator.neighbours(np.flatnonzero(self.check_mask(changed, "changed")))
         kernel = int(np.count_nonzero(v >= 0))
         mark = np.zeros(self.grid.size, dtype=bool)
         stats: list[IterationStats] = []

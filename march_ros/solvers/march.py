@@ -35,10 +35,7 @@ class BoundaryMarch(Solver):
         v = self.check_values(initial_values).reshape(-1)
         band0 = s.in_band(v)
         if certified is not None:
-            c = np.asarray(certified, dtype=bool)
-            if c.shape != self.grid.shape:
-                raise ValueError(f"certified: mask shape {c.shape} != grid shape {self.grid.shape}")
-            band0 &= ~c.reshape(-1)
+            band0 &= ~self.check_mask(certified, "certified")
         q = np.flatnonzero(band0)
         kernel = int(np.count_nonzero(v >= 0))
         mark = np.zeros(self.grid.size, dtype=bool)

@@ -11,9 +11,9 @@ C that ``RefineProblem.solve(certified=C)`` removes from Q_0.
 
 How the bound is built (all vectorised over a batch of cells):
 
-1. Interval bound propagation (IBP) of the box through the features
-   ``(z, v_z, sin phi, cos phi, omega)`` (exact interval sin / cos) and the
-   tanh layers gives an interval for ``h`` and for every pre-activation.
+1. Interval bound propagation (IBP) of the box through the tanh layers gives an
+   interval for ``h`` and for every pre-activation; the first layer is exact per
+   neuron (its phi part ``W[:,2] sin phi + W[:,3] cos phi`` is one sinusoid).
 2. Backward interval propagation of ``dh/ds`` through the layers, with the
    interval of ``tanh' = 1 - tanh^2`` over each pre-activation interval, gives
    an interval for the input gradient; the chain rule through the features
@@ -34,11 +34,24 @@ How the bound is built (all vectorised over a batch of cells):
    ``d c / d x = Hess h (f + g u) + (d (f + g u) / d x)^T grad h + gamma grad h``
    in interval arithmetic (the interval Hessian of step 3).
 
-Everything is float64; the final bound is lowered by a rounding margin of
+6. Branch and bound (``depth``): a cell whose bound is negative is bisected on
+   every axis (16 sub-boxes) and certified when all of them are, up to ``depth``
+   levels; a box whose centre violates the condition is refuted at once (it can
+   never be certified, and that is a true leak at a sampled point).
+
+Everything is float64; each bound is lowered by a rounding margin of
 ``1e-9 (1 + sum of |terms|)`` so that float rounding cannot turn a tiny
-negative into a certificate. Optionally each cell is split into ``splits**4``
-sub-boxes (a cell is certified only when every sub-box is), which tightens the
-bounds at ``splits**4`` times the cost.
+negative into a certificate. ``backend="numba"`` (default when installed) runs
+the same enclosures box by box in ``_oracle_kernel`` (about 8x faster than the
+numpy reference). Only the quadcopter's interval dynamics exist.
+
+Note: C certifies the CBF condition of the network ``h`` on each cell. The march
+works on ``V_0`` = signed distance to ``{h < 0}`` (thesis 5.2.1), whose zero
+level set matches ``h``'s only to grid resolution; that is the thesis's
+shortcut, not something this oracle proves about ``V_0``.
+
+Command line: ``python -m march_ros.neural.oracle --config config/quadcopter.yaml
+--net config/neural/quadcopter_ncbf.npz --eps 1.0 --depth 1`` prints JSON stats.
 """
 from __future__ import annotations
 

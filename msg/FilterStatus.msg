@@ -6,8 +6,10 @@ std_msgs/Header header
 bool intervened
 # True if the QP could not be used and a fallback control was sent instead.
 bool fallback
-# Short machine-readable reason for the outcome, e.g. "ok", "inactive",
-# "qp_infeasible", "stale_state", "outside_grid", "no_cbf".
+# Machine-readable reason for the outcome: "inactive" (nominal was safe, passed
+# unchanged), "ok" (QP changed it), or a fail-closed fault, for which the
+# fallback was published: "no_grid", "bad_input", "stale_state",
+# "state_outside_grid", "qp_infeasible", "qp_failed".
 string reason
 # CBF value h(x) at the current state (>= 0 means safe), from the value grid.
 float64 value

@@ -1,0 +1,24 @@
+# Parameters of the cbf_filter lifecycle node (march_ros/nodes/filter_node.py).
+# Use: ros2 run march_ros filter_node --ros-args --params-file config/cbf_filter.yaml
+cbf_filter:
+  ros__parameters:
+    system: cruise                 # system the filter protects; grids of another system are refused
+    system_params_json: "{}"       # that system's parameters as JSON (control bounds before any grid arrives)
+    gamma: 1.0                     # [1/s] class-K gain: gradV.(f + g u) >= -gamma (V - margin), >= 0
+    # R_diag: [1.0]                # QP cost weight diagonal, one entry > 0 per control; unset = identity
+    state_timeout: 0.5             # [s] a state older than this is stale -> fallback (fail-closed)
+    # fallback_command: [0.0]      # blind fallback (no grid yet / no gradient); unset = control-bound midpoint
+    fallback_mode: safest          # safest = bang-bang argmax_u gradV.g u from the grid; command = fallback_command
+    margin: 0.0                    # CBF offset: keep V - margin >= 0
+    backend: osqp_cached           # QP path: osqp_cached (one warm-started OSQP object per grid) or qpsolvers
+    trigger: nominal               # publish on each 'nominal' command, each 'state', or on a 'timer'
+    rate: 100.0                    # [Hz] publishing rate when trigger is 'timer'
+    value_grid_topic: value_grid   # refined value grid (reliable, transient_local, depth 1)
+    state_topic: state             # march_ros/State of the plant
+    nominal_topic: nominal_command # march_ros/Control from the (unsafe) nominal controller
+    command_topic: safe_command    # filtered march_ros/Control (stamp copied from the state)
+    status_topic: filter_status    # march_ros/FilterStatus per command
+    diagnostics_period: 1.0        # [s] between /diagnostics messages (fault counts)
+    grid_file: ""                  # optional .npz loaded at configure; a published grid replaces it
+    autostart: true                # configure and activate right after start
+    executor: single               # single (SingleThreadedExecutor) or events (experimental, see README)

@@ -25,7 +25,7 @@ solver:
   rk_order: 3
   cfl: 0.75
   eps: 4.5
-  band_below: 1.0
+  band_below: null             # symmetric band, Algorithm 1 as written: a truncated band (1.0) gave a 3% larger kernel here (IoU 0.971 vs global)
   tol: 1.0e-3
   boundary: linear
   max_iterations: 20000

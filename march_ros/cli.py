@@ -60,15 +60,32 @@ def _problem(args):
                                                        grid_shape=args.grid, eps=args.eps, **extra)
 
 
+def _oracle_mask(problem, depth: int):
+    """Algorithm 1 step 2 for an MLP nominal: the certified cells C of the march's band."""
+    if problem.nominal["type"] != "mlp":
+        raise ValueError("--oracle: needs nominal.type mlp (the oracle bounds the network over each cell)")
+    from .neural.oracle import certify_for_problem
+
+    mask, stats = certify_for_problem(problem, problem._resolve(problem.nominal["path"]),
+                                      values=problem.initial_values(), depth=depth)
+    return mask, stats
+
+
 def cmd_refine(args) -> int:
     problem = _problem(args)
-    result = problem.solve(show_progress=not args.json and sys.stderr.isatty() or args.progress)
+    certified, oracle_stats = (None, None)
+    if args.oracle is not None:
+        certified, oracle_stats = _oracle_mask(problem, args.oracle)
+    result = problem.solve(show_progress=not args.json and sys.stderr.isatty() or args.progress,
+                           certified=certified)
     vg = problem.value_grid(result)
     if args.out:
         vg.save(args.out)
     summary = result.summary()
     summary["problem_hash"] = vg.meta["problem_hash"]
     summary["out"] = args.out
+    if oracle_stats is not None:
+        summary["oracle"] = {k: v for k, v in dict(oracle_stats).items() if isinstance(v, (int, float, str))}
     if args.json:
         print(json.dumps(summary))
     else:
@@ -161,6 +178,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--tol", type=float, help="leak tolerance on H")
     r.add_argument("--max-iterations", type=int)
     r.add_argument("--warm-start", metavar="FILE", help="start from the values of a .npz (nominal.type grid_file)")
+    r.add_argument("--oracle", type=int, metavar="DEPTH",
+                   help="MLP nominal only: certify band cells by interval bounds (split depth) and take them out of Q_0")
     r.add_argument("--out", help="output .npz")
     r.add_argument("--json", action="store_true", help="print a JSON summary")
     r.add_argument("--progress", action="store_true", help="show a progress bar even when not on a terminal")

@@ -57,3 +57,8 @@ def test_unknown_parameter_and_config_field():
 def test_cli_reports_errors_with_exit_code_2(capsys):
     assert main(["refine", "--grid", "75", "--json"]) == 2
     assert "grid.shape: must have 2 entries" in capsys.readouterr().err
+
+
+def test_cli_oracle_needs_an_mlp_nominal(capsys):
+    assert main(["refine", "--grid", "11,11", "--oracle", "0"]) == 2
+    assert "--oracle: needs nominal.type mlp" in capsys.readouterr().err

@@ -158,7 +158,7 @@ def cmd_plot(args) -> int:
 
     vg = _load(args.file)
     other = _load(args.against) if args.against else None
-    path = plot_value_grid(vg, args.out, against=other, slice_at=args.slice)
+    path = plot_value_grid(vg, args.out, against=other, slice_at=args.slice, axes=args.axes)
     print(f"wrote {path}")
     return 0
 
@@ -201,6 +201,7 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("file")
     pl.add_argument("--against", help="a second result (e.g. global) to overlay")
     pl.add_argument("--slice", help="for >2-D grids: values of the other axes, e.g. 'v_z=0,omega=0'")
+    pl.add_argument("--axes", help="the two plotted axes by name, e.g. 'z,phi' (default: the first two)")
     pl.add_argument("--out", required=True)
     pl.set_defaults(func=cmd_plot)
     return p

@@ -8,32 +8,52 @@ import numpy as np
 __all__ = ["plot_value_grid", "slice_2d"]
 
 
-def slice_2d(vg, slice_at: str | None = None):
-    """A 2-D slice (first two axes) of a value grid; other axes at the nearest given values (default 0)."""
+def _names(vg) -> list[str]:
+    return [vg.axis_names[d] if d < len(vg.axis_names) else f"x{d}" for d in range(vg.grid.ndim)]
+
+
+def plot_axes(vg, axes: str | None = None) -> tuple[int, int]:
+    """Indices of the two plotted axes, by name (``'z,phi'``); default the first two."""
+    names = _names(vg)
+    if not axes:
+        return 0, 1
+    parts = [a.strip() for a in axes.split(",")]
+    if len(parts) != 2 or any(p not in names for p in parts) or parts[0] == parts[1]:
+        raise ValueError(f"--axes: give two different axis names of {names}, e.g. '{names[0]},{names[-1]}'")
+    return names.index(parts[0]), names.index(parts[1])
+
+
+def slice_2d(vg, slice_at: str | None = None, axes: str | None = None):
+    """A 2-D slice of a value grid over two axes; the others at the nearest given values (default 0).
+
+    Returns the two axes' coordinates and the values with shape (len(a0), len(a1)).
+    """
     want = {}
     for part in (slice_at or "").split(","):
         if "=" in part:
             k, val = part.split("=")
             want[k.strip()] = float(val)
-    axes = vg.grid.axes
-    idx = []
-    for d in range(vg.grid.ndim):
-        if d < 2:
-            idx.append(slice(None))
-            continue
-        name = vg.axis_names[d] if d < len(vg.axis_names) else str(d)
-        idx.append(int(np.argmin(np.abs(axes[d] - want.get(name, 0.0)))))
-    return axes[0], axes[1], vg.values[tuple(idx)]
+    names = _names(vg)
+    unknown = sorted(set(want) - set(names))
+    if unknown:
+        raise ValueError(f"--slice: unknown axis {unknown}; axes are {names}")
+    i, j = plot_axes(vg, axes)
+    coords = vg.grid.axes
+    idx = [slice(None) if d in (i, j) else int(np.argmin(np.abs(coords[d] - want.get(names[d], 0.0))))
+           for d in range(vg.grid.ndim)]
+    vals = vg.values[tuple(idx)]
+    return coords[i], coords[j], (vals if i < j else vals.T)
 
 
-def plot_value_grid(vg, out: str, against=None, slice_at: str | None = None) -> str:
+def plot_value_grid(vg, out: str, against=None, slice_at: str | None = None, axes: str | None = None) -> str:
     """Write a PNG: value map with the zero contour (and ``against``'s), exact cruise kernel, Hamiltonians."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    a0, a1, vals = slice_2d(vg, slice_at)
+    a0, a1, vals = slice_2d(vg, slice_at, axes)
+    i, j = plot_axes(vg, axes)
     fig, axs = plt.subplots(1, 2, figsize=(12, 4.8))
     ax = axs[0]
     lim = np.percentile(np.abs(vals), 99) or 1.0
@@ -42,10 +62,10 @@ def plot_value_grid(vg, out: str, against=None, slice_at: str | None = None) -> 
     ax.contour(a0, a1, vals.T, levels=[0], colors="k", linewidths=2)
     handles = [plt.Line2D([], [], color="k", lw=2, label=f"{vg.meta.get('solver', '')} kernel")]
     if against is not None:
-        b0, b1, bv = slice_2d(against, slice_at)
+        b0, b1, bv = slice_2d(against, slice_at, axes)
         ax.contour(b0, b1, bv.T, levels=[0], colors="orange", linewidths=1.5, linestyles="--")
         handles.append(plt.Line2D([], [], color="orange", ls="--", label=f"{against.meta.get('solver', '')} kernel"))
-    if vg.system == "cruise":
+    if vg.system == "cruise" and (i, j) == (0, 1):
         from .systems import cruise_exact_kernel, make_system
 
         V, R = np.meshgrid(a0, a1, indexing="ij")
@@ -53,10 +73,10 @@ def plot_value_grid(vg, out: str, against=None, slice_at: str | None = None) -> 
         ax.contour(a0, a1, ex.T.astype(float), levels=[0.5], colors="lime", linewidths=1, linestyles=":")
         handles.append(plt.Line2D([], [], color="lime", ls=":", label="exact kernel"))
     ax.legend(handles=handles, loc="upper right", fontsize=8)
-    names = vg.axis_names or ["x0", "x1"]
-    units = vg.axis_units or ["", ""]
-    ax.set_xlabel(f"{names[0]} [{units[0]}]")
-    ax.set_ylabel(f"{names[1]} [{units[1]}]")
+    names = _names(vg)
+    units = list(vg.axis_units) + [""] * vg.grid.ndim
+    ax.set_xlabel(f"{names[i]} [{units[i]}]")
+    ax.set_ylabel(f"{names[j]} [{units[j]}]")
     ax.set_title(f"{vg.system}: V and zero level" + (f" ({slice_at})" if slice_at else ""))
     ax = axs[1]
     for item, style in ((vg, "-"), (against, "--")):

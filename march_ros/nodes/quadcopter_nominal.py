@@ -1,0 +1,138 @@
+"""Node ``quadcopter_nominal``: an aggressive quadcopter controller that ignores safety.
+
+It tracks a height target that jumps between ``target_low`` (0 m) and
+``target_high`` (10 m) every ``period`` seconds (both outside the safe band
+1 <= z <= 9) with a high-gain PD law on the collective thrust, and holds the
+attitude level with a PD law on the differential thrust::
+
+    a_z  = kp (z_t(t) - z) - kd v_z                  (desired vertical acceleration)
+    T    = m (g + a_z) / max(cos(phi), 0.2)          (collective thrust)
+    tau  = Iyy (-kp_phi phi - kd_phi omega)          (torque, arm (T2 - T1) = tau)
+    T1, T2 = clip(T/2 -+ tau / (2 arm), T_min, T_max)
+
+Without the safety filter the loop leaves 1 <= z <= 9 within a few seconds
+from any start (the thrust saturates: free fall downwards, up to ~4.9 m/s^2
+upwards). ``t`` is the time since the plant started moving plus ``phase``
+(the clock is re-anchored while the received state still equals the first one,
+as in ``nominal_controller``).
+
+The control law is the pure function :func:`quadcopter_nominal_control` (no
+ROS) and its vectorised :func:`quadcopter_nominal_control_batch`, used by the
+in-process Monte Carlo. Subscribes ``state`` (march_ros/State), publishes
+``nominal_command`` (march_ros/Control, stamp copied from the state).
+"""
+from __future__ import annotations
+
+import math
+import sys
+
+import numpy as np
+
+from ..systems.quadcopter import Quadcopter
+
+__all__ = ["QUAD_NOMINAL_DEFAULTS", "target_height", "quadcopter_nominal_control",
+           "quadcopter_nominal_control_batch", "main"]
+
+QUAD_NOMINAL_DEFAULTS = {"target_low": 0.0, "target_high": 10.0, "period": 4.0, "kp": 4.0, "kd": 2.0,
+                         "kp_phi": 10.0, "kd_phi": 5.0, "phase": 0.0,
+                         **{k: float(v) for k, v in Quadcopter.default_params.items()}}
+
+
+def target_height(t, target_low: float = 0.0, target_high: float = 10.0, period: float = 4.0):
+    """Height target at time(s) t: ``target_low`` in even periods, ``target_high`` in odd ones."""
+    even = np.floor(np.asarray(t, dtype=float) / period).astype(np.int64) % 2 == 0
+    return np.where(even, target_low, target_high)
+
+
+def quadcopter_nominal_control_batch(x: np.ndarray, t, params: dict | None = None) -> np.ndarray:
+    """Aggressive thrusts (k, 2) for states (k, 4) at times t (scalar or (k,)); see module docstring."""
+    p = QUAD_NOMINAL_DEFAULTS if params is None else {**QUAD_NOMINAL_DEFAULTS, **params}
+    x = np.atleast_2d(np.asarray(x, dtype=float))
+    z, vz, phi, om = x[:, 0], x[:, 1], x[:, 2], x[:, 3]
+    phi = (phi + math.pi) % (2.0 * math.pi) - math.pi
+    zt = target_height(np.asarray(t, dtype=float) + p["phase"], p["target_low"], p["target_high"], p["period"])
+    az = p["kp"] * (zt - z) - p["kd"] * vz
+    T = p["mass"] * (p["gravity"] + az) / np.maximum(np.cos(phi), 0.2)
+    tau = p["Iyy"] * (-p["kp_phi"] * phi - p["kd_phi"] * om)
+    d = tau / (2.0 * p["arm"])
+    u = np.column_stack([0.5 * T - d, 0.5 * T + d])
+    return np.clip(u, p["T_min"], p["T_max"])
+
+
+def quadcopter_nominal_control(x, t: float, params: dict | None = None) -> np.ndarray:
+    """Aggressive thrusts ``(T1, T2)`` at state ``x = (z, v_z, phi, omega)`` and time ``t``."""
+    return quadcopter_nominal_control_batch(np.asarray(x, dtype=float).reshape(1, 4), t, params)[0]
+
+
+def main(argv: list[str] | None = None) -> int:
+    from march_ros.ros_env import apply_loopback_env
+
+    apply_loopback_env()
+    import rclpy
+    from rcl_interfaces.msg import ParameterDescriptor
+    from rclpy.executors import ExternalShutdownException
+    from rclpy.node import Node
+
+    from march_ros.msg import Control, State
+    from march_ros.nodes.cruise_plant import _make_executor
+
+    class QuadcopterNominal(Node):
+        def __init__(self):
+            super().__init__("quadcopter_nominal")
+            self.p = {}
+            for key, default in QUAD_NOMINAL_DEFAULTS.items():
+                self.p[key] = float(self.declare_parameter(
+                    key, float(default), ParameterDescriptor(description=f"nominal law parameter {key}")).value)
+            for key in ("period", "mass", "Iyy", "arm"):
+                if not (math.isfinite(self.p[key]) and self.p[key] > 0):
+                    raise ValueError(f"{key}: must be > 0, got {self.p[key]}")
+            for key in ("kp", "kd", "kp_phi", "kd_phi", "target_low", "target_high", "phase"):
+                if not math.isfinite(self.p[key]):
+                    raise ValueError(f"{key}: must be finite, got {self.p[key]}")
+            if not self.p["T_min"] <= self.p["T_max"]:
+                raise ValueError(f"T_min/T_max: need T_min <= T_max, got {self.p['T_min']} > {self.p['T_max']}")
+            state_topic = self.declare_parameter("state_topic", "state").value
+            cmd_topic = self.declare_parameter("command_topic", "nominal_command").value
+            self.t0 = None
+            self.x_first = None
+            self.pub = self.create_publisher(Control, cmd_topic, 10)
+            self.create_subscription(State, state_topic, self.on_state, 10)
+            self.get_logger().info(f"quadcopter_nominal ready: {state_topic} -> {cmd_topic}, {self.p}")
+
+        def on_state(self, msg):
+            x = list(msg.x)
+            if len(x) != 4 or not all(math.isfinite(v) for v in x):
+                self.get_logger().warn(f"state.x must be 4 finite numbers (z, v_z, phi, omega), got {x}",
+                                       throttle_duration_sec=5.0)
+                return
+            t = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+            if self.t0 is None or x == self.x_first:
+                self.t0, self.x_first = t, x
+            out = Control()
+            out.header.stamp = msg.header.stamp
+            out.u = [float(v) for v in quadcopter_nominal_control(x, t - self.t0, self.p)]
+            self.pub.publish(out)
+
+    rclpy.init(args=sys.argv if argv is None else argv)
+    try:
+        node = QuadcopterNominal()
+    except Exception as exc:
+        print(f"quadcopter_nominal: bad parameter: {exc}; fix it with -p <name>:=<value> (see the module docstring)",
+              file=sys.stderr, flush=True)
+        rclpy.try_shutdown()
+        return 2
+    kind = node.declare_parameter("executor", "single").value
+    executor = _make_executor(kind, node)
+    executor.add_node(node)
+    try:
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

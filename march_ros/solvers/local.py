@@ -14,8 +14,9 @@ class LocalReachability(Solver):
     """Active-set viability iteration (Bansal et al.-style local updates).
 
     The active set starts at the changed cells (default: every cell whose
-    value is above ``-band_below``) and is, after each step, the stencil dilation of
-    the cells whose value fell faster than ``tol``, excluding cells already
+    value is above ``-band_below``); each step lowers the cells of the active set
+    that still fall faster than ``tol`` (``H_num < -tol``), and the next active
+    set is the stencil dilation of those changed cells, excluding cells already
     deeper than ``-band_below`` in the failure set. Unlike the march there is no
     upper band limit: the whole safe side keeps being updated while it moves.
     """
@@ -41,13 +42,15 @@ class LocalReachability(Solver):
                 break
             ti = self.now()
             ev = self.evaluator.evaluate(v, q)
-            first = np.minimum(ev.hamiltonian, 0.0)
+            moving = ev.hamiltonian < -s.tol
+            moved = q[moving]  # the changed cells: updated, then they and their neighbours stay active
             dt = cfl_time_step(s.cfl, float(ev.cfl_rate.max()), s.max_dt)
-            v0 = v[q]
-            before = int(np.count_nonzero(v0 >= 0))
-            count = q.size + tvd_rk_update(v, q, self.rate, dt, s.rk_order, first_rate=first)
-            moved = q[(v[q] - v0) < -s.tol * dt]
-            kernel += int(np.count_nonzero(v[q] >= 0)) - before
+            count = q.size
+            if moved.size:
+                before = int(np.count_nonzero(v[moved] >= 0))
+                count += tvd_rk_update(v, moved, self.rate, dt, s.rk_order,
+                                       first_rate=np.minimum(ev.hamiltonian[moving], 0.0))
+                kernel += int(np.count_nonzero(v[moved] >= 0)) - before
             st = IterationStats(it, int(q.size), int(moved.size), int(count), kernel, dt, self.now() - ti)
             stats.append(st)
             self._report(st, bar)

@@ -17,13 +17,15 @@ __all__ = ["sample_kernel_cells", "simulate_quadcopter_unfiltered", "simulate_qu
            "simulate_quadcopter_filtered_parallel"]
 
 
-def sample_kernel_cells(vg: ValueGrid, k: int, seed: int = 0, margin: float = 0.0) -> np.ndarray:
+def sample_kernel_cells(vg: ValueGrid, k: int, seed: int = 0, margin: float = 0.0,
+                        region: tuple | None = None) -> np.ndarray:
     """``k`` random states in grid cells whose corner values are *all* >= ``margin``.
 
     A cell is chosen uniformly among those cells, the state uniformly inside it
     (jitter within the cell), so every start lies in a cell the refined grid
     holds entirely inside its kernel. Periodic axes wrap (the last cell joins
-    the last node to the first).
+    the last node to the first). ``region = (lo, hi)`` (per axis, None = no
+    bound) keeps only cells lying entirely inside that box.
     """
     g = vg.grid
     V = np.asarray(vg.values, dtype=float)
@@ -45,12 +47,24 @@ def sample_kernel_cells(vg: ValueGrid, k: int, seed: int = 0, margin: float = 0.
                 shifted = np.roll(shifted, -1, axis=ax)
         corner_ok &= shifted
     cells &= corner_ok
+    lo, h = np.array(g.lo, dtype=float), np.array(g.spacing, dtype=float)
+    if region is not None:
+        rlo, rhi = region
+        for ax in range(V.ndim):
+            node = lo[ax] + h[ax] * np.arange(V.shape[ax])
+            keep = np.ones(V.shape[ax], dtype=bool)
+            if rlo is not None and rlo[ax] is not None:
+                keep &= node >= rlo[ax] - 1e-12
+            if rhi is not None and rhi[ax] is not None:
+                keep &= node + h[ax] <= rhi[ax] + 1e-12
+            shape = [1] * V.ndim
+            shape[ax] = -1
+            cells &= keep.reshape(shape)
     flat = np.flatnonzero(cells)
     if flat.size == 0:
-        raise ValueError(f"margin: no grid cell has all corner values >= {margin}")
+        raise ValueError(f"margin/region: no grid cell (in the region) has all corner values >= {margin}")
     rng = np.random.default_rng(seed)
     pick = np.array(np.unravel_index(rng.choice(flat, size=k, replace=True), V.shape)).T
-    lo, h = np.array(g.lo, dtype=float), np.array(g.spacing, dtype=float)
     x = lo + (pick + rng.uniform(0.0, 1.0, size=pick.shape)) * h
     per = np.array(g.periodic, dtype=bool)
     hi = np.array(g.hi, dtype=float)

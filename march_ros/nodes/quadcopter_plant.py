@@ -124,7 +124,7 @@ def main(argv: list[str] | None = None) -> int:
                 raise ValueError(f"timeout_command: must be 'hover' or 'zero', got {self.timeout_mode!r}")
             if not (math.isfinite(self.timeout) and self.timeout > 0):
                 raise ValueError(f"command_timeout: must be > 0 s, got {self.timeout}")
-            Quadcopter(self.p).validate()  # ValueError names the bad parameter
+            Quadcopter(**self.p).validate()  # ValueError names the bad parameter
             self.lo, self.hi = self.p["T_min"], self.p["T_max"]
             self.u_idle = ([hover_thrust(self.p)] * 2 if self.timeout_mode == "hover"
                            else [min(max(0.0, self.lo), self.hi)] * 2)

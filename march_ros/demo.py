@@ -2,6 +2,13 @@
 
 ``python -m march_ros.demo [--duration 20] [--rate 100] [--x0 0 50] [--no-filter] [--out out/demo_cruise.png]``
 
+``python -m march_ros.demo --system quadcopter [--grid-shape 21 17 31 17] [--x0 5 0 0 0] [--duration 10]``
+runs the same loop for the planar quadcopter: the grid publisher refines
+config/quadcopter_neural.yaml on the small grid, the filter runs with
+``system:=quadcopter`` and the quadcopter nominal/plant nodes replace the
+cruise ones (plot: z(t) with the 1..9 m band, phi(t) and the thrusts;
+default out/demo_quadcopter.png; exit 1 if z ever left 1 <= z <= 9).
+
 Starts the grid publisher, the cbf_filter, the aggressive nominal controller
 and the cruise plant as separate processes (march_ros.launcher), listens to
 ``filter_status`` to count interventions and fallbacks, prints a summary
@@ -89,22 +96,67 @@ def plot_demo(traj: np.ndarray, vg, path: str, title: str) -> str:
     return path
 
 
+def plot_quadcopter_demo(traj: np.ndarray, path: str, title: str, band=(1.0, 9.0)) -> str:
+    """Quadcopter trajectory (CSV t,z,v_z,phi,omega,T1,T2): z(t) with the safe band, phi(t), thrusts."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax0, ax1, ax2) = plt.subplots(3, 1, figsize=(9, 8), sharex=True)
+    ax0.plot(traj[:, 0], traj[:, 1], "b-", label="z [m]")
+    for b in band:
+        ax0.axhline(b, color="r", lw=0.8)
+    ax0.set_ylabel("z [m]")
+    ax0.set_title(title)
+    ax1.plot(traj[:, 0], traj[:, 3], "g-", label="phi [rad]")
+    ax1.set_ylabel("phi [rad]")
+    ax2.plot(traj[:, 0], traj[:, 5], "0.3", lw=0.8, label="T1")
+    ax2.plot(traj[:, 0], traj[:, 6], "0.6", lw=0.8, label="T2")
+    ax2.set_ylabel("thrust [N]")
+    ax2.set_xlabel("t [s]")
+    ax2.legend(loc="upper right", fontsize=8)
+    fig.tight_layout()
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m march_ros.demo", description=__doc__.splitlines()[0])
-    ap.add_argument("--duration", type=float, default=20.0, help="simulated seconds (default 20)")
+    ap.add_argument("--system", choices=("cruise", "quadcopter"), default="cruise",
+                    help="which closed loop (default cruise)")
+    ap.add_argument("--duration", type=float, default=None,
+                    help="simulated seconds (default 20 cruise, 10 quadcopter)")
     ap.add_argument("--rate", type=float, default=100.0, help="plant rate in Hz (default 100)")
-    ap.add_argument("--x0", type=float, nargs=2, default=(0.0, 50.0), metavar=("V", "R"))
+    ap.add_argument("--x0", type=float, nargs="+", default=None,
+                    help="initial state: V R (cruise, default 0 50) or Z VZ PHI OMEGA (quadcopter, default 5 0 0 0)")
+    ap.add_argument("--grid-shape", type=int, nargs="+", default=None,
+                    help="grid override for the refiner (quadcopter default 21 17 31 17)")
     ap.add_argument("--no-filter", action="store_true", help="wire the nominal command straight to the plant")
     ap.add_argument("--out", default=None, help="plot file (default out/demo_cruise.png)")
     ap.add_argument("--log-dir", default=None, help="node logs (default out/demo_logs)")
     args = ap.parse_args(argv)
     root = source_root() or Path.cwd()
-    out = args.out or str(root / "out" / "demo_cruise.png")
-    log_dir = args.log_dir or str(root / "out" / "demo_logs")
+    quad = args.system == "quadcopter"
+    out = args.out or str(root / "out" / f"demo_{args.system}.png")
+    log_dir = args.log_dir or str(root / "out" / ("demo_logs" if not quad else "demo_logs_quadcopter"))
     domain = int(os.environ["ROS_DOMAIN_ID"]) if os.environ.get("ROS_DOMAIN_ID") else default_domain_id()
-    cfg = LoopConfig(duration=args.duration, rate=args.rate, initial_state=tuple(args.x0),
-                     use_filter=not args.no_filter)
-    loop = ClosedLoop(cfg, log_dir=log_dir, domain_id=domain)
+    over = {"rate": args.rate, "use_filter": not args.no_filter}
+    if args.duration is not None:
+        over["duration"] = args.duration
+    elif not quad:
+        over["duration"] = 20.0
+    if args.x0 is not None:
+        over["initial_state"] = tuple(args.x0)
+    if args.grid_shape is not None:
+        over["grid_shape"] = tuple(args.grid_shape)
+    try:
+        cfg = LoopConfig.for_system(args.system, **over)
+        loop = ClosedLoop(cfg, log_dir=log_dir, domain_id=domain)
+    except ValueError as exc:
+        ap.error(str(exc))
     # this process joins the same loopback domain before rclpy is imported
     for key in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_DOMAIN_ID", "ROS_LOG_DIR", "FASTDDS_DEFAULT_PROFILES_FILE"):
         if key in loop.env:
@@ -130,7 +182,7 @@ def main(argv: list[str] | None = None) -> int:
         except (RuntimeError, TimeoutError) as exc:
             print(f"demo: the closed loop did not start: {exc}", file=sys.stderr)
             return 2
-        plant = loop.child("cruise_plant")
+        plant = loop.child(loop.plant_name)
         deadline = time.monotonic() + cfg.duration * 2 + 30
         while time.monotonic() < deadline and plant.alive():
             ex.spin_once(timeout_sec=0.02)
@@ -152,12 +204,15 @@ def main(argv: list[str] | None = None) -> int:
     interventions = sum(1 for s in moving if s.intervened and not s.fallback)
     fallbacks = sum(1 for s in moving if s.fallback)
     traj = np.loadtxt(loop.trajectory_file, delimiter=",", skiprows=1, ndmin=2)
-    vg = _load_grid(os.path.join(log_dir, "grids"))
+    key, unit, band = ("z", "m", "1..9") if quad else ("r", "m", "40..60")
     title = (f"{'filtered' if cfg.use_filter else 'UNFILTERED'}: {summary['violations']} violation steps, "
-             f"r in [{summary['min_r']:.2f}, {summary['max_r']:.2f}]")
-    plot_demo(traj, vg, out, title)
+             f"{key} in [{summary['min_' + key]:.2f}, {summary['max_' + key]:.2f}]")
+    if quad:
+        plot_quadcopter_demo(traj, out, title)
+    else:
+        plot_demo(traj, _load_grid(os.path.join(log_dir, "grids")), out, title)
     lines = [
-        "march_ros cruise demo (closed loop over loopback DDS)",
+        f"march_ros {args.system} demo (closed loop over loopback DDS)",
         f"  grid publisher     {loop.grid_module}",
         f"  filter             {'on' if cfg.use_filter else 'OFF (nominal -> plant)'}",
         f"  duration           {summary['sim_time']:.2f} s simulated at {cfg.rate:g} Hz ({wall:.1f} s wall)",
@@ -165,7 +220,8 @@ def main(argv: list[str] | None = None) -> int:
         f"  filtered commands  {len(moving)} seen on filter_status  {reasons}",
         f"  interventions      {interventions}",
         f"  fallbacks          {fallbacks}",
-        f"  min r / max r      {summary['min_r']:.3f} / {summary['max_r']:.3f} m   (safe band 40..60)",
+        f"  min {key} / max {key}      {summary['min_' + key]:.3f} / {summary['max_' + key]:.3f} {unit}   "
+        f"(safe band {band})",
         f"  violations         {summary['violations']} steps" + (
             f" (first at t={summary['first_violation_t']} s)" if summary["violations"] else ""),
         f"  plot               {out}",

@@ -18,6 +18,14 @@ connected). Every child gets the loopback environment
 its own ROS_DOMAIN_ID, ROS_LOG_DIR, the Fast DDS loopback profile) and the same
 parameters launch/closed_loop.launch.py gives (:func:`node_parameters`).
 
+Systems (``LoopConfig.system``): ``cruise`` (the default, everything above) or
+``quadcopter`` (:meth:`LoopConfig.for_system`): the grid publisher refines
+config/quadcopter_neural.yaml on ``grid_shape`` (default 21x17x31x17, a few
+seconds), the filter runs with ``system:=quadcopter``, and
+``march_ros.nodes.quadcopter_nominal`` / ``march_ros.nodes.quadcopter_plant``
+replace the cruise nominal controller and plant (child names
+``quadcopter_nominal`` / ``quadcopter_plant``; :attr:`ClosedLoop.plant_name`).
+
 No rclpy in this module.
 """
 from __future__ import annotations
@@ -44,6 +52,17 @@ GRID_SERVER_MODULE = "march_ros.nodes.grid_server"
 FILTER_MODULE = "march_ros.nodes.filter_node"
 NOMINAL_MODULE = "march_ros.nodes.nominal_controller"
 PLANT_MODULE = "march_ros.nodes.cruise_plant"
+QUAD_NOMINAL_MODULE = "march_ros.nodes.quadcopter_nominal"
+QUAD_PLANT_MODULE = "march_ros.nodes.quadcopter_plant"
+#: per system: (nominal child name, nominal module, plant child name, plant module)
+SYSTEM_NODES = {
+    "cruise": ("nominal_controller", NOMINAL_MODULE, "cruise_plant", PLANT_MODULE),
+    "quadcopter": ("quadcopter_nominal", QUAD_NOMINAL_MODULE, "quadcopter_plant", QUAD_PLANT_MODULE),
+}
+#: LoopConfig defaults that differ for the quadcopter (see LoopConfig.for_system)
+QUADCOPTER_DEFAULTS = {"initial_state": (5.0, 0.0, 0.0, 0.0), "fallback_command": (12.2625, 12.2625),
+                       "config_file": "config/quadcopter_neural.yaml", "grid_shape": (21, 17, 31, 17),
+                       "duration": 10.0}
 
 
 @dataclass
@@ -67,11 +86,34 @@ class LoopConfig:
     extra_filter_args: tuple = ()       # more "-p name:=value" for the filter
     trajectory_file: str = ""           # plant CSV ('' = <log_dir>/trajectory.csv)
     executor: str = "single"            # single | events (filter, nominal, plant)
+    system: str = "cruise"              # cruise | quadcopter (which nominal/plant nodes, filter system)
+    grid_shape: tuple = ()              # grid override for the grid publisher (() = the config's)
+
+    @classmethod
+    def for_system(cls, system: str, **overrides) -> "LoopConfig":
+        """A LoopConfig with the defaults of ``system`` (``cruise`` or ``quadcopter``), then ``overrides``."""
+        if system not in SYSTEM_NODES:
+            raise ValueError(f"system: unknown {system!r}; choose one of {sorted(SYSTEM_NODES)}")
+        base = dict(QUADCOPTER_DEFAULTS) if system == "quadcopter" else {}
+        base.update(overrides)
+        return cls(system=system, **base)
+
+    def validate(self) -> None:
+        if self.system not in SYSTEM_NODES:
+            raise ValueError(f"system: unknown {self.system!r}; choose one of {sorted(SYSTEM_NODES)}")
+        n = {"cruise": 2, "quadcopter": 4}[self.system]
+        if len(self.initial_state) != n:
+            raise ValueError(f"initial_state: system {self.system!r} needs {n} entries, got "
+                             f"{list(self.initial_state)}")
+        if self.grid_shape and (not all(int(v) == v and v >= 2 for v in self.grid_shape)):
+            raise ValueError(f"grid_shape: need integers >= 2, got {list(self.grid_shape)}")
 
 
 def _p(name, value) -> list:
     if isinstance(value, bool):
         v = "true" if value else "false"
+    elif isinstance(value, (list, tuple)) and value and all(isinstance(x, int) for x in value):
+        v = "[" + ", ".join(str(int(x)) for x in value) + "]"
     elif isinstance(value, (list, tuple)):
         v = "[" + ", ".join(repr(float(x)) for x in value) + "]"
     else:
@@ -80,13 +122,16 @@ def _p(name, value) -> list:
 
 
 def node_parameters(cfg: LoopConfig, config_file: str, cache_dir: str, trajectory_file: str) -> dict:
-    """Parameter dicts per node (the launch file gives the same)."""
-    return {
-        "grid_server": {"config": config_file, "grid_file": os.path.join(cache_dir, "cruise_grid.npz"),
+    """Parameter dicts per node (the launch file gives the same for cruise)."""
+    system = getattr(cfg, "system", "cruise")
+    shape = [int(v) for v in getattr(cfg, "grid_shape", ()) or ()]
+    nominal_name, _, plant_name, _ = SYSTEM_NODES[system]
+    out = {
+        "grid_server": {"config": config_file, "grid_file": os.path.join(cache_dir, f"{system}_grid.npz"),
                         "topic": "value_grid"},
         "refiner": {"config_file": config_file, "output_dir": cache_dir, "publish_topic": "value_grid",
                     "autostart": True, "refine_on_startup": True},
-        "cbf_filter": {"system": "cruise", "gamma": cfg.gamma, "state_timeout": cfg.state_timeout,
+        "cbf_filter": {"system": system, "gamma": cfg.gamma, "state_timeout": cfg.state_timeout,
                        "fallback_command": list(cfg.fallback_command), "trigger": cfg.trigger,
                        "executor": cfg.executor},
         "nominal_controller": {"phase": cfg.nominal_phase, "period": cfg.nominal_period,
@@ -96,6 +141,13 @@ def node_parameters(cfg: LoopConfig, config_file: str, cache_dir: str, trajector
                          "command_timeout": cfg.command_timeout, "wait_for_command": True,
                          "log_file": trajectory_file, "executor": cfg.executor},
     }
+    if shape:
+        out["grid_server"]["grid_shape"] = shape
+        out["refiner"]["grid_shape"] = shape
+    if system != "cruise":
+        out[nominal_name] = out.pop("nominal_controller")
+        out[plant_name] = out.pop("cruise_plant")
+    return out
 
 
 def _args(params: dict) -> list:
@@ -208,6 +260,9 @@ class ClosedLoop:
         self.env["PYTHONUNBUFFERED"] = "1"
         self.children: list[ChildProcess] = []
         self.grid_module = ""
+        self.cfg.validate()
+        self.nominal_name, self.nominal_module, self.plant_name, self.plant_module = \
+            SYSTEM_NODES[self.cfg.system]
 
     # --------------------------------------------------------------------
     def start(self, timeout: float = 60.0) -> "ClosedLoop":
@@ -230,10 +285,10 @@ class ClosedLoop:
                 flt = self._spawn("cbf_filter", FILTER_MODULE,
                                   _args(params["cbf_filter"]) + list(cfg.extra_filter_args))
                 flt.wait_for(r"accepted ValueGrid", timeout)
-            self._spawn("nominal_controller", NOMINAL_MODULE, _args(params["nominal_controller"])).wait_for(
-                r"nominal_controller ready", timeout)
-            self._spawn("cruise_plant", PLANT_MODULE, _args(params["cruise_plant"])).wait_for(
-                r"cruise_plant: x0=", timeout)
+            self._spawn(self.nominal_name, self.nominal_module, _args(params[self.nominal_name])).wait_for(
+                rf"{self.nominal_name} ready", timeout)
+            self._spawn(self.plant_name, self.plant_module, _args(params[self.plant_name])).wait_for(
+                rf"{self.plant_name}: x0=", timeout)
         except BaseException:
             self.stop()
             raise
@@ -254,7 +309,7 @@ class ClosedLoop:
         """Wait for the plant's PLANT_SUMMARY (duration reached) and return it as a dict."""
         if timeout is None:
             timeout = self.cfg.duration * 2.0 + 30.0
-        m = self.child("cruise_plant").wait_for(r"^PLANT_SUMMARY (\{.*\})$", timeout)
+        m = self.child(self.plant_name).wait_for(r"^PLANT_SUMMARY (\{.*\})$", timeout)
         return json.loads(m.group(1))
 
     def filter_status_counts(self) -> dict:

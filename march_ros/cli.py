@@ -66,7 +66,7 @@ def _oracle_mask(problem, depth: int):
         raise ValueError("--oracle: needs nominal.type mlp (the oracle bounds the network over each cell)")
     from .neural.oracle import certify_for_problem
 
-    mask, stats = certify_for_problem(problem, problem._resolve(problem.nominal["path"]),
+    mask, stats = certify_for_problem(problem, problem.resolve_path(problem.nominal["path"]),
                                       values=problem.initial_values(), depth=depth)
     return mask, stats
 

@@ -167,7 +167,7 @@ class RefineProblem:
         path = self.nominal.get("path")
         if not path:
             raise ValueError("nominal.path: give the MLP .npz for nominal.type mlp")
-        inside = mlp_values_on_grid(self.grid, self._resolve(path)) >= 0
+        inside = mlp_values_on_grid(self.grid, self.resolve_path(path)) >= 0
         fm = getattr(self.dynamics, "failure_margin", None)
         if fm is not None:
             inside &= np.asarray(fm(self.grid.mesh())) >= 0
@@ -177,14 +177,15 @@ class RefineProblem:
         return signed_distance(self.grid, inside)
 
     @staticmethod
-    def _resolve(path: str) -> str:
+    def resolve_path(path: str) -> str:
         """A relative nominal path is looked up as given, then next to the shipped configs."""
         import os
+        import sys
 
         if os.path.exists(path) or os.path.isabs(path):
             return path
         here = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "config")
-        for base in (here, os.path.join(os.sys.prefix, "share", "march_ros", "config")):
+        for base in (here, os.path.join(sys.prefix, "share", "march_ros", "config")):
             cand = os.path.normpath(os.path.join(base, path))
             if os.path.exists(cand):
                 return cand
@@ -196,7 +197,7 @@ class RefineProblem:
         if nominal["type"] in ("grid_file", "mlp") and nominal.get("path"):
             import hashlib as _h
 
-            with open(self._resolve(nominal["path"]), "rb") as fh:
+            with open(self.resolve_path(nominal["path"]), "rb") as fh:
                 nominal["file_sha256"] = _h.sha256(fh.read()).hexdigest()
             nominal.pop("path")
         desc = {"system": self.dynamics.name, "params": self.dynamics.params, "grid": self.grid.to_dict(),

@@ -8,7 +8,7 @@ from march_ros.problem import RefineProblem
 def test_march_from_neural_candidate_is_certified_and_inside_the_candidate():
     p = RefineProblem.from_file("config/quadcopter_neural.yaml").with_overrides(grid_shape=[15, 13, 21, 13])
     v0 = p.initial_values()
-    h = mlp_values_on_grid(p.grid, p._resolve(p.nominal["path"]))
+    h = mlp_values_on_grid(p.grid, p.resolve_path(p.nominal["path"]))
     l = p.dynamics.failure_margin(p.grid.mesh())
     assert np.array_equal(v0 >= 0, (h >= 0) & (l >= 0))  # L = {h < 0} joined with the failure set
     r = p.solve()

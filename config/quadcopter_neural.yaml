@@ -18,7 +18,7 @@ solver:
   rk_order: 3
   cfl: 0.75
   eps: 1.5
-  band_below: 0.5
+  band_below: null             # symmetric band: IoU vs global 0.988 (0.966 with band_below 0.5), measured on 31x25x41x25
   tol: 1.0e-3
   boundary: linear
   max_iterations: 20000

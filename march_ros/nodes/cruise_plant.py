@@ -32,6 +32,7 @@ import sys
 import time
 
 import numpy as np
+from march_ros.nodes.executors import make_executor
 
 __all__ = ["cruise_step", "cruise_step_batch", "PLANT_DEFAULTS", "main"]
 
@@ -50,22 +51,6 @@ def cruise_step_batch(x: np.ndarray, u: np.ndarray, dt: float, mass: float = 165
     a = np.asarray(u, dtype=float) / mass
     v, r = x[:, 0], x[:, 1]
     return np.column_stack([v + a * dt, r - v * dt - 0.5 * a * dt * dt])
-
-
-def _make_executor(kind, node):
-    """'single' = SingleThreadedExecutor, 'events' = rclpy.experimental.EventsExecutor."""
-    from rclpy.executors import SingleThreadedExecutor
-
-    if kind == "events":
-        node.get_logger().warning(
-            "executor 'events' (rclpy.experimental.EventsExecutor) is experimental: with the PyPI Kilted "
-            "wheels of this project it delivered no timer or subscription callbacks in our runs")
-        try:
-            from rclpy.experimental import EventsExecutor
-            return EventsExecutor()
-        except Exception as exc:  # pragma: no cover
-            node.get_logger().warning(f"EventsExecutor unavailable ({exc}); using SingleThreadedExecutor")
-    return SingleThreadedExecutor()
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -211,7 +196,7 @@ def main(argv: list[str] | None = None) -> int:
         rclpy.try_shutdown()
         return 2
     kind = node.declare_parameter("executor", "single").value
-    executor = _make_executor(kind, node)
+    executor = make_executor(kind, node)
     executor.add_node(node)
     try:
         executor.spin()

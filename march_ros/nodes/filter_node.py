@@ -43,6 +43,7 @@ import sys
 import time
 
 from march_ros.ros_env import apply_loopback_env
+from march_ros.nodes.executors import make_executor
 
 __all__ = ["main", "PARAMETERS"]
 
@@ -142,23 +143,6 @@ def parse_parameters(values: dict):
     except ValueError as exc:
         raise ValueError(f"parameter {exc}") from None
     return cfg, s
-
-
-def _make_executor(kind, node):
-    from rclpy.executors import SingleThreadedExecutor
-
-    if kind == "events":
-        node.get_logger().warning(
-            "executor 'events' (rclpy.experimental.EventsExecutor) is experimental: with the PyPI Kilted "
-            "wheels of this project it delivered no timer or subscription callbacks in our runs")
-        try:
-            from rclpy.experimental import EventsExecutor
-            return EventsExecutor()
-        except Exception as exc:  # pragma: no cover
-            node.get_logger().warning(f"EventsExecutor unavailable ({exc}); using SingleThreadedExecutor")
-    elif kind != "single":
-        node.get_logger().warning(f"parameter executor: unknown {kind!r}; using 'single'")
-    return SingleThreadedExecutor()
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -420,7 +404,7 @@ def main(argv: list[str] | None = None) -> int:
         else:
             node.get_logger().error("autostart: configure failed (see above); staying unconfigured. Fix the "
                                     "parameter and call /cbf_filter/change_state configure")
-    executor = _make_executor(node.get_parameter("executor").value, node)
+    executor = make_executor(node.get_parameter("executor").value, node)
     executor.add_node(node)
     print(f"FILTER_NODE_READY {time.time():.3f}", flush=True)
     try:

@@ -25,6 +25,7 @@ import math
 import sys
 
 import numpy as np
+from march_ros.nodes.executors import make_executor
 
 __all__ = ["NOMINAL_DEFAULTS", "target_gap", "nominal_control", "nominal_control_batch", "main"]
 
@@ -54,22 +55,6 @@ def nominal_control_batch(x: np.ndarray, t: np.ndarray, params: dict | None = No
     rt = np.where(np.floor(tt / p["period"]).astype(np.int64) % 2 == 0, p["target_low"], p["target_high"])
     u = p["mass"] * (p["kp"] * (x[:, 1] - rt) - p["kd"] * x[:, 0])
     return np.clip(u, -p["u_max"], p["u_max"])
-
-
-def _make_executor(kind, node):
-    """'single' = SingleThreadedExecutor, 'events' = rclpy.experimental.EventsExecutor."""
-    from rclpy.executors import SingleThreadedExecutor
-
-    if kind == "events":
-        node.get_logger().warning(
-            "executor 'events' (rclpy.experimental.EventsExecutor) is experimental: with the PyPI Kilted "
-            "wheels of this project it delivered no timer or subscription callbacks in our runs")
-        try:
-            from rclpy.experimental import EventsExecutor
-            return EventsExecutor()
-        except Exception as exc:  # pragma: no cover
-            node.get_logger().warning(f"EventsExecutor unavailable ({exc}); using SingleThreadedExecutor")
-    return SingleThreadedExecutor()
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -123,7 +108,7 @@ def main(argv: list[str] | None = None) -> int:
         rclpy.try_shutdown()
         return 2
     kind = node.declare_parameter("executor", "single").value
-    executor = _make_executor(kind, node)
+    executor = make_executor(kind, node)
     executor.add_node(node)
     try:
         executor.spin()

@@ -74,7 +74,7 @@ def main(argv: list[str] | None = None) -> int:
     from rclpy.node import Node
 
     from march_ros.msg import Control, State
-    from march_ros.nodes.cruise_plant import _make_executor
+    from march_ros.nodes.executors import make_executor
 
     class QuadcopterNominal(Node):
         def __init__(self):
@@ -122,7 +122,7 @@ def main(argv: list[str] | None = None) -> int:
         rclpy.try_shutdown()
         return 2
     kind = node.declare_parameter("executor", "single").value
-    executor = _make_executor(kind, node)
+    executor = make_executor(kind, node)
     executor.add_node(node)
     try:
         executor.spin()

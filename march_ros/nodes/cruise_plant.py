@@ -32,7 +32,7 @@ import sys
 import time
 
 import numpy as np
-from march_ros.nodes.executors import make_executor
+from march_ros.nodes.executors import run_node
 
 __all__ = ["cruise_step", "cruise_step_batch", "PLANT_DEFAULTS", "main"]
 
@@ -59,7 +59,6 @@ def main(argv: list[str] | None = None) -> int:
     apply_loopback_env()
     import rclpy
     from rcl_interfaces.msg import ParameterDescriptor
-    from rclpy.executors import ExternalShutdownException
     from rclpy.node import Node
     from std_msgs.msg import UInt64
 
@@ -187,27 +186,11 @@ def main(argv: list[str] | None = None) -> int:
                         fh.write(",".join(f"{v:.9g}" for v in row) + "\n")
             print("PLANT_SUMMARY " + json.dumps(self.summary()), flush=True)
 
-    rclpy.init(args=sys.argv if argv is None else argv)
-    try:
-        node = CruisePlant()
-    except Exception as exc:  # bad parameter (value or type): clear message, no traceback
-        print(f"cruise_plant: bad parameter: {exc}; fix it with -p <name>:=<value> (see the module docstring)",
-              file=sys.stderr, flush=True)
-        rclpy.try_shutdown()
-        return 2
-    kind = node.declare_parameter("executor", "single").value
-    executor = make_executor(kind, node)
-    executor.add_node(node)
-    try:
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
+    def _finish(node):
         if not node.done:
             node.finish()
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+
+    return run_node("cruise_plant", CruisePlant, argv, on_exit=_finish)
 
 
 if __name__ == "__main__":

@@ -20,3 +20,35 @@ def make_executor(kind: str, node):
     elif kind != "single":
         node.get_logger().warning(f"parameter executor: unknown {kind!r}; using 'single'")
     return SingleThreadedExecutor()
+
+
+def run_node(name: str, factory, argv=None, on_exit=None) -> int:
+    """rclpy.init, build the node (a bad parameter exits 2 with a clear message), spin, clean up.
+
+    ``on_exit(node)`` runs once after spinning ends (Ctrl-C, shutdown); returns the exit code.
+    """
+    import sys
+
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+
+    rclpy.init(args=sys.argv if argv is None else argv)
+    try:
+        node = factory()
+    except Exception as exc:  # bad parameter (value or type): clear message, no traceback
+        print(f"{name}: bad parameter: {exc}; fix it with -p <name>:=<value> (see the module docstring)",
+              file=sys.stderr, flush=True)
+        rclpy.try_shutdown()
+        return 2
+    executor = make_executor(node.declare_parameter("executor", "single").value, node)
+    executor.add_node(node)
+    try:
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if on_exit is not None:
+            on_exit(node)
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0

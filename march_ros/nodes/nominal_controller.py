@@ -25,7 +25,7 @@ import math
 import sys
 
 import numpy as np
-from march_ros.nodes.executors import make_executor
+from march_ros.nodes.executors import run_node
 
 __all__ = ["NOMINAL_DEFAULTS", "target_gap", "nominal_control", "nominal_control_batch", "main"]
 
@@ -63,7 +63,6 @@ def main(argv: list[str] | None = None) -> int:
     apply_loopback_env()
     import rclpy
     from rcl_interfaces.msg import ParameterDescriptor
-    from rclpy.executors import ExternalShutdownException
     from rclpy.node import Node
 
     from march_ros.msg import Control, State
@@ -99,25 +98,7 @@ def main(argv: list[str] | None = None) -> int:
             out.u = [nominal_control(x, t - self.t0, self.p)]
             self.pub.publish(out)
 
-    rclpy.init(args=sys.argv if argv is None else argv)
-    try:
-        node = NominalController()
-    except Exception as exc:  # bad parameter (value or type): clear message, no traceback
-        print(f"nominal_controller: bad parameter: {exc}; fix it with -p <name>:=<value> (see the module docstring)",
-              file=sys.stderr, flush=True)
-        rclpy.try_shutdown()
-        return 2
-    kind = node.declare_parameter("executor", "single").value
-    executor = make_executor(kind, node)
-    executor.add_node(node)
-    try:
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node("nominal_controller", NominalController, argv)
 
 
 if __name__ == "__main__":

@@ -70,11 +70,10 @@ def main(argv: list[str] | None = None) -> int:
     apply_loopback_env()
     import rclpy
     from rcl_interfaces.msg import ParameterDescriptor
-    from rclpy.executors import ExternalShutdownException
     from rclpy.node import Node
 
     from march_ros.msg import Control, State
-    from march_ros.nodes.executors import make_executor
+    from march_ros.nodes.executors import run_node
 
     class QuadcopterNominal(Node):
         def __init__(self):
@@ -113,25 +112,7 @@ def main(argv: list[str] | None = None) -> int:
             out.u = [float(v) for v in quadcopter_nominal_control(x, t - self.t0, self.p)]
             self.pub.publish(out)
 
-    rclpy.init(args=sys.argv if argv is None else argv)
-    try:
-        node = QuadcopterNominal()
-    except Exception as exc:
-        print(f"quadcopter_nominal: bad parameter: {exc}; fix it with -p <name>:=<value> (see the module docstring)",
-              file=sys.stderr, flush=True)
-        rclpy.try_shutdown()
-        return 2
-    kind = node.declare_parameter("executor", "single").value
-    executor = make_executor(kind, node)
-    executor.add_node(node)
-    try:
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node("quadcopter_nominal", QuadcopterNominal, argv)
 
 
 if __name__ == "__main__":

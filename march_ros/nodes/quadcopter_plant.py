@@ -89,12 +89,11 @@ def main(argv: list[str] | None = None) -> int:
     apply_loopback_env()
     import rclpy
     from rcl_interfaces.msg import ParameterDescriptor
-    from rclpy.executors import ExternalShutdownException
     from rclpy.node import Node
     from std_msgs.msg import UInt64
 
     from march_ros.msg import Control, State
-    from march_ros.nodes.executors import make_executor
+    from march_ros.nodes.executors import run_node
 
     class QuadcopterPlant(Node):
         def __init__(self):
@@ -228,27 +227,11 @@ def main(argv: list[str] | None = None) -> int:
                         fh.write(",".join(f"{v:.9g}" for v in row) + "\n")
             print("PLANT_SUMMARY " + json.dumps(self.summary()), flush=True)
 
-    rclpy.init(args=sys.argv if argv is None else argv)
-    try:
-        node = QuadcopterPlant()
-    except Exception as exc:
-        print(f"quadcopter_plant: bad parameter: {exc}; fix it with -p <name>:=<value> (see the module docstring)",
-              file=sys.stderr, flush=True)
-        rclpy.try_shutdown()
-        return 2
-    kind = node.declare_parameter("executor", "single").value
-    executor = make_executor(kind, node)
-    executor.add_node(node)
-    try:
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
+    def _finish(node):
         if not node.done:
             node.finish()
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+
+    return run_node("quadcopter_plant", QuadcopterPlant, argv, on_exit=_finish)
 
 
 if __name__ == "__main__":

@@ -23,7 +23,7 @@ BOUNDARY_IDS = {"linear": 0, "away_from_zero": 1}
 _BLOCK = 2048
 
 if AVAILABLE:
-    @nb.njit(cache=True, inline="always")
+    @nb.njit(cache=True, inline="always", fastmath=True)
     def _weno3_side(a, b, c):
         phi0 = 0.5 * (3.0 * b - a)
         phi1 = 0.5 * (b + c)
@@ -34,7 +34,7 @@ if AVAILABLE:
         a1 = (2.0 / 3.0) / (eps + beta1) ** 2
         return (a0 * phi0 + a1 * phi1) / (a0 + a1)
 
-    @nb.njit(cache=True, inline="always")
+    @nb.njit(cache=True, inline="always", fastmath=True)
     def _weno5_side(v1, v2, v3, v4, v5):
         phi1 = v1 / 3.0 - 7.0 * v2 / 6.0 + 11.0 * v3 / 6.0
         phi2 = -v2 / 6.0 + 5.0 * v3 / 6.0 + v4 / 3.0
@@ -48,15 +48,21 @@ if AVAILABLE:
         a3 = 0.3 / (s3 + eps) ** 2
         return (a1 * phi1 + a2 * phi2 + a3 * phi3) / (a1 + a2 + a3)
 
-    @nb.njit(cache=True, inline="always")
-    def _axis_derivatives(values, c, d, shape, strides, periodic, h, scheme, radius, boundary, s):
-        """Left/right derivative along axis d at flat cell c (s: scratch of length 7)."""
-        n = shape[d]
-        st = strides[d]
-        i = (c // st) % n
+    @nb.njit(cache=True, inline="always", fastmath=True)
+    def _gather_axis(values, c, i, n, st, periodic, radius, boundary, s):
+        """Values at offsets -radius..radius along one axis around flat cell c into s.
+
+        ``i`` is the cell's index along the axis, ``n`` the axis length and
+        ``st`` its stride. Interior cells (the common case) take a branch-free
+        path; near an edge the axis wraps (periodic) or is extrapolated.
+        """
+        if i >= radius and i < n - radius:
+            for o in range(-radius, radius + 1):
+                s[o + radius] = values[c + o * st]
+            return
         for o in range(-radius, radius + 1):
             j = i + o
-            if periodic[d]:
+            if periodic:
                 if j < 0:
                     j += n
                 elif j >= n:
@@ -80,8 +86,10 @@ if AVAILABLE:
                     s[o + radius] = ve + k * sg * abs(ve - vi)
             else:
                 s[o + radius] = values[c + o * st]
-        hd = h[d]
-        r = radius
+
+    @nb.njit(cache=True, inline="always", fastmath=True)
+    def _stencil_derivatives(s, hd, scheme, r):
+        """Left/right derivative from the gathered stencil ``s`` (centre at index r)."""
         if scheme == 0:
             return (s[r] - s[r - 1]) / hd, (s[r + 1] - s[r]) / hd
         elif scheme == 1:
@@ -107,15 +115,27 @@ if AVAILABLE:
             q5 = (s[6] - s[5]) / hd
             return _weno5_side(q0, q1, q2, q3, q4), _weno5_side(q5, q4, q3, q2, q1)
 
+    @nb.njit(cache=True, inline="always", fastmath=True)
+    def _unravel(c, shape, idx):
+        """Multi-index of flat cell c (C order) into idx: one division per axis."""
+        rem = c
+        for d in range(shape.size - 1, -1, -1):
+            q = rem // shape[d]
+            idx[d] = rem - q * shape[d]
+            rem = q
+
     def _kernel_py(values, cells, shape, strides, periodic, h, scheme, radius, boundary, pm, pp):
         ndim = shape.size
         m = cells.size
         for blk in nb.prange((m + _BLOCK - 1) // _BLOCK):
             s = np.empty(7)  # scratch per block, not per cell
+            idx = np.empty(ndim, dtype=np.int64)
             for t in range(blk * _BLOCK, min(m, (blk + 1) * _BLOCK)):
+                c = cells[t]
+                _unravel(c, shape, idx)
                 for d in range(ndim):
-                    a, b = _axis_derivatives(values, cells[t], d, shape, strides, periodic, h, scheme, radius,
-                                             boundary, s)
+                    _gather_axis(values, c, idx[d], shape[d], strides[d], periodic[d], radius, boundary, s)
+                    a, b = _stencil_derivatives(s, h[d], scheme, radius)
                     pm[d, t] = a
                     pp[d, t] = b
 
@@ -128,12 +148,15 @@ if AVAILABLE:
         m = cells.size
         for blk in nb.prange((m + _BLOCK - 1) // _BLOCK):
             s = np.empty(7)  # scratch per block, not per cell
+            idx = np.empty(ndim, dtype=np.int64)
             pbar = np.empty(ndim)
             jump = np.empty(ndim)
             for t in range(blk * _BLOCK, min(m, (blk + 1) * _BLOCK)):
+                c = cells[t]
+                _unravel(c, shape, idx)
                 for d in range(ndim):
-                    a, b = _axis_derivatives(values, cells[t], d, shape, strides, periodic, h, scheme, radius,
-                                             boundary, s)
+                    _gather_axis(values, c, idx[d], shape[d], strides[d], periodic[d], radius, boundary, s)
+                    a, b = _stencil_derivatives(s, h[d], scheme, radius)
                     pbar[d] = 0.5 * (a + b)
                     jump[d] = 0.5 * (b - a)
                 hv = 0.0
@@ -175,10 +198,10 @@ if AVAILABLE:
 if AVAILABLE:
     # one serial and one threaded build of the same loop: thread start-up costs
     # milliseconds per call, which small active sets cannot amortise
-    _kernel_serial = nb.njit(cache=True)(_kernel_py)
-    _kernel_parallel = nb.njit(cache=True, parallel=True)(_kernel_py)
-    _hamiltonian_serial = nb.njit(cache=True)(_hamiltonian_py)
-    _hamiltonian_parallel = nb.njit(cache=True, parallel=True)(_hamiltonian_py)
+    _kernel_serial = nb.njit(cache=True, fastmath=True)(_kernel_py)
+    _kernel_parallel = nb.njit(cache=True, parallel=True, fastmath=True)(_kernel_py)
+    _hamiltonian_serial = nb.njit(cache=True, fastmath=True)(_hamiltonian_py)
+    _hamiltonian_parallel = nb.njit(cache=True, parallel=True, fastmath=True)(_hamiltonian_py)
     _coordinates_serial = nb.njit(cache=True)(_coordinates_py)
     _coordinates_parallel = nb.njit(cache=True, parallel=True)(_coordinates_py)
 

@@ -24,6 +24,7 @@ import numpy as np
 from .dynamics import ControlAffineDynamics
 from .finite_differences import Scheme, get_scheme
 from .grid import Grid
+from . import dilation
 from . import fused_derivatives as fused
 
 __all__ = ["HamiltonianEvaluator", "Evaluation", "BOUNDARY_CONDITIONS"]
@@ -199,38 +200,12 @@ class HamiltonianEvaluator:
         ``mark`` is an optional reusable all-False bool scratch array of grid
         size; it is left all-False again.
         """
-        cells = np.asarray(cells, dtype=np.int64)
-        if cells.size == 0:
-            return cells
-        index = self.grid.unravel(cells)
-        r = self.scheme.radius
-        own = mark is None
-        if own:
-            mark = np.zeros(self.grid.size, dtype=bool)
-        mark[cells] = True
-        for d in range(self.grid.ndim):
-            n = self.grid.shape[d]
-            i = index[d]
-            stride = self._strides[d]
-            for o in range(-r, r + 1):
-                if o == 0:
-                    continue
-                j = i + o
-                if self.grid.periodic[d]:
-                    j = np.where(j < 0, j + n, np.where(j >= n, j - n, j))
-                    mark[cells + (j - i) * stride] = True
-                else:
-                    ok = (j >= 0) & (j < n)
-                    mark[cells[ok] + o * stride] = True
-        lo = int(cells.min()) - r * int(self._strides[0])
-        hi = int(cells.max()) + r * int(self._strides[0]) + 1
-        if self.grid.periodic[0]:  # a wrap on the slowest axis spans the whole array
-            lo, hi = 0, self.grid.size
-        lo, hi = max(lo, 0), min(hi, self.grid.size)
-        out = lo + np.flatnonzero(mark[lo:hi])
-        if not own:
-            mark[out] = False
-        return out
+        return dilation.dilate(self.grid, self.scheme.radius, cells, mark)
+
+    def neighbours_in_band(self, cells: np.ndarray, values: np.ndarray, lo: float, hi: float,
+                           mark: np.ndarray | None = None) -> np.ndarray:
+        """:meth:`neighbours` of ``cells`` that lie in the band ``lo < values < hi``, in one pass."""
+        return dilation.dilate_in_band(self.grid, self.scheme.radius, cells, values, lo, hi, mark)
 
     def max_cfl_rate(self) -> float:
         """``max_x sum_i alpha_i(x) / h_i`` over the whole grid (for a global time step)."""

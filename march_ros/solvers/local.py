@@ -54,8 +54,7 @@ class LocalReachability(Solver):
             st = IterationStats(it, int(q.size), int(moved.size), int(count), kernel, dt, self.now() - ti)
             stats.append(st)
             self._report(st, bar)
-            d = self.evaluator.neighbours(moved, mark)
-            q = d[v[d] > -s.below]
+            q = self.evaluator.neighbours_in_band(moved, v, -s.below, np.inf, mark)
         if kernel == 0:
             stop = "empty_kernel"
         return self._finish(v, stop, stats, t0, bar)

@@ -64,8 +64,7 @@ class BoundaryMarch(Solver):
             if qm.size == 0:
                 stop = "no_leaks"
                 break
-            d = self.evaluator.neighbours(qm, mark)
-            q = d[s.in_band(v[d])]
+            q = self.evaluator.neighbours_in_band(qm, v, -s.below, s.eps, mark)
         if kernel == 0:
             stop = "empty_kernel"
         return self._finish(v, stop, stats, t0, bar)

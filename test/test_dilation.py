@@ -1,0 +1,51 @@
+"""Stencil dilation (march_ros.dilation) against a brute-force roll-based reference."""
+import numpy as np
+import pytest
+
+from march_ros.dilation import dilate, dilate_in_band
+from march_ros.grid import Grid
+
+
+def brute_force(shape, periodic, radius, cells):
+    m = np.zeros(shape, dtype=bool).reshape(-1)
+    m[cells] = True
+    m = m.reshape(shape)
+    out = m.copy()
+    for d, n in enumerate(shape):
+        for o in range(-radius, radius + 1):
+            if o == 0:
+                continue
+            shifted = np.roll(m, o, axis=d)
+            if not periodic[d]:  # cells rolled across the edge do not count
+                sl = [slice(None)] * len(shape)
+                sl[d] = slice(0, o) if o > 0 else slice(n + o, n)
+                shifted[tuple(sl)] = False
+            out |= shifted
+    return np.flatnonzero(out)
+
+
+@pytest.mark.parametrize("shape,periodic", [((7, 9), (False, False)), ((5, 6, 8), (False, True, False)),
+                                            ((6, 5, 7, 4), (False, False, True, True))])
+@pytest.mark.parametrize("radius", [1, 2, 3])
+def test_dilate_matches_brute_force(shape, periodic, radius):
+    grid = Grid(lo=[0.0] * len(shape), hi=[1.0] * len(shape), shape=shape, periodic=periodic)
+    rng = np.random.default_rng(radius)
+    cells = np.unique(rng.integers(0, grid.size, size=max(3, grid.size // 20)))
+    mark = np.zeros(grid.size, dtype=bool)
+    got = dilate(grid, radius, cells, mark)
+    np.testing.assert_array_equal(got, brute_force(shape, periodic, radius, cells))
+    assert not mark.any(), "the scratch mark must be left all-False"
+    # edge and corner cells (wrap or clip)
+    corners = np.array([0, grid.size - 1])
+    np.testing.assert_array_equal(dilate(grid, radius, corners), brute_force(shape, periodic, radius, corners))
+
+
+def test_dilate_in_band_keeps_only_band_cells():
+    grid = Grid(lo=[0.0, 0.0], hi=[1.0, 1.0], shape=(20, 30), periodic=(False, True))
+    rng = np.random.default_rng(0)
+    values = rng.uniform(-2, 2, size=grid.size)
+    cells = np.unique(rng.integers(0, grid.size, size=40))
+    full = dilate(grid, 3, cells)
+    got = dilate_in_band(grid, 3, cells, values, -0.5, 1.0)
+    np.testing.assert_array_equal(got, full[(values[full] > -0.5) & (values[full] < 1.0)])
+    assert dilate(grid, 3, np.array([], dtype=np.int64)).size == 0

@@ -54,6 +54,8 @@ def _problem(args):
         extra["max_iterations"] = args.max_iterations
     if args.band_below is not None:
         extra["band_below"] = args.band_below
+    if args.time_step is not None:
+        extra["time_step"] = args.time_step
     if args.warm_start:
         cfg["nominal"] = {"type": "grid_file", "path": args.warm_start}
     return RefineProblem.from_dict(cfg).with_overrides(solver=args.solver, scheme=args.scheme,
@@ -175,6 +177,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--rk", type=int, choices=[1, 2, 3], help="TVD-RK order")
     r.add_argument("--eps", type=float, help="band half-width")
     r.add_argument("--band-below", type=float, help="band depth on the failure side")
+    r.add_argument("--time-step", choices=["uniform", "local"],
+                   help="uniform CFL step per iteration, or each cell its own (steady state)")
     r.add_argument("--tol", type=float, help="leak tolerance on H")
     r.add_argument("--max-iterations", type=int)
     r.add_argument("--warm-start", metavar="FILE", help="start from the values of a .npz (nominal.type grid_file)")

@@ -207,13 +207,20 @@ class HamiltonianEvaluator:
         """:meth:`neighbours` of ``cells`` that lie in the band ``lo < values < hi``, in one pass."""
         return dilation.dilate_in_band(self.grid, self.scheme.radius, cells, values, lo, hi, mark)
 
+    def cfl_rates(self, cells: np.ndarray) -> np.ndarray:
+        """``sum_i alpha_i(x) / h_i`` at flat ``cells`` (no Hamiltonians are computed)."""
+        cells = np.asarray(cells, dtype=np.int64).reshape(-1)
+        out = np.empty(cells.size)
+        for s in range(0, cells.size, CHUNK):
+            c = cells[s:s + CHUNK]
+            alpha = self.dynamics.max_speed(self.grid.coordinates(c))
+            out[s:s + CHUNK] = sum(np.broadcast_to(alpha[d], c.shape) / self._h[d] for d in range(self.grid.ndim))
+        return out
+
     def max_cfl_rate(self) -> float:
         """``max_x sum_i alpha_i(x) / h_i`` over the whole grid (for a global time step)."""
         best = 0.0
         for s in range(0, self.grid.size, CHUNK):
             cells = np.arange(s, min(s + CHUNK, self.grid.size), dtype=np.int64)
-            x = self.grid.coordinates(cells)
-            alpha = self.dynamics.max_speed(x)
-            rate = sum(np.broadcast_to(alpha[d], cells.shape) / self._h[d] for d in range(self.grid.ndim))
-            best = max(best, float(np.max(rate)))
+            best = max(best, float(np.max(self.cfl_rates(cells))))
         return best

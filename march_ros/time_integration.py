@@ -10,9 +10,14 @@ from typing import Callable
 
 import numpy as np
 
-__all__ = ["tvd_rk_update", "RK_ORDERS", "cfl_time_step"]
+__all__ = ["tvd_rk_update", "RK_ORDERS", "TIME_STEPS", "cfl_time_step", "local_time_steps"]
 
 RK_ORDERS = (1, 2, 3)
+
+#: ``uniform``: one step per iteration from the CFL bound of the active cells;
+#: ``local``: every cell its own CFL step (steady-state iteration: the fixed
+#: point, hence the kernel, is the same; intermediate values are not a time slice)
+TIME_STEPS = ("uniform", "local")
 
 Rate = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
@@ -27,12 +32,22 @@ def cfl_time_step(cfl: float, cfl_rate: float, max_dt: float | None = None) -> f
     return float(dt)
 
 
-def tvd_rk_update(values: np.ndarray, cells: np.ndarray, rate: Rate, dt: float, order: int,
+def local_time_steps(cfl: float, cfl_rate: np.ndarray, max_dt: float | None = None) -> np.ndarray:
+    """Per-cell steps ``cfl / (sum_i alpha_i / h_i)`` (0 where nothing moves), optionally capped."""
+    rate = np.asarray(cfl_rate, dtype=float)
+    dt = np.divide(cfl, rate, out=np.zeros_like(rate), where=rate > 0)
+    if max_dt is not None:
+        np.minimum(dt, max_dt, out=dt)
+    return dt
+
+
+def tvd_rk_update(values: np.ndarray, cells: np.ndarray, rate: Rate, dt, order: int,
                   first_rate: np.ndarray | None = None) -> int:
     """Advance ``values`` (flat, in place) at ``cells`` by one TVD-RK step of ``order``.
 
     ``rate(values, cells)`` returns the time derivative at ``cells``; pass
-    ``first_rate`` when the first stage was already evaluated. Returns the
+    ``first_rate`` when the first stage was already evaluated. ``dt`` is a
+    number or one step per cell (local time stepping). Returns the
     number of Hamiltonians evaluated here.
     """
     if order not in RK_ORDERS:

@@ -11,7 +11,7 @@ from ..dynamics import ControlAffineDynamics
 from ..grid import Grid
 from ..hamiltonian import HamiltonianEvaluator
 from ..result import IterationStats, RefineResult
-from ..time_integration import RK_ORDERS
+from ..time_integration import RK_ORDERS, TIME_STEPS, cfl_time_step, local_time_steps
 
 __all__ = ["SolverSettings", "Solver", "Cancelled"]
 
@@ -34,6 +34,9 @@ class SolverSettings:
         boundary: ``linear`` or ``away_from_zero`` extrapolation past grid edges.
         max_iterations: hard cap on iterations / time steps.
         max_dt: optional cap on the time step.
+        time_step: ``uniform`` (one CFL step per iteration, from the active
+            cells' own bound) or ``local`` (each cell its own CFL step: a
+            steady-state iteration with the same fixed point, fewer iterations).
         band_below: depth of the band on the failure side, ``-band_below < V``;
             None (default) is Algorithm 1 as written, ``|V| < eps``. ``eps`` is
             how deep the march may move the boundary inwards; ``band_below``
@@ -49,6 +52,7 @@ class SolverSettings:
     max_iterations: int = 100000
     max_dt: float | None = None
     band_below: float | None = None
+    time_step: str = "uniform"
 
     @property
     def below(self) -> float:
@@ -63,6 +67,8 @@ class SolverSettings:
         from ..finite_differences import get_scheme
 
         get_scheme(self.scheme)
+        if self.time_step not in TIME_STEPS:
+            raise ValueError(f"time_step: must be one of {list(TIME_STEPS)}, got {self.time_step!r}")
         if self.rk_order not in RK_ORDERS:
             raise ValueError(f"rk_order: must be one of {list(RK_ORDERS)}, got {self.rk_order!r}")
         if not (isinstance(self.cfl, (int, float)) and 0 < self.cfl <= 1):
@@ -128,6 +134,13 @@ class Solver:
     def rate(self, values: np.ndarray, cells: np.ndarray) -> np.ndarray:
         """``min(0, H_num)`` at cells: the viability time derivative."""
         return np.minimum(self.evaluator.evaluate(values, cells).hamiltonian, 0.0)
+
+    def time_steps(self, cfl_rate: np.ndarray):
+        """The step(s) for cells with these CFL rates: one number (uniform) or one per cell (local)."""
+        s = self.settings
+        if s.time_step == "local":
+            return local_time_steps(s.cfl, cfl_rate, s.max_dt)
+        return cfl_time_step(s.cfl, float(np.max(cfl_rate)) if np.size(cfl_rate) else 0.0, s.max_dt)
 
     def _report(self, stats: IterationStats, bar) -> None:
         if bar is not None:

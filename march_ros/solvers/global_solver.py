@@ -26,7 +26,11 @@ class GlobalReachability(Solver):
         t0 = self.now()
         v = self.check_values(initial_values).reshape(-1)
         cells = np.arange(self.grid.size, dtype=np.int64)
-        dt = cfl_time_step(s.cfl, self.evaluator.max_cfl_rate(), s.max_dt)
+        if s.time_step == "local":
+            step = self.time_steps(self.evaluator.cfl_rates(cells))
+            dt = float(np.min(step))
+        else:
+            step = dt = cfl_time_step(s.cfl, self.evaluator.max_cfl_rate(), s.max_dt)
         kernel_mask = v >= 0
         stats: list[IterationStats] = []
         bar = self._bar()
@@ -36,7 +40,7 @@ class GlobalReachability(Solver):
             first = self.rate(v, cells)
             near = s.in_band(v)
             moving = int(np.count_nonzero(first[near] < -s.tol))
-            count = tvd_rk_update(v, cells, self.rate, dt, s.rk_order, first_rate=first) + cells.size
+            count = tvd_rk_update(v, cells, self.rate, step, s.rk_order, first_rate=first) + cells.size
             new_kernel = v >= 0
             changed = bool(np.any(new_kernel != kernel_mask))
             kernel_mask = new_kernel

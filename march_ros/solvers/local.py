@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..result import IterationStats, RefineResult
-from ..time_integration import cfl_time_step, tvd_rk_update
+from ..time_integration import tvd_rk_update
 from .base import Solver
 
 __all__ = ["LocalReachability"]
@@ -44,11 +44,12 @@ class LocalReachability(Solver):
             ev = self.evaluator.evaluate(v, q)
             moving = ev.hamiltonian < -s.tol
             moved = q[moving]  # the changed cells: updated, then they and their neighbours stay active
-            dt = cfl_time_step(s.cfl, float(ev.cfl_rate.max()), s.max_dt)
+            step = self.time_steps(ev.cfl_rate[moving] if s.time_step == "local" else ev.cfl_rate)
+            dt = float(np.min(step)) if np.size(step) else 0.0
             count = q.size
             if moved.size:
                 before = int(np.count_nonzero(v[moved] >= 0))
-                count += tvd_rk_update(v, moved, self.rate, dt, s.rk_order,
+                count += tvd_rk_update(v, moved, self.rate, step, s.rk_order,
                                        first_rate=np.minimum(ev.hamiltonian[moving], 0.0))
                 kernel += int(np.count_nonzero(v[moved] >= 0)) - before
             st = IterationStats(it, int(q.size), int(moved.size), int(count), kernel, dt, self.now() - ti)

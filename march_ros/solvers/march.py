@@ -8,7 +8,7 @@
 
 ``dilate`` is the cross of the scheme's stencil radius: exactly the cells whose
 Hamiltonian can change when Q_k^- changes. Each iteration's time step comes
-from the CFL bound of Q_k alone. Every per-iteration cost is in the number of
+from the CFL bound of Q_k alone (``time_step: local``: each cell's own bound). Every per-iteration cost is in the number of
 cells of Q_k (the kernel count is kept incrementally; the one O(grid) pass per
 iteration is a byte scan of the dilation mark).
 """
@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..result import IterationStats, RefineResult
-from ..time_integration import cfl_time_step, tvd_rk_update
+from ..time_integration import tvd_rk_update
 from .base import Solver
 
 __all__ = ["BoundaryMarch"]
@@ -54,9 +54,10 @@ class BoundaryMarch(Solver):
             count = q.size
             dt = 0.0
             if qm.size:
-                dt = cfl_time_step(s.cfl, float(ev.cfl_rate.max()), s.max_dt)
+                step = self.time_steps(ev.cfl_rate[leaky] if s.time_step == "local" else ev.cfl_rate)
+                dt = float(np.min(step))
                 before = int(np.count_nonzero(v[qm] >= 0))
-                count += tvd_rk_update(v, qm, self.rate, dt, s.rk_order, first_rate=rate[leaky])
+                count += tvd_rk_update(v, qm, self.rate, step, s.rk_order, first_rate=rate[leaky])
                 kernel += int(np.count_nonzero(v[qm] >= 0)) - before
             st = IterationStats(it, int(q.size), int(qm.size), int(count), kernel, dt, self.now() - ti)
             stats.append(st)

@@ -1,0 +1,195 @@
+"""The ROS side shared by the simulated plant nodes (``cruise_plant``, ``quadcopter_plant``).
+
+:class:`SimulatedPlant` holds the parameters, command handling (zero-order
+hold, timeout, clamping, malformed commands), the timer step, the violation
+count, the ``PLANT_SUMMARY`` line and the CSV log; a subclass gives the model:
+its own parameters (:meth:`SimulatedPlant.configure`), one step of its ROS-free
+core (:meth:`SimulatedPlant.step`) and the safe band of one coordinate
+(:meth:`SimulatedPlant.violation`). The behaviour is described in the plant
+modules' docstrings.
+
+This module imports rclpy at module level: import it only from a node's
+``main()``, after :func:`march_ros.ros_env.apply_loopback_env` (never from the
+numerical core, which must import without ROS).
+"""
+from __future__ import annotations
+
+import json
+import math
+import time
+
+import numpy as np
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.node import Node
+from std_msgs.msg import UInt64
+
+from march_ros.msg import Control, State
+from march_ros.nodes.executors import run_node
+
+__all__ = ["SimulatedPlant"]
+
+
+class SimulatedPlant(Node):
+    """A plant node; subclasses set the class attributes and implement configure and step."""
+
+    #: node name (also the prefix of the start log line ``<name>: x0=...``)
+    NODE_NAME: str = ""
+    #: default and description of the parameter ``initial_state``
+    INITIAL_STATE: list = []
+    INITIAL_STATE_DESC: str = ""
+    #: description of the parameter ``command_timeout``
+    TIMEOUT_DESC: str = ""
+    #: what a command must hold, for the warning about a malformed one
+    COMMAND_HINT: str = ""
+    #: first line of the CSV log (t, the state, the applied control)
+    CSV_HEADER: str = ""
+    #: name and index of the coordinate kept in ``self.band`` (summary ``min_<name>``/``max_<name>``)
+    WATCHED: tuple = ("", 0)
+
+    def __init__(self):
+        super().__init__(self.NODE_NAME)
+        self.rate = float(self.param("rate", 100.0, "integration and publishing rate (Hz); dt = 1/rate"))
+        x0 = [float(v) for v in self.param("initial_state", self.INITIAL_STATE, self.INITIAL_STATE_DESC)]
+        self.timeout = float(self.param("command_timeout", 0.2, self.TIMEOUT_DESC))
+        self.duration = float(self.param("duration", 0.0, "simulated seconds to run (0 = forever)"))
+        self.wait = bool(self.param("wait_for_command", False, "hold the initial state until a command arrives"))
+        self.log_file = str(self.param("log_file", "", "CSV trajectory file written at the end ('' = none)"))
+        cmd_topic = self.param("command_topic", "safe_command", "command topic (remap to run without filter)")
+        state_topic = self.param("state_topic", "state", "state topic")
+        x0 = self.configure(x0)
+        self.dt = 1.0 / self.rate
+        self.x = tuple(x0)
+        self.t = 0.0
+        self.steps = 0
+        self.u_cmd = None
+        self.t_cmd = -math.inf
+        self.started = not self.wait
+        self.done = False
+        self.stats = {"violations": 0, "first_violation_t": None, "clamped": 0, "bad_commands": 0,
+                      "timeouts": 0, "commands": 0}
+        self.wmin = self.wmax = x0[self.WATCHED[1]]
+        self.traj = [(0.0, *x0, *self.u_idle)]
+        self.latency_ns = []
+        self.wall_start = None
+        self.pub = self.create_publisher(State, state_topic, 10)
+        self.pub_v = self.create_publisher(UInt64, "violations", 10)
+        self.create_subscription(Control, cmd_topic, self.on_cmd, 10)
+        self.timer = self.create_timer(self.dt, self.tick)
+        self.get_logger().info(f"{self.NODE_NAME}: x0={x0} rate={self.rate} Hz command={cmd_topic} "
+                               f"wait_for_command={self.wait} duration={self.duration}")
+        self.publish_state()
+
+    # ------------------------------------------------------------ the model (subclass)
+    def configure(self, x0: list) -> list:
+        """Declare and check the model's parameters (ValueError names a bad one); return x0.
+
+        Must set ``self.u_idle`` (control applied before the first command and
+        after a timeout; its length is the control dimension), ``self.u_lo`` /
+        ``self.u_hi`` (clamp bounds of every control entry) and ``self.band``
+        (``(lo, hi)`` of the coordinate ``WATCHED``).
+        """
+        raise NotImplementedError
+
+    def step(self, x: tuple, u: list, dt: float) -> tuple:
+        """State after ``dt`` s from ``x`` under the held control ``u`` (the ROS-free core)."""
+        raise NotImplementedError
+
+    def violation(self, x: tuple) -> bool:
+        """True if ``x`` is outside the safe band ``self.band`` of coordinate ``WATCHED``."""
+        w = x[self.WATCHED[1]]
+        return w < self.band[0] or w > self.band[1]
+
+    # ------------------------------------------------------------ ROS side
+    def param(self, name: str, default, desc: str):
+        """Declare parameter ``name`` with a description and return its value."""
+        return self.declare_parameter(name, default, ParameterDescriptor(description=desc)).value
+
+    def on_cmd(self, msg):
+        u = list(msg.u)
+        if len(u) != len(self.u_idle) or not all(math.isfinite(v) for v in u):
+            self.stats["bad_commands"] += 1
+            self.get_logger().warn(f"ignoring command u={u}: need {self.COMMAND_HINT}",
+                                   throttle_duration_sec=5.0)
+            return
+        self.u_cmd = u
+        self.t_cmd = time.monotonic()
+        st = msg.header.stamp
+        if st.sec or st.nanosec:  # state stamp copied by the filter -> loop latency
+            now = self.get_clock().now().nanoseconds
+            self.latency_ns.append(now - (st.sec * 1_000_000_000 + st.nanosec))
+        self.stats["commands"] += 1
+        if not self.started:
+            self.started = True
+            self.get_logger().info("first command received: starting the simulation")
+
+    def publish_state(self):
+        m = State()
+        m.header.stamp = self.get_clock().now().to_msg()
+        m.x = [float(v) for v in self.x]
+        self.pub.publish(m)
+
+    def tick(self):
+        if self.done:
+            return
+        if not self.started:
+            self.publish_state()
+            return
+        if self.wall_start is None:
+            self.wall_start = time.monotonic()
+            self.latency_ns.clear()
+        u = self.u_cmd
+        if u is None or time.monotonic() - self.t_cmd > self.timeout:
+            if u is not None:
+                self.stats["timeouts"] += 1
+            u = self.u_idle
+        uc = [min(max(v, self.u_lo), self.u_hi) for v in u]
+        if uc != list(u):
+            self.stats["clamped"] += 1
+        self.x = tuple(self.step(self.x, uc, self.dt))
+        self.t += self.dt
+        self.steps += 1
+        name, i = self.WATCHED
+        w = self.x[i]
+        self.wmin, self.wmax = min(self.wmin, w), max(self.wmax, w)
+        if self.violation(self.x):
+            self.stats["violations"] += 1
+            if self.stats["first_violation_t"] is None:
+                self.stats["first_violation_t"] = round(self.t, 4)
+                self.get_logger().warn(f"VIOLATION at t={self.t:.2f} s: {name}={w:.3f} outside "
+                                       f"[{self.band[0]}, {self.band[1]}]")
+        self.traj.append((self.t, *self.x, *uc))
+        self.publish_state()
+        self.pub_v.publish(UInt64(data=self.stats["violations"]))
+        if self.duration > 0 and self.t >= self.duration - 1e-9:
+            self.finish()
+
+    def summary(self) -> dict:
+        wall = time.monotonic() - self.wall_start if self.wall_start is not None else 0.0
+        lat = np.array(self.latency_ns, dtype=float) * 1e-6
+        name = self.WATCHED[0]
+        return {"steps": self.steps, "sim_time": round(self.t, 6),
+                f"min_{name}": self.wmin, f"max_{name}": self.wmax,
+                "final_state": list(self.x), **self.stats,
+                "wall_time": round(wall, 4), "achieved_rate_hz": round(self.steps / wall, 2) if wall else 0.0,
+                "latency_ms_p50": round(float(np.percentile(lat, 50)), 4) if lat.size else None,
+                "latency_ms_p99": round(float(np.percentile(lat, 99)), 4) if lat.size else None,
+                "latency_samples": int(lat.size)}
+
+    def finish(self):
+        self.done = True
+        if self.log_file:
+            with open(self.log_file, "w") as fh:
+                fh.write(self.CSV_HEADER + "\n")
+                for row in self.traj:
+                    fh.write(",".join(f"{v:.9g}" for v in row) + "\n")
+        print("PLANT_SUMMARY " + json.dumps(self.summary()), flush=True)
+
+    def finish_once(self):
+        """Print the summary (and write the log) unless the duration already did."""
+        if not self.done:
+            self.finish()
+
+    @classmethod
+    def run(cls, argv: list[str] | None = None) -> int:
+        """Run this plant as a node process (see :func:`march_ros.nodes.executors.run_node`)."""
+        return run_node(cls.NODE_NAME, cls, argv, on_exit=cls.finish_once)

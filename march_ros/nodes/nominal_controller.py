@@ -25,7 +25,6 @@ import math
 import sys
 
 import numpy as np
-from march_ros.nodes.executors import run_node
 
 __all__ = ["NOMINAL_DEFAULTS", "target_gap", "nominal_control", "nominal_control_batch", "main"]
 
@@ -61,44 +60,21 @@ def main(argv: list[str] | None = None) -> int:
     from march_ros.ros_env import apply_loopback_env
 
     apply_loopback_env()
-    import rclpy
-    from rcl_interfaces.msg import ParameterDescriptor
-    from rclpy.node import Node
+    from march_ros.nodes.nominal_node import NominalNode
 
-    from march_ros.msg import Control, State
+    class NominalController(NominalNode):
+        NODE_NAME = "nominal_controller"
+        DEFAULTS = NOMINAL_DEFAULTS
+        STATE_NAMES = ("v", "r")
 
-    class NominalController(Node):
-        def __init__(self):
-            super().__init__("nominal_controller")
-            self.p = {}
-            for key, default in NOMINAL_DEFAULTS.items():
-                self.p[key] = float(self.declare_parameter(
-                    key, default, ParameterDescriptor(description=f"nominal law parameter {key}")).value)
-            if self.p["period"] <= 0 or self.p["mass"] <= 0 or self.p["u_max"] <= 0:
+        def check(self, p):
+            if p["period"] <= 0 or p["mass"] <= 0 or p["u_max"] <= 0:
                 raise ValueError("period, mass and u_max must be > 0")
-            state_topic = self.declare_parameter("state_topic", "state").value
-            cmd_topic = self.declare_parameter("command_topic", "nominal_command").value
-            self.t0 = None
-            self.x_first = None
-            self.pub = self.create_publisher(Control, cmd_topic, 10)
-            self.create_subscription(State, state_topic, self.on_state, 10)
-            self.get_logger().info(f"nominal_controller ready: {state_topic} -> {cmd_topic}, {self.p}")
 
-        def on_state(self, msg):
-            x = list(msg.x)
-            if len(x) != 2 or not all(math.isfinite(v) for v in x):
-                self.get_logger().warn(f"state.x must be 2 finite numbers (v, r), got {x}",
-                                       throttle_duration_sec=5.0)
-                return
-            t = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
-            if self.t0 is None or x == self.x_first:
-                self.t0, self.x_first = t, x
-            out = Control()
-            out.header.stamp = msg.header.stamp
-            out.u = [nominal_control(x, t - self.t0, self.p)]
-            self.pub.publish(out)
+        def control(self, x, t):
+            return nominal_control(x, t, self.p)
 
-    return run_node("nominal_controller", NominalController, argv)
+    return NominalController.run(argv)
 
 
 if __name__ == "__main__":

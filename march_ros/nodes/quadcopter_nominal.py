@@ -68,51 +68,27 @@ def main(argv: list[str] | None = None) -> int:
     from march_ros.ros_env import apply_loopback_env
 
     apply_loopback_env()
-    import rclpy
-    from rcl_interfaces.msg import ParameterDescriptor
-    from rclpy.node import Node
+    from march_ros.nodes.nominal_node import NominalNode
 
-    from march_ros.msg import Control, State
-    from march_ros.nodes.executors import run_node
+    class QuadcopterNominal(NominalNode):
+        NODE_NAME = "quadcopter_nominal"
+        DEFAULTS = QUAD_NOMINAL_DEFAULTS
+        STATE_NAMES = ("z", "v_z", "phi", "omega")
 
-    class QuadcopterNominal(Node):
-        def __init__(self):
-            super().__init__("quadcopter_nominal")
-            self.p = {}
-            for key, default in QUAD_NOMINAL_DEFAULTS.items():
-                self.p[key] = float(self.declare_parameter(
-                    key, float(default), ParameterDescriptor(description=f"nominal law parameter {key}")).value)
+        def check(self, p):
             for key in ("period", "mass", "Iyy", "arm"):
-                if not (math.isfinite(self.p[key]) and self.p[key] > 0):
-                    raise ValueError(f"{key}: must be > 0, got {self.p[key]}")
+                if not (math.isfinite(p[key]) and p[key] > 0):
+                    raise ValueError(f"{key}: must be > 0, got {p[key]}")
             for key in ("kp", "kd", "kp_phi", "kd_phi", "target_low", "target_high", "phase"):
-                if not math.isfinite(self.p[key]):
-                    raise ValueError(f"{key}: must be finite, got {self.p[key]}")
-            if not self.p["T_min"] <= self.p["T_max"]:
-                raise ValueError(f"T_min/T_max: need T_min <= T_max, got {self.p['T_min']} > {self.p['T_max']}")
-            state_topic = self.declare_parameter("state_topic", "state").value
-            cmd_topic = self.declare_parameter("command_topic", "nominal_command").value
-            self.t0 = None
-            self.x_first = None
-            self.pub = self.create_publisher(Control, cmd_topic, 10)
-            self.create_subscription(State, state_topic, self.on_state, 10)
-            self.get_logger().info(f"quadcopter_nominal ready: {state_topic} -> {cmd_topic}, {self.p}")
+                if not math.isfinite(p[key]):
+                    raise ValueError(f"{key}: must be finite, got {p[key]}")
+            if not p["T_min"] <= p["T_max"]:
+                raise ValueError(f"T_min/T_max: need T_min <= T_max, got {p['T_min']} > {p['T_max']}")
 
-        def on_state(self, msg):
-            x = list(msg.x)
-            if len(x) != 4 or not all(math.isfinite(v) for v in x):
-                self.get_logger().warn(f"state.x must be 4 finite numbers (z, v_z, phi, omega), got {x}",
-                                       throttle_duration_sec=5.0)
-                return
-            t = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
-            if self.t0 is None or x == self.x_first:
-                self.t0, self.x_first = t, x
-            out = Control()
-            out.header.stamp = msg.header.stamp
-            out.u = [float(v) for v in quadcopter_nominal_control(x, t - self.t0, self.p)]
-            self.pub.publish(out)
+        def control(self, x, t):
+            return quadcopter_nominal_control(x, t, self.p)
 
-    return run_node("quadcopter_nominal", QuadcopterNominal, argv)
+    return QuadcopterNominal.run(argv)
 
 
 if __name__ == "__main__":

@@ -89,3 +89,26 @@ def test_certified_cells_leave_q0():
     res = BoundaryMarch(g, sysm, st).run(l, certified=c)
     full = BoundaryMarch(g, sysm, st).run(l)
     assert res.iterations[0].active_cells == full.iterations[0].active_cells - int((c & st.in_band(l)).sum())
+
+
+def test_local_time_steps_keep_the_cruise_kernel():
+    """time_step=local (each cell its own CFL step): same exact kernel, fewer Hamiltonians."""
+    sysm = Cruise()
+    g = Grid([-20, 20], [20, 80], [75, 75])
+    v, r = g.mesh()
+    l = sysm.failure_margin([v, r])
+    exact = cruise_exact_kernel(sysm, v, r)
+    uniform = SolverSettings(scheme="weno5", rk_order=3, eps=10.5, band_below=2.0, tol=1e-3)
+    local = SolverSettings(scheme="weno5", rk_order=3, eps=10.5, band_below=2.0, tol=1e-3, time_step="local")
+    mu, ml = BoundaryMarch(g, sysm, uniform).run(l), BoundaryMarch(g, sysm, local).run(l)
+    gl = GlobalReachability(g, sysm, local).run(l)
+    for res in (ml, gl):
+        assert kernel_iou(res.kernel, exact) >= 0.99
+        assert certify(g, sysm, res.values, "weno5", eps=10.5, tol=1e-3, below=2.0).leaky_cells == 0
+    assert ml.hamiltonians < 0.75 * mu.hamiltonians
+    assert gl.hamiltonians >= 10 * ml.hamiltonians
+
+
+def test_time_step_setting_is_validated():
+    with pytest.raises(ValueError, match="time_step"):
+        SolverSettings(time_step="adaptive").validate()

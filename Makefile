@@ -7,11 +7,13 @@ PY := .venv/bin/python
 TEST_TIMEOUT ?= 300
 PYTEST_ARGS ?=
 BENCH_ARGS ?=
+# bench/hj_reachability_step.py options (see its --help)
+HJ_BENCH_ARGS ?= --x64 --kernel-run
 
 export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 export FASTDDS_DEFAULT_PROFILES_FILE := $(CURDIR)/config/fastdds_localhost.xml
 
-.PHONY: setup test demo bench clean
+.PHONY: setup test demo bench bench-hj clean
 
 setup:
 	bash scripts/setup.sh
@@ -26,6 +28,13 @@ demo: setup
 # runs bench/__main__.py
 bench: setup
 	$(PY) -m bench $(BENCH_ARGS)
+
+# hj_reachability (JAX) vs our engine, per step on the same grids. Uses its own
+# venv .venv-bench (requirements.txt + requirements-bench.txt; scripts/setup_bench.sh),
+# not .venv, and is not part of `make test`. Runs at low priority (nice 10).
+bench-hj:
+	bash scripts/setup_bench.sh
+	nice -n 10 .venv-bench/bin/python bench/hj_reachability_step.py $(HJ_BENCH_ARGS)
 
 # removes the cmake build dir (not the venv)
 clean:

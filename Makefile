@@ -7,8 +7,9 @@ PY := .venv/bin/python
 TEST_TIMEOUT ?= 300
 PYTEST_ARGS ?=
 BENCH_ARGS ?=
-# bench/hj_reachability_step.py options (see its --help)
-HJ_BENCH_ARGS ?= --x64 --kernel-run
+# bench/hj_reachability_step.py options (see its --help); add --kernel-run for the
+# first-order kernel run on quadcopter 31x25x41x25 (about 4 more minutes)
+HJ_BENCH_ARGS ?= --x64
 
 export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 export FASTDDS_DEFAULT_PROFILES_FILE := $(CURDIR)/config/fastdds_localhost.xml

@@ -171,8 +171,9 @@ def time_hj(problem, accuracy, nsteps, repeats, v0_np, march_alpha=True):
         t = time.perf_counter()
         hj.step(settings, dyn, grid, 0.0, v0, target, progress_bar=False).block_until_ready()
         runs.append((time.perf_counter() - t) / nsteps)
-    one = jax.jit(lambda v: settings.time_integrator(settings, dyn, grid, 0.0, v, -1e6))
-    t1, v1 = one(v0)
+    # one full CFL step (grid passed as an argument, not closed over: no constant folding)
+    one = jax.jit(lambda g, v: settings.time_integrator(settings, dyn, g, 0.0, v, -1e6))
+    t1, v1 = one(grid, v0)
     return {"step_s": float(np.median(runs)), "step_s_min": float(np.min(runs)), "compile_s": compile_s,
             "dt": dt, "dt_one": -float(t1), "values_1": np.asarray(v1, dtype=np.float64),
             "dtype": str(v0.dtype)}
@@ -247,7 +248,8 @@ def kernel_run(shape, accuracy="low", chunk=0.1, t_max=10.0, stable_for=1.0, mar
     t, last_change, last = 0.0, 0.0, int(jnp.sum(l >= 0))
     history = [(0.0, last)]
     wall = time.perf_counter()
-    print(f"  kernel run {accuracy} {'x'.join(map(str, shape))}: dt {dt:.5f}, kernel(l) {last}", flush=True)
+    print(f"  kernel run {accuracy} {'x'.join(map(str, shape))}, alpha {'march' if march_alpha else 'hj default'}: "
+          f"dt {dt:.5f}, kernel(l) {last}", flush=True)
     while t < t_max - 1e-9:
         v = hj.step(settings, dyn, grid, -t, v, -(t + chunk), progress_bar=False).block_until_ready()
         t += chunk
@@ -273,6 +275,8 @@ def main() -> None:
                     help="also run hj 'low' to a stable kernel on quadcopter (--kernel-shape)")
     ap.add_argument("--kernel-shape", default="31,25,41,25")
     ap.add_argument("--kernel-accuracy", default="low", choices=sorted(SETTINGS))
+    ap.add_argument("--kernel-alpha", default="hj", choices=("hj", "march"),
+                    help="dissipation of the kernel run: hj's default partial_max_magnitudes or our alpha")
     ap.add_argument("--json", help="write the rows to this JSON file")
     args = ap.parse_args()
     print(f"jax {jax.__version__} ({jax.devices()[0].platform}), hj_reachability {hj.__version__}, "
@@ -289,9 +293,11 @@ def main() -> None:
         rows += bench_problem(name, cfg, shape, ("very_high", "low"), hj_steps, our_steps, 3, precisions)
     kernel = None
     if args.kernel_run:
-        kernel = kernel_run([int(s) for s in args.kernel_shape.split(",")], args.kernel_accuracy)
+        kernel = kernel_run([int(s) for s in args.kernel_shape.split(",")], args.kernel_accuracy,
+                            march_alpha=args.kernel_alpha == "march")
         print(f"  -> kernel {kernel['kernel']} of {kernel['cells']} cells at t={kernel['t_final']} s "
-              f"({'stable' if kernel['stable'] else 'not stable / eroded'}), {kernel['wall_s']} s wall", flush=True)
+              f"({'stable' if kernel['stable'] else 'eroded to 0' if kernel['kernel'] == 0 else 'still changing'}), "
+              f"{kernel['wall_s']} s wall", flush=True)
     print(f"load average at the end {os.getloadavg()[0]:.2f}\n")
     print("| problem | cells | setting | hj dtype | hj s/step | ours s/step | ours/hj | hj µs/H | ours µs/H "
           "| hj compile s | max abs dV, 1 step |")

@@ -6,8 +6,8 @@
 
 Prints, per problem: Hamiltonians, wall time and kernel cells of each solver,
 global/march ratios, kernel IoU between them and (cruise) against the exact
-kernel. (A side-by-side hj_reachability timing is not implemented yet; the
-README quotes hj_reachability figures measured separately on this machine kind.)
+kernel. hj_reachability's per-step time on the same grids, side by side with
+ours, is bench/hj_reachability_step.py (`make bench-hj`, separate venv).
 Numba kernels are compiled (warm-up) before anything is timed.
 """
 from __future__ import annotations

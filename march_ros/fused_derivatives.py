@@ -189,10 +189,12 @@ if AVAILABLE:
                 rate[t] = rt
 
     def _coordinates_py(cells, shape, strides, lo, h, x):
-        for t in nb.prange(cells.size):
-            c = cells[t]
-            for d in range(shape.size):
-                x[d, t] = lo[d] + h[d] * ((c // strides[d]) % shape[d])
+        for blk in nb.prange((cells.size + _BLOCK - 1) // _BLOCK):
+            idx = np.empty(shape.size, dtype=np.int64)
+            for t in range(blk * _BLOCK, min(cells.size, (blk + 1) * _BLOCK)):
+                _unravel(cells[t], shape, idx)
+                for d in range(shape.size):
+                    x[d, t] = lo[d] + h[d] * idx[d]
 
 
 if AVAILABLE:
@@ -203,7 +205,6 @@ if AVAILABLE:
     _hamiltonian_serial = nb.njit(cache=True, fastmath=True)(_hamiltonian_py)
     _hamiltonian_parallel = nb.njit(cache=True, parallel=True, fastmath=True)(_hamiltonian_py)
     _coordinates_serial = nb.njit(cache=True)(_coordinates_py)
-    _coordinates_parallel = nb.njit(cache=True, parallel=True)(_coordinates_py)
 
 #: below this many cells the serial build is used
 PARALLEL_MIN_CELLS = 50_000
@@ -229,8 +230,7 @@ def _grid_args(grid):
 def fused_coordinates(cells, grid) -> np.ndarray:
     """State coordinates ``(ndim, M)`` of flat cells."""
     x = np.empty((grid.ndim, cells.size))
-    kernel = _coordinates_parallel if cells.size >= PARALLEL_MIN_CELLS else _coordinates_serial
-    kernel(cells, np.asarray(grid.shape, dtype=np.int64), grid.strides, np.asarray(grid.lo), grid.spacing, x)
+    _coordinates_serial(cells, np.asarray(grid.shape, dtype=np.int64), grid.strides, np.asarray(grid.lo), grid.spacing, x)
     return x
 
 

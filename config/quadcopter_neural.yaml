@@ -19,6 +19,7 @@ solver:
   cfl: 0.75
   eps: 1.5
   band_below: null             # symmetric band: IoU vs global 0.988 (0.966 with band_below 0.5), measured on 31x25x41x25
+  time_step: local             # IoU 0.9989 vs uniform steps (21x17x31x17), 2.4x fewer Hamiltonians
   tol: 1.0e-3
   boundary: linear
   max_iterations: 20000

@@ -168,6 +168,20 @@ class ControlAffineDynamics:
             self.state_dim, self.control_dim)
         return f, g
 
+    def drift_and_input_batch(self, x: Array) -> tuple[Array, Array]:
+        """``f`` (k, ndim) and ``g`` (k, ndim, control_dim) at a batch of state vectors ``x`` (k, ndim)."""
+        x = np.asarray(x, dtype=float)
+        k, n = x.shape
+        xs = [x[:, i] for i in range(n)]
+        f = np.empty((k, n))
+        for i, fi in enumerate(self.f(xs)):
+            f[:, i] = fi
+        g = np.empty((k, n, self.control_dim))
+        for i, row in enumerate(self.g(xs)):
+            for j, gij in enumerate(row):
+                g[:, i, j] = gij
+        return f, g
+
     def describe(self) -> dict:
         """Plain-data description: name, axes, units, periodic axes, parameters."""
         return {"name": self.name, "axis_names": list(self.axis_names),

@@ -157,7 +157,8 @@ def _safest(sf, x, tie=0.0):
 
 
 def test_each_fault_publishes_the_fallback_with_its_reason(cruise_grid):
-    sf = SafetyFilter(FilterConfig(state_timeout=0.5, fallback_command=(0.0,)), cruise_grid)
+    # lookahead_horizon=0: the one-step "safest" control argmax gradV.g u (the lookahead is tested below)
+    sf = SafetyFilter(FilterConfig(state_timeout=0.5, fallback_command=(0.0,), lookahead_horizon=0.0), cruise_grid)
     x = [5.0, 46.0]
     assert list(_safest(sf, x)) == [-U_MAX]  # closing in: brake
     cases = [
@@ -282,12 +283,74 @@ def test_config_validation_names_the_field():
         (dict(fallback_mode="pray"), "fallback_mode"),
         (dict(fallback_mode="command"), "fallback_command"),
         (dict(state_timeout=0.0), "state_timeout"),
+        (dict(lookahead_horizon=-0.1), "lookahead_horizon"),
+        (dict(lookahead_horizon=float("inf")), "lookahead_horizon"),
+        (dict(lookahead_segments=0), "lookahead_segments"),
+        (dict(lookahead_segments=2.5), "lookahead_segments"),
+        (dict(lookahead_dt=0.0), "lookahead_dt"),
         (dict(system="nosuch"), "system"),
         (dict(system_params={"mass": 0.0}), "mass"),
     ]
     for kw, field in cases:
         with pytest.raises(ValueError, match=field):
             SafetyFilter(FilterConfig(**kw))
+
+
+def _dpp_scores_brute_force(vf, mass, l_fn, x0, pieces, u_first, horizon, segments, dt):
+    """Independent scalar re-implementation of the planner's score for every sequence (cruise)."""
+    import itertools
+
+    seg_t = horizon / segments
+    sub = int(math.ceil(seg_t / dt - 1e-9))
+    h = seg_t / sub
+    out = []
+    firsts = [u_first] + list(pieces)
+    for first in firsts:
+        for rest in itertools.product(pieces, repeat=segments - 1):
+            v, r = x0
+            score = math.inf
+            for u in (first,) + rest:
+                for _ in range(sub):
+                    vm, rm = v + 0.5 * h * u / mass, r - 0.5 * h * v   # midpoint rule, v' = u/m, r' = -v
+                    v, r = v + h * u / mass, r - h * vm
+                    score = min(score, l_fn(r))
+            score = min(score, float(vf.value(np.array([v, r]))))
+            out.append((score, first))
+    return out
+
+
+def test_lookahead_fallback_is_the_best_predicted_bang_bang_sequence(cruise_grid):
+    """The lookahead fallback maximises min(min_s l(x(s)), V(x(T))) over the bang-bang sequences."""
+    one = SafetyFilter(FilterConfig(fallback_command=(0.0,), lookahead_horizon=0.0), cruise_grid)
+    la = SafetyFilter(FilterConfig(fallback_command=(0.0,)), cruise_grid)  # default: 0.6 s, 3 pieces
+    planner = la._active.planner
+    assert planner is not None and one._active.planner is None
+    assert planner.sequences == 4 * 9 and planner.substeps == 4  # 3 pieces (lo, centre, hi) + u_first
+    mass = float(cruise_grid.system_params.get("mass", 1650.0))
+    dyn = la._active.dyn
+    for x in ([6.0, 45.0], [15.0, 41.0], [25.0, 45.0], [-8.0, 58.0]):
+        d1, d2 = one.filter(x, [U_MAX], 0.0), la.filter(x, [U_MAX], 0.0)
+        assert d1.reason == d2.reason and d1.reason in ("qp_infeasible", "state_outside_grid")
+        u_first = one.filter(x, [U_MAX], 0.0).u_safe[0]
+        scores = _dpp_scores_brute_force(la.value_function, mass, lambda r: float(dyn.failure_margin([0.0, r])),
+                                         x, [-U_MAX, 0.0, U_MAX], u_first, 0.6, 3, 0.05)
+        best = max(s for s, _ in scores)
+        u, score, own = planner.plan(np.array(x, float), np.array([u_first]))
+        assert score == pytest.approx(best, abs=1e-9)
+        assert own == pytest.approx(max(s for s, f in scores[:9]), abs=1e-9)
+        assert any(f == u[0] and s == pytest.approx(best, abs=1e-9) for s, f in scores)
+        assert list(d2.u_safe) == [u[0]]
+        if d2.reason == "qp_infeasible":
+            assert "lookahead 0.6 s" in d2.detail
+    # closing in at 25 m/s, 45 m gap (outside the grid, values flat there): the one-step control has no
+    # gradient and takes the tie command (0 N); the lookahead sees the gap shrink and brakes
+    assert list(one.filter([25.0, 45.0], [U_MAX], 0.0).u_safe) == [0.0]
+    assert list(la.filter([25.0, 45.0], [U_MAX], 0.0).u_safe) == [-U_MAX]
+    # inside the kernel with a feasible QP the lookahead never runs: same decisions
+    for x in ([0.0, 50.0], [5.0, 46.0]):
+        a, b = one.filter(x, [U_MAX], 0.0), la.filter(x, [U_MAX], 0.0)
+        assert a.reason == b.reason and a.reason in ("ok", "inactive")
+        np.testing.assert_allclose(a.u_safe, b.u_safe, atol=1e-6)
 
 
 def test_fallback_mode_command_always_publishes_the_command(cruise_grid):
@@ -351,3 +414,19 @@ def test_quadcopter_grid_two_controls_and_periodic_axis():
     d2 = a.filter([5.0, 1.0, 0.3 + 2 * math.pi, 0.0], [T, 0.0], 0.0)
     assert d1.reason == d2.reason and d1.value == pytest.approx(d2.value)
     np.testing.assert_allclose(d1.u_safe, d2.u_safe, atol=1e-6)
+
+
+def test_drift_and_input_batch_matches_single_states():
+    """The planner's batched model equals the per-state f, g the QP uses."""
+    from march_ros.systems import make_system
+
+    rng = np.random.default_rng(0)
+    for name, n in (("cruise", 2), ("quadcopter", 4)):
+        dyn = make_system(name, {})
+        X = rng.uniform(-5, 5, (7, n))
+        f, g = dyn.drift_and_input_batch(X)
+        assert f.shape == (7, n) and g.shape == (7, n, dyn.control_dim)
+        for i, x in enumerate(X):
+            f1, g1 = dyn.drift_and_input(x)
+            np.testing.assert_allclose(f[i], f1, rtol=1e-12, atol=1e-12)
+            np.testing.assert_allclose(g[i], g1, rtol=1e-12, atol=1e-12)

@@ -33,9 +33,16 @@ every fault (reasons in :data:`FAULT_REASONS`) publishes a fallback control,
 never the unchecked nominal one.
 
 Fallback control (``fallback_mode="safest"``, the default): the grid's safest
+control. With ``lookahead_horizon > 0`` (default 0.6 s) it is the first piece
+of the best bang-bang sequence over that horizon, scored by
+``min(min_s l(x(s)), V(x(T)))`` on the grid's own model
+(:class:`~march_ros.filter.lookahead.LookaheadPlanner`: the dynamic programming
+principle of the viability value over a finite step instead of an
+infinitesimal one); with ``lookahead_horizon = 0`` it is the one-step HJ
 control ``argmax_u gradV(x) . g(x) u`` over the box, i.e. bang-bang per
 component, evaluated at the best state known (the state itself; a stale
-state; a state outside the grid clamped to the grid box). Gradient components
+state; a state outside the grid clamped to the grid box). The one-step control
+also seeds the planner (ties keep it). Gradient components
 below 1% of the grid's largest gradient count as zero (outside the refinement
 band the values are clipped flat and their gradient is solver residual).
 Components whose coefficient is zero (no preference) and the case where no gradient is
@@ -57,6 +64,7 @@ import scipy.sparse as sp
 
 from ..systems import make_system
 from ..value_grid import ValueGrid
+from .lookahead import LookaheadPlanner
 from .value_function import ValueFunction
 
 __all__ = ["FilterSolution", "cbf_qp_filter", "CachedOsqpQp", "FilterConfig", "Decision",
@@ -362,6 +370,12 @@ class FilterConfig:
         backend: "osqp_cached" or "qpsolvers".
         system: expected system name (grids of another system are refused); None = any.
         system_params: its parameters (for the control bounds before a grid arrives).
+        lookahead_horizon: horizon (s) of the fallback planner
+            (:class:`~march_ros.filter.lookahead.LookaheadPlanner`) that chooses the "safest"
+            control when the QP is infeasible or failed, the state is stale or outside the grid;
+            0 = the one-step bang-bang control ``argmax_u gradV . g u``.
+        lookahead_segments: constant pieces of the planner's bang-bang sequences (1..4).
+        lookahead_dt: largest integration step (s) of the planner's prediction.
     """
 
     gamma: float = 1.0
@@ -373,6 +387,9 @@ class FilterConfig:
     backend: str = "osqp_cached"
     system: str | None = "cruise"
     system_params: dict = field(default_factory=dict)
+    lookahead_horizon: float = 0.6
+    lookahead_segments: int = 3
+    lookahead_dt: float = 0.05
 
     def validate(self) -> None:
         if not (isinstance(self.gamma, (int, float)) and math.isfinite(self.gamma) and self.gamma >= 0):
@@ -381,6 +398,16 @@ class FilterConfig:
             raise ValueError(f"state_timeout: must be > 0 seconds, got {self.state_timeout!r}")
         if not math.isfinite(self.margin):
             raise ValueError(f"margin: must be finite, got {self.margin!r}")
+        if not (isinstance(self.lookahead_horizon, (int, float)) and math.isfinite(self.lookahead_horizon)
+                and self.lookahead_horizon >= 0):
+            raise ValueError(f"lookahead_horizon: must be a finite number of seconds >= 0 (0 = off), "
+                             f"got {self.lookahead_horizon!r}")
+        if isinstance(self.lookahead_segments, bool) or not isinstance(self.lookahead_segments, (int, np.integer)) \
+                or not 1 <= self.lookahead_segments <= 4:
+            raise ValueError(f"lookahead_segments: must be an integer 1..4, got {self.lookahead_segments!r}")
+        if not (isinstance(self.lookahead_dt, (int, float)) and math.isfinite(self.lookahead_dt)
+                and self.lookahead_dt > 0):
+            raise ValueError(f"lookahead_dt: must be > 0 seconds, got {self.lookahead_dt!r}")
         if self.backend not in BACKENDS:
             raise ValueError(f"backend: unknown {self.backend!r}; choose one of {list(BACKENDS)}")
         if self.fallback_mode not in FALLBACK_MODES:
@@ -435,10 +462,12 @@ class Decision:
 class _Active:
     """Everything derived from one accepted grid; replaced as a whole (atomic swap)."""
 
-    __slots__ = ("vg", "vf", "dyn", "lo", "hi", "box", "tie", "R", "qp", "n", "m", "problem_hash", "grad_eps")
+    __slots__ = ("vg", "vf", "dyn", "lo", "hi", "box", "tie", "R", "qp", "n", "m", "problem_hash", "grad_eps",
+                 "planner")
 
-    def __init__(self, vg, vf, dyn, lo, hi, tie, R, qp):
+    def __init__(self, vg, vf, dyn, lo, hi, tie, R, qp, planner=None):
         self.vg, self.vf, self.dyn, self.lo, self.hi, self.tie, self.R, self.qp = vg, vf, dyn, lo, hi, tie, R, qp
+        self.planner = planner
         self.box = _Box(lo, hi)
         # gradient components below 1% of the largest one on the grid carry no control
         # preference (e.g. where the refined values are clipped flat outside the band their
@@ -563,7 +592,11 @@ class SafetyFilter:
             if R.size != m:
                 raise ValueError(f"R_diag: has {R.size} entries, the grid's system has {m} control(s)")
         qp = CachedOsqpQp(lo, hi, R) if cfg.backend == "osqp_cached" else None
-        return _Active(vg, vf, dyn, lo, hi, tie, np.diag(R) if R is not None else np.eye(m), qp)
+        planner = None
+        if cfg.lookahead_horizon > 0 and cfg.fallback_mode == "safest":
+            planner = LookaheadPlanner(dyn, vf, lo, hi, cfg.lookahead_horizon, cfg.lookahead_segments,
+                                       cfg.lookahead_dt)
+        return _Active(vg, vf, dyn, lo, hi, tie, np.diag(R) if R is not None else np.eye(m), qp, planner)
 
     # ---- filtering ------------------------------------------------------
     def filter(self, x, u_nom, state_age: float = 0.0) -> Decision:
@@ -638,9 +671,15 @@ class SafetyFilter:
                                     margin=cfg.margin)
         if not sol.success:
             reason = "qp_infeasible" if sol.status == "infeasible" else "qp_failed"
-            u = act.bang_bang(dV, g) if cfg.fallback_mode == "safest" else self._blind.copy()
+            detail = sol.detail
+            if cfg.fallback_mode == "safest":
+                u = act.bang_bang(dV, g)
+                if act.planner is not None:
+                    u, detail = self._plan(act, xa, u, detail)
+            else:
+                u = self._blind.copy()
             return self._fault(act, reason, u, V, prep.slack(u), sol.solver_status or sol.status,
-                               sol.detail, t0, un, age)
+                               detail, t0, un, age)
         u = sol.u
         self._last_u = u
         intervened = sol.status != "inactive" and bool((np.abs(u - un) > 1e-9 * np.maximum(1.0, np.abs(un))).any())
@@ -663,7 +702,18 @@ class SafetyFilter:
         xc = act.vf.clamp(xa)
         V, dV = act.vf.value_and_gradient(xc)
         _, g = act.dyn.drift_and_input(xc)
-        return act.bang_bang(dV, g), V
+        u = act.bang_bang(dV, g)
+        if act.planner is not None:
+            u = self._plan(act, xa, u, "")[0]
+        return u, V
+
+    @staticmethod
+    def _plan(act, xa, u_bb, detail):
+        """Lookahead fallback from the (unclamped) state, seeded with the one-step control."""
+        u, best, own = act.planner.plan(xa, u_bb)
+        return u, (f"{detail}; " if detail else "") + (
+            f"lookahead {act.planner.horizon:g} s: predicted min(l, V(T)) {best:.3g} "
+            f"(one-step control {own:.3g})")
 
     def _fault(self, act, reason, u, value, slack, qp_status, detail, t0, un, age) -> Decision:
         self.fault_counts[reason] += 1

@@ -25,9 +25,9 @@ Parameters (all validated in on_configure; an invalid one makes configure fail
 with an error naming the parameter and the fix; the node stays alive in
 ``unconfigured`` and can be fixed with set_parameters + change_state configure):
 system, system_params_json, gamma, R_diag, state_timeout, fallback_command,
-fallback_mode, margin, backend, trigger, rate, value_grid_topic, state_topic,
-nominal_topic, command_topic, status_topic, diagnostics_period, grid_file,
-autostart, executor. Runtime changes are checked one parameter at a time and a
+fallback_mode, margin, backend, lookahead_horizon, lookahead_segments,
+lookahead_dt, trigger, rate, value_grid_topic, state_topic, nominal_topic,
+command_topic, status_topic, diagnostics_period, grid_file, autostart, executor. Runtime changes are checked one parameter at a time and a
 bad value is refused with the reason; ``gamma``, ``state_timeout`` and
 ``margin`` apply at once, the others at the next configure.
 
@@ -58,6 +58,11 @@ PARAMETERS = {
     "fallback_mode": ("safest", "'safest' = bang-bang argmax gradV.g u from the grid, 'command' = fallback_command"),
     "margin": (0.0, "CBF offset: keep V - margin >= 0"),
     "backend": ("osqp_cached", "QP path: 'osqp_cached' (one OSQP object per grid) or 'qpsolvers'"),
+    "lookahead_horizon": (0.6, "seconds predicted by the fallback planner (best bang-bang sequence by "
+                               "min(l, V(T))) when the QP is infeasible/failed or the state stale/outside; "
+                               "0 = one-step bang-bang argmax gradV.g u"),
+    "lookahead_segments": (3, "constant pieces of the fallback planner's bang-bang sequences, 1..4"),
+    "lookahead_dt": (0.05, "largest integration step of the fallback planner's prediction, seconds, > 0"),
     "trigger": ("nominal", "publish on each 'nominal' command, each 'state', or on a 'timer' at rate Hz"),
     "rate": (100.0, "publishing rate in Hz when trigger is 'timer'"),
     "value_grid_topic": ("value_grid", "topic of the refined value grid (latched)"),
@@ -80,6 +85,13 @@ def _num(name, value, lo=None, lo_open=False):
     if lo is not None and (value <= lo if lo_open else value < lo):
         raise ValueError(f"parameter {name}: must be {'>' if lo_open else '>='} {lo}, got {value}")
     return value
+
+
+def _int(name, value):
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
+            or float(value) != int(value):
+        raise ValueError(f"parameter {name}: must be an integer, got {value!r}")
+    return int(value)
 
 
 def _str(name, value, choices=None):
@@ -135,6 +147,9 @@ def parse_parameters(values: dict):
         fallback_mode=_str("fallback_mode", values["fallback_mode"]),
         margin=_num("margin", values["margin"]),
         backend=_str("backend", values["backend"]),
+        lookahead_horizon=_num("lookahead_horizon", values["lookahead_horizon"], 0.0),
+        lookahead_segments=_int("lookahead_segments", values["lookahead_segments"]),
+        lookahead_dt=_num("lookahead_dt", values["lookahead_dt"], 0.0, lo_open=True),
         system=system or None,
         system_params=params,
     )
@@ -236,7 +251,7 @@ def main(argv: list[str] | None = None) -> int:
             self.get_logger().info(
                 f"configured: system={cfg.system} gamma={cfg.gamma} state_timeout={cfg.state_timeout} "
                 f"trigger={s['trigger']} fallback={flt.blind_fallback.tolist()} mode={cfg.fallback_mode} "
-                f"backend={cfg.backend}")
+                f"backend={cfg.backend} lookahead={cfg.lookahead_horizon} s/{cfg.lookahead_segments} pieces")
             return super().on_configure(state)
 
         def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:

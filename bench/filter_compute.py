@@ -4,7 +4,9 @@ Prints one table row per QP path:
   osqp_cached  one osqp.OSQP object per grid, update(q, l, A) + warm start per call (SafetyFilter default)
   qpsolvers    qpsolvers.solve_problem(..., solver="osqp", initvals=...) per call (a fresh OSQP setup)
 for three state mixes: all (random states in the refined kernel, random nominal in the force box),
-qp (only calls where the QP had to be solved: reason ok) and fallback (states outside the kernel).
+qp (only calls where the QP had to be solved: reason ok) and fallback (states outside the kernel,
+where the fallback planner runs: lookahead 0.6 s, the default), plus the fallback mix once more with
+``lookahead_horizon 0`` (one-step bang-bang, the fallback before the planner).
 Target: p99 <= 0.5 ms. Times are measured, never asserted.
 
     PYTHONPATH=. .venv/bin/python bench/filter_compute.py [--n 20000]
@@ -28,8 +30,8 @@ from march_ros.problem import RefineProblem  # noqa: E402
 U_MAX = 4855.95
 
 
-def run(backend: str, vg, X, U) -> dict:
-    sf = SafetyFilter(FilterConfig(backend=backend), vg)
+def run(backend: str, vg, X, U, **cfg) -> dict:
+    sf = SafetyFilter(FilterConfig(backend=backend, **cfg), vg)
     for x, u in zip(X[:200], U[:200]):  # warm-up
         sf.filter(x, u, 0.0)
     by: dict[str, list] = {}
@@ -56,7 +58,7 @@ def main() -> int:
     Xout = np.column_stack([rng.uniform(-20, 20, args.n // 4), rng.uniform(20, 80, args.n // 4)])
     print(f"SafetyFilter.filter on the refined cruise grid 75x75, {args.n} random kernel states + "
           f"{len(Xout)} random box states")
-    print(f"{'backend':<13}{'mix':<16}{'calls':>8}{'p50 [us]':>11}{'p99 [us]':>11}{'max [us]':>11}  p99<=0.5ms")
+    print(f"{'backend':<13}{'mix':<22}{'calls':>8}{'p50 [us]':>11}{'p99 [us]':>11}{'max [us]':>11}  p99<=0.5ms")
     print(f"(best of {args.repeat} runs; load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores)")
     for backend in ("osqp_cached", "qpsolvers"):
         stats: dict = {}
@@ -74,8 +76,16 @@ def main() -> int:
                 old = stats.get(name)
                 stats[name] = cur if old is None else (cur[0], min(old[1], cur[1]), min(old[2], cur[2]),
                                                         min(old[3], cur[3]))
+        if backend == "osqp_cached":  # the fallback mix with the one-step fallback (no planner)
+            for _ in range(args.repeat):
+                res_out = run(backend, vg, Xout, U[:len(Xout)], lookahead_horizon=0.0)
+                t = np.concatenate([res_out.get(k, np.zeros(0)) for k in ("qp_infeasible", "qp_failed")])
+                cur = (t.size, np.percentile(t, 50) * 1e6, np.percentile(t, 99) * 1e6, t.max() * 1e6)
+                old = stats.get("box: fallback one-step")
+                stats["box: fallback one-step"] = cur if old is None else (
+                    cur[0], min(old[1], cur[1]), min(old[2], cur[2]), min(old[3], cur[3]))
         for name, (size, p50, p99, mx) in stats.items():
-            print(f"{backend:<13}{name:<16}{size:>8}{p50:>11.1f}{p99:>11.1f}{mx:>11.1f}  "
+            print(f"{backend:<13}{name:<22}{size:>8}{p50:>11.1f}{p99:>11.1f}{mx:>11.1f}  "
                   f"{'yes' if p99 <= 500 else 'NO'}")
     return 0
 

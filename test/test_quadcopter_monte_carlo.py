@@ -1,19 +1,19 @@
 """Quadcopter Monte Carlo: random starts inside the refined kernel, in-process, the real SafetyFilter code.
 
 Grid: the march of config/quadcopter_neural.yaml (neural candidate) on a
-21x17x31x17 grid (module fixture, ~10 s). Plant: the RK4 step of
+21x17x31x17 grid (module fixture, ~30 s). Plant: the RK4 step of
 march_ros/nodes/quadcopter_plant.py at 100 Hz; nominal: the aggressive
 0 m / 10 m height law of march_ros/nodes/quadcopter_nominal.py with a random
 phase of its target schedule per start. Starts are drawn cell-wise: a grid
 cell whose 16 corner values are all >= MARGIN, jittered uniformly inside it.
 
-Measured finding (see test_full_kernel_...): on this coarse grid the kernel
-also contains inverted / fast-spinning states (|phi| near pi, |omega| > 5)
-where the grid V is not a valid CBF: even the best bounded control makes V
-drop at several units/s, the QP is infeasible and the fail-closed fallback
-(bang-bang on the grid gradient) cannot recover; about 1-2 % of those starts
-leave 1 <= z <= 9. Restricted to the upright part of the kernel
-(|phi| <= 0.8 rad, |omega| <= 3 rad/s) the filter keeps every start safe.
+Whole kernel (inverted and spinning states included; README "quadcopter
+safety"): with the one-step fallback argmax_u gradV.g u some inverted,
+fast-climbing starts were lost (the refined V there gives an infeasible QP and
+a gradient that says "cut the thrust" instead of "flip"); those starts are
+viable in continuous time. The lookahead fallback (SafetyFilter default) keeps
+every start here; the 1000-start runs of both fallbacks are
+bench/quadcopter_monte_carlo.py.
 """
 from __future__ import annotations
 
@@ -26,7 +26,9 @@ from march_ros.filter.value_function import ValueFunction
 from march_ros.problem import RefineProblem
 
 GRID_SHAPE = [21, 17, 31, 17]
-N_STARTS = 1000
+N_STARTS = 500      # upright starts (was 1000: > 60 s on the shared 2 cores; 1000+ in the bench)
+N_WHOLE = 400        # whole-kernel starts in the test suite (1000+ in bench/quadcopter_monte_carlo.py)
+N_HARD = 120         # inverted, climbing starts for the one-step vs lookahead comparison
 STEPS = 250          # 2.5 s at 100 Hz
 DT = 0.01
 MARGIN = 0.1
@@ -70,21 +72,56 @@ def test_monte_carlo_filter_keeps_every_upright_start_safe(grid):
     assert on["steps"] == N_STARTS * STEPS
 
 
-def test_full_kernel_measures_the_coarse_grid_limit(grid):
-    """Starts from the whole kernel (inverted states included): the filter removes almost all violations
-    but not all on this grid (documented limitation above); the numbers are asserted, not hidden."""
+def test_whole_kernel_monte_carlo_no_violation_with_the_lookahead_fallback(grid):
+    """Starts from the WHOLE kernel (inverted and spinning states included): 0 violations.
+
+    The >= 1000-start version of this run (and the one-step fallback beside it) is
+    bench/quadcopter_monte_carlo.py; numbers in the README."""
     vg, path = grid
-    n = 200
-    starts = sample_kernel_cells(vg, n, seed=5, margin=MARGIN)
-    phases = np.random.default_rng(6).uniform(0.0, 8.0, n)
+    starts = sample_kernel_cells(vg, N_WHOLE, seed=5, margin=MARGIN)
+    phases = np.random.default_rng(6).uniform(0.0, 8.0, N_WHOLE)
     off = simulate_quadcopter_unfiltered(vg, starts, phases, STEPS, DT)
     on = simulate_quadcopter_filtered_parallel(path, starts, phases, STEPS, DT, {"gamma": 1.0}, workers=2)
-    bad = np.flatnonzero(on["violating"])
-    print(f"\nquadcopter Monte Carlo (full kernel) {n} starts: violations without filter "
-          f"{off['violating_starts']}, with filter {on['violating_starts']}; failing starts "
-          f"{np.round(starts[bad], 2).tolist()}")
-    assert off["violating_starts"] > 0.9 * n
-    assert on["violating_starts"] <= 0.05 * n
-    # every failure is outside the upright region where the test above proves 0 violations
-    up = (np.abs(starts[bad, 2]) <= 0.8) & (np.abs(starts[bad, 3]) <= 3.0)
-    assert not up.any(), starts[bad[up]]
+    print(f"\nquadcopter Monte Carlo (whole kernel) {N_WHOLE} starts: violations without filter "
+          f"{off['violating_starts']}, with filter {on['violating_starts']}; filtered z in "
+          f"[{on['min_z'].min():.4f}, {on['max_z'].max():.4f}]; decisions {on['reasons']}")
+    assert off["violating_starts"] > 0.9 * N_WHOLE
+    inverted = np.abs(starts[:, 2]) >= 2.0
+    assert inverted.sum() > 0.1 * N_WHOLE                 # the sample really holds inverted states
+    assert on["reasons"].get("qp_infeasible", 0) > 0      # and the fallback really had to act
+    assert on["violating_starts"] == 0, np.round(starts[np.flatnonzero(on["violating"])[:5]], 3).tolist()
+    assert on["min_z"].min() >= 1.0 and on["max_z"].max() <= 9.0
+
+
+def test_one_step_fallback_loses_inverted_climbing_starts_that_the_lookahead_keeps(grid):
+    """Inverted while climbing fast (where the README's analysis found the failures): the one-step
+    fallback argmax_u gradV.g u (lookahead_horizon 0) cuts the thrust instead of flipping and lets
+    some starts leave 1 <= z <= 9; the lookahead fallback keeps all of them (so both tests can fail)."""
+    vg, path = grid
+    region = ([None, 4.0, 1.8, None], [None, None, None, None])
+    starts = sample_kernel_cells(vg, N_HARD, seed=7, margin=MARGIN, region=region)
+    phases = np.random.default_rng(8).uniform(0.0, 8.0, N_HARD)
+    one = simulate_quadcopter_filtered_parallel(path, starts, phases, STEPS, DT,
+                                                {"gamma": 1.0, "lookahead_horizon": 0.0}, workers=2)
+    la = simulate_quadcopter_filtered_parallel(path, starts, phases, STEPS, DT, {"gamma": 1.0}, workers=2)
+    print(f"\ninverted climbing starts {N_HARD}: violations one-step fallback {one['violating_starts']}, "
+          f"lookahead {la['violating_starts']}; decisions {la['reasons']}")
+    assert one["violating_starts"] > 0
+    assert la["violating_starts"] == 0, np.round(starts[np.flatnonzero(la["violating"])[:5]], 3).tolist()
+
+
+def test_lookahead_flips_where_the_one_step_control_cuts_the_thrust(grid):
+    """One state of a trajectory that the one-step fallback lost (README): inverted (phi 2.8 rad),
+    climbing at 4.6 m/s, V about 1.7; no bounded thrust keeps dV/dt >= -gamma V."""
+    from march_ros.filter import FilterConfig, SafetyFilter
+
+    vg, _ = grid
+    x = [4.85, 4.56, 2.8, 0.11]
+    u_nom = [18.39375, 18.39375]
+    one = SafetyFilter(FilterConfig(system="quadcopter", lookahead_horizon=0.0), vg).filter(x, u_nom, 0.0)
+    la = SafetyFilter(FilterConfig(system="quadcopter"), vg).filter(x, u_nom, 0.0)
+    assert one.reason == la.reason == "qp_infeasible"
+    assert list(one.u_safe) == [0.0, 0.0]                 # thrust points down: cut it
+    t_max = float(vg.control_hi[0])
+    assert abs(la.u_safe[1] - la.u_safe[0]) == pytest.approx(t_max)   # full torque: flip
+    assert "lookahead" in la.detail

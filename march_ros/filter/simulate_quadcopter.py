@@ -113,6 +113,7 @@ def simulate_quadcopter_filtered(vg: ValueGrid, starts, phases, steps: int, dt: 
     zmin, zmax = np.full(n, np.inf), np.full(n, -np.inf)
     first_viol_step = np.full(n, -1)
     reasons: dict[str, int] = {}
+    times: dict[str, list] = {}
     npar = {**params, **(nominal_params or {})}
     for i in range(n):
         x = tuple(float(v) for v in starts[i])
@@ -120,6 +121,7 @@ def simulate_quadcopter_filtered(vg: ValueGrid, starts, phases, steps: int, dt: 
             un = quadcopter_nominal_control(x, k * dt + float(phases[i]), npar)
             d = sf.filter(np.array(x), un, 0.0)
             reasons[d.reason] = reasons.get(d.reason, 0) + 1
+            times.setdefault(d.reason, []).append(d.compute_time)
             x = quadcopter_step(x, np.clip(d.u_safe, ulo, uhi), dt, params)
             z = x[0]
             zmin[i], zmax[i] = min(zmin[i], z), max(zmax[i], z)
@@ -128,6 +130,7 @@ def simulate_quadcopter_filtered(vg: ValueGrid, starts, phases, steps: int, dt: 
         viol[i] = first_viol_step[i] >= 0
     return {"violating_starts": int(viol.sum()), "violating": viol, "min_z": zmin, "max_z": zmax,
             "first_violation_step": first_viol_step, "reasons": reasons,
+            "compute_time": {k: np.array(v) for k, v in times.items()},
             "interventions": sf.interventions, "fallbacks": sf.fallbacks, "steps": steps * n}
 
 
@@ -153,11 +156,15 @@ def simulate_quadcopter_filtered_parallel(grid_path: str, starts, phases, steps:
         with mp.get_context("spawn").Pool(workers) as pool:
             parts = pool.map(_worker, jobs)
     reasons: dict[str, int] = {}
+    times: dict[str, list] = {}
     for p in parts:
         for k, v in p["reasons"].items():
             reasons[k] = reasons.get(k, 0) + v
+        for k, v in p["compute_time"].items():
+            times.setdefault(k, []).append(v)
     cat = lambda key: np.concatenate([p[key] for p in parts])  # noqa: E731
     return {"violating_starts": sum(p["violating_starts"] for p in parts), "violating": cat("violating"),
             "min_z": cat("min_z"), "max_z": cat("max_z"), "first_violation_step": cat("first_violation_step"),
-            "reasons": reasons, "interventions": sum(p["interventions"] for p in parts),
+            "reasons": reasons, "compute_time": {k: np.concatenate(v) for k, v in times.items()},
+            "interventions": sum(p["interventions"] for p in parts),
             "fallbacks": sum(p["fallbacks"] for p in parts), "steps": sum(p["steps"] for p in parts)}

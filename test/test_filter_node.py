@@ -150,9 +150,10 @@ def test_filter_node_fail_closed_over_dds(launch_node, rclpy_node, ros_env, grid
     assert all(list(m.u_safe) == [-U_MAX] for m in peer.status)
     assert proc.log_text().count("FAIL-CLOSED stale_state") == n_logged
 
-    # 5. state outside the grid (r = 90 > 80): fallback
-    s, c, _ = peer.exchange([0.0, 90.0], [U_MAX], lambda s: s.reason == "state_outside_grid", proc=proc)
-    assert s.fallback and c.u[0] != U_MAX
+    # 5. state outside the grid (r = 90 > 80), nominal opening the gap further: fallback; the
+    #    lookahead fallback (default) closes the gap again (r' = -v, v' = u/m), never the nominal
+    s, c, _ = peer.exchange([0.0, 90.0], [-U_MAX], lambda s: s.reason == "state_outside_grid", proc=proc)
+    assert s.fallback and list(c.u) == [U_MAX]
 
     # 6. NaN state -> the blind fallback; NaN nominal at a good state -> the safest control.
     #    (state and nominal travel on two topics: a status may pair the new nominal with the

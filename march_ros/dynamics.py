@@ -176,8 +176,9 @@ class ControlAffineDynamics:
         f = np.empty((k, n))
         for i, fi in enumerate(self.f(xs)):
             f[:, i] = fi
-        g = np.empty((k, n, self.control_dim))
-        for i, row in enumerate(self.g(xs)):
+        gl = self.g(xs)
+        g = np.empty((k, n, len(gl[0])))
+        for i, row in enumerate(gl):
             for j, gij in enumerate(row):
                 g[:, i, j] = gij
         return f, g

@@ -46,6 +46,7 @@ def test_four_dimensional_multilinear_exact():
     pts = rng.uniform(grid.lo, grid.hi, size=(300, 4))
     val = vf.value(pts)
     np.testing.assert_allclose(val, fun(*pts.T), atol=1e-12)
+    np.testing.assert_allclose(val, vf.value_and_gradient(pts)[0], rtol=0, atol=1e-14)  # value-only gather
     g = vf.gradient(pts)
     a, b, d, e = pts.T
     np.testing.assert_allclose(g[:, 0], c[0] + c[2] * d * e, atol=1e-11)

@@ -87,9 +87,9 @@ class LookaheadPlanner:
             u = pieces[idx]
             for _ in range(self.substeps):
                 f, g = dyn.drift_and_input_batch(X)
-                k1 = f + np.einsum("snm,sm->sn", g, u)
+                k1 = f + np.matmul(g, u[:, :, None])[:, :, 0]
                 f, g = dyn.drift_and_input_batch(X + 0.5 * h * k1)
-                X = X + h * (f + np.einsum("snm,sm->sn", g, u))
+                X = X + h * (f + np.matmul(g, u[:, :, None])[:, :, 0])
                 run = (np.asarray(self._fm([X[:, i] for i in range(X.shape[1])]), float)
                        if self._fm is not None else self.vf.value(X))
                 np.minimum(score, run, out=score)

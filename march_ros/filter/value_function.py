@@ -155,6 +155,10 @@ class ValueFunction:
 
     def value(self, x):
         """Interpolated value at one state (float) or a batch (k,)."""
+        xa = np.asarray(x, dtype=np.float64)
+        if xa.ndim == 2 and xa.shape[1] == self.ndim:  # batch: gather the value channel only
+            idx, wt = self._corners(xa)
+            return np.einsum("kc,kc->k", wt, self._data[idx, 0])
         return self.value_and_gradient(x)[0]
 
     def gradient(self, x):

@@ -12,7 +12,7 @@ cbf_filter:
     margin: 0.0                    # CBF offset: keep V - margin >= 0
     lookahead_horizon: 0.6         # [s] fallback planner horizon (best bang-bang sequence by min(l, V(T))); 0 = one-step bang-bang
     lookahead_segments: 3          # constant pieces per planned sequence, 1..4 ((2^m + 1)^pieces sequences)
-    lookahead_dt: 0.05             # [s] largest integration step of the planner's prediction
+    lookahead_dt: 0.1              # [s] largest integration step of the planner's prediction
     backend: osqp_cached           # QP path: osqp_cached (one warm-started OSQP object per grid) or qpsolvers
     trigger: nominal               # publish on each 'nominal' command, each 'state', or on a 'timer'
     rate: 100.0                    # [Hz] publishing rate when trigger is 'timer'

@@ -325,7 +325,7 @@ def test_lookahead_fallback_is_the_best_predicted_bang_bang_sequence(cruise_grid
     la = SafetyFilter(FilterConfig(fallback_command=(0.0,)), cruise_grid)  # default: 0.6 s, 3 pieces
     planner = la._active.planner
     assert planner is not None and one._active.planner is None
-    assert planner.sequences == 4 * 9 and planner.substeps == 4  # 3 pieces (lo, centre, hi) + u_first
+    assert planner.sequences == 4 * 9 and planner.substeps == 2  # 3 pieces (lo, centre, hi) + u_first
     mass = float(cruise_grid.system_params.get("mass", 1650.0))
     dyn = la._active.dyn
     for x in ([6.0, 45.0], [15.0, 41.0], [25.0, 45.0], [-8.0, 58.0]):
@@ -333,7 +333,7 @@ def test_lookahead_fallback_is_the_best_predicted_bang_bang_sequence(cruise_grid
         assert d1.reason == d2.reason and d1.reason in ("qp_infeasible", "state_outside_grid")
         u_first = one.filter(x, [U_MAX], 0.0).u_safe[0]
         scores = _dpp_scores_brute_force(la.value_function, mass, lambda r: float(dyn.failure_margin([0.0, r])),
-                                         x, [-U_MAX, 0.0, U_MAX], u_first, 0.6, 3, 0.05)
+                                         x, [-U_MAX, 0.0, U_MAX], u_first, 0.6, 3, 0.1)
         best = max(s for s, _ in scores)
         u, score, own = planner.plan(np.array(x, float), np.array([u_first]))
         assert score == pytest.approx(best, abs=1e-9)

@@ -389,7 +389,7 @@ class FilterConfig:
     system_params: dict = field(default_factory=dict)
     lookahead_horizon: float = 0.6
     lookahead_segments: int = 3
-    lookahead_dt: float = 0.05
+    lookahead_dt: float = 0.1
 
     def validate(self) -> None:
         if not (isinstance(self.gamma, (int, float)) and math.isfinite(self.gamma) and self.gamma >= 0):

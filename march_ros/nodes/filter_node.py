@@ -62,7 +62,7 @@ PARAMETERS = {
                                "min(l, V(T))) when the QP is infeasible/failed or the state stale/outside; "
                                "0 = one-step bang-bang argmax gradV.g u"),
     "lookahead_segments": (3, "constant pieces of the fallback planner's bang-bang sequences, 1..4"),
-    "lookahead_dt": (0.05, "largest integration step of the fallback planner's prediction, seconds, > 0"),
+    "lookahead_dt": (0.1, "largest integration step of the fallback planner's prediction, seconds, > 0"),
     "trigger": ("nominal", "publish on each 'nominal' command, each 'state', or on a 'timer' at rate Hz"),
     "rate": (100.0, "publishing rate in Hz when trigger is 'timer'"),
     "value_grid_topic": ("value_grid", "topic of the refined value grid (latched)"),

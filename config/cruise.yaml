@@ -19,7 +19,7 @@ solver:
   rk_order: 3                  # TVD-RK 1 | 2 | 3
   cfl: 0.75
   eps: 10.5                    # band reaches 10.5 m inside: deeper than any cell the kernel loses
-  band_below: 2.0              # and 2 m into the failure side (null: |V| < eps as in Algorithm 1); 1.5 adds 2 cells to the 75x75 kernel
+  band_below: 3.0              # and 3 m into the failure side (null: |V| < eps as in Algorithm 1); 2.0: same kernel, but the filter let one of 1000 Monte Carlo starts out by 0.9 mm
   time_step: local             # each cell its own CFL step: same kernel, about half the Hamiltonians
   tol: 1.0e-3                  # a cell leaks when H_num < -tol
   boundary: linear             # extrapolation past non-periodic grid edges

@@ -13,6 +13,8 @@ set -euo pipefail
 
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$ROOT"
+# shellcheck source=lib/python311.sh
+source "$ROOT/scripts/lib/python311.sh"
 VENV="${VENV:-$ROOT/.venv}"
 BUILD_DIR="$ROOT/build"
 LOG_DIR="$BUILD_DIR/setup-logs"
@@ -52,15 +54,7 @@ hash_files() { cat "$@" | sha256sum | cut -d' ' -f1; }
 
 # ------------------------------------------------------------------ 1. venv
 if [[ ! -x "$VENV/bin/python" ]]; then
-  PY="${PYTHON:-}"
-  if [[ -z "$PY" ]]; then
-    for cand in python3.11 python3; do
-      if command -v "$cand" >/dev/null 2>&1 &&
-         [[ "$("$cand" -c 'import sys; print("%d.%d" % sys.version_info[:2])' 2>/dev/null)" == 3.11 ]]; then
-        PY="$cand"; break
-      fi
-    done
-  fi
+  PY="$(find_python311)"
   [[ -n "$PY" ]] || die "no Python 3.11 found (set PYTHON=/path/to/python3.11)"
   say "creating venv $VENV with $PY"
   run venv "creating the venv" "$PY" -m venv "$VENV"

@@ -9,21 +9,15 @@ set -euo pipefail
 
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$ROOT"
+# shellcheck source=lib/python311.sh
+source "$ROOT/scripts/lib/python311.sh"
 VENV="${BENCH_VENV:-$ROOT/.venv-bench}"
 STAMP="$VENV/.stamp-requirements-bench"
 say() { printf '[setup-bench] %s\n' "$*"; }
 die() { printf '[setup-bench] ERROR: %s\n' "$*" >&2; exit 1; }
 
 if [[ ! -x "$VENV/bin/python" ]]; then
-  PY="${PYTHON:-}"
-  if [[ -z "$PY" ]]; then
-    for cand in python3.11 python3; do
-      if command -v "$cand" >/dev/null 2>&1 &&
-         [[ "$("$cand" -c 'import sys; print("%d.%d" % sys.version_info[:2])' 2>/dev/null)" == 3.11 ]]; then
-        PY="$cand"; break
-      fi
-    done
-  fi
+  PY="$(find_python311)"
   [[ -n "$PY" ]] || die "no Python 3.11 found (set PYTHON=/path/to/python3.11)"
   say "creating $VENV with $PY"
   "$PY" -m venv "$VENV" </dev/null

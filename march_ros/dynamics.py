@@ -135,7 +135,7 @@ class ControlAffineDynamics:
         return np.array([np.broadcast_to(np.where(bj >= 0, uhi[j], ulo[j]), n) for j, bj in enumerate(b)])
 
     def max_speed(self, x: States) -> list:
-        """Per-axis bound ``max_{u,d} |x_i'|`` at each state (Lax-Friedrichs alpha)."""
+        """Per-axis bound ``max_{u,d} |x_i'|`` at each state (the CFL rate; local Lax-Friedrichs alpha)."""
         f = self.f(x)
         g = self.g(x)
         kk = self.k(x)

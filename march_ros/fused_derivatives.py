@@ -2,8 +2,10 @@
 
 The same arithmetic as :mod:`march_ros.finite_differences` plus the gathers
 of :class:`march_ros.hamiltonian.HamiltonianEvaluator`, done per cell in one
-compiled loop (no ``(2r+1, M)`` temporaries, one pass over memory). The numpy
-path stays as the reference; tests check the two agree to rounding.
+compiled loop (no ``(2r+1, M)`` temporaries, one pass over memory), and the
+numerical Hamiltonian (upwind: ``_upwind_hamiltonian``, specialised for one or
+two controls without disturbance in ``_upwind_hamiltonian2``; or local LF). The
+numpy path stays as the reference; tests check the two agree to rounding.
 """
 from __future__ import annotations
 
@@ -19,6 +21,9 @@ __all__ = ["AVAILABLE", "fused_derivatives", "SCHEME_IDS"]
 AVAILABLE = nb is not None
 SCHEME_IDS = {"first": 0, "eno2": 1, "weno3": 2, "weno5": 3}
 BOUNDARY_IDS = {"linear": 0, "away_from_zero": 1}
+DISSIPATION_IDS = {"upwind": 0, "llf": 1}
+_PIVOT_TOL = 1e-12  # = hamiltonian.PIVOT_TOL
+_BOX_TOL = 1e-9  # = hamiltonian.BOX_TOL
 
 _BLOCK = 2048
 
@@ -119,9 +124,256 @@ if AVAILABLE:
                     pm[d, t] = a
                     pp[d, t] = b
 
+    @nb.njit(cache=True)
+    def _upwind_value(t, f, g, k, u, dlo, dhi, pbar, jump, ctrl, nc, rest):
+        """min over disturbance vertices of sum_i v_i pbar_i + |v_i| jump_i, v = f + g u + k d.
+        Without a disturbance only the controlled axes ctrl[:nc] are summed (rest: the others)."""
+        nd = dlo.size
+        nu = u.size
+        if nd == 0:
+            tot = rest
+            for c in range(nc):
+                i = ctrl[c]
+                v = f[i, t]
+                for j in range(nu):
+                    v += g[i, j, t] * u[j]
+                tot += v * pbar[i] + abs(v) * jump[i]
+            return tot
+        worst = np.inf
+        for dv in range(1 << nd):
+            tot = 0.0
+            for i in range(pbar.size):
+                v = f[i, t]
+                for j in range(nu):
+                    v += g[i, j, t] * u[j]
+                for j in range(nd):
+                    v += k[i, j, t] * (dhi[j] if (dv >> j) & 1 else dlo[j])
+                tot += v * pbar[i] + abs(v) * jump[i]
+            worst = min(worst, tot)
+        return worst
+
+    @nb.njit(cache=True)
+    def _solve_small(a, b, q, x):
+        """Solve the leading q x q system a x = b (q = 1, 2 closed form, else partial pivoting, in
+        place); False when singular. Same arithmetic as hamiltonian._solve."""
+        if q == 1:
+            if a[0, 0] == 0.0:
+                return False
+            x[0] = b[0] / a[0, 0]
+            return True
+        scale = 0.0
+        for r in range(q):
+            for c in range(q):
+                scale = max(scale, abs(a[r, c]))
+        if not scale > 0:
+            return False
+        if q == 2:
+            det = a[0, 0] * a[1, 1] - a[0, 1] * a[1, 0]
+            if not abs(det) > _PIVOT_TOL * scale * scale:
+                return False
+            x[0] = (b[0] * a[1, 1] - a[0, 1] * b[1]) / det
+            x[1] = (a[0, 0] * b[1] - a[1, 0] * b[0]) / det
+            return True
+        for c in range(q):
+            piv = c
+            for r in range(c + 1, q):
+                if abs(a[r, c]) > abs(a[piv, c]):
+                    piv = r
+            if not abs(a[piv, c]) > _PIVOT_TOL * scale:
+                return False
+            if piv != c:
+                for cc in range(q):
+                    tmp = a[piv, cc]
+                    a[piv, cc] = a[c, cc]
+                    a[c, cc] = tmp
+                tmp = b[piv]
+                b[piv] = b[c]
+                b[c] = tmp
+            for r in range(c + 1, q):
+                fac = a[r, c] / a[c, c]
+                for cc in range(c, q):
+                    a[r, cc] -= fac * a[c, cc]
+                b[r] -= fac * b[c]
+        for c in range(q - 1, -1, -1):
+            acc = b[c]
+            for r in range(c + 1, q):
+                acc -= a[c, r] * x[r]
+            x[c] = acc / a[c, c]
+        return True
+
+    @nb.njit(cache=True)
+    def _upwind_hamiltonian(t, f, g, k, ulo, uhi, dlo, dhi, pbar, jump, w, u, a, b, x, ctrl, cave, free, comb):
+        """max_u min_d sum_i v_i pbar_i + |v_i| jump_i over the candidate controls: the points of the
+        control box where nu independent constraints u_j = lo_j / hi_j / v_i(u) = 0 hold (see
+        hamiltonian.upwind_hamiltonian, the numpy reference)."""
+        ndim = pbar.size
+        nu = ulo.size
+        nd = dlo.size
+        nc = 0  # axes the control enters (the others' v_i does not depend on u)
+        nk = 0  # of those, the ones whose v_i = 0 is tried: without a disturbance only the concave
+        #          ones (p+_i < p-_i) can hold the maximum (see _upwind_hamiltonian2), with one all
+        rest = 0.0
+        for i in range(ndim):
+            hit = False
+            for j in range(nu):
+                if g[i, j, t] != 0.0:
+                    hit = True
+            if hit:
+                ctrl[nc] = i
+                nc += 1
+                if jump[i] < 0.0 or nd > 0:
+                    cave[nk] = i
+                    nk += 1
+            elif nd == 0:
+                rest += f[i, t] * pbar[i] + abs(f[i, t]) * jump[i]
+        best = -np.inf
+        for dv in range(1 << nd):
+            for i in range(ndim):
+                wi = f[i, t]
+                for j in range(nd):
+                    wi += k[i, j, t] * (dhi[j] if (dv >> j) & 1 else dlo[j])
+                w[i] = wi
+            for fm in range(1 << nu):  # bit j set: control j is solved for, else at a bound
+                q = 0
+                for j in range(nu):
+                    if (fm >> j) & 1:
+                        free[q] = j
+                        q += 1
+                if q > nk:
+                    continue
+                for bits in range(1 << (nu - q)):  # bound of each fixed control
+                    c = 0
+                    for j in range(nu):
+                        if not (fm >> j) & 1:
+                            u[j] = uhi[j] if (bits >> c) & 1 else ulo[j]
+                            c += 1
+                    if q == 0:
+                        best = max(best, _upwind_value(t, f, g, k, u, dlo, dhi, pbar, jump, ctrl, nc, rest))
+                        continue
+                    for r in range(q):
+                        comb[r] = r
+                    while True:  # every q-subset of the concave controlled axes: v_i(u) = 0 there
+                        for r in range(q):
+                            i = cave[comb[r]]
+                            rhs = -w[i]
+                            for j in range(nu):
+                                if not (fm >> j) & 1:
+                                    rhs -= g[i, j, t] * u[j]
+                            for cc in range(q):
+                                a[r, cc] = g[i, free[cc], t]
+                            b[r] = rhs
+                        if _solve_small(a, b, q, x):
+                            inside = True
+                            for cc in range(q):
+                                j = free[cc]
+                                slack = _BOX_TOL * (uhi[j] - ulo[j])
+                                if x[cc] < ulo[j] - slack or x[cc] > uhi[j] + slack:
+                                    inside = False
+                                u[j] = min(max(x[cc], ulo[j]), uhi[j])
+                            if inside:
+                                best = max(best, _upwind_value(t, f, g, k, u, dlo, dhi, pbar, jump, ctrl, nc,
+                                                               rest))
+                        r = q - 1
+                        while r >= 0 and comb[r] == nk - q + r:
+                            r -= 1
+                        if r < 0:
+                            break
+                        comb[r] += 1
+                        for rr in range(r + 1, q):
+                            comb[rr] = comb[rr - 1] + 1
+        return best
+
+    @nb.njit(cache=True, inline="always")
+    def _upwind_value2(cs, nc, rest, u0, u1):
+        """sum over the controlled axes (rows of cs: f, g_0, g_1, p_bar, jump) of v p_bar + |v| jump."""
+        tot = rest
+        for c in range(nc):
+            v = cs[0, c] + cs[1, c] * u0 + cs[2, c] * u1
+            tot += v * cs[3, c] + abs(v) * cs[4, c]
+        return tot
+
+    @nb.njit(cache=True, inline="always")
+    def _upwind_hamiltonian2(t, f, g, ulo, uhi, pbar, jump, cs):
+        """_upwind_hamiltonian for one or two controls and no disturbance (the common case), the
+        same maximum. Only the hyperplanes v_i = 0 of axes with p+_i < p-_i (where
+        v_i p_bar_i + |v_i| jump_i is concave in v_i) can hold the maximum off the box's vertices
+        (on the other axes that term is a max of two linear functions, so the maximum of the sum
+        is at a vertex of the box cut by the concave axes' hyperplanes alone); only those are
+        tried. One control is handled as two with the second fixed at 0. cs: (5, ndim) scratch."""
+        ndim = pbar.size
+        two = ulo.size == 2
+        lo0 = ulo[0]
+        hi0 = uhi[0]
+        lo1 = ulo[1] if two else 0.0
+        hi1 = uhi[1] if two else 0.0
+        nc = 0
+        rest = 0.0
+        for i in range(ndim):
+            a0 = g[i, 0, t]
+            a1 = g[i, 1, t] if two else 0.0
+            if a0 != 0.0 or a1 != 0.0:
+                cs[0, nc] = f[i, t]
+                cs[1, nc] = a0
+                cs[2, nc] = a1
+                cs[3, nc] = pbar[i]
+                cs[4, nc] = jump[i]
+                nc += 1
+            else:
+                rest += f[i, t] * pbar[i] + abs(f[i, t]) * jump[i]
+        best = -np.inf
+        nb1 = 2 if two else 1  # bounds of control 1 (one control: only the 0 it is fixed at)
+        for b in range(2 * nb1):  # the box's vertices
+            val = _upwind_value2(cs, nc, rest, lo0 if b & 1 == 0 else hi0, lo1 if b & 2 == 0 else hi1)
+            if val > best:
+                best = val
+        s0 = _BOX_TOL * (hi0 - lo0)
+        s1 = _BOX_TOL * (hi1 - lo1)
+        for c in range(nc):
+            if not cs[4, c] < 0.0:
+                continue
+            fc = cs[0, c]
+            a0 = cs[1, c]
+            a1 = cs[2, c]
+            for b in range(nb1):  # v_c = 0 on an edge: control 0 solved for, control 1 at a bound
+                if a0 == 0.0:
+                    break
+                u1 = lo1 if b == 0 else hi1
+                x = (-fc - a1 * u1) / a0
+                if x >= lo0 - s0 and x <= hi0 + s0:
+                    val = _upwind_value2(cs, nc, rest, min(max(x, lo0), hi0), u1)
+                    if val > best:
+                        best = val
+            for b in range(2):  # control 1 solved for, control 0 at a bound
+                if a1 == 0.0:
+                    break
+                u0 = lo0 if b == 0 else hi0
+                x = (-fc - a0 * u0) / a1
+                if x >= lo1 - s1 and x <= hi1 + s1:
+                    val = _upwind_value2(cs, nc, rest, u0, min(max(x, lo1), hi1))
+                    if val > best:
+                        best = val
+            for c1 in range(c + 1, nc):  # two velocities zero: both controls solved for
+                if not cs[4, c1] < 0.0:
+                    continue
+                b0 = cs[1, c1]
+                b1 = cs[2, c1]
+                scale = max(max(abs(a0), abs(a1)), max(abs(b0), abs(b1)))
+                det = a0 * b1 - a1 * b0
+                if not abs(det) > _PIVOT_TOL * scale * scale:
+                    continue
+                r0 = -fc
+                r1 = -cs[0, c1]
+                x0 = (r0 * b1 - a1 * r1) / det
+                x1 = (a0 * r1 - b0 * r0) / det
+                if x0 >= lo0 - s0 and x0 <= hi0 + s0 and x1 >= lo1 - s1 and x1 <= hi1 + s1:
+                    val = _upwind_value2(cs, nc, rest, min(max(x0, lo0), hi0), min(max(x1, lo1), hi1))
+                    if val > best:
+                        best = val
+        return best
+
     def _hamiltonian_py(values, cells, shape, strides, periodic, h, scheme, radius, boundary,
-                        f, g, ulo, uhi, k, dlo, dhi, ham, rate):
-        """Fused: derivatives, H(x, p_bar) over the control/disturbance boxes, local LF, CFL rate."""
+                        f, g, ulo, uhi, k, dlo, dhi, ham, rate, dissipation):
+        """Fused: derivatives, numerical Hamiltonian (upwind, or H(x, p_bar) + local LF), CFL rate."""
         ndim = shape.size
         nu = ulo.size
         nd = dlo.size
@@ -130,6 +382,16 @@ if AVAILABLE:
             s = np.empty(7)  # scratch per block, not per cell
             pbar = np.empty(ndim)
             jump = np.empty(ndim)
+            uw = np.empty(ndim)  # upwind scratch
+            uu = np.empty(nu)
+            ua = np.empty((nu, nu))
+            ub = np.empty(nu)
+            ux = np.empty(nu)
+            uctrl = np.empty(ndim, dtype=np.int64)
+            ucave = np.empty(ndim, dtype=np.int64)
+            ucs = np.empty((5, ndim))
+            ufree = np.empty(nu, dtype=np.int64)
+            ucomb = np.empty(nu, dtype=np.int64)
             for t in range(blk * _BLOCK, min(m, (blk + 1) * _BLOCK)):
                 for d in range(ndim):
                     a, b = _axis_derivatives(values, cells[t], d, shape, strides, periodic, h, scheme, radius,
@@ -138,18 +400,24 @@ if AVAILABLE:
                     jump[d] = 0.5 * (b - a)
                 hv = 0.0
                 rt = 0.0
-                for d in range(ndim):
-                    hv += pbar[d] * f[d, t]
-                for j in range(nu):
-                    bj = 0.0
+                if dissipation == 0 and nd == 0 and (nu == 1 or nu == 2):
+                    hv = _upwind_hamiltonian2(t, f, g, ulo, uhi, pbar, jump, ucs)
+                elif dissipation == 0:
+                    hv = _upwind_hamiltonian(t, f, g, k, ulo, uhi, dlo, dhi, pbar, jump, uw, uu, ua, ub, ux,
+                                             uctrl, ucave, ufree, ucomb)
+                else:
                     for d in range(ndim):
-                        bj += pbar[d] * g[d, j, t]
-                    hv += max(bj * ulo[j], bj * uhi[j])
-                for j in range(nd):
-                    cj = 0.0
-                    for d in range(ndim):
-                        cj += pbar[d] * k[d, j, t]
-                    hv += min(cj * dlo[j], cj * dhi[j])
+                        hv += pbar[d] * f[d, t]
+                    for j in range(nu):
+                        bj = 0.0
+                        for d in range(ndim):
+                            bj += pbar[d] * g[d, j, t]
+                        hv += max(bj * ulo[j], bj * uhi[j])
+                    for j in range(nd):
+                        cj = 0.0
+                        for d in range(ndim):
+                            cj += pbar[d] * k[d, j, t]
+                        hv += min(cj * dlo[j], cj * dhi[j])
                 for d in range(ndim):
                     centre = f[d, t]
                     radius_ = 0.0
@@ -160,7 +428,8 @@ if AVAILABLE:
                         centre += k[d, j, t] * 0.5 * (dlo[j] + dhi[j])
                         radius_ += abs(k[d, j, t]) * 0.5 * (dhi[j] - dlo[j])
                     alpha = abs(centre) + radius_
-                    hv += alpha * jump[d]
+                    if dissipation != 0:
+                        hv += alpha * jump[d]
                     rt += alpha / h[d]
                 ham[t] = hv
                 rate[t] = rt
@@ -211,7 +480,8 @@ def fused_coordinates(cells, grid) -> np.ndarray:
     return x
 
 
-def fused_hamiltonian(values, cells, grid, scheme_name, radius, boundary, f, g, ulo, uhi, k, dlo, dhi):
+def fused_hamiltonian(values, cells, grid, scheme_name, radius, boundary, f, g, ulo, uhi, k, dlo, dhi,
+                      dissipation="upwind"):
     """Numerical LLF Hamiltonian and CFL rate at cells, from per-cell ``f (n,M)``, ``g (n,m,M)``, ``k (n,d,M)``."""
     m = cells.size
     ham = np.empty(m)
@@ -219,5 +489,5 @@ def fused_hamiltonian(values, cells, grid, scheme_name, radius, boundary, f, g, 
     shape, strides, periodic, h = _grid_args(grid)
     kernel = _hamiltonian_parallel if m >= PARALLEL_MIN_CELLS else _hamiltonian_serial
     kernel(values, cells, shape, strides, periodic, h, SCHEME_IDS[scheme_name], radius, BOUNDARY_IDS[boundary],
-           f, g, ulo, uhi, k, dlo, dhi, ham, rate)
+           f, g, ulo, uhi, k, dlo, dhi, ham, rate, DISSIPATION_IDS[dissipation])
     return ham, rate

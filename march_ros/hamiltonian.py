@@ -2,13 +2,29 @@
 
 :class:`HamiltonianEvaluator` gathers each cell's stencil by flat index
 (periodic axes wrap, other axes are extrapolated past the edge), forms the
-upwind derivatives of the chosen scheme, and returns the local Lax-Friedrichs
-numerical Hamiltonian
+upwind derivatives ``p-``, ``p+`` of the chosen scheme, and returns the
+numerical Hamiltonian, one of two (``dissipation``; the default ``auto`` takes
+``upwind`` for the first-order scheme and ``llf`` for ENO2/WENO3/WENO5).
+``upwind`` is the monotone upwind Hamiltonian of a control-affine system
 
-    H_num = H(x, (p+ + p-)/2) + sum_i alpha_i(x) (p+_i - p-_i) / 2,
+    H_num = max_u min_d sum_i [ v_i (p+_i + p-_i)/2 + |v_i| (p+_i - p-_i)/2 ],   v = f + g u + k d,
 
-with ``alpha_i(x) = max_{u,d} |x_i'|`` evaluated at the cell itself (local,
-not global, Lax-Friedrichs: a global alpha over-dissipates). The work done is
+i.e. each axis takes the one-sided difference upwind of the velocity the control
+actually produces (``v_i p+_i`` where ``v_i > 0``, ``v_i p-_i`` where ``v_i < 0``),
+maximised over the control box (exactly when there is no disturbance,
+:func:`upwind_hamiltonian`). It is
+monotone (nondecreasing in every ``p+_i``, nonincreasing in every ``p-_i``),
+consistent (``p- = p+ = p`` gives ``H(x, p)``) and Lipschitz, so with the CFL
+step ``dt sum_i max_u |v_i| / h_i <= 1`` the first-order scheme converges to the
+viscosity solution (Barles-Souganidis); the dissipation it carries is that of the
+chosen control's own velocity. ``dissipation="llf"`` is local Lax-Friedrichs,
+
+    H_num = H(x, (p+ + p-)/2) + sum_i alpha_i(x) (p+_i - p-_i) / 2,   alpha_i(x) = max_{u,d} |x_i'|,
+
+also monotone and consistent, but its dissipation uses the largest speed of any
+control on every axis: at a local maximum of V it lowers V even where a control
+holds the state still (quadcopter hover), which erodes the first-order
+quadcopter kernel to nothing on the grids used here. The work done is
 proportional to the number of cells asked for, never to the grid size: every
 solver (global, local, march) and the certificate call this one class.
 
@@ -17,6 +33,7 @@ Sign convention: values evolve backwards in time as ``V <- V + dt * min(0, H_num
 """
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 import numpy as np
@@ -26,10 +43,29 @@ from .finite_differences import Scheme, get_scheme
 from .grid import Grid
 from . import fused_derivatives as fused
 
-__all__ = ["HamiltonianEvaluator", "Evaluation", "BOUNDARY_CONDITIONS"]
+__all__ = ["HamiltonianEvaluator", "Evaluation", "BOUNDARY_CONDITIONS", "DISSIPATIONS", "resolve_dissipation",
+           "upwind_hamiltonian"]
 
 #: how values are continued past a non-periodic edge
 BOUNDARY_CONDITIONS = ("linear", "away_from_zero")
+#: numerical Hamiltonians: ``auto`` (= upwind for the first-order scheme, llf for the others),
+#: monotone upwind, or local Lax-Friedrichs
+DISSIPATIONS = ("auto", "upwind", "llf")
+
+
+def resolve_dissipation(dissipation: str, scheme: str) -> str:
+    """``auto`` -> ``upwind`` for the ``first`` scheme, ``llf`` for eno2/weno3/weno5; else unchanged.
+
+    The first-order scheme needs the upwind Hamiltonian (local LF erodes the quadcopter kernel to
+    nothing). The higher-order schemes keep local LF: upwind gives them quadcopter kernels 4-17 %
+    larger, and on the 21x17x31x17 neural-candidate grid a V that the CBF-QP filter handles worse
+    (10 of 1000 upright Monte Carlo starts leave 1 <= z <= 9, 0 with llf; see README)."""
+    if dissipation not in DISSIPATIONS:
+        raise ValueError(f"dissipation: unknown numerical Hamiltonian {dissipation!r}; "
+                         f"choose one of {list(DISSIPATIONS)}")
+    if dissipation == "auto":
+        return "upwind" if scheme == "first" else "llf"
+    return dissipation
 
 CHUNK = 1 << 17
 
@@ -42,6 +78,121 @@ class Evaluation:
     cfl_rate: np.ndarray
 
 
+#: relative pivot size under which a candidate vertex system counts as singular
+PIVOT_TOL = 1e-12
+#: relative slack with which a candidate control still counts as inside the box (it is then clipped)
+BOX_TOL = 1e-9
+
+
+def _solve_batched(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Solve ``a x = b`` for every cell: ``a (M, q, q)``, ``b (M, q)``, in the arithmetic of the
+    compiled ``_solve_small``: closed form for q = 1, 2, else Gaussian elimination with partial
+    pivoting. Returns ``(x, ok)``; ``ok`` is False where the system is singular (a zero 1x1, a
+    determinant / pivot below ``PIVOT_TOL`` times the largest entry (squared))."""
+    a = a.copy()
+    b = b.copy()
+    m, q = b.shape
+    if q == 1:
+        ok = a[:, 0, 0] != 0.0
+        return (b[:, 0] / np.where(ok, a[:, 0, 0], 1.0))[:, None], ok
+    rows = np.arange(m)
+    scale = np.abs(a).reshape(m, -1).max(axis=1)
+    ok = scale > 0
+    if q == 2:
+        det = a[:, 0, 0] * a[:, 1, 1] - a[:, 0, 1] * a[:, 1, 0]
+        ok &= np.abs(det) > PIVOT_TOL * scale * scale
+        det = np.where(ok, det, 1.0)
+        x0 = (b[:, 0] * a[:, 1, 1] - a[:, 0, 1] * b[:, 1]) / det
+        x1 = (a[:, 0, 0] * b[:, 1] - a[:, 1, 0] * b[:, 0]) / det
+        return np.stack([x0, x1], axis=1), ok
+    for c in range(q):
+        piv = c + np.argmax(np.abs(a[:, c:, c]), axis=1)
+        ok &= np.abs(a[rows, piv, c]) > PIVOT_TOL * scale
+        swap_a = a[rows, piv].copy()
+        a[rows, piv] = a[:, c]
+        a[:, c] = swap_a
+        swap_b = b[rows, piv].copy()
+        b[rows, piv] = b[:, c]
+        b[:, c] = swap_b
+        den = np.where(ok, a[:, c, c], 1.0)
+        for r in range(c + 1, q):
+            fac = a[:, r, c] / den
+            a[:, r, c:] -= fac[:, None] * a[:, c, c:]
+            b[:, r] -= fac * b[:, c]
+    x = np.zeros((m, q))
+    for c in range(q - 1, -1, -1):
+        acc = b[:, c].copy()
+        for r in range(c + 1, q):
+            acc -= a[:, c, r] * x[:, r]
+        x[:, c] = acc / np.where(ok, a[:, c, c], 1.0)
+    return x, ok
+
+
+def upwind_hamiltonian(f: np.ndarray, g: np.ndarray, k: np.ndarray, ulo, uhi, dlo, dhi,
+                       pbar: np.ndarray, jump: np.ndarray) -> np.ndarray:
+    """Monotone upwind numerical Hamiltonian of a control-affine system (numpy reference).
+
+    ``H_num = max_u min_d sum_i [ v_i pbar_i + |v_i| jump_i ]`` with ``v = f + g u + k d``,
+    i.e. each axis is differenced upwind of the velocity that control and disturbance actually
+    produce (``v_i p+_i`` where ``v_i > 0``, ``v_i p-_i`` where ``v_i < 0``). The function of ``u``
+    is piecewise linear with kinks where some ``v_i(u) = 0``, so its maximum over the box is at
+    a vertex of the box cut by those hyperplanes: every point where ``m`` independent
+    constraints ``u_j = lo_j``, ``u_j = hi_j`` or ``v_i(u) = 0`` hold is a candidate, so without
+    a disturbance this is the exact maximum over the box. With a disturbance, the candidates of
+    every disturbance vertex are scored by the minimum over the disturbance box's vertices (not
+    necessarily the exact max-min). Either way the candidate set depends on ``x`` only and holds
+    the box's vertices, so the scheme is monotone and consistent (``p- = p+`` gives ``H``).
+    The compiled kernel, without a disturbance, tries only the hyperplanes of axes with
+    ``p+_i < p-_i`` (on the others the term is a max of two linear functions, which cannot put
+    the maximum off the remaining vertices): the same maximum, fewer candidates.
+
+    Args: ``f (n, M)``, ``g (n, m, M)``, ``k (n, nd, M)``, the control/disturbance bounds, and
+    ``pbar = (p+ + p-)/2``, ``jump = (p+ - p-)/2``, both ``(n, M)``.
+    """
+    n, nu, mcells = g.shape[0], g.shape[1], f.shape[1]
+    nd = k.shape[1]
+    ulo, uhi = np.atleast_1d(ulo).astype(float), np.atleast_1d(uhi).astype(float)
+    dlo, dhi = np.atleast_1d(dlo).astype(float), np.atleast_1d(dhi).astype(float)
+    dverts = [np.array([dhi[j] if (dv >> j) & 1 else dlo[j] for j in range(nd)]) for dv in range(1 << nd)]
+    slack = BOX_TOL * (uhi - ulo)
+
+    def value(u: np.ndarray) -> np.ndarray:  # min over disturbance vertices, u (m, M)
+        worst = np.full(mcells, np.inf)
+        for d in dverts:
+            s = np.zeros(mcells)
+            for i in range(n):
+                v = f[i] + (g[i] * u).sum(axis=0) + (k[i] * d[:, None]).sum(axis=0)
+                s = s + v * pbar[i] + np.abs(v) * jump[i]
+            worst = np.minimum(worst, s)
+        return worst
+
+    best = np.full(mcells, -np.inf)
+    for d in dverts:
+        w = f + (k * d[None, :, None]).sum(axis=1)
+        for code in range(3 ** nu):
+            digits = [(code // 3 ** j) % 3 for j in range(nu)]  # 0 free, 1 at lo, 2 at hi
+            free = [j for j in range(nu) if digits[j] == 0]
+            u = np.zeros((nu, mcells))
+            wf = w.copy()
+            for j in range(nu):
+                if digits[j]:
+                    u[j] = ulo[j] if digits[j] == 1 else uhi[j]
+                    wf = wf + g[:, j] * u[j]
+            q = len(free)
+            if q == 0:
+                best = np.maximum(best, value(u))
+                continue
+            for axes in itertools.combinations(range(n), q):
+                a = np.moveaxis(g[np.ix_(axes, free)], -1, 0)  # (M, q, q)
+                x, ok = _solve_batched(a, -wf[list(axes)].T)
+                for c, j in enumerate(free):
+                    ok &= (x[:, c] >= ulo[j] - slack[j]) & (x[:, c] <= uhi[j] + slack[j])
+                    u[j] = np.clip(x[:, c], ulo[j], uhi[j])
+                if ok.any():
+                    best = np.where(ok, np.maximum(best, value(u)), best)
+    return best
+
+
 class HamiltonianEvaluator:
     """Evaluate numerical Hamiltonians of ``dynamics`` on ``grid`` at chosen cells.
 
@@ -52,12 +203,15 @@ class HamiltonianEvaluator:
         boundary: ``linear`` (linear extrapolation past the edge) or
             ``away_from_zero`` (the ghost values grow in magnitude, as in
             hj_reachability's default).
+        dissipation: ``upwind`` (monotone upwind Hamiltonian), ``llf`` (local
+            Lax-Friedrichs) or ``auto`` (default: upwind for ``first``, llf for the
+            other schemes); see the module docstring.
         backend: ``numba`` (fused compiled gathers + derivatives, default
             when numba imports) or ``numpy`` (vectorised gathers; the reference).
     """
 
     def __init__(self, grid: Grid, dynamics: ControlAffineDynamics, scheme: str | Scheme = "weno5",
-                 boundary: str = "linear", backend: str = "auto"):
+                 boundary: str = "linear", backend: str = "auto", dissipation: str = "auto"):
         if dynamics.state_dim != grid.ndim:
             raise ValueError(f"system '{dynamics.name}' has {dynamics.state_dim} state axes but the "
                              f"grid has {grid.ndim}; give one grid entry per axis {dynamics.axis_names}")
@@ -75,6 +229,7 @@ class HamiltonianEvaluator:
         if backend not in ("numba", "numpy") or (backend == "numba" and not fused.AVAILABLE):
             raise ValueError(f"backend: {backend!r} is not available; use 'numpy' or install numba")
         self.backend = backend
+        self.dissipation = resolve_dissipation(dissipation, self.scheme.name)
 
     @property
     def radius(self) -> int:
@@ -147,38 +302,51 @@ class HamiltonianEvaluator:
             return self._evaluate_fused(values, cells)
         index = self.grid.unravel(cells)
         x = self.grid.coordinates(cells, index)
-        pm, pp = self.derivatives(values, cells, None if self.backend == "numba" else index)
-        pbar = [0.5 * (a + b) for a, b in zip(pm, pp)]
-        ham = self.dynamics.hamiltonian(x, pbar)
+        pm, pp = self.derivatives(values, cells, index)
+        pbar = np.array([0.5 * (a + b) for a, b in zip(pm, pp)])
+        jump = np.array([0.5 * (b - a) for a, b in zip(pm, pp)])
         alpha = self.dynamics.max_speed(x)
         rate = np.zeros(cells.size)
         for d in range(self.grid.ndim):
-            ham = ham + 0.5 * alpha[d] * (pp[d] - pm[d])
             rate = rate + alpha[d] / self._h[d]
-        return np.broadcast_to(ham, cells.shape).astype(float, copy=False), rate
+        if self.dissipation == "llf":
+            ham = self.dynamics.hamiltonian(x, list(pbar))
+            for d in range(self.grid.ndim):
+                ham = ham + alpha[d] * jump[d]
+            return np.broadcast_to(ham, cells.shape).astype(float, copy=False), rate
+        f, g, k = self._dynamics_arrays(x, cells.size)
+        dyn = self.dynamics
+        ham = upwind_hamiltonian(f, g, k, dyn.control_lo, dyn.control_hi, dyn.disturbance_lo, dyn.disturbance_hi,
+                                 pbar, jump)
+        return ham, rate
+
+    def _dynamics_arrays(self, x, m: int):
+        """``f (n, M)``, ``g (n, m, M)``, ``k (n, d, M)`` at the cells (scalars broadcast)."""
+        dyn = self.dynamics
+        n, nu, nd = self.grid.ndim, dyn.control_dim, dyn.disturbance_dim
+        f = np.empty((n, m))
+        for i, fi in enumerate(dyn.f(x)):
+            f[i] = fi
+        g = np.empty((n, nu, m))
+        for i, row in enumerate(dyn.g(x)):
+            for j, gij in enumerate(row):
+                g[i, j] = gij
+        k = np.empty((n, nd, m))
+        for i, row in enumerate(dyn.k(x)):
+            for j, kij in enumerate(row):
+                k[i, j] = kij
+        return f, g, k
 
     def _evaluate_fused(self, values: np.ndarray, cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Compiled path: coordinates, then f/g/k in numpy, then one fused loop."""
         dyn = self.dynamics
-        n, m, nd = self.grid.ndim, dyn.control_dim, dyn.disturbance_dim
         xa = fused.fused_coordinates(cells, self.grid)
-        x = list(xa)
-        f = np.empty((n, cells.size))
-        for i, fi in enumerate(dyn.f(x)):
-            f[i] = fi
-        g = np.empty((n, m, cells.size))
-        for i, row in enumerate(dyn.g(x)):
-            for j, gij in enumerate(row):
-                g[i, j] = gij
-        k = np.empty((n, nd, cells.size))
-        for i, row in enumerate(dyn.k(x)):
-            for j, kij in enumerate(row):
-                k[i, j] = kij
+        f, g, k = self._dynamics_arrays(list(xa), cells.size)
         return fused.fused_hamiltonian(
             values, cells, self.grid, self.scheme.name, self.scheme.radius, self.boundary, f, g,
             np.atleast_1d(np.asarray(dyn.control_lo, dtype=float)), np.atleast_1d(np.asarray(dyn.control_hi, dtype=float)),
             k, np.atleast_1d(np.asarray(dyn.disturbance_lo, dtype=float)),
-            np.atleast_1d(np.asarray(dyn.disturbance_hi, dtype=float)))
+            np.atleast_1d(np.asarray(dyn.disturbance_hi, dtype=float)), self.dissipation)
 
     def evaluate(self, values: np.ndarray, cells: np.ndarray) -> Evaluation:
         """Numerical Hamiltonian and CFL rate at flat ``cells`` of the flat ``values``."""

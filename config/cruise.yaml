@@ -22,4 +22,5 @@ solver:
   band_below: 3.0              # and 3 m into the failure side (null: |V| < eps as in Algorithm 1)
   tol: 1.0e-3                  # a cell leaks when H_num < -tol
   boundary: linear             # extrapolation past non-periodic grid edges
+  dissipation: auto            # numerical Hamiltonian: upwind for scheme first, llf (local Lax-Friedrichs) otherwise
   max_iterations: 20000

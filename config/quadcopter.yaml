@@ -28,4 +28,5 @@ solver:
   band_below: null             # symmetric band, Algorithm 1 as written: a truncated band (1.0) gave a 3% larger kernel here (IoU 0.971 vs global)
   tol: 1.0e-3
   boundary: linear
+  dissipation: auto            # upwind for scheme first (llf erodes its kernel to 0 cells), llf otherwise
   max_iterations: 20000

@@ -21,4 +21,5 @@ solver:
   band_below: null             # symmetric band: IoU vs global 0.988 (0.966 with band_below 0.5), measured on 31x25x41x25
   tol: 1.0e-3
   boundary: linear
+  dissipation: auto
   max_iterations: 20000

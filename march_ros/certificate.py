@@ -13,7 +13,8 @@ __all__ = ["certify"]
 
 def certify(grid: Grid, dynamics: ControlAffineDynamics, values: np.ndarray, scheme: str = "weno5",
             eps: float = 1.0, tol: float = 1e-3, boundary: str = "linear",
-            exclude: np.ndarray | None = None, below: float | None = None) -> Certificate:
+            exclude: np.ndarray | None = None, below: float | None = None,
+            dissipation: str = "auto") -> Certificate:
     """Count band cells (``-below < V < eps``, below defaults to eps) whose Hamiltonian is below ``-tol``.
 
     It shares no state with the solver that made ``values``: the band is found
@@ -30,7 +31,7 @@ def certify(grid: Grid, dynamics: ControlAffineDynamics, values: np.ndarray, sch
         excluded = int(ex.sum())
         band &= ~ex
     cells = np.flatnonzero(band.reshape(-1))
-    ev = HamiltonianEvaluator(grid, dynamics, scheme, boundary)
+    ev = HamiltonianEvaluator(grid, dynamics, scheme, boundary, dissipation=dissipation)
     ham = ev.evaluate(np.ascontiguousarray(v).reshape(-1), cells).hamiltonian if cells.size else np.zeros(0)
     return Certificate(band_cells=int(cells.size), leaky_cells=int(np.count_nonzero(ham < -tol)),
                        min_hamiltonian=float(ham.min()) if ham.size else 0.0, tol=float(tol),

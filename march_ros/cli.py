@@ -54,6 +54,8 @@ def _problem(args):
         extra["max_iterations"] = args.max_iterations
     if args.band_below is not None:
         extra["band_below"] = args.band_below
+    if args.dissipation is not None:
+        extra["dissipation"] = args.dissipation
     if args.warm_start:
         cfg["nominal"] = {"type": "grid_file", "path": args.warm_start}
     return RefineProblem.from_dict(cfg).with_overrides(solver=args.solver, scheme=args.scheme,
@@ -118,14 +120,22 @@ def cmd_verify(args) -> int:
     below = args.below or s.get("below") or eps
     tol = args.tol if args.tol is not None else s.get("tol", 1e-3)
     scheme = args.scheme or vg.meta.get("scheme") or "weno5"
-    boundary = (vg.meta.get("settings") or {}).get("boundary", "linear")
-    c = certify(vg.grid, _rebuild(vg), vg.values, scheme, eps, tol, boundary, below=below)
+    settings = vg.meta.get("settings") or {}
+    boundary = settings.get("boundary", "linear")
+    # files written before the dissipation setting have settings without it: they were llf
+    from .hamiltonian import resolve_dissipation
+
+    dissipation = resolve_dissipation(args.dissipation or settings.get("dissipation", "llf" if settings else "auto"),
+                                      scheme)
+    c = certify(vg.grid, _rebuild(vg), vg.values, scheme, eps, tol, boundary, below=below,
+                dissipation=dissipation)
     out = {"file": args.file, "kernel_cells": vg.kernel_cells, "band_cells": c.band_cells,
            "leaky_cells": c.leaky_cells, "min_hamiltonian": c.min_hamiltonian, "scheme": scheme,
-           "eps": eps, "below": below, "tol": tol, "passed": c.passed}
+           "dissipation": dissipation, "eps": eps, "below": below, "tol": tol, "passed": c.passed}
     print(json.dumps(out) if args.json else
           f"{args.file}: {'CERTIFIED' if c.passed else 'LEAKY'}: {c.leaky_cells} leaky of {c.band_cells} band "
-          f"cells (scheme {scheme}, band -{below} < V < {eps}, tol {tol}); kernel {vg.kernel_cells} cells")
+          f"cells (scheme {scheme}, {dissipation}, band -{below} < V < {eps}, tol {tol}); "
+          f"kernel {vg.kernel_cells} cells")
     return 0 if c.passed else 3
 
 
@@ -177,6 +187,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--band-below", type=float, help="band depth on the failure side")
     r.add_argument("--tol", type=float, help="leak tolerance on H")
     r.add_argument("--max-iterations", type=int)
+    r.add_argument("--dissipation", choices=["auto", "upwind", "llf"],
+                   help="numerical Hamiltonian (default auto: upwind for --scheme first, llf otherwise)")
     r.add_argument("--warm-start", metavar="FILE", help="start from the values of a .npz (nominal.type grid_file)")
     r.add_argument("--oracle", type=int, metavar="DEPTH",
                    help="MLP nominal only: certify band cells by interval bounds (split depth) and take them out of Q_0")
@@ -190,6 +202,7 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--eps", type=float)
     v.add_argument("--below", type=float)
     v.add_argument("--tol", type=float)
+    v.add_argument("--dissipation", choices=["auto", "upwind", "llf"], help="default: the file's setting")
     v.add_argument("--json", action="store_true")
     v.set_defaults(func=cmd_verify)
     c = sub.add_parser("compare", help="kernel IoU of two results (and vs the exact cruise kernel)")

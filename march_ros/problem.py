@@ -214,7 +214,8 @@ class RefineProblem:
         result = solver.run(v0, certified) if self.solver_name == "march" else solver.run(v0)
         result.certificate = certify(self.grid, self.dynamics, result.values, self.settings.scheme,
                                      self.certificate_eps, self.certificate_tol, self.settings.boundary,
-                                     exclude=certified, below=self.certificate_below)
+                                     exclude=certified, below=self.certificate_below,
+                                     dissipation=self.settings.dissipation)
         return result
 
     def value_grid(self, result: RefineResult) -> ValueGrid:

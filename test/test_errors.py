@@ -46,6 +46,11 @@ def test_unknown_scheme():
         _solver(scheme="weno7")
 
 
+def test_unknown_dissipation():
+    with pytest.raises(ValueError, match=r"dissipation: must be one of \['auto', 'upwind', 'llf'\], got 'godunov'"):
+        _solver(dissipation="godunov")
+
+
 def test_unknown_parameter_and_config_field():
     with pytest.raises(ValueError, match=r"unknown parameter\(s\) \['mas'\]"):
         Cruise(mas=3)

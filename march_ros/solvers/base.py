@@ -9,7 +9,7 @@ import numpy as np
 
 from ..dynamics import ControlAffineDynamics
 from ..grid import Grid
-from ..hamiltonian import HamiltonianEvaluator
+from ..hamiltonian import DISSIPATIONS, HamiltonianEvaluator
 from ..result import IterationStats, RefineResult
 from ..time_integration import RK_ORDERS
 
@@ -32,6 +32,11 @@ class SolverSettings:
         tol: Hamiltonian tolerance: a cell leaks when ``H_num < -tol``; global
             and local stop when no cell near the zero level moves faster than tol.
         boundary: ``linear`` or ``away_from_zero`` extrapolation past grid edges.
+        dissipation: numerical Hamiltonian: ``upwind`` (monotone, each axis differenced upwind of
+            the velocity the optimal control and disturbance produce), ``llf`` (local
+            Lax-Friedrichs, ``H(x, p_bar) + sum_i alpha_i (p+_i - p-_i)/2``, as hj_reachability;
+            it erodes the first-order quadcopter kernel to nothing) or ``auto`` (default: upwind
+            for ``first``, llf for the higher-order schemes).
         max_iterations: hard cap on iterations / time steps.
         max_dt: optional cap on the time step.
         band_below: depth of the band on the failure side, ``-band_below < V``;
@@ -46,6 +51,7 @@ class SolverSettings:
     eps: float = 1.0
     tol: float = 1e-3
     boundary: str = "linear"
+    dissipation: str = "auto"
     max_iterations: int = 100000
     max_dt: float | None = None
     band_below: float | None = None
@@ -74,6 +80,8 @@ class SolverSettings:
             raise ValueError(f"band_below: must be a number > 0 or null, got {self.band_below!r}")
         if not (isinstance(self.tol, (int, float)) and self.tol >= 0):
             raise ValueError(f"tol: must be a number >= 0, got {self.tol!r}")
+        if self.dissipation not in DISSIPATIONS:
+            raise ValueError(f"dissipation: must be one of {list(DISSIPATIONS)}, got {self.dissipation!r}")
         if int(self.max_iterations) < 1:
             raise ValueError("max_iterations: must be >= 1")
 
@@ -99,7 +107,8 @@ class Solver:
         self.settings.validate()
         self.grid = grid
         self.dynamics = dynamics
-        self.evaluator = HamiltonianEvaluator(grid, dynamics, self.settings.scheme, self.settings.boundary)
+        self.evaluator = HamiltonianEvaluator(grid, dynamics, self.settings.scheme, self.settings.boundary,
+                                              dissipation=self.settings.dissipation)
         self.progress = progress
         self.show_progress = show_progress
 

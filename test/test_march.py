@@ -70,13 +70,31 @@ def test_march_first_order_also_matches_exact():
 
 
 def test_empty_kernel_is_reported():
-    # with almost no braking force and a thin strip, nothing is viable
+    # almost no braking force and a thin strip: only v = 0 is viable (v^2 <= 2 (u_max/m) (r - r_min)),
+    # and with an even number of v points no grid cell has v = 0, so the kernel on the grid is empty
     sysm = Cruise(u_max=1.0, r_min=49.0, r_max=51.0)
-    g = Grid([-20, 20], [20, 80], [41, 41])
+    g = Grid([-20, 20], [20, 80], [40, 41])
     v, r = g.mesh()
+    assert not cruise_exact_kernel(sysm, v, r).any()
     res = BoundaryMarch(g, sysm, SolverSettings(scheme="first", rk_order=1, eps=3.0, tol=1e-3)).run(
         sysm.failure_margin([v, r]))
     assert res.stop_reason == "empty_kernel" and res.kernel_cells == 0
+
+
+def test_equilibrium_cell_survives():
+    # the same strip on a grid with v = 0: the one exact kernel cell (v = 0, r = 50, held by u = 0)
+    # is kept; local Lax-Friedrichs dissipation erodes it (its alpha is u_max/m even where u = 0)
+    sysm = Cruise(u_max=1.0, r_min=49.0, r_max=51.0)
+    g = Grid([-20, 20], [20, 80], [41, 41])
+    v, r = g.mesh()
+    exact = cruise_exact_kernel(sysm, v, r)
+    assert exact.sum() == 1
+    kernels = {}
+    for diss in ("upwind", "llf"):
+        st = SolverSettings(scheme="first", rk_order=1, eps=3.0, tol=1e-3, dissipation=diss)
+        kernels[diss] = BoundaryMarch(g, sysm, st).run(sysm.failure_margin([v, r])).kernel
+    assert np.array_equal(kernels["upwind"], exact)
+    assert not kernels["llf"].any()
 
 
 def test_certified_cells_leave_q0():

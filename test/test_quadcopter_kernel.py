@@ -1,0 +1,35 @@
+"""Quadcopter kernel from l under the first-order scheme: non-empty, certified, close to ENO2.
+
+With local Lax-Friedrichs dissipation the first-order scheme eroded this kernel to 0 cells (the
+LF term lowers every local maximum of V in v_z and omega, even at hover states that a control
+holds still). ``dissipation: auto`` gives the first-order scheme the upwind Hamiltonian, which
+keeps it. Measured on this grid (config/quadcopter.yaml otherwise): first (upwind) 2404 cells,
+ENO2 (llf) 2561, IoU 0.775; first with llf: empty.
+"""
+import numpy as np
+
+from march_ros.cli import kernel_iou
+from march_ros.problem import RefineProblem
+
+SHAPE = [11, 9, 15, 9]
+
+
+def _solve(scheme, **over):
+    p = RefineProblem.from_file("config/quadcopter.yaml").with_overrides(grid_shape=SHAPE, scheme=scheme, **over)
+    return p.solve()
+
+
+def test_first_order_quadcopter_kernel_is_non_empty_and_close_to_eno2():
+    first, eno2 = _solve("first"), _solve("eno2")
+    for r in (first, eno2):
+        assert r.stop_reason == "no_leaks" and r.certificate.leaky_cells == 0
+    k1, k2 = first.kernel, eno2.kernel
+    assert 2300 <= k1.sum() <= 2500  # measured 2404 of 13,365 cells
+    assert 2450 <= k2.sum() <= 2650  # measured 2561
+    assert kernel_iou(k1, k2) >= 0.74  # measured 0.775
+
+
+def test_first_order_with_local_lax_friedrichs_erodes_the_kernel():
+    """The cause, kept as a check: the same run with llf loses every cell (by iteration ~175)."""
+    r = _solve("first", dissipation="llf", max_iterations=250)
+    assert r.kernel_cells == 0

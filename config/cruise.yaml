@@ -23,4 +23,5 @@ solver:
   time_step: local             # each cell its own CFL step: same kernel, about half the Hamiltonians
   tol: 1.0e-3                  # a cell leaks when H_num < -tol
   boundary: linear             # extrapolation past non-periodic grid edges
+  dissipation: auto            # numerical Hamiltonian: upwind for scheme first, llf (local Lax-Friedrichs) otherwise
   max_iterations: 20000

@@ -22,4 +22,5 @@ solver:
   time_step: local             # IoU 0.9989 vs uniform steps (21x17x31x17), 2.4x fewer Hamiltonians
   tol: 1.0e-3
   boundary: linear
+  dissipation: auto
   max_iterations: 20000

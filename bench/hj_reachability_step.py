@@ -201,7 +201,9 @@ def _with(settings, **kw):
 
 
 def load(config: str, shape) -> RefineProblem:
-    return RefineProblem.from_file(os.path.join(ROOT, "config", config)).with_overrides(grid_shape=shape)
+    # hj_reachability steps every cell with one dt and local Lax-Friedrichs, so ours does the same here
+    return RefineProblem.from_file(os.path.join(ROOT, "config", config)).with_overrides(
+        grid_shape=shape, time_step="uniform", dissipation="llf")
 
 
 def bench_problem(name, config, shape, accuracies, hj_steps, our_steps, repeats, precisions):

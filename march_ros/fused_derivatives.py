@@ -466,13 +466,26 @@ if AVAILABLE:
                     x[d, t] = lo[d] + h[d] * idx[d]
 
 
+def _named_copy(fn, name: str):
+    """The same Python function under another name: numba's on-disk cache is keyed by the
+    function's qualified name, not by ``parallel=``, so two builds of one function would load
+    each other's machine code (the threaded build then silently ran the serial loop)."""
+    import types
+
+    copy = types.FunctionType(fn.__code__, fn.__globals__, name, fn.__defaults__, fn.__closure__)
+    copy.__qualname__ = name
+    copy.__doc__ = fn.__doc__
+    return copy
+
+
 if AVAILABLE:
     # one serial and one threaded build of the same loop: thread start-up costs
     # milliseconds per call, which small active sets cannot amortise
     _kernel_serial = nb.njit(cache=True, fastmath=True)(_kernel_py)
-    _kernel_parallel = nb.njit(cache=True, parallel=True, fastmath=True)(_kernel_py)
+    _kernel_parallel = nb.njit(cache=True, parallel=True, fastmath=True)(_named_copy(_kernel_py, "_kernel_py_threaded"))
     _hamiltonian_serial = nb.njit(cache=True, fastmath=True)(_hamiltonian_py)
-    _hamiltonian_parallel = nb.njit(cache=True, parallel=True, fastmath=True)(_hamiltonian_py)
+    _hamiltonian_parallel = nb.njit(cache=True, parallel=True, fastmath=True)(
+        _named_copy(_hamiltonian_py, "_hamiltonian_py_threaded"))
     _coordinates_serial = nb.njit(cache=True)(_coordinates_py)
 
 #: below this many cells the serial build is used

@@ -458,12 +458,12 @@ if AVAILABLE:
                 rate[t] = rt
 
     def _coordinates_py(cells, shape, strides, lo, h, x):
-        for blk in nb.prange((cells.size + _BLOCK - 1) // _BLOCK):
-            idx = np.empty(shape.size, dtype=np.int64)
-            for t in range(blk * _BLOCK, min(cells.size, (blk + 1) * _BLOCK)):
-                _unravel(cells[t], shape, idx)
-                for d in range(shape.size):
-                    x[d, t] = lo[d] + h[d] * idx[d]
+        """State coordinates of flat cells into x (ndim, M); serial only (cheaper than starting threads)."""
+        idx = np.empty(shape.size, dtype=np.int64)
+        for t in range(cells.size):
+            _unravel(cells[t], shape, idx)
+            for d in range(shape.size):
+                x[d, t] = lo[d] + h[d] * idx[d]
 
 
 def _named_copy(fn, name: str):

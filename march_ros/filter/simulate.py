@@ -84,22 +84,34 @@ def _worker(args):
     return res
 
 
-def simulate_filtered_parallel(grid_path: str, starts, phases, steps, dt, cfg_kwargs: dict | None = None,
-                               nominal_params: dict | None = None, workers: int = 2) -> dict:
-    """:func:`simulate_filtered` split over ``workers`` spawned processes (grid loaded from ``grid_path``)."""
+def run_split(worker, grid_path: str, starts, phases, steps, dt, cfg_kwargs: dict, nominal_params,
+              workers: int) -> tuple[list[dict], dict[str, int]]:
+    """Run ``worker`` on ``workers`` chunks of the starts (spawned processes unless 1).
+
+    Returns each chunk's result and the summed filter decision counts (``reasons``).
+    """
     import multiprocessing as mp
 
+    starts, phases = np.asarray(starts), np.asarray(phases)
     chunks = np.array_split(np.arange(len(starts)), workers)
-    jobs = [(grid_path, starts[c], phases[c], steps, dt, dict(cfg_kwargs or {}), nominal_params) for c in chunks]
+    jobs = [(grid_path, starts[c], phases[c], steps, dt, dict(cfg_kwargs), nominal_params) for c in chunks]
     if workers == 1:
-        parts = [_worker(jobs[0])]
+        parts = [worker(jobs[0])]
     else:
         with mp.get_context("spawn").Pool(workers) as pool:
-            parts = pool.map(_worker, jobs)
+            parts = pool.map(worker, jobs)
     reasons: dict[str, int] = {}
     for p in parts:
         for k, v in p["reasons"].items():
             reasons[k] = reasons.get(k, 0) + v
+    return parts, reasons
+
+
+def simulate_filtered_parallel(grid_path: str, starts, phases, steps, dt, cfg_kwargs: dict | None = None,
+                               nominal_params: dict | None = None, workers: int = 2) -> dict:
+    """:func:`simulate_filtered` split over ``workers`` spawned processes (grid loaded from ``grid_path``)."""
+    parts, reasons = run_split(_worker, grid_path, starts, phases, steps, dt, cfg_kwargs or {}, nominal_params,
+                               workers)
     return {"violating_starts": sum(p["violating_starts"] for p in parts),
             "violating": np.concatenate([p["violating"] for p in parts]),
             "min_r": np.concatenate([p["min_r"] for p in parts]),

@@ -12,6 +12,7 @@ import numpy as np
 
 from ..value_grid import ValueGrid
 from .cbf_qp_filter import FilterConfig, SafetyFilter
+from .simulate import run_split
 
 __all__ = ["sample_kernel_cells", "simulate_quadcopter_unfiltered", "simulate_quadcopter_filtered",
            "simulate_quadcopter_filtered_parallel"]
@@ -144,22 +145,10 @@ def simulate_quadcopter_filtered_parallel(grid_path: str, starts, phases, steps:
                                           cfg_kwargs: dict | None = None, nominal_params: dict | None = None,
                                           workers: int = 2) -> dict:
     """:func:`simulate_quadcopter_filtered` split over ``workers`` spawned processes."""
-    import multiprocessing as mp
-
     cfg = {"system": "quadcopter", **(cfg_kwargs or {})}
-    starts, phases = np.asarray(starts), np.asarray(phases)
-    chunks = np.array_split(np.arange(len(starts)), workers)
-    jobs = [(grid_path, starts[c], phases[c], steps, dt, cfg, nominal_params) for c in chunks]
-    if workers == 1:
-        parts = [_worker(jobs[0])]
-    else:
-        with mp.get_context("spawn").Pool(workers) as pool:
-            parts = pool.map(_worker, jobs)
-    reasons: dict[str, int] = {}
+    parts, reasons = run_split(_worker, grid_path, starts, phases, steps, dt, cfg, nominal_params, workers)
     times: dict[str, list] = {}
     for p in parts:
-        for k, v in p["reasons"].items():
-            reasons[k] = reasons.get(k, 0) + v
         for k, v in p["compute_time"].items():
             times.setdefault(k, []).append(v)
     cat = lambda key: np.concatenate([p[key] for p in parts])  # noqa: E731

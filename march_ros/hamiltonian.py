@@ -384,11 +384,3 @@ class HamiltonianEvaluator:
             alpha = self.dynamics.max_speed(self.grid.coordinates(c))
             out[s:s + CHUNK] = sum(np.broadcast_to(alpha[d], c.shape) / self._h[d] for d in range(self.grid.ndim))
         return out
-
-    def max_cfl_rate(self) -> float:
-        """``max_x sum_i alpha_i(x) / h_i`` over the whole grid (for a global time step)."""
-        best = 0.0
-        for s in range(0, self.grid.size, CHUNK):
-            cells = np.arange(s, min(s + CHUNK, self.grid.size), dtype=np.int64)
-            best = max(best, float(np.max(self.cfl_rates(cells))))
-        return best

@@ -144,11 +144,16 @@ class Solver:
         """``min(0, H_num)`` at cells: the viability time derivative."""
         return np.minimum(self.evaluator.evaluate(values, cells).hamiltonian, 0.0)
 
-    def time_steps(self, cfl_rate: np.ndarray):
-        """The step(s) for cells with these CFL rates: one number (uniform) or one per cell (local)."""
+    def time_steps(self, cfl_rate: np.ndarray, updated: np.ndarray | None = None):
+        """The step(s) for the ``updated`` cells (a mask over ``cfl_rate``; None: all of them).
+
+        ``cfl_rate`` is the CFL rate of every evaluated cell. ``uniform``: one
+        number from the bound over all evaluated cells; ``local``: one step per
+        updated cell, from its own rate.
+        """
         s = self.settings
         if s.time_step == "local":
-            return local_time_steps(s.cfl, cfl_rate, s.max_dt)
+            return local_time_steps(s.cfl, cfl_rate if updated is None else cfl_rate[updated], s.max_dt)
         return cfl_time_step(s.cfl, float(np.max(cfl_rate)) if np.size(cfl_rate) else 0.0, s.max_dt)
 
     def _report(self, stats: IterationStats, bar) -> None:

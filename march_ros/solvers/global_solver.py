@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..result import IterationStats, RefineResult
-from ..time_integration import cfl_time_step, tvd_rk_update
+from ..time_integration import tvd_rk_update
 from .base import Solver
 
 __all__ = ["GlobalReachability"]
@@ -26,11 +26,8 @@ class GlobalReachability(Solver):
         t0 = self.now()
         v = self.check_values(initial_values).reshape(-1)
         cells = np.arange(self.grid.size, dtype=np.int64)
-        if s.time_step == "local":
-            step = self.time_steps(self.evaluator.cfl_rates(cells))
-            dt = float(np.min(step))
-        else:
-            step = dt = cfl_time_step(s.cfl, self.evaluator.max_cfl_rate(), s.max_dt)
+        step = self.time_steps(self.evaluator.cfl_rates(cells))
+        dt = float(np.min(step))
         kernel_mask = v >= 0
         stats: list[IterationStats] = []
         bar = self._bar()

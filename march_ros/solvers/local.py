@@ -44,7 +44,7 @@ class LocalReachability(Solver):
             ev = self.evaluator.evaluate(v, q)
             moving = ev.hamiltonian < -s.tol
             moved = q[moving]  # the changed cells: updated, then they and their neighbours stay active
-            step = self.time_steps(ev.cfl_rate[moving] if s.time_step == "local" else ev.cfl_rate)
+            step = self.time_steps(ev.cfl_rate, moving)
             dt = float(np.min(step)) if np.size(step) else 0.0
             count = q.size
             if moved.size:

@@ -54,7 +54,7 @@ class BoundaryMarch(Solver):
             count = q.size
             dt = 0.0
             if qm.size:
-                step = self.time_steps(ev.cfl_rate[leaky] if s.time_step == "local" else ev.cfl_rate)
+                step = self.time_steps(ev.cfl_rate, leaky)
                 dt = float(np.min(step))
                 before = int(np.count_nonzero(v[qm] >= 0))
                 count += tvd_rk_update(v, qm, self.rate, step, s.rk_order, first_rate=rate[leaky])

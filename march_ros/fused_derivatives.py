@@ -392,8 +392,10 @@ if AVAILABLE:
         return best
 
     def _hamiltonian_py(values, cells, shape, strides, periodic, h, scheme, radius, boundary,
-                        f, g, ulo, uhi, k, dlo, dhi, ham, rate, dissipation):
-        """Fused: derivatives, numerical Hamiltonian (upwind, or H(x, p_bar) + local LF), CFL rate."""
+                        f, g, ulo, uhi, k, dlo, dhi, ham, rate, dissipation, dyn_index):
+        """Fused: derivatives, numerical Hamiltonian (upwind, or H(x, p_bar) + local LF), CFL rate.
+        The dynamics of ``cells[t]`` are column ``dyn_index[t]`` of f, g, k (per-cell arrays: t;
+        a grid-wide table: the cell itself)."""
         ndim = shape.size
         nu = ulo.size
         nd = dlo.size
@@ -415,6 +417,7 @@ if AVAILABLE:
             ucomb = np.empty(nu, dtype=np.int64)
             for t in range(blk * _BLOCK, min(m, (blk + 1) * _BLOCK)):
                 c = cells[t]
+                ti = dyn_index[t]
                 _unravel(c, shape, idx)
                 for d in range(ndim):
                     _gather_axis(values, c, idx[d], shape[d], strides[d], periodic[d], radius, boundary, s)
@@ -424,32 +427,32 @@ if AVAILABLE:
                 hv = 0.0
                 rt = 0.0
                 if dissipation == 0 and nd == 0 and (nu == 1 or nu == 2):
-                    hv = _upwind_hamiltonian2(t, f, g, ulo, uhi, pbar, jump, ucs)
+                    hv = _upwind_hamiltonian2(ti, f, g, ulo, uhi, pbar, jump, ucs)
                 elif dissipation == 0:
-                    hv = _upwind_hamiltonian(t, f, g, k, ulo, uhi, dlo, dhi, pbar, jump, uw, uu, ua, ub, ux,
+                    hv = _upwind_hamiltonian(ti, f, g, k, ulo, uhi, dlo, dhi, pbar, jump, uw, uu, ua, ub, ux,
                                              uctrl, ucave, ufree, ucomb)
                 else:
                     for d in range(ndim):
-                        hv += pbar[d] * f[d, t]
+                        hv += pbar[d] * f[d, ti]
                     for j in range(nu):
                         bj = 0.0
                         for d in range(ndim):
-                            bj += pbar[d] * g[d, j, t]
+                            bj += pbar[d] * g[d, j, ti]
                         hv += max(bj * ulo[j], bj * uhi[j])
                     for j in range(nd):
                         cj = 0.0
                         for d in range(ndim):
-                            cj += pbar[d] * k[d, j, t]
+                            cj += pbar[d] * k[d, j, ti]
                         hv += min(cj * dlo[j], cj * dhi[j])
                 for d in range(ndim):
-                    centre = f[d, t]
+                    centre = f[d, ti]
                     radius_ = 0.0
                     for j in range(nu):
-                        centre += g[d, j, t] * 0.5 * (ulo[j] + uhi[j])
-                        radius_ += abs(g[d, j, t]) * 0.5 * (uhi[j] - ulo[j])
+                        centre += g[d, j, ti] * 0.5 * (ulo[j] + uhi[j])
+                        radius_ += abs(g[d, j, ti]) * 0.5 * (uhi[j] - ulo[j])
                     for j in range(nd):
-                        centre += k[d, j, t] * 0.5 * (dlo[j] + dhi[j])
-                        radius_ += abs(k[d, j, t]) * 0.5 * (dhi[j] - dlo[j])
+                        centre += k[d, j, ti] * 0.5 * (dlo[j] + dhi[j])
+                        radius_ += abs(k[d, j, ti]) * 0.5 * (dhi[j] - dlo[j])
                     alpha = abs(centre) + radius_
                     if dissipation != 0:
                         hv += alpha * jump[d]
@@ -517,13 +520,15 @@ def fused_coordinates(cells, grid) -> np.ndarray:
 
 
 def fused_hamiltonian(values, cells, grid, scheme_name, radius, boundary, f, g, ulo, uhi, k, dlo, dhi,
-                      dissipation="upwind"):
-    """Numerical LLF Hamiltonian and CFL rate at cells, from per-cell ``f (n,M)``, ``g (n,m,M)``, ``k (n,d,M)``."""
+                      dissipation="upwind", table: bool = False):
+    """Numerical Hamiltonian and CFL rate at cells, from per-cell ``f (n,M)``, ``g (n,m,M)``, ``k (n,d,M)``
+    or, with ``table``, from grid-wide ``f (n,N)``, ``g (n,m,N)``, ``k (n,d,N)`` read at the cells."""
     m = cells.size
+    dyn_index = cells if table else np.arange(m, dtype=np.int64)
     ham = np.empty(m)
     rate = np.empty(m)
     shape, strides, periodic, h = _grid_args(grid)
     kernel = _hamiltonian_parallel if m >= PARALLEL_MIN_CELLS else _hamiltonian_serial
     kernel(values, cells, shape, strides, periodic, h, SCHEME_IDS[scheme_name], radius, BOUNDARY_IDS[boundary],
-           f, g, ulo, uhi, k, dlo, dhi, ham, rate, DISSIPATION_IDS[dissipation])
+           f, g, ulo, uhi, k, dlo, dhi, ham, rate, DISSIPATION_IDS[dissipation], dyn_index)
     return ham, rate

@@ -39,6 +39,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .dynamics import ControlAffineDynamics
+from .dynamics_table import DEFAULT_MAX_BYTES, DynamicsTable, dynamics_arrays
 from .finite_differences import Scheme, get_scheme
 from .grid import Grid
 from . import dilation
@@ -209,10 +210,14 @@ class HamiltonianEvaluator:
             other schemes); see the module docstring.
         backend: ``numba`` (fused compiled gathers + derivatives, default
             when numba imports) or ``numpy`` (vectorised gathers; the reference).
+        table_bytes: the numba backend keeps each evaluated cell's ``f, g, k``
+            in a grid-wide :class:`DynamicsTable` when it takes at most this many
+            bytes (0: never; the dynamics are then recomputed at every call).
     """
 
     def __init__(self, grid: Grid, dynamics: ControlAffineDynamics, scheme: str | Scheme = "weno5",
-                 boundary: str = "linear", backend: str = "auto", dissipation: str = "auto"):
+                 boundary: str = "linear", backend: str = "auto", dissipation: str = "auto",
+                 table_bytes: int = DEFAULT_MAX_BYTES):
         if dynamics.state_dim != grid.ndim:
             raise ValueError(f"system '{dynamics.name}' has {dynamics.state_dim} state axes but the "
                              f"grid has {grid.ndim}; give one grid entry per axis {dynamics.axis_names}")
@@ -231,6 +236,16 @@ class HamiltonianEvaluator:
             raise ValueError(f"backend: {backend!r} is not available; use 'numpy' or install numba")
         self.backend = backend
         self.dissipation = resolve_dissipation(dissipation, self.scheme.name)
+        self._table_bytes = int(table_bytes)
+        self._table: DynamicsTable | None = None
+
+    @property
+    def table(self) -> DynamicsTable | None:
+        """The dynamics table (made on first use), or None when it is off or too large."""
+        if self._table is None and self.backend == "numba" and DynamicsTable.fits(
+                self.grid, self.dynamics, self._table_bytes):
+            self._table = DynamicsTable(self.grid, self.dynamics)
+        return self._table
 
     @property
     def radius(self) -> int:
@@ -323,31 +338,22 @@ class HamiltonianEvaluator:
 
     def _dynamics_arrays(self, x, m: int):
         """``f (n, M)``, ``g (n, m, M)``, ``k (n, d, M)`` at the cells (scalars broadcast)."""
-        dyn = self.dynamics
-        n, nu, nd = self.grid.ndim, dyn.control_dim, dyn.disturbance_dim
-        f = np.empty((n, m))
-        for i, fi in enumerate(dyn.f(x)):
-            f[i] = fi
-        g = np.empty((n, nu, m))
-        for i, row in enumerate(dyn.g(x)):
-            for j, gij in enumerate(row):
-                g[i, j] = gij
-        k = np.empty((n, nd, m))
-        for i, row in enumerate(dyn.k(x)):
-            for j, kij in enumerate(row):
-                k[i, j] = kij
-        return f, g, k
+        return dynamics_arrays(self.dynamics, x, m)
 
     def _evaluate_fused(self, values: np.ndarray, cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Compiled path: coordinates, then f/g/k in numpy, then one fused loop."""
+        """Compiled path: f/g/k (from the table, or computed for these cells), then one fused loop."""
         dyn = self.dynamics
-        xa = fused.fused_coordinates(cells, self.grid)
-        f, g, k = self._dynamics_arrays(list(xa), cells.size)
+        table = self.table
+        if table is not None:
+            table.ensure(cells, lambda c: fused.fused_coordinates(c, self.grid))
+            f, g, k = table.f, table.g, table.k
+        else:
+            f, g, k = self._dynamics_arrays(list(fused.fused_coordinates(cells, self.grid)), cells.size)
         return fused.fused_hamiltonian(
             values, cells, self.grid, self.scheme.name, self.scheme.radius, self.boundary, f, g,
             np.atleast_1d(np.asarray(dyn.control_lo, dtype=float)), np.atleast_1d(np.asarray(dyn.control_hi, dtype=float)),
             k, np.atleast_1d(np.asarray(dyn.disturbance_lo, dtype=float)),
-            np.atleast_1d(np.asarray(dyn.disturbance_hi, dtype=float)), self.dissipation)
+            np.atleast_1d(np.asarray(dyn.disturbance_hi, dtype=float)), self.dissipation, table is not None)
 
     def evaluate(self, values: np.ndarray, cells: np.ndarray) -> Evaluation:
         """Numerical Hamiltonian and CFL rate at flat ``cells`` of the flat ``values``."""

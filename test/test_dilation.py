@@ -49,3 +49,25 @@ def test_dilate_in_band_keeps_only_band_cells():
     got = dilate_in_band(grid, 3, cells, values, -0.5, 1.0)
     np.testing.assert_array_equal(got, full[(values[full] > -0.5) & (values[full] < 1.0)])
     assert dilate(grid, 3, np.array([], dtype=np.int64)).size == 0
+
+
+@pytest.mark.parametrize("use_band", [False, True])
+def test_threaded_dilation_matches_serial(use_band):
+    """Above PARALLEL_MIN_CELLS the threaded build runs: same sorted cells, mark left clear."""
+    from march_ros import dilation
+
+    grid = Grid(lo=[0.0] * 4, hi=[1.0] * 4, shape=(23, 17, 25, 19), periodic=(False, False, True, False))
+    rng = np.random.default_rng(7)
+    cells = np.unique(rng.integers(0, grid.size, size=3 * dilation.PARALLEL_MIN_CELLS))
+    assert cells.size >= dilation.PARALLEL_MIN_CELLS
+    values = rng.uniform(-2, 2, size=grid.size)
+    mark = np.zeros(grid.size, dtype=bool)
+    if use_band:
+        got = dilate_in_band(grid, 3, cells, values, -0.5, 1.0, mark)
+        full = brute_force(grid.shape, grid.periodic, 3, cells)
+        ref = full[(values[full] > -0.5) & (values[full] < 1.0)]
+    else:
+        got = dilate(grid, 3, cells, mark)
+        ref = brute_force(grid.shape, grid.periodic, 3, cells)
+    np.testing.assert_array_equal(got, ref)
+    assert not mark.any()

@@ -1,0 +1,76 @@
+"""``f``, ``g``, ``k`` of a control-affine system at grid cells, computed once per cell.
+
+The march evaluates the same band cells hundreds of times; their dynamics do not
+change (the systems are time-invariant), so :class:`DynamicsTable` keeps them in
+grid-sized arrays and computes a cell's ``f(x)``, ``g(x)``, ``k(x)`` the first
+time it is asked for. The compiled Hamiltonian kernel then reads them by flat
+cell index. The work is still in the cells asked for (each at most once); the
+memory is ``grid.size * n * (1 + m + d)`` floats, so the table is only used
+when that fits in ``max_bytes`` (see :meth:`fits`).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .dynamics import ControlAffineDynamics
+from .grid import Grid
+
+__all__ = ["DynamicsTable", "dynamics_arrays", "DEFAULT_MAX_BYTES"]
+
+#: largest table the evaluator builds by default (1 GiB: the 75x41x75x41 quadcopter needs 0.91 GB)
+DEFAULT_MAX_BYTES = 1 << 30
+
+
+def dynamics_arrays(dynamics: ControlAffineDynamics, x, m: int):
+    """``f (n, M)``, ``g (n, m, M)``, ``k (n, d, M)`` at coordinates ``x`` (scalars broadcast)."""
+    n, nu, nd = dynamics.state_dim, dynamics.control_dim, dynamics.disturbance_dim
+    f = np.empty((n, m))
+    for i, fi in enumerate(dynamics.f(x)):
+        f[i] = fi
+    g = np.empty((n, nu, m))
+    for i, row in enumerate(dynamics.g(x)):
+        for j, gij in enumerate(row):
+            g[i, j] = gij
+    k = np.empty((n, nd, m))
+    for i, row in enumerate(dynamics.k(x)):
+        for j, kij in enumerate(row):
+            k[i, j] = kij
+    return f, g, k
+
+
+class DynamicsTable:
+    """Grid-sized ``f (n, N)``, ``g (n, m, N)``, ``k (n, d, N)``, filled cell by cell on first use."""
+
+    def __init__(self, grid: Grid, dynamics: ControlAffineDynamics):
+        n, nu, nd = dynamics.state_dim, dynamics.control_dim, dynamics.disturbance_dim
+        self.grid = grid
+        self.dynamics = dynamics
+        self.f = np.empty((n, grid.size))
+        self.g = np.empty((n, nu, grid.size))
+        self.k = np.empty((n, nd, grid.size))
+        self.known = np.zeros(grid.size, dtype=bool)
+        #: cells whose dynamics were computed so far
+        self.computed = 0
+
+    @staticmethod
+    def nbytes(grid: Grid, dynamics: ControlAffineDynamics) -> int:
+        """Memory the table of ``dynamics`` on ``grid`` takes."""
+        n = dynamics.state_dim
+        return int(grid.size) * (8 * n * (1 + dynamics.control_dim + dynamics.disturbance_dim) + 1)
+
+    @classmethod
+    def fits(cls, grid: Grid, dynamics: ControlAffineDynamics, max_bytes: int = DEFAULT_MAX_BYTES) -> bool:
+        """Whether the table is at most ``max_bytes``."""
+        return cls.nbytes(grid, dynamics) <= max_bytes
+
+    def ensure(self, cells: np.ndarray, coordinates) -> None:
+        """Compute the dynamics of those ``cells`` not seen before; ``coordinates(cells) -> (n, M)``."""
+        new = cells[~self.known[cells]]
+        if new.size == 0:
+            return
+        f, g, k = dynamics_arrays(self.dynamics, list(coordinates(new)), new.size)
+        self.f[:, new] = f
+        self.g[:, :, new] = g
+        self.k[:, :, new] = k
+        self.known[new] = True
+        self.computed += int(new.size)

@@ -28,7 +28,7 @@ _BOX_TOL = 1e-9  # = hamiltonian.BOX_TOL
 _BLOCK = 2048
 
 if AVAILABLE:
-    @nb.njit(cache=True, inline="always", fastmath=True)
+    @nb.njit(cache=True, inline="always", fastmath=True, error_model="numpy")
     def _weno3_side(a, b, c):
         phi0 = 0.5 * (3.0 * b - a)
         phi1 = 0.5 * (b + c)
@@ -39,7 +39,7 @@ if AVAILABLE:
         a1 = (2.0 / 3.0) / (eps + beta1) ** 2
         return (a0 * phi0 + a1 * phi1) / (a0 + a1)
 
-    @nb.njit(cache=True, inline="always", fastmath=True)
+    @nb.njit(cache=True, inline="always", fastmath=True, error_model="numpy")
     def _weno5_side(v1, v2, v3, v4, v5):
         phi1 = v1 / 3.0 - 7.0 * v2 / 6.0 + 11.0 * v3 / 6.0
         phi2 = -v2 / 6.0 + 5.0 * v3 / 6.0 + v4 / 3.0
@@ -53,7 +53,7 @@ if AVAILABLE:
         a3 = 0.3 / (s3 + eps) ** 2
         return (a1 * phi1 + a2 * phi2 + a3 * phi3) / (a1 + a2 + a3)
 
-    @nb.njit(cache=True, inline="always", fastmath=True)
+    @nb.njit(cache=True, inline="always", fastmath=True, error_model="numpy")
     def _gather_axis(values, c, i, n, st, periodic, radius, boundary, s):
         """Values at offsets -radius..radius along one axis around flat cell c into s.
 
@@ -92,7 +92,7 @@ if AVAILABLE:
             else:
                 s[o + radius] = values[c + o * st]
 
-    @nb.njit(cache=True, inline="always", fastmath=True)
+    @nb.njit(cache=True, inline="always", fastmath=True, error_model="numpy")
     def _stencil_derivatives(s, hd, scheme, r):
         """Left/right derivative from the gathered stencil ``s`` (centre at index r)."""
         if scheme == 0:
@@ -120,7 +120,7 @@ if AVAILABLE:
             q5 = (s[6] - s[5]) / hd
             return _weno5_side(q0, q1, q2, q3, q4), _weno5_side(q5, q4, q3, q2, q1)
 
-    @nb.njit(cache=True, inline="always", fastmath=True)
+    @nb.njit(cache=True, inline="always", fastmath=True, error_model="numpy")
     def _unravel(c, shape, idx):
         """Multi-index of flat cell c (C order) into idx: one division per axis."""
         rem = c
@@ -144,7 +144,7 @@ if AVAILABLE:
                     pm[d, t] = a
                     pp[d, t] = b
 
-    @nb.njit(cache=True)
+    @nb.njit(cache=True, error_model="numpy")
     def _upwind_value(t, f, g, k, u, dlo, dhi, pbar, jump, ctrl, nc, rest):
         """min over disturbance vertices of sum_i v_i pbar_i + |v_i| jump_i, v = f + g u + k d.
         Without a disturbance only the controlled axes ctrl[:nc] are summed (rest: the others)."""
@@ -172,7 +172,7 @@ if AVAILABLE:
             worst = min(worst, tot)
         return worst
 
-    @nb.njit(cache=True)
+    @nb.njit(cache=True, error_model="numpy")
     def _solve_small(a, b, q, x):
         """Solve the leading q x q system a x = b (q = 1, 2 closed form, else partial pivoting, in
         place); False when singular. Same arithmetic as hamiltonian._solve."""
@@ -221,7 +221,7 @@ if AVAILABLE:
             x[c] = acc / a[c, c]
         return True
 
-    @nb.njit(cache=True)
+    @nb.njit(cache=True, error_model="numpy")
     def _upwind_hamiltonian(t, f, g, k, ulo, uhi, dlo, dhi, pbar, jump, w, u, a, b, x, ctrl, cave, free, comb):
         """max_u min_d sum_i v_i pbar_i + |v_i| jump_i over the candidate controls: the points of the
         control box where nu independent constraints u_j = lo_j / hi_j / v_i(u) = 0 hold (see
@@ -303,7 +303,7 @@ if AVAILABLE:
                             comb[rr] = comb[rr - 1] + 1
         return best
 
-    @nb.njit(cache=True, inline="always")
+    @nb.njit(cache=True, inline="always", error_model="numpy")
     def _upwind_value2(cs, nc, rest, u0, u1):
         """sum over the controlled axes (rows of cs: f, g_0, g_1, p_bar, jump) of v p_bar + |v| jump."""
         tot = rest
@@ -312,7 +312,7 @@ if AVAILABLE:
             tot += v * cs[3, c] + abs(v) * cs[4, c]
         return tot
 
-    @nb.njit(cache=True, inline="always")
+    @nb.njit(cache=True, inline="always", error_model="numpy")
     def _upwind_hamiltonian2(t, f, g, ulo, uhi, pbar, jump, cs):
         """_upwind_hamiltonian for one or two controls and no disturbance (the common case), the
         same maximum. Only the hyperplanes v_i = 0 of axes with p+_i < p-_i (where
@@ -484,10 +484,10 @@ def _named_copy(fn, name: str):
 if AVAILABLE:
     # one serial and one threaded build of the same loop: thread start-up costs
     # milliseconds per call, which small active sets cannot amortise
-    _kernel_serial = nb.njit(cache=True, fastmath=True)(_kernel_py)
-    _kernel_parallel = nb.njit(cache=True, parallel=True, fastmath=True)(_named_copy(_kernel_py, "_kernel_py_threaded"))
-    _hamiltonian_serial = nb.njit(cache=True, fastmath=True)(_hamiltonian_py)
-    _hamiltonian_parallel = nb.njit(cache=True, parallel=True, fastmath=True)(
+    _kernel_serial = nb.njit(cache=True, fastmath=True, error_model="numpy")(_kernel_py)
+    _kernel_parallel = nb.njit(cache=True, parallel=True, fastmath=True, error_model="numpy")(_named_copy(_kernel_py, "_kernel_py_threaded"))
+    _hamiltonian_serial = nb.njit(cache=True, fastmath=True, error_model="numpy")(_hamiltonian_py)
+    _hamiltonian_parallel = nb.njit(cache=True, parallel=True, fastmath=True, error_model="numpy")(
         _named_copy(_hamiltonian_py, "_hamiltonian_py_threaded"))
     _coordinates_serial = nb.njit(cache=True)(_coordinates_py)
 

@@ -25,37 +25,59 @@ except ImportError:  # pragma: no cover
 __all__ = ["dilate", "dilate_in_band"]
 
 
-def _dilate_py(cells, shape, strides, periodic, radius, mark, values, lo, hi, use_band, out):
-    """Mark the crosses around ``cells``, collect marked cells (optionally in band), clear the mark."""
+def _mark_cross_py(c, shape, strides, periodic, radius, mark):
+    """Set bit 1 of ``mark`` on the cross around cell ``c``; return the lowest and highest cell set.
+
+    Along an axis where the previous cell is also an input cell (bit 2), that cell's segment
+    already covers ``i - r .. i + r - 1``, so only ``i + r`` is written: a thick set costs about
+    one write per axis and cell instead of ``2 r + 1``."""
     ndim = shape.size
+    rem = c
+    lo_c = c
+    hi_c = c
+    for d in range(ndim - 1, -1, -1):
+        n = shape[d]
+        q = rem // n
+        i = rem - q * n
+        rem = q
+        st = strides[d]
+        start = -radius
+        if i > 0:
+            if mark[c - st] & 2:
+                start = radius
+        elif periodic[d] and n > 1:
+            if mark[c + (n - 1) * st] & 2:
+                start = radius
+        for o in range(start, radius + 1):
+            j = i + o
+            if j < 0 or j >= n:
+                if not periodic[d]:
+                    continue
+                j = j + n if j < 0 else j - n
+            cc = c + (j - i) * st
+            mark[cc] |= 1
+            lo_c = min(lo_c, cc)
+            hi_c = max(hi_c, cc)
+    return lo_c, hi_c
+
+
+def _dilate_py(cells, shape, strides, periodic, radius, mark, values, lo, hi, use_band, out):
+    """Mark the crosses around ``cells``, collect marked cells (optionally in band), clear the mark.
+
+    ``mark`` is the uint8 view of the all-False scratch: bit 2 flags input cells, bit 1 output."""
     size = mark.size
+    for t in range(cells.size):
+        mark[cells[t]] = 2
     first = size
     last = -1
     for t in range(cells.size):
-        c = cells[t]
-        rem = c
-        for d in range(ndim - 1, -1, -1):
-            n = shape[d]
-            q = rem // n
-            i = rem - q * n
-            rem = q
-            st = strides[d]
-            for o in range(-radius, radius + 1):
-                j = i + o
-                if j < 0 or j >= n:
-                    if not periodic[d]:
-                        continue
-                    j = j + n if j < 0 else j - n
-                cc = c + (j - i) * st
-                mark[cc] = True
-                if cc < first:
-                    first = cc
-                if cc > last:
-                    last = cc
+        lo_c, hi_c = _mark_cross(cells[t], shape, strides, periodic, radius, mark)
+        first = min(first, lo_c)
+        last = max(last, hi_c)
     count = 0
     for cc in range(first, last + 1):
         if mark[cc]:
-            mark[cc] = False
+            mark[cc] = 0
             if use_band:
                 v = values[cc]
                 if not (v > lo and v < hi):
@@ -70,34 +92,16 @@ _SCAN_BLOCK = 1 << 16
 
 
 def _dilate_threaded_py(cells, shape, strides, periodic, radius, mark, values, lo, hi, use_band, out):
-    """:func:`_dilate_py` on all cores: marking in parallel (every write stores True, so threads
-    may race on a byte harmlessly), then the marked span scanned block by block: count, prefix
-    sum, write (so the output is the same sorted list)."""
-    ndim = shape.size
+    """:func:`_dilate_py` on all cores: input flags, then marking in parallel (bit 2 is only read
+    and bit 1 only set while marking, so threads may race on a byte harmlessly), then the marked
+    span scanned block by block: count, prefix sum, write (the same sorted list)."""
     size = mark.size
+    for t in prange(cells.size):
+        mark[cells[t]] = 2
     first = size
     last = -1
     for t in prange(cells.size):
-        c = cells[t]
-        rem = c
-        lo_c = c
-        hi_c = c
-        for d in range(ndim - 1, -1, -1):
-            n = shape[d]
-            q = rem // n
-            i = rem - q * n
-            rem = q
-            st = strides[d]
-            for o in range(-radius, radius + 1):
-                j = i + o
-                if j < 0 or j >= n:
-                    if not periodic[d]:
-                        continue
-                    j = j + n if j < 0 else j - n
-                cc = c + (j - i) * st
-                mark[cc] = True
-                lo_c = min(lo_c, cc)
-                hi_c = max(hi_c, cc)
+        lo_c, hi_c = _mark_cross(cells[t], shape, strides, periodic, radius, mark)
         first = min(first, lo_c)
         last = max(last, hi_c)
     if last < first:
@@ -124,7 +128,7 @@ def _dilate_threaded_py(cells, shape, strides, periodic, radius, mark, values, l
         k = counts[b]
         for cc in range(start, stop):
             if mark[cc]:
-                mark[cc] = False
+                mark[cc] = 0
                 if use_band:
                     v = values[cc]
                     if not (v > lo and v < hi):
@@ -138,9 +142,11 @@ def _dilate_threaded_py(cells, shape, strides, periodic, radius, mark, values, l
 PARALLEL_MIN_CELLS = 50_000
 
 if nb is not None:
+    _mark_cross = nb.njit(cache=True, inline="always")(_mark_cross_py)
     _dilate = nb.njit(cache=True)(_dilate_py)
     _dilate_threaded = nb.njit(cache=True, parallel=True)(_dilate_threaded_py)
 else:  # pragma: no cover
+    _mark_cross = _mark_cross_py
     _dilate = _dilate_py
     _dilate_threaded = _dilate_threaded_py
 
@@ -157,7 +163,7 @@ def _run(grid, radius: int, cells, mark, values, lo, hi, use_band) -> np.ndarray
     vals = values if values is not None else np.zeros(1)
     kernel = _dilate_threaded if cells.size >= PARALLEL_MIN_CELLS else _dilate
     n = kernel(cells, np.asarray(grid.shape, dtype=np.int64), grid.strides,
-                np.asarray(grid.periodic, dtype=np.bool_), int(radius), mark, vals, float(lo), float(hi),
+                np.asarray(grid.periodic, dtype=np.bool_), int(radius), mark.view(np.uint8), vals, float(lo), float(hi),
                 bool(use_band), out)
     return out[:n].copy()
 

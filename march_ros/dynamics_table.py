@@ -15,6 +15,11 @@ import numpy as np
 from .dynamics import ControlAffineDynamics
 from .grid import Grid
 
+try:
+    import numba as nb
+except ImportError:  # pragma: no cover
+    nb = None
+
 __all__ = ["DynamicsTable", "dynamics_arrays", "DEFAULT_MAX_BYTES"]
 
 #: largest table the evaluator builds by default (1 GiB: the 75x41x75x41 quadcopter needs 0.91 GB)
@@ -36,6 +41,20 @@ def dynamics_arrays(dynamics: ControlAffineDynamics, x, m: int):
         for j, kij in enumerate(row):
             k[i, j] = kij
     return f, g, k
+
+
+def _unknown_py(cells, known, out):
+    """Write the cells with ``known[c] == False`` to ``out``; return how many."""
+    k = 0
+    for t in range(cells.size):
+        c = cells[t]
+        if not known[c]:
+            out[k] = c
+            k += 1
+    return k
+
+
+_unknown = nb.njit(cache=True)(_unknown_py) if nb is not None else None
 
 
 class DynamicsTable:
@@ -65,7 +84,11 @@ class DynamicsTable:
 
     def ensure(self, cells: np.ndarray, coordinates) -> None:
         """Compute the dynamics of those ``cells`` not seen before; ``coordinates(cells) -> (n, M)``."""
-        new = cells[~self.known[cells]]
+        if _unknown is not None:
+            out = np.empty(cells.size, dtype=np.int64)
+            new = out[:_unknown(np.ascontiguousarray(cells, dtype=np.int64), self.known, out)]
+        else:  # pragma: no cover
+            new = cells[~self.known[cells]]
         if new.size == 0:
             return
         f, g, k = dynamics_arrays(self.dynamics, list(coordinates(new)), new.size)

@@ -4,7 +4,7 @@
     .venv/bin/python bench/march_vs_global.py --quad-small    # + quadcopter 31x25x41x25 (minutes)
     .venv/bin/python bench/march_vs_global.py --quad-full     # + quadcopter 75x41x75x41 (long)
     .venv/bin/python bench/march_vs_global.py --neural-small  # + from the neural CBF, 31x25x41x25
-    .venv/bin/python bench/march_vs_global.py --neural-full   # + from the neural CBF, 75x41x75x41 (~1 h)
+    .venv/bin/python bench/march_vs_global.py --neural-full   # + from the neural CBF, 75x41x75x41 (~30 min)
 
 Prints, per problem: Hamiltonians, wall time and kernel cells of each solver,
 global/march ratios, kernel IoU between them and (cruise) against the exact
@@ -76,33 +76,35 @@ def main() -> None:
     ap.add_argument("--neural-small", action="store_true",
                     help="+ quadcopter from the shipped neural CBF, 31x25x41x25, march vs global warm start")
     ap.add_argument("--neural-full", action="store_true",
-                    help="+ the same on 75x41x75x41 (global there takes about an hour on 2 cores)")
+                    help="+ the same on 75x41x75x41 (global there takes about half an hour on 2 cores)")
     ap.add_argument("--neural-full-march-only", action="store_true",
                     help="+ only the march from the neural CBF on 75x41x75x41")
     ap.add_argument("--scheme", default=None)
     ap.add_argument("--time-step", choices=["uniform", "local"], default=None,
                     help="override every config's solver.time_step")
+    ap.add_argument("--rk", type=int, choices=[1, 2, 3], default=None,
+                    help="override every config's solver.rk_order")
     ap.add_argument("--json", help="also write the rows to this JSON file")
     args = ap.parse_args()
     rows = []
     for shape in ([75, 75], [201, 201]):
         print(f"cruise {shape}", flush=True)
-        rows.append(run("cruise.yaml", shape, scheme=args.scheme, time_step=args.time_step))
+        rows.append(run("cruise.yaml", shape, scheme=args.scheme, time_step=args.time_step, rk_order=args.rk))
     if args.quad_small:
         print("quadcopter 31x25x41x25", flush=True)
         rows.append(run("quadcopter.yaml", [31, 25, 41, 25], solvers=("march", "global"), scheme=args.scheme,
-                        time_step=args.time_step))
+                        time_step=args.time_step, rk_order=args.rk))
     if args.quad_full:
         print("quadcopter 75x41x75x41", flush=True)
         rows.append(run("quadcopter.yaml", [75, 41, 75, 41], solvers=("march",), scheme=args.scheme,
-                        time_step=args.time_step))
+                        time_step=args.time_step, rk_order=args.rk))
     for flag, shape, solvers in ((args.neural_small, [31, 25, 41, 25], ("march", "global")),
                                  (args.neural_full, [75, 41, 75, 41], ("march", "global")),
                                  (args.neural_full_march_only, [75, 41, 75, 41], ("march",))):
         if flag:
             print(f"quadcopter from the neural CBF {'x'.join(map(str, shape))}", flush=True)
             rows.append(run("quadcopter_neural.yaml", shape, solvers=solvers, scheme=args.scheme,
-                            time_step=args.time_step))
+                            time_step=args.time_step, rk_order=args.rk))
     print()
     keys = ["problem", "scheme", "H_march", "H_global", "H_ratio_global/march", "t_march", "t_global",
             "t_ratio_global/march", "iou_march_global", "iou_march_exact", "iou_global_exact", "H_local",

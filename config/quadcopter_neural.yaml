@@ -15,7 +15,7 @@ nominal:
 solver:
   name: march
   scheme: weno5
-  rk_order: 3
+  rk_order: 1                  # steady-state iteration: RK3 gives the same fixed-point equation at 2.5x the Hamiltonians (kernel IoU 0.985 RK1 vs RK3, 31x25x41x25)
   cfl: 0.75
   eps: 1.5
   band_below: null             # symmetric band: IoU vs global 0.988 (0.966 with band_below 0.5), measured on 31x25x41x25

@@ -61,10 +61,12 @@ def _mark_cross_py(c, shape, strides, periodic, radius, mark):
     return lo_c, hi_c
 
 
-def _dilate_py(cells, shape, strides, periodic, radius, mark, values, lo, hi, use_band, out):
+def _dilate_py(cells, shape, strides, periodic, radius, mark, values, lo, hi, use_band):
     """Mark the crosses around ``cells``, collect marked cells (optionally in band), clear the mark.
 
-    ``mark`` is the uint8 view of the all-False scratch: bit 2 flags input cells, bit 1 output."""
+    ``mark`` is the uint8 view of the all-False scratch: bit 2 flags input cells, bit 1 output.
+    The marked span is scanned twice (count, then write into an array of exactly that size):
+    cheaper than a worst-case output buffer, whose pages the kernel would have to supply."""
     size = mark.size
     for t in range(cells.size):
         mark[cells[t]] = 2
@@ -77,6 +79,15 @@ def _dilate_py(cells, shape, strides, periodic, radius, mark, values, lo, hi, us
     count = 0
     for cc in range(first, last + 1):
         if mark[cc]:
+            if use_band:
+                v = values[cc]
+                if not (v > lo and v < hi):
+                    continue
+            count += 1
+    out = np.empty(count, dtype=np.int64)
+    count = 0
+    for cc in range(first, last + 1):
+        if mark[cc]:
             mark[cc] = 0
             if use_band:
                 v = values[cc]
@@ -84,14 +95,14 @@ def _dilate_py(cells, shape, strides, periodic, radius, mark, values, lo, hi, us
                     continue
             out[count] = cc
             count += 1
-    return count
+    return out
 
 
 #: block of the mark scanned by one thread in the threaded build
 _SCAN_BLOCK = 1 << 16
 
 
-def _dilate_threaded_py(cells, shape, strides, periodic, radius, mark, values, lo, hi, use_band, out):
+def _dilate_threaded_py(cells, shape, strides, periodic, radius, mark, values, lo, hi, use_band):
     """:func:`_dilate_py` on all cores: input flags, then marking in parallel (bit 2 is only read
     and bit 1 only set while marking, so threads may race on a byte harmlessly), then the marked
     span scanned block by block: count, prefix sum, write (the same sorted list)."""
@@ -105,7 +116,7 @@ def _dilate_threaded_py(cells, shape, strides, periodic, radius, mark, values, l
         first = min(first, lo_c)
         last = max(last, hi_c)
     if last < first:
-        return 0
+        return np.empty(0, dtype=np.int64)
     nblk = (last - first + _SCAN_BLOCK) // _SCAN_BLOCK
     counts = np.zeros(nblk + 1, dtype=np.int64)
     for b in prange(nblk):
@@ -122,6 +133,7 @@ def _dilate_threaded_py(cells, shape, strides, periodic, radius, mark, values, l
         counts[b + 1] = k
     for b in range(nblk):
         counts[b + 1] += counts[b]
+    out = np.empty(counts[nblk], dtype=np.int64)
     for b in prange(nblk):
         start = first + b * _SCAN_BLOCK
         stop = min(last + 1, start + _SCAN_BLOCK)
@@ -135,7 +147,7 @@ def _dilate_threaded_py(cells, shape, strides, periodic, radius, mark, values, l
                         continue
                 out[k] = cc
                 k += 1
-    return counts[nblk]
+    return out
 
 
 #: below this many input cells the serial build is used (thread start-up is not amortised)
@@ -155,17 +167,13 @@ def _run(grid, radius: int, cells, mark, values, lo, hi, use_band) -> np.ndarray
     cells = np.ascontiguousarray(cells, dtype=np.int64)
     if cells.size == 0:
         return cells
-    own = mark is None
-    if own:
+    if mark is None:
         mark = np.zeros(grid.size, dtype=bool)
-    bound = min(grid.size, cells.size * (2 * radius * grid.ndim + 1))
-    out = np.empty(bound, dtype=np.int64)
     vals = values if values is not None else np.zeros(1)
     kernel = _dilate_threaded if cells.size >= PARALLEL_MIN_CELLS else _dilate
-    n = kernel(cells, np.asarray(grid.shape, dtype=np.int64), grid.strides,
-                np.asarray(grid.periodic, dtype=np.bool_), int(radius), mark.view(np.uint8), vals, float(lo), float(hi),
-                bool(use_band), out)
-    return out[:n].copy()
+    return kernel(cells, np.asarray(grid.shape, dtype=np.int64), grid.strides,
+                  np.asarray(grid.periodic, dtype=np.bool_), int(radius), mark.view(np.uint8), vals, float(lo),
+                  float(hi), bool(use_band))
 
 
 def dilate(grid, radius: int, cells: np.ndarray, mark: np.ndarray | None = None) -> np.ndarray:

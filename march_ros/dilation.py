@@ -6,10 +6,12 @@ cells whose stencil reads a value in ``cells``. The march uses it as
 ``Q_{k+1} = dilate(Q_k^-)`` restricted to the band, so this module also offers
 the fused "dilate, then keep cells with ``lo < V < hi``" in one pass.
 
-A compiled (numba) kernel does the marking and the collection (threaded for
-large inputs); the result is sorted and unique. The only O(grid) work is a byte scan of the mark between the
-smallest and largest marked flat index (an all-False scratch array of grid size
-is passed in and left all-False again).
+A compiled (numba) kernel does the marking and the collection; the result is
+sorted and unique. The serial build (small sets) lists cells as it marks them and
+sorts the list: its cost is in the number of cells alone. The threaded build
+(large sets) scans the marked span block by block instead (a byte per cell of the
+span, shared by the threads). An all-False scratch array of grid size is passed
+in and left all-False again.
 """
 from __future__ import annotations
 
@@ -65,37 +67,54 @@ def _dilate_py(cells, shape, strides, periodic, radius, mark, values, lo, hi, us
     """Mark the crosses around ``cells``, collect marked cells (optionally in band), clear the mark.
 
     ``mark`` is the uint8 view of the all-False scratch: bit 2 flags input cells, bit 1 output.
-    The marked span is scanned twice (count, then write into an array of exactly that size):
-    cheaper than a worst-case output buffer, whose pages the kernel would have to supply."""
-    size = mark.size
+    Each cell is listed when it is first marked and the list is sorted, so the cost is in the
+    number of cells (no scan of the marked span, which a periodic axis stretches over the grid)."""
+    ndim = shape.size
     for t in range(cells.size):
         mark[cells[t]] = 2
-    first = size
-    last = -1
+    found = np.empty(cells.size * (2 * radius * ndim + 1), dtype=np.int64)
+    count = 0
     for t in range(cells.size):
-        lo_c, hi_c = _mark_cross(cells[t], shape, strides, periodic, radius, mark)
-        first = min(first, lo_c)
-        last = max(last, hi_c)
-    count = 0
-    for cc in range(first, last + 1):
-        if mark[cc]:
-            if use_band:
-                v = values[cc]
-                if not (v > lo and v < hi):
-                    continue
-            count += 1
-    out = np.empty(count, dtype=np.int64)
-    count = 0
-    for cc in range(first, last + 1):
-        if mark[cc]:
-            mark[cc] = 0
-            if use_band:
-                v = values[cc]
-                if not (v > lo and v < hi):
-                    continue
-            out[count] = cc
-            count += 1
-    return out
+        c = cells[t]
+        rem = c
+        for d in range(ndim - 1, -1, -1):
+            n = shape[d]
+            q = rem // n
+            i = rem - q * n
+            rem = q
+            st = strides[d]
+            start = -radius
+            if i > 0:
+                if mark[c - st] & 2:
+                    start = radius
+            elif periodic[d] and n > 1:
+                if mark[c + (n - 1) * st] & 2:
+                    start = radius
+            for o in range(start, radius + 1):
+                j = i + o
+                if j < 0 or j >= n:
+                    if not periodic[d]:
+                        continue
+                    j = j + n if j < 0 else j - n
+                cc = c + (j - i) * st
+                if not mark[cc] & 1:
+                    mark[cc] |= 1
+                    found[count] = cc
+                    count += 1
+    found = np.sort(found[:count])
+    kept = 0
+    for t in range(count):
+        cc = found[t]
+        mark[cc] = 0
+        if use_band:
+            v = values[cc]
+            if not (v > lo and v < hi):
+                continue
+        found[kept] = cc
+        kept += 1
+    for t in range(cells.size):  # an input cell is always in its own cross; cleared above
+        mark[cells[t]] = 0
+    return found[:kept].copy()
 
 
 #: block of the mark scanned by one thread in the threaded build

@@ -58,6 +58,8 @@ def _problem(args):
         extra["time_step"] = args.time_step
     if args.dissipation is not None:
         extra["dissipation"] = args.dissipation
+    if args.halo is not None:
+        extra["halo"] = args.halo
     if args.warm_start:
         cfg["nominal"] = {"type": "grid_file", "path": args.warm_start}
     return RefineProblem.from_dict(cfg).with_overrides(solver=args.solver, scheme=args.scheme,
@@ -193,6 +195,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--max-iterations", type=int)
     r.add_argument("--dissipation", choices=["auto", "upwind", "llf"],
                    help="numerical Hamiltonian (default auto: upwind for --scheme first, llf otherwise)")
+    r.add_argument("--halo", type=int, metavar="CELLS",
+                   help="march: dilate(Q_k^-) radius while marching, then one whole-band re-check and the "
+                        "full stencil radius (default: the stencil radius throughout)")
     r.add_argument("--warm-start", metavar="FILE", help="start from the values of a .npz (nominal.type grid_file)")
     r.add_argument("--oracle", type=int, metavar="DEPTH",
                    help="MLP nominal only: certify band cells by interval bounds (split depth) and take them out of Q_0")

@@ -377,9 +377,11 @@ class HamiltonianEvaluator:
         return dilation.dilate(self.grid, self.scheme.radius, cells, mark)
 
     def neighbours_in_band(self, cells: np.ndarray, values: np.ndarray, lo: float, hi: float,
-                           mark: np.ndarray | None = None) -> np.ndarray:
-        """:meth:`neighbours` of ``cells`` that lie in the band ``lo < values < hi``, in one pass."""
-        return dilation.dilate_in_band(self.grid, self.scheme.radius, cells, values, lo, hi, mark)
+                           mark: np.ndarray | None = None, radius: int | None = None) -> np.ndarray:
+        """:meth:`neighbours` of ``cells`` that lie in the band ``lo < values < hi``, in one pass
+        (``radius``: of the cross, default the stencil radius)."""
+        r = self.scheme.radius if radius is None else int(radius)
+        return dilation.dilate_in_band(self.grid, r, cells, values, lo, hi, mark)
 
     def cfl_rates(self, cells: np.ndarray) -> np.ndarray:
         """``sum_i alpha_i(x) / h_i`` at flat ``cells`` (no Hamiltonians are computed)."""

@@ -130,3 +130,27 @@ def test_local_time_steps_keep_the_cruise_kernel():
 def test_time_step_setting_is_validated():
     with pytest.raises(ValueError, match="time_step"):
         SolverSettings(time_step="adaptive").validate()
+
+
+def test_small_halo_stops_on_the_same_condition(cruise75):
+    """halo=1: fewer Hamiltonians, one whole-band re-check row, the same kernel, certificate 0."""
+    sysm, g, st, exact, res = cruise75
+    from dataclasses import replace
+
+    l = sysm.failure_margin(g.mesh())
+    small = BoundaryMarch(g, sysm, replace(st, halo=1)).run(l)
+    assert small.stop_reason == "no_leaks"
+    assert np.array_equal(small.kernel, res["march"].kernel) and kernel_iou(small.kernel, exact) >= 0.98
+    assert certify(g, sysm, small.values, "weno5", st.eps, st.tol, below=st.below).leaky_cells == 0
+    assert small.hamiltonians < res["march"].hamiltonians  # 166,489 vs 178,444 measured
+    band = int(st.in_band(small.values).sum())
+    rechecks = [s for s in small.iterations if s.dt == 0.0 and s.active_cells == band and s.hamiltonians == band]
+    assert len(rechecks) == 1  # the whole-band evaluation is counted in the stats, once
+    # it found leaks the radius-1 halo had missed (16 measured), and the march went on from them
+    assert rechecks[0].leaky_cells > 0 and small.iterations[-1].iteration > rechecks[0].iteration + 1
+
+
+@pytest.mark.parametrize("bad", [0, -1, 1.5, True, "1"])
+def test_halo_setting_is_validated(bad):
+    with pytest.raises(ValueError, match="halo"):
+        SolverSettings(halo=bad).validate()

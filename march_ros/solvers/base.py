@@ -46,6 +46,12 @@ class SolverSettings:
             None (default) is Algorithm 1 as written, ``|V| < eps``. ``eps`` is
             how deep the march may move the boundary inwards; ``band_below``
             how far outside the zero level values keep being resolved.
+        halo: march only: radius of ``dilate(Q_k^-)`` while marching. None
+            (default): the scheme's stencil radius, exactly the cells whose
+            Hamiltonian can change (Algorithm 1). A smaller halo (e.g. 1)
+            re-checks fewer cells per iteration; when it finds no leaks, the
+            whole band is evaluated once and the march goes on from any leaky
+            cells with the full radius, so it stops on the same condition.
     """
 
     scheme: str = "weno5"
@@ -59,6 +65,7 @@ class SolverSettings:
     max_dt: float | None = None
     band_below: float | None = None
     time_step: str = "uniform"
+    halo: int | None = None
 
     @property
     def below(self) -> float:
@@ -90,6 +97,10 @@ class SolverSettings:
             raise ValueError(f"dissipation: must be one of {list(DISSIPATIONS)}, got {self.dissipation!r}")
         if int(self.max_iterations) < 1:
             raise ValueError("max_iterations: must be >= 1")
+        if self.halo is not None and not (isinstance(self.halo, int) and not isinstance(self.halo, bool)
+                                          and self.halo >= 1):
+            raise ValueError(f"halo: must be an integer >= 1 (cells) or null for the stencil radius, "
+                             f"got {self.halo!r}")
 
     def to_dict(self) -> dict:
         return asdict(self)

@@ -7,7 +7,11 @@
     until Q_k^- is empty ("no_leaks"); an empty kernel is a failure ("empty_kernel").
 
 ``dilate`` is the cross of the scheme's stencil radius: exactly the cells whose
-Hamiltonian can change when Q_k^- changes. Each iteration's time step comes
+Hamiltonian can change when Q_k^- changes. With ``halo`` set smaller, the march
+first dilates by that radius (fewer cells re-checked per iteration); when that
+finds no leaks, every band cell is evaluated once (an iteration of its own in the
+stats) and the march goes on from the leaky ones with the full radius, so it
+stops on the same condition: no band cell leaks. Each iteration's time step comes
 from the CFL bound of Q_k alone (``time_step: local``: each cell's own bound). Every per-iteration cost is in the number of
 cells of Q_k (the kernel count is kept incrementally; the one O(grid) pass per
 iteration is a byte scan of the dilation mark).
@@ -35,14 +39,19 @@ class BoundaryMarch(Solver):
         v = self.check_values(initial_values).reshape(-1)
         band0 = s.in_band(v)
         if certified is not None:
-            band0 &= ~self.check_mask(certified, "certified")
+            certified = self.check_mask(certified, "certified")
+            band0 &= ~certified
         q = np.flatnonzero(band0)
         kernel = int(np.count_nonzero(v >= 0))
         mark = np.zeros(self.grid.size, dtype=bool)
         stats: list[IterationStats] = []
         bar = self._bar()
         stop = "max_iterations"
+        halo = self.evaluator.radius if s.halo is None else min(int(s.halo), self.evaluator.radius)
         for it in range(int(s.max_iterations)):
+            if q.size == 0 and halo < self.evaluator.radius:
+                q, halo = self._recheck_band(v, certified, it, kernel, stats, bar), self.evaluator.radius
+                continue
             if q.size == 0:
                 stop = "no_leaks"
                 break
@@ -62,10 +71,28 @@ class BoundaryMarch(Solver):
             st = IterationStats(it, int(q.size), int(qm.size), int(count), kernel, dt, self.now() - ti)
             stats.append(st)
             self._report(st, bar)
+            if qm.size == 0 and halo < self.evaluator.radius:
+                q = np.zeros(0, dtype=np.int64)  # the next iteration re-checks the whole band
+                continue
             if qm.size == 0:
                 stop = "no_leaks"
                 break
-            q = self.evaluator.neighbours_in_band(qm, v, -s.below, s.eps, mark)
+            q = self.evaluator.neighbours_in_band(qm, v, -s.below, s.eps, mark, radius=halo)
         if kernel == 0:
             stop = "empty_kernel"
         return self._finish(v, stop, stats, t0, bar)
+
+    def _recheck_band(self, v, certified, it, kernel, stats, bar) -> np.ndarray:
+        """Evaluate every band cell (not in C) once; return the leaky ones (one stats row)."""
+        s = self.settings
+        ti = self.now()
+        band = s.in_band(v)
+        if certified is not None:
+            band &= ~certified.reshape(-1)
+        cells = np.flatnonzero(band)
+        ham = self.evaluator.evaluate(v, cells).hamiltonian if cells.size else np.zeros(0)
+        leaky = cells[ham < -s.tol]
+        st = IterationStats(it, int(cells.size), int(leaky.size), int(cells.size), kernel, 0.0, self.now() - ti)
+        stats.append(st)
+        self._report(st, bar)
+        return leaky

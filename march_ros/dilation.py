@@ -27,13 +27,15 @@ except ImportError:  # pragma: no cover
 __all__ = ["dilate", "dilate_in_band"]
 
 
-def _mark_cross_py(c, shape, strides, periodic, radius, mark):
-    """Set bit 1 of ``mark`` on the cross around cell ``c``; return the lowest and highest cell set.
+def _mark_cross_py(c, shape, strides, periodic, radius, mark, found, count):
+    """Set bit 1 of ``mark`` on the cross around cell ``c``; return the lowest and highest cell set
+    and ``count`` (when ``found`` is not empty, each newly marked cell is appended to it there).
 
     Along an axis where the previous cell is also an input cell (bit 2), that cell's segment
     already covers ``i - r .. i + r - 1``, so only ``i + r`` is written: a thick set costs about
     one write per axis and cell instead of ``2 r + 1``."""
     ndim = shape.size
+    listing = found.size > 0
     rem = c
     lo_c = c
     hi_c = c
@@ -57,10 +59,21 @@ def _mark_cross_py(c, shape, strides, periodic, radius, mark):
                     continue
                 j = j + n if j < 0 else j - n
             cc = c + (j - i) * st
+            if listing and not mark[cc] & 1:
+                found[count] = cc
+                count += 1
             mark[cc] |= 1
             lo_c = min(lo_c, cc)
             hi_c = max(hi_c, cc)
-    return lo_c, hi_c
+    return lo_c, hi_c, count
+
+
+def _keep_py(values, cc, lo, hi, use_band):
+    """Whether marked cell ``cc`` is output: always, or (``use_band``) when ``lo < values[cc] < hi``."""
+    if not use_band:
+        return True
+    v = values[cc]
+    return v > lo and v < hi
 
 
 def _dilate_py(cells, shape, strides, periodic, radius, mark, values, lo, hi, use_band):
@@ -69,49 +82,20 @@ def _dilate_py(cells, shape, strides, periodic, radius, mark, values, lo, hi, us
     ``mark`` is the uint8 view of the all-False scratch: bit 2 flags input cells, bit 1 output.
     Each cell is listed when it is first marked and the list is sorted, so the cost is in the
     number of cells (no scan of the marked span, which a periodic axis stretches over the grid)."""
-    ndim = shape.size
     for t in range(cells.size):
         mark[cells[t]] = 2
-    found = np.empty(cells.size * (2 * radius * ndim + 1), dtype=np.int64)
+    found = np.empty(cells.size * (2 * radius * shape.size + 1), dtype=np.int64)
     count = 0
     for t in range(cells.size):
-        c = cells[t]
-        rem = c
-        for d in range(ndim - 1, -1, -1):
-            n = shape[d]
-            q = rem // n
-            i = rem - q * n
-            rem = q
-            st = strides[d]
-            start = -radius
-            if i > 0:
-                if mark[c - st] & 2:
-                    start = radius
-            elif periodic[d] and n > 1:
-                if mark[c + (n - 1) * st] & 2:
-                    start = radius
-            for o in range(start, radius + 1):
-                j = i + o
-                if j < 0 or j >= n:
-                    if not periodic[d]:
-                        continue
-                    j = j + n if j < 0 else j - n
-                cc = c + (j - i) * st
-                if not mark[cc] & 1:
-                    mark[cc] |= 1
-                    found[count] = cc
-                    count += 1
+        count = _mark_cross(cells[t], shape, strides, periodic, radius, mark, found, count)[2]
     found = np.sort(found[:count])
     kept = 0
     for t in range(count):
         cc = found[t]
         mark[cc] = 0
-        if use_band:
-            v = values[cc]
-            if not (v > lo and v < hi):
-                continue
-        found[kept] = cc
-        kept += 1
+        if _keep(values, cc, lo, hi, use_band):
+            found[kept] = cc
+            kept += 1
     for t in range(cells.size):  # an input cell is always in its own cross; cleared above
         mark[cells[t]] = 0
     return found[:kept].copy()
@@ -130,8 +114,9 @@ def _dilate_threaded_py(cells, shape, strides, periodic, radius, mark, values, l
         mark[cells[t]] = 2
     first = size
     last = -1
+    nolist = np.empty(0, dtype=np.int64)
     for t in prange(cells.size):
-        lo_c, hi_c = _mark_cross(cells[t], shape, strides, periodic, radius, mark)
+        lo_c, hi_c, _ = _mark_cross(cells[t], shape, strides, periodic, radius, mark, nolist, 0)
         first = min(first, lo_c)
         last = max(last, hi_c)
     if last < first:
@@ -143,11 +128,7 @@ def _dilate_threaded_py(cells, shape, strides, periodic, radius, mark, values, l
         stop = min(last + 1, start + _SCAN_BLOCK)
         k = 0
         for cc in range(start, stop):
-            if mark[cc]:
-                if use_band:
-                    v = values[cc]
-                    if not (v > lo and v < hi):
-                        continue
+            if mark[cc] and _keep(values, cc, lo, hi, use_band):
                 k += 1
         counts[b + 1] = k
     for b in range(nblk):
@@ -160,12 +141,9 @@ def _dilate_threaded_py(cells, shape, strides, periodic, radius, mark, values, l
         for cc in range(start, stop):
             if mark[cc]:
                 mark[cc] = 0
-                if use_band:
-                    v = values[cc]
-                    if not (v > lo and v < hi):
-                        continue
-                out[k] = cc
-                k += 1
+                if _keep(values, cc, lo, hi, use_band):
+                    out[k] = cc
+                    k += 1
     return out
 
 
@@ -174,10 +152,12 @@ PARALLEL_MIN_CELLS = 50_000
 
 if nb is not None:
     _mark_cross = nb.njit(cache=True, inline="always")(_mark_cross_py)
+    _keep = nb.njit(cache=True, inline="always")(_keep_py)
     _dilate = nb.njit(cache=True)(_dilate_py)
     _dilate_threaded = nb.njit(cache=True, parallel=True)(_dilate_threaded_py)
 else:  # pragma: no cover
     _mark_cross = _mark_cross_py
+    _keep = _keep_py
     _dilate = _dilate_py
     _dilate_threaded = _dilate_threaded_py
 

@@ -10,7 +10,12 @@ from typing import Callable
 
 import numpy as np
 
-__all__ = ["tvd_rk_update", "RK_ORDERS", "TIME_STEPS", "cfl_time_step", "local_time_steps"]
+try:
+    import numba as nb
+except ImportError:  # pragma: no cover
+    nb = None
+
+__all__ = ["tvd_rk_update", "euler_update_leaky", "RK_ORDERS", "TIME_STEPS", "cfl_time_step", "local_time_steps"]
 
 RK_ORDERS = (1, 2, 3)
 
@@ -70,3 +75,61 @@ def tvd_rk_update(values: np.ndarray, cells: np.ndarray, rate: Rate, dt, order: 
     count += cells.size
     values[cells] = v0 / 3.0 + (2.0 / 3.0) * (values[cells] + dt * k)
     return count
+
+
+def _euler_leaky_py(values, cells, ham, cfl_rate, tol, cfl, max_dt, local, leaky_out):
+    """One pass of the march's RK1 step; see :func:`euler_update_leaky`."""
+    m = cells.size
+    dt_uniform = 0.0
+    if not local:
+        top = 0.0
+        for t in range(m):
+            if cfl_rate[t] > top:
+                top = cfl_rate[t]
+        dt_uniform = cfl / top if top > 0 else np.inf
+        if max_dt > 0:
+            dt_uniform = min(dt_uniform, max_dt)
+    k = 0
+    gained = 0
+    dt_min = np.inf
+    for t in range(m):
+        h = ham[t]
+        if not h < -tol:
+            continue
+        c = cells[t]
+        if local:
+            r = cfl_rate[t]
+            dt = cfl / r if r > 0 else 0.0
+            if max_dt > 0:
+                dt = min(dt, max_dt)
+        else:
+            dt = dt_uniform
+        v0 = values[c]
+        v1 = v0 + dt * h
+        values[c] = v1
+        gained += (1 if v1 >= 0 else 0) - (1 if v0 >= 0 else 0)
+        dt_min = min(dt_min, dt)
+        leaky_out[k] = c
+        k += 1
+    return k, gained, dt_min
+
+
+_euler_leaky = nb.njit(cache=True)(_euler_leaky_py) if nb is not None else _euler_leaky_py
+
+
+def euler_update_leaky(values: np.ndarray, cells: np.ndarray, ham: np.ndarray, cfl_rate: np.ndarray, tol: float,
+                       cfl: float, max_dt: float | None, local: bool) -> tuple[np.ndarray, int, float]:
+    """The march's TVD-RK1 step in one compiled pass over the evaluated ``cells``.
+
+    The leaky cells (``ham < -tol``) get ``V += dt * ham`` with ``dt`` from
+    :func:`local_time_steps` (``local``) or :func:`cfl_time_step` over all the
+    evaluated cells, the same arithmetic as :func:`tvd_rk_update` of order 1.
+    Returns ``(leaky cells, change of the kernel count, smallest dt used)``.
+    """
+    out = np.empty(cells.size, dtype=np.int64)
+    k, gained, dt_min = _euler_leaky(values, np.ascontiguousarray(cells, dtype=np.int64), ham, cfl_rate,
+                                     float(tol), float(cfl), float(max_dt) if max_dt is not None else 0.0,
+                                     bool(local), out)
+    if k and not np.isfinite(dt_min):
+        raise ValueError("time step: the dynamics are zero everywhere active; set max_dt")
+    return out[:k].copy(), int(gained), float(dt_min) if k else 0.0

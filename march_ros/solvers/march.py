@@ -21,7 +21,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..result import IterationStats, RefineResult
-from ..time_integration import tvd_rk_update
+from ..time_integration import euler_update_leaky, tvd_rk_update
 from .base import Solver
 
 __all__ = ["BoundaryMarch"]
@@ -57,18 +57,14 @@ class BoundaryMarch(Solver):
                 break
             ti = self.now()
             ev = self.evaluator.evaluate(v, q)
-            rate = np.minimum(ev.hamiltonian, 0.0)
-            leaky = ev.hamiltonian < -s.tol
-            qm = q[leaky]
-            count = q.size
-            dt = 0.0
-            if qm.size:
-                step = self.time_steps(ev.cfl_rate, leaky)
-                dt = float(np.min(step))
-                before = int(np.count_nonzero(v[qm] >= 0))
-                count += tvd_rk_update(v, qm, self.rate, step, s.rk_order, first_rate=rate[leaky])
-                kernel += int(np.count_nonzero(v[qm] >= 0)) - before
-            st = IterationStats(it, int(q.size), int(qm.size), int(count), kernel, dt, self.now() - ti)
+            if s.rk_order == 1:  # the common steady-state setting: one compiled pass
+                qm, gained, dt = euler_update_leaky(v, q, ev.hamiltonian, ev.cfl_rate, s.tol, s.cfl, s.max_dt,
+                                                    s.time_step == "local")
+                stages = 0
+            else:
+                qm, gained, dt, stages = self._rk_step(v, q, ev)
+            kernel += gained
+            st = IterationStats(it, int(q.size), int(qm.size), int(q.size + stages), kernel, dt, self.now() - ti)
             stats.append(st)
             self._report(st, bar)
             if qm.size == 0 and halo < self.evaluator.radius:
@@ -81,6 +77,20 @@ class BoundaryMarch(Solver):
         if kernel == 0:
             stop = "empty_kernel"
         return self._finish(v, stop, stats, t0, bar)
+
+    def _rk_step(self, v, q, ev):
+        """TVD-RK step of any order on the leaky cells of ``q`` (first stage: ``ev``).
+
+        Returns ``(leaky cells, change of the kernel count, smallest dt, Hamiltonians of the later stages)``."""
+        s = self.settings
+        leaky = ev.hamiltonian < -s.tol
+        qm = q[leaky]
+        if qm.size == 0:
+            return qm, 0, 0.0, 0
+        step = self.time_steps(ev.cfl_rate, leaky)
+        before = int(np.count_nonzero(v[qm] >= 0))
+        stages = tvd_rk_update(v, qm, self.rate, step, s.rk_order, first_rate=np.minimum(ev.hamiltonian[leaky], 0.0))
+        return qm, int(np.count_nonzero(v[qm] >= 0)) - before, float(np.min(step)), stages
 
     def _recheck_band(self, v, certified, it, kernel, stats, bar) -> np.ndarray:
         """Evaluate every band cell (not in C) once; return the leaky ones (one stats row)."""

@@ -330,15 +330,11 @@ class HamiltonianEvaluator:
             for d in range(self.grid.ndim):
                 ham = ham + alpha[d] * jump[d]
             return np.broadcast_to(ham, cells.shape).astype(float, copy=False), rate
-        f, g, k = self._dynamics_arrays(x, cells.size)
+        f, g, k = dynamics_arrays(self.dynamics, x, cells.size)
         dyn = self.dynamics
         ham = upwind_hamiltonian(f, g, k, dyn.control_lo, dyn.control_hi, dyn.disturbance_lo, dyn.disturbance_hi,
                                  pbar, jump)
         return ham, rate
-
-    def _dynamics_arrays(self, x, m: int):
-        """``f (n, M)``, ``g (n, m, M)``, ``k (n, d, M)`` at the cells (scalars broadcast)."""
-        return dynamics_arrays(self.dynamics, x, m)
 
     def _evaluate_fused(self, values: np.ndarray, cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Compiled path: f/g/k (from the table, or computed for these cells), then one fused loop."""
@@ -348,7 +344,7 @@ class HamiltonianEvaluator:
             table.ensure(cells, lambda c: fused.fused_coordinates(c, self.grid))
             f, g, k = table.f, table.g, table.k
         else:
-            f, g, k = self._dynamics_arrays(list(fused.fused_coordinates(cells, self.grid)), cells.size)
+            f, g, k = dynamics_arrays(self.dynamics, list(fused.fused_coordinates(cells, self.grid)), cells.size)
         return fused.fused_hamiltonian(
             values, cells, self.grid, self.scheme.name, self.scheme.radius, self.boundary, f, g,
             np.atleast_1d(np.asarray(dyn.control_lo, dtype=float)), np.atleast_1d(np.asarray(dyn.control_hi, dtype=float)),

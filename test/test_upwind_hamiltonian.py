@@ -1,6 +1,8 @@
 """The monotone upwind numerical Hamiltonian: exact over the control box, consistent, monotone,
 equilibrium-preserving; numpy reference = compiled kernel (also on the general path)."""
 import numpy as np
+
+from march_ros.dynamics_table import dynamics_arrays
 import pytest
 from scipy.optimize import linprog
 
@@ -45,8 +47,7 @@ def _random_cells(system, m, seed):
         x = [rng.uniform(-2, 2, m) for _ in range(system.state_dim)]
     n = system.state_dim
     pm, pp = rng.normal(size=(n, m)), rng.normal(size=(n, m))
-    ev = HamiltonianEvaluator(Grid([0] * n, [1] * n, [5] * n), system, "first", backend="numpy")
-    f, g, k = ev._dynamics_arrays(x, m)
+    f, g, k = dynamics_arrays(system, x, m)
     return x, f, g, k, pm, pp
 
 

@@ -37,11 +37,9 @@ class BoundaryMarch(Solver):
         s = self.settings
         t0 = self.now()
         v = self.check_values(initial_values).reshape(-1)
-        band0 = s.in_band(v)
         if certified is not None:
             certified = self.check_mask(certified, "certified")
-            band0 &= ~certified
-        q = np.flatnonzero(band0)
+        q = self._band_cells(v, certified)
         kernel = int(np.count_nonzero(v >= 0))
         mark = np.zeros(self.grid.size, dtype=bool)
         stats: list[IterationStats] = []
@@ -92,14 +90,18 @@ class BoundaryMarch(Solver):
         stages = tvd_rk_update(v, qm, self.rate, step, s.rk_order, first_rate=np.minimum(ev.hamiltonian[leaky], 0.0))
         return qm, int(np.count_nonzero(v[qm] >= 0)) - before, float(np.min(step)), stages
 
+    def _band_cells(self, v: np.ndarray, certified: np.ndarray | None) -> np.ndarray:
+        """Flat cells of the band of ``v`` that are not in C (Q_0, and the whole-band re-check)."""
+        band = self.settings.in_band(v)
+        if certified is not None:
+            band &= ~certified
+        return np.flatnonzero(band)
+
     def _recheck_band(self, v, certified, it, kernel, stats, bar) -> np.ndarray:
         """Evaluate every band cell (not in C) once; return the leaky ones (one stats row)."""
         s = self.settings
         ti = self.now()
-        band = s.in_band(v)
-        if certified is not None:
-            band &= ~certified.reshape(-1)
-        cells = np.flatnonzero(band)
+        cells = self._band_cells(v, certified)
         ham = self.evaluator.evaluate(v, cells).hamiltonian if cells.size else np.zeros(0)
         leaky = cells[ham < -s.tol]
         st = IterationStats(it, int(cells.size), int(leaky.size), int(cells.size), kernel, 0.0, self.now() - ti)

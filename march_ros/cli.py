@@ -60,6 +60,8 @@ def _problem(args):
         extra["dissipation"] = args.dissipation
     if args.halo is not None:
         extra["halo"] = args.halo
+    if args.cfl is not None:
+        extra["cfl"] = args.cfl
     if args.warm_start:
         cfg["nominal"] = {"type": "grid_file", "path": args.warm_start}
     return RefineProblem.from_dict(cfg).with_overrides(solver=args.solver, scheme=args.scheme,
@@ -192,6 +194,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--time-step", choices=["uniform", "local"],
                    help="uniform CFL step per iteration, or each cell its own (steady state)")
     r.add_argument("--tol", type=float, help="leak tolerance on H")
+    r.add_argument("--cfl", type=float, help="Courant number of the time step (0 < cfl <= 1)")
     r.add_argument("--max-iterations", type=int)
     r.add_argument("--dissipation", choices=["auto", "upwind", "llf"],
                    help="numerical Hamiltonian (default auto: upwind for --scheme first, llf otherwise)")

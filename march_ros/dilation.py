@@ -11,7 +11,12 @@ sorted and unique. The serial build (small sets) lists cells as it marks them an
 sorts the list: its cost is in the number of cells alone. The threaded build
 (large sets) scans the marked span block by block instead (a byte per cell of the
 span, shared by the threads). An all-False scratch array of grid size is passed
-in and left all-False again.
+in and left all-False again. A set that covers a large part of the grid (at
+least ``1 / DENSE_MIN_FRACTION_INV`` of it, e.g. the march from ``l``, whose band
+is the whole grid) is dilated densely instead: the set as a grid-shaped mask,
+OR-ed with its shifts along each axis (numpy slices, periodic axes wrapped), then
+the band test and ``flatnonzero``; the same sorted list, about three times faster
+there, and still within a constant factor of the number of cells.
 """
 from __future__ import annotations
 
@@ -162,12 +167,48 @@ else:  # pragma: no cover
     _dilate_threaded = _dilate_threaded_py
 
 
+#: sets of at least grid.size / DENSE_MIN_FRACTION_INV cells are dilated densely
+DENSE_MIN_FRACTION_INV = 8
+
+
+def _dense_cross(grid, radius: int, cells, mark, values, lo, hi, use_band) -> np.ndarray:
+    """The dilation of a large set on the whole grid: mask, OR of its shifts along each axis
+    (``radius`` of them each way; periodic axes wrap, other axes stop at the edge), band test."""
+    shape = tuple(int(n) for n in grid.shape)
+    mark[cells] = True
+    try:
+        m = mark.reshape(shape)
+        out = m.copy()
+        for d, n in enumerate(shape):
+            for s in range(1, min(radius, n - 1) + 1):
+                hi_part = [slice(None)] * len(shape)
+                lo_part = [slice(None)] * len(shape)
+                hi_part[d] = slice(s, None)
+                lo_part[d] = slice(None, n - s)
+                out[tuple(hi_part)] |= m[tuple(lo_part)]
+                out[tuple(lo_part)] |= m[tuple(hi_part)]
+                if grid.periodic[d]:
+                    hi_part[d] = slice(None, s)
+                    lo_part[d] = slice(n - s, None)
+                    out[tuple(hi_part)] |= m[tuple(lo_part)]
+                    out[tuple(lo_part)] |= m[tuple(hi_part)]
+    finally:
+        mark[cells] = False
+    out = out.reshape(-1)
+    if use_band:
+        out &= values > lo
+        out &= values < hi
+    return np.flatnonzero(out)
+
+
 def _run(grid, radius: int, cells, mark, values, lo, hi, use_band) -> np.ndarray:
     cells = np.ascontiguousarray(cells, dtype=np.int64)
     if cells.size == 0:
         return cells
     if mark is None:
         mark = np.zeros(grid.size, dtype=bool)
+    if cells.size * DENSE_MIN_FRACTION_INV >= grid.size:
+        return _dense_cross(grid, radius, cells, mark, values, lo, hi, use_band)
     vals = values if values is not None else np.zeros(1)
     kernel = _dilate_threaded if cells.size >= PARALLEL_MIN_CELLS else _dilate
     return kernel(cells, np.asarray(grid.shape, dtype=np.int64), grid.strides,

@@ -84,6 +84,8 @@ class DynamicsTable:
 
     def ensure(self, cells: np.ndarray, coordinates) -> None:
         """Compute the dynamics of those ``cells`` not seen before; ``coordinates(cells) -> (n, M)``."""
+        if self.computed == self.known.size:  # every cell known (the band is the whole grid): no scan
+            return
         if _unknown is not None:
             out = np.empty(cells.size, dtype=np.int64)
             new = out[:_unknown(np.ascontiguousarray(cells, dtype=np.int64), self.known, out)]

@@ -355,7 +355,8 @@ class HamiltonianEvaluator:
         """Numerical Hamiltonian and CFL rate at flat ``cells`` of the flat ``values``."""
         values = values.reshape(-1)
         cells = np.asarray(cells, dtype=np.int64).reshape(-1)
-        if cells.size <= CHUNK:
+        if cells.size <= CHUNK or (self.backend == "numba" and self.table is not None):
+            # the compiled path with the table makes no per-cell temporaries: one call, no copies
             h, r = self._evaluate_chunk(values, cells)
             return Evaluation(h, r)
         ham = np.empty(cells.size)

@@ -52,10 +52,11 @@ def test_dilate_in_band_keeps_only_band_cells():
 
 
 @pytest.mark.parametrize("use_band", [False, True])
-def test_threaded_dilation_matches_serial(use_band):
+def test_threaded_dilation_matches_serial(use_band, monkeypatch):
     """Above PARALLEL_MIN_CELLS the threaded build runs: same sorted cells, mark left clear."""
     from march_ros import dilation
 
+    monkeypatch.setattr(dilation, "DENSE_MIN_FRACTION_INV", 10 ** 9)  # keep this set on the sparse build
     grid = Grid(lo=[0.0] * 4, hi=[1.0] * 4, shape=(23, 17, 25, 19), periodic=(False, False, True, False))
     rng = np.random.default_rng(7)
     cells = np.unique(rng.integers(0, grid.size, size=3 * dilation.PARALLEL_MIN_CELLS))
@@ -71,3 +72,34 @@ def test_threaded_dilation_matches_serial(use_band):
         ref = brute_force(grid.shape, grid.periodic, 3, cells)
     np.testing.assert_array_equal(got, ref)
     assert not mark.any()
+
+
+@pytest.mark.parametrize("shape,periodic", [((6, 5, 7, 4), (False, False, True, True)), ((3, 9), (True, False)),
+                                            ((2, 11, 5), (False, True, True))])
+@pytest.mark.parametrize("radius", [1, 2, 3])
+@pytest.mark.parametrize("use_band", [False, True])
+def test_dense_dilation_of_large_sets_matches_brute_force(shape, periodic, radius, use_band):
+    """A set of at least 1/DENSE_MIN_FRACTION_INV of the grid takes the dense path (shifted masks):
+    the same sorted cells as the brute force and as the sparse builds, the scratch mark left clear.
+    The shapes include axes shorter than the stencil, periodic and not."""
+    from march_ros import dilation
+
+    grid = Grid(lo=[0.0] * len(shape), hi=[1.0] * len(shape), shape=shape, periodic=periodic)
+    rng = np.random.default_rng(radius + 10 * len(shape))
+    cells = np.flatnonzero(rng.random(grid.size) < 0.3)
+    assert cells.size * dilation.DENSE_MIN_FRACTION_INV >= grid.size  # the dense path runs
+    values = rng.uniform(-2, 2, size=grid.size)
+    mark = np.zeros(grid.size, dtype=bool)
+    full = brute_force(shape, periodic, radius, cells)
+    if use_band:
+        got = dilate_in_band(grid, radius, cells, values, -0.5, 1.0, mark)
+        ref = full[(values[full] > -0.5) & (values[full] < 1.0)]
+    else:
+        got = dilate(grid, radius, cells, mark)
+        ref = full
+    np.testing.assert_array_equal(got, ref)
+    assert not mark.any()
+    sparse = dilation._dilate(cells, np.asarray(shape, dtype=np.int64), grid.strides,
+                              np.asarray(periodic, dtype=np.bool_), radius, mark.view(np.uint8),
+                              values, -0.5, 1.0, use_band)
+    np.testing.assert_array_equal(got, sparse)

@@ -199,8 +199,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--dissipation", choices=["auto", "upwind", "llf"],
                    help="numerical Hamiltonian (default auto: upwind for --scheme first, llf otherwise)")
     r.add_argument("--halo", type=int, metavar="CELLS",
-                   help="march: dilate(Q_k^-) radius while marching, then one whole-band re-check and the "
-                        "full stencil radius (default: the stencil radius throughout)")
+                   help="march: dilate(Q_k^-) radius while marching; when no leaks, check the band cells whose "
+                        "stencil changed since their last evaluation (default: the stencil radius throughout)")
     r.add_argument("--warm-start", metavar="FILE", help="start from the values of a .npz (nominal.type grid_file)")
     r.add_argument("--oracle", type=int, metavar="DEPTH",
                    help="MLP nominal only: certify band cells by interval bounds (split depth) and take them out of Q_0")

@@ -29,7 +29,7 @@ except ImportError:  # pragma: no cover
     nb = None
     prange = range
 
-__all__ = ["dilate", "dilate_in_band"]
+__all__ = ["dilate", "dilate_in_band", "stale_cells"]
 
 
 def _mark_cross_py(c, shape, strides, periodic, radius, mark, found, count):
@@ -152,6 +152,41 @@ def _dilate_threaded_py(cells, shape, strides, periodic, radius, mark, values, l
     return out
 
 
+def _stale_py(cells, shape, strides, periodic, radius, last_change, last_eval, out):
+    """Write to ``out`` the cells ``c`` with ``last_change[x] >= last_eval[c]`` for some ``x`` in the
+    cross around ``c`` (``c`` included); return how many."""
+    ndim = shape.size
+    k = 0
+    for t in range(cells.size):
+        c = cells[t]
+        seen = last_eval[c]
+        stale = last_change[c] >= seen
+        rem = c
+        d = ndim - 1
+        while d >= 0 and not stale:
+            n = shape[d]
+            q = rem // n
+            i = rem - q * n
+            rem = q
+            st = strides[d]
+            for o in range(-radius, radius + 1):
+                j = i + o
+                if o == 0:
+                    continue
+                if j < 0 or j >= n:
+                    if not periodic[d]:
+                        continue
+                    j = j + n if j < 0 else j - n
+                if last_change[c + (j - i) * st] >= seen:
+                    stale = True
+                    break
+            d -= 1
+        if stale:
+            out[k] = c
+            k += 1
+    return k
+
+
 #: below this many input cells the serial build is used (thread start-up is not amortised)
 PARALLEL_MIN_CELLS = 50_000
 
@@ -160,7 +195,9 @@ if nb is not None:
     _keep = nb.njit(cache=True, inline="always")(_keep_py)
     _dilate = nb.njit(cache=True)(_dilate_py)
     _dilate_threaded = nb.njit(cache=True, parallel=True)(_dilate_threaded_py)
+    _stale = nb.njit(cache=True)(_stale_py)
 else:  # pragma: no cover
+    _stale = _stale_py
     _mark_cross = _mark_cross_py
     _keep = _keep_py
     _dilate = _dilate_py
@@ -228,3 +265,14 @@ def dilate_in_band(grid, radius: int, cells: np.ndarray, values: np.ndarray, lo:
                    mark: np.ndarray | None = None) -> np.ndarray:
     """``dilate(cells)`` restricted to cells with ``lo < values < hi`` (``values`` flat)."""
     return _run(grid, radius, cells, mark, values.reshape(-1), lo, hi, True)
+
+
+def stale_cells(grid, radius: int, cells: np.ndarray, last_change: np.ndarray, last_eval: np.ndarray) -> np.ndarray:
+    """Those of ``cells`` whose cross of ``radius`` (the cell included) holds a cell changed at or
+    after the cell's own last evaluation: ``last_change[x] >= last_eval[c]`` (iteration numbers,
+    flat grid-sized integer arrays; -1 = never). The others' Hamiltonians read nothing new."""
+    cells = np.ascontiguousarray(cells, dtype=np.int64)
+    out = np.empty(cells.size, dtype=np.int64)
+    k = _stale(cells, np.asarray(grid.shape, dtype=np.int64), grid.strides, np.asarray(grid.periodic, dtype=np.bool_),
+               int(radius), last_change, last_eval, out)
+    return out[:k].copy()

@@ -12,7 +12,12 @@ __all__ = ["IterationStats", "Certificate", "RefineResult"]
 
 @dataclass
 class IterationStats:
-    """One solver iteration (march iteration or global/local time step)."""
+    """One solver iteration (march iteration or global/local time step).
+
+    ``check`` (march): this iteration's active set was a whole check, after which
+    "no leaky cell" means no band cell leaks: Q_0, a dilation by the full stencil
+    radius, or (``halo`` smaller than the radius) the cells whose stencil changed
+    since the previous check."""
 
     iteration: int
     active_cells: int
@@ -21,6 +26,7 @@ class IterationStats:
     kernel_cells: int
     dt: float
     wall_time: float
+    check: bool = False
 
 
 @dataclass

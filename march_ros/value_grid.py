@@ -21,7 +21,7 @@ from .grid import Grid
 
 __all__ = ["ValueGrid", "STAT_FIELDS"]
 
-STAT_FIELDS = ("iteration", "active_cells", "leaky_cells", "hamiltonians", "kernel_cells", "dt", "wall_time")
+STAT_FIELDS = ("iteration", "active_cells", "leaky_cells", "hamiltonians", "kernel_cells", "dt", "wall_time", "check")
 
 
 def _checksum(arrays: dict) -> str:

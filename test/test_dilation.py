@@ -103,3 +103,21 @@ def test_dense_dilation_of_large_sets_matches_brute_force(shape, periodic, radiu
                               np.asarray(periodic, dtype=np.bool_), radius, mark.view(np.uint8),
                               values, -0.5, 1.0, use_band)
     np.testing.assert_array_equal(got, sparse)
+
+
+@pytest.mark.parametrize("shape,periodic", [((7, 9), (False, True)), ((6, 5, 7, 4), (False, False, True, True))])
+@pytest.mark.parametrize("radius", [1, 3])
+def test_stale_cells_matches_brute_force(shape, periodic, radius):
+    """stale_cells keeps a cell when some cell of its cross changed at or after its last evaluation."""
+    from march_ros.dilation import stale_cells
+
+    grid = Grid(lo=[0.0] * len(shape), hi=[1.0] * len(shape), shape=shape, periodic=periodic)
+    rng = np.random.default_rng(radius)
+    last_change = rng.integers(-1, 30, size=grid.size).astype(np.int32)
+    last_change[rng.random(grid.size) < 0.7] = -1  # most cells never changed
+    last_eval = rng.integers(-1, 30, size=grid.size).astype(np.int32)
+    cells = np.unique(rng.integers(0, grid.size, size=grid.size // 3))
+    want = [c for c in cells
+            if last_change[brute_force(shape, periodic, radius, np.array([c]))].max() >= last_eval[c]]
+    np.testing.assert_array_equal(stale_cells(grid, radius, cells, last_change, last_eval), want)
+    assert 0 < len(want) < cells.size  # both outcomes occur

@@ -133,7 +133,9 @@ def test_time_step_setting_is_validated():
 
 
 def test_small_halo_stops_on_the_same_condition(cruise75):
-    """halo=1: fewer Hamiltonians, one whole-band re-check row, the same kernel, certificate 0."""
+    """halo=1: fewer Hamiltonians, the same kernel, certificate 0. The stats mark the checks: Q_0,
+    then each time the radius-1 march finds no leaks, the band cells whose stencil changed since
+    they were last evaluated; the march stops at a check without leaky cells."""
     sysm, g, st, exact, res = cruise75
     from dataclasses import replace
 
@@ -142,12 +144,36 @@ def test_small_halo_stops_on_the_same_condition(cruise75):
     assert small.stop_reason == "no_leaks"
     assert np.array_equal(small.kernel, res["march"].kernel) and kernel_iou(small.kernel, exact) >= 0.98
     assert certify(g, sysm, small.values, "weno5", st.eps, st.tol, below=st.below).leaky_cells == 0
-    assert small.hamiltonians < res["march"].hamiltonians  # 166,489 vs 178,444 measured
-    band = int(st.in_band(small.values).sum())
-    rechecks = [s for s in small.iterations if s.dt == 0.0 and s.active_cells == band and s.hamiltonians == band]
-    assert len(rechecks) == 1  # the whole-band evaluation is counted in the stats, once
-    # it found leaks the radius-1 halo had missed (16 measured), and the march went on from them
-    assert rechecks[0].leaky_cells > 0 and small.iterations[-1].iteration > rechecks[0].iteration + 1
+    assert small.hamiltonians < res["march"].hamiltonians  # 165,695 vs 178,444 measured
+    checks = [s for s in small.iterations if s.check]
+    band0 = int(st.in_band(l).sum())
+    assert small.iterations[0].check and small.iterations[0].active_cells == band0  # Q_0: the whole band
+    assert small.iterations[-1].check and small.iterations[-1].leaky_cells == 0  # stopped at a clean check
+    # a check in between found leaks the radius-1 halo had missed (20 of 1563 measured) and the
+    # march went on from them; checks are smaller than the band (they skip the verified cells)
+    middle = checks[1:-1]
+    assert middle and all(0 < c.active_cells < band0 for c in middle) and any(c.leaky_cells > 0 for c in middle)
+    # with the full radius every iteration is a check
+    assert all(s.check for s in res["march"].iterations)
+
+
+def test_small_halo_check_is_exact_on_a_planted_leak():
+    """Lower a patch inside a converged (certified) grid and march from there with halo=1: the march
+    must not stop before the certificate passes again (a check that skipped a cell whose stencil
+    changed would stop early and leave leaky cells)."""
+    sysm = Cruise()
+    g = Grid([-20, 20], [20, 80], [41, 41])
+    v, r = g.mesh()
+    st = SolverSettings(scheme="weno5", rk_order=1, eps=10.5, band_below=3.0, tol=1e-3, halo=1)
+    done = BoundaryMarch(g, sysm, st).run(sysm.failure_margin([v, r]))
+    assert certify(g, sysm, done.values, "weno5", 10.5, 1e-3, below=3.0).leaky_cells == 0
+    start = done.values.copy()
+    i, j = np.argmin(np.abs(g.axes[0] - 0.0)), np.argmin(np.abs(g.axes[1] - 50.0))
+    start[i - 1:i + 2, j - 1:j + 2] -= 4.0  # a dent: its neighbours now leak into it
+    assert certify(g, sysm, start, "weno5", 10.5, 1e-3, below=3.0).leaky_cells > 0
+    again = BoundaryMarch(g, sysm, st).run(start)
+    assert again.stop_reason == "no_leaks"
+    assert certify(g, sysm, again.values, "weno5", 10.5, 1e-3, below=3.0).leaky_cells == 0
 
 
 @pytest.mark.parametrize("bad", [0, -1, 1.5, True, "1"])

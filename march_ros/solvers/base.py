@@ -50,8 +50,9 @@ class SolverSettings:
             (default): the scheme's stencil radius, exactly the cells whose
             Hamiltonian can change (Algorithm 1). A smaller halo (e.g. 1)
             re-checks fewer cells per iteration; when it finds no leaks, the
-            whole band is evaluated once and the march goes on from any leaky
-            cells with the full radius, so it stops on the same condition.
+            band cells whose stencil changed since they were last evaluated are
+            evaluated (a check) and the march goes on from any leaky ones; it
+            stops at a check without leaks, i.e. on the same condition.
     """
 
     scheme: str = "weno5"

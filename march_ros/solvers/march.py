@@ -8,18 +8,24 @@
 
 ``dilate`` is the cross of the scheme's stencil radius: exactly the cells whose
 Hamiltonian can change when Q_k^- changes. With ``halo`` set smaller, the march
-first dilates by that radius (fewer cells re-checked per iteration); when that
-finds no leaks, every band cell is evaluated once (an iteration of its own in the
-stats) and the march goes on from the leaky ones with the full radius, so it
-stops on the same condition: no band cell leaks. Each iteration's time step comes
-from the CFL bound of Q_k alone (``time_step: local``: each cell's own bound). Every per-iteration cost is in the number of
-cells of Q_k (the kernel count is kept incrementally; the one O(grid) pass per
-iteration is a byte scan of the dilation mark).
+dilates by that radius (fewer cells re-checked per iteration); when that finds no
+leaks, the next iteration is a *check*: Q = the cells whose stencil (full radius)
+holds a cell lowered since the previous check (Q_0 is the first check), within
+the band. Every other band cell was evaluated non-leaky before and nothing its
+Hamiltonian reads has changed since, so a check with no leaky cell means no band
+cell leaks: the march stops on Algorithm 1's condition. A check with leaky cells
+updates them like any iteration and the radius-``halo`` march goes on. Each
+iteration's time step comes from the CFL bound of Q_k alone (``time_step:
+local``: each cell's own bound). Every per-iteration cost is in the number of
+cells of Q_k (the kernel count is kept incrementally; the grid-sized passes are
+the byte scan of the dilation mark, or for a set of 1/8 of the grid or more the
+dense dilation, and one scan of the changed-cells mask per check).
 """
 from __future__ import annotations
 
 import numpy as np
 
+from .. import dilation
 from ..result import IterationStats, RefineResult
 from ..time_integration import euler_update_leaky, tvd_rk_update
 from .base import Solver
@@ -45,12 +51,19 @@ class BoundaryMarch(Solver):
         stats: list[IterationStats] = []
         bar = self._bar()
         stop = "max_iterations"
-        halo = self.evaluator.radius if s.halo is None else min(int(s.halo), self.evaluator.radius)
+        radius = self.evaluator.radius
+        halo = radius if s.halo is None else min(int(s.halo), radius)
+        # cells lowered since the last check, and when each cell was last evaluated / lowered
+        # (iteration numbers; only needed when the halo is smaller than the stencil)
+        changed = np.zeros(self.grid.size, dtype=bool) if halo < radius else None
+        if changed is not None:
+            last_eval = np.full(self.grid.size, -1, dtype=np.int32)
+            last_change = np.full(self.grid.size, -1, dtype=np.int32)
+        check = True  # Q_0 evaluates the whole band
         for it in range(int(s.max_iterations)):
-            if q.size == 0 and halo < self.evaluator.radius:
-                q, halo = self._recheck_band(v, certified, it, kernel, stats, bar), self.evaluator.radius
-                continue
-            if q.size == 0:
+            if q.size == 0 and not check:  # the small halo ran out of band cells: check
+                q, check = self._check_cells(v, certified, changed, mark, last_change, last_eval), True
+            if q.size == 0:  # an empty band or an empty check: nothing left that can leak
                 stop = "no_leaks"
                 break
             ti = self.now()
@@ -62,16 +75,22 @@ class BoundaryMarch(Solver):
             else:
                 qm, gained, dt, stages = self._rk_step(v, q, ev)
             kernel += gained
-            st = IterationStats(it, int(q.size), int(qm.size), int(q.size + stages), kernel, dt, self.now() - ti)
+            if changed is not None:
+                changed[qm] = True
+                last_eval[q] = it
+                last_change[qm] = it
+            st = IterationStats(it, int(q.size), int(qm.size), int(q.size + stages), kernel, dt, self.now() - ti,
+                                check=check)
             stats.append(st)
             self._report(st, bar)
-            if qm.size == 0 and halo < self.evaluator.radius:
-                q = np.zeros(0, dtype=np.int64)  # the next iteration re-checks the whole band
-                continue
-            if qm.size == 0:
+            if qm.size == 0 and (check or changed is None):
                 stop = "no_leaks"
                 break
+            if qm.size == 0:  # the small-halo march found no leaks: check what it may have missed
+                q, check = self._check_cells(v, certified, changed, mark, last_change, last_eval), True
+                continue
             q = self.evaluator.neighbours_in_band(qm, v, -s.below, s.eps, mark, radius=halo)
+            check = changed is None  # with the full radius every iteration is a check
         if kernel == 0:
             stop = "empty_kernel"
         return self._finish(v, stop, stats, t0, bar)
@@ -91,20 +110,20 @@ class BoundaryMarch(Solver):
         return qm, int(np.count_nonzero(v[qm] >= 0)) - before, float(np.min(step)), stages
 
     def _band_cells(self, v: np.ndarray, certified: np.ndarray | None) -> np.ndarray:
-        """Flat cells of the band of ``v`` that are not in C (Q_0, and the whole-band re-check)."""
+        """Flat cells of the band of ``v`` that are not in C (Q_0)."""
         band = self.settings.in_band(v)
         if certified is not None:
             band &= ~certified
         return np.flatnonzero(band)
 
-    def _recheck_band(self, v, certified, it, kernel, stats, bar) -> np.ndarray:
-        """Evaluate every band cell (not in C) once; return the leaky ones (one stats row)."""
+    def _check_cells(self, v, certified, changed, mark, last_change, last_eval) -> np.ndarray:
+        """The band cells (not in C) whose full-radius stencil holds a cell lowered since the cell was
+        last evaluated (candidates: the stencil-radius dilation of the cells lowered since the last
+        check, which ``changed`` holds and is cleared of)."""
         s = self.settings
-        ti = self.now()
-        cells = self._band_cells(v, certified)
-        ham = self.evaluator.evaluate(v, cells).hamiltonian if cells.size else np.zeros(0)
-        leaky = cells[ham < -s.tol]
-        st = IterationStats(it, int(cells.size), int(leaky.size), int(cells.size), kernel, 0.0, self.now() - ti)
-        stats.append(st)
-        self._report(st, bar)
-        return leaky
+        lowered = np.flatnonzero(changed)
+        changed[lowered] = False
+        cells = self.evaluator.neighbours_in_band(lowered, v, -s.below, s.eps, mark)
+        if certified is not None and cells.size:
+            cells = cells[~certified.reshape(-1)[cells]]
+        return dilation.stale_cells(self.grid, self.evaluator.radius, cells, last_change, last_eval)

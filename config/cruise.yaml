@@ -21,7 +21,7 @@ solver:
   eps: 10.5                    # band reaches 10.5 m inside: deeper than any cell the kernel loses
   band_below: 3.0              # and 3 m into the failure side (null: |V| < eps as in Algorithm 1); 2.0: same kernel, but the filter let one of 1000 Monte Carlo starts out by 0.9 mm
   time_step: local             # each cell its own CFL step: same kernel, about half the Hamiltonians
-  halo: 1                      # radius-1 dilate(Q_k^-), one whole-band re-check, then the stencil radius: 7% fewer Hamiltonians, same kernel
+  halo: 1                      # radius-1 dilate(Q_k^-); when no leaks, check the cells whose stencil changed: 7% fewer Hamiltonians, same kernel
   tol: 1.0e-3                  # a cell leaks when H_num < -tol
   boundary: linear             # extrapolation past non-periodic grid edges
   dissipation: auto            # numerical Hamiltonian: upwind for scheme first, llf (local Lax-Friedrichs) otherwise

@@ -27,7 +27,7 @@ solver:
   eps: 4.5
   band_below: null             # symmetric band, Algorithm 1 as written: a truncated band (1.0) gave a 3% larger kernel here (IoU 0.971 vs global)
   time_step: uniform           # NOT local here: per-cell steps erode the llf kernels of ENO2/WENO3/WENO5 (31x25x41x25: -3.7%, 11x9x15x9: -36%)
-  halo: 1                      # radius-1 dilate(Q_k^-) while marching, one whole-band re-check, then the stencil radius
+  halo: 1                      # radius-1 dilate(Q_k^-); when no leaks, check the cells whose stencil changed since their last evaluation
   tol: 1.0e-3
   boundary: linear
   dissipation: auto            # upwind for scheme first (llf erodes its kernel to 0 cells), llf otherwise

@@ -21,7 +21,7 @@ solver:
   band_below: null             # symmetric band: IoU vs global 0.988 (0.966 with band_below 0.5), measured on 31x25x41x25
   time_step: local             # IoU 0.9989 vs uniform steps (21x17x31x17), 2.4x fewer Hamiltonians
   tol: 1.0e-3
-  halo: 1                      # re-check radius-1 halos, then the whole band once, then the stencil radius: 31% fewer Hamiltonians on 75x41x75x41, kernel IoU 0.99986 vs halo null
+  halo: 1                      # radius-1 halos, then checks of the cells whose stencil changed: 32% fewer Hamiltonians on 75x41x75x41 than halo null
   boundary: linear
   dissipation: auto
   max_iterations: 20000

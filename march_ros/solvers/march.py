@@ -19,7 +19,7 @@ iteration's time step comes from the CFL bound of Q_k alone (``time_step:
 local``: each cell's own bound). Every per-iteration cost is in the number of
 cells of Q_k (the kernel count is kept incrementally; the grid-sized passes are
 the byte scan of the dilation mark, or for a set of 1/8 of the grid or more the
-dense dilation, and one scan of the changed-cells mask per check).
+dense dilation, and one scan of the lowering stamps per check).
 """
 from __future__ import annotations
 
@@ -53,16 +53,16 @@ class BoundaryMarch(Solver):
         stop = "max_iterations"
         radius = self.evaluator.radius
         halo = radius if s.halo is None else min(int(s.halo), radius)
-        # cells lowered since the last check, and when each cell was last evaluated / lowered
-        # (iteration numbers; only needed when the halo is smaller than the stencil)
-        changed = np.zeros(self.grid.size, dtype=bool) if halo < radius else None
-        if changed is not None:
+        small = halo < radius
+        if small:  # when each cell was last evaluated / lowered (iteration numbers, -1 = never)
             last_eval = np.full(self.grid.size, -1, dtype=np.int32)
             last_change = np.full(self.grid.size, -1, dtype=np.int32)
         check = True  # Q_0 evaluates the whole band
+        last_check = 0
         for it in range(int(s.max_iterations)):
-            if q.size == 0 and not check:  # the small halo ran out of band cells: check
-                q, check = self._check_cells(v, certified, changed, mark, last_change, last_eval), True
+            if q.size == 0 and not check:  # the small-halo march found no leaks: check what it may have missed
+                q = self._check_cells(v, certified, mark, last_change, last_eval, last_check)
+                check, last_check = True, it
             if q.size == 0:  # an empty band or an empty check: nothing left that can leak
                 stop = "no_leaks"
                 break
@@ -75,22 +75,18 @@ class BoundaryMarch(Solver):
             else:
                 qm, gained, dt, stages = self._rk_step(v, q, ev)
             kernel += gained
-            if changed is not None:
-                changed[qm] = True
+            if small:
                 last_eval[q] = it
                 last_change[qm] = it
             st = IterationStats(it, int(q.size), int(qm.size), int(q.size + stages), kernel, dt, self.now() - ti,
                                 check=check)
             stats.append(st)
             self._report(st, bar)
-            if qm.size == 0 and (check or changed is None):
+            if qm.size == 0 and check:
                 stop = "no_leaks"
                 break
-            if qm.size == 0:  # the small-halo march found no leaks: check what it may have missed
-                q, check = self._check_cells(v, certified, changed, mark, last_change, last_eval), True
-                continue
             q = self.evaluator.neighbours_in_band(qm, v, -s.below, s.eps, mark, radius=halo)
-            check = changed is None  # with the full radius every iteration is a check
+            check = not small  # with the full radius every iteration is a check
         if kernel == 0:
             stop = "empty_kernel"
         return self._finish(v, stop, stats, t0, bar)
@@ -116,13 +112,12 @@ class BoundaryMarch(Solver):
             band &= ~certified
         return np.flatnonzero(band)
 
-    def _check_cells(self, v, certified, changed, mark, last_change, last_eval) -> np.ndarray:
+    def _check_cells(self, v, certified, mark, last_change, last_eval, last_check: int) -> np.ndarray:
         """The band cells (not in C) whose full-radius stencil holds a cell lowered since the cell was
-        last evaluated (candidates: the stencil-radius dilation of the cells lowered since the last
-        check, which ``changed`` holds and is cleared of)."""
+        last evaluated (candidates: the stencil-radius dilation of the cells lowered in or after
+        iteration ``last_check``, the previous check)."""
         s = self.settings
-        lowered = np.flatnonzero(changed)
-        changed[lowered] = False
+        lowered = np.flatnonzero(last_change >= last_check)
         cells = self.evaluator.neighbours_in_band(lowered, v, -s.below, s.eps, mark)
         if certified is not None and cells.size:
             cells = cells[~certified.reshape(-1)[cells]]

@@ -62,10 +62,24 @@ def _problem(args):
         extra["halo"] = args.halo
     if args.cfl is not None:
         extra["cfl"] = args.cfl
+    if args.outside_cells is not None:  # written into the config: 'none' must be able to clear it
+        cfg["solver"] = dict(cfg.get("solver") or {},
+                             outside_cells=None if args.outside_cells == "none" else args.outside_cells)
     if args.warm_start:
         cfg["nominal"] = {"type": "grid_file", "path": args.warm_start}
     return RefineProblem.from_dict(cfg).with_overrides(solver=args.solver, scheme=args.scheme,
                                                        grid_shape=args.grid, eps=args.eps, **extra)
+
+
+def _outside_cells(text: str):
+    """``--outside-cells``: ``stencil``, ``two_stencils``, ``none`` or a whole number of cells."""
+    if text in ("stencil", "two_stencils", "none"):
+        return text
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be stencil, two_stencils, none or a number of cells, "
+                                         f"got {text!r}") from None
 
 
 def _oracle_mask(problem, depth: int):
@@ -133,14 +147,17 @@ def cmd_verify(args) -> int:
 
     dissipation = resolve_dissipation(args.dissipation or settings.get("dissipation", "llf" if settings else "auto"),
                                       scheme)
+    outside = s.get("outside_cells")  # the tube the file was certified on (None: no limit)
     c = certify(vg.grid, _rebuild(vg), vg.values, scheme, eps, tol, boundary, below=below,
-                dissipation=dissipation)
+                dissipation=dissipation, outside_cells=outside)
     out = {"file": args.file, "kernel_cells": vg.kernel_cells, "band_cells": c.band_cells,
            "leaky_cells": c.leaky_cells, "min_hamiltonian": c.min_hamiltonian, "scheme": scheme,
-           "dissipation": dissipation, "eps": eps, "below": below, "tol": tol, "passed": c.passed}
+           "dissipation": dissipation, "eps": eps, "below": below, "outside_cells": outside, "tol": tol,
+           "passed": c.passed}
     print(json.dumps(out) if args.json else
           f"{args.file}: {'CERTIFIED' if c.passed else 'LEAKY'}: {c.leaky_cells} leaky of {c.band_cells} band "
-          f"cells (scheme {scheme}, {dissipation}, band -{below} < V < {eps}, tol {tol}); "
+          f"cells (scheme {scheme}, {dissipation}, band -{below} < V < {eps}"
+          + (f" within {outside} cells of the kernel" if outside is not None else "") + f", tol {tol}); "
           f"kernel {vg.kernel_cells} cells")
     return 0 if c.passed else 3
 
@@ -201,6 +218,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--halo", type=int, metavar="CELLS",
                    help="march: dilate(Q_k^-) radius while marching; when no leaks, check the band cells whose "
                         "stencil changed since their last evaluation (default: the stencil radius throughout)")
+    r.add_argument("--outside-cells", type=_outside_cells, metavar="CELLS|stencil|two_stencils|none",
+                   help="failure side of the band: only cells within CELLS of the kernel (stencil / two_stencils: "
+                        "one / two stencil radii of the scheme; none: no limit)")
     r.add_argument("--warm-start", metavar="FILE", help="start from the values of a .npz (nominal.type grid_file)")
     r.add_argument("--oracle", type=int, metavar="DEPTH",
                    help="MLP nominal only: certify band cells by interval bounds (split depth) and take them out of Q_0")

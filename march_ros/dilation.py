@@ -29,7 +29,7 @@ except ImportError:  # pragma: no cover
     nb = None
     prange = range
 
-__all__ = ["dilate", "dilate_in_band", "stale_cells"]
+__all__ = ["dilate", "dilate_in_band", "stale_cells", "near_kernel", "near_kernel_mask"]
 
 
 def _mark_cross_py(c, shape, strides, periodic, radius, mark, found, count):
@@ -62,7 +62,7 @@ def _mark_cross_py(c, shape, strides, periodic, radius, mark, found, count):
             if j < 0 or j >= n:
                 if not periodic[d]:
                     continue
-                j = j + n if j < 0 else j - n
+                j %= n  # any radius, even one past the axis length
             cc = c + (j - i) * st
             if listing and not mark[cc] & 1:
                 found[count] = cc
@@ -152,18 +152,18 @@ def _dilate_threaded_py(cells, shape, strides, periodic, radius, mark, values, l
     return out
 
 
-def _stale_py(cells, shape, strides, periodic, radius, last_change, last_eval, out):
-    """Write to ``out`` the cells ``c`` with ``last_change[x] >= last_eval[c]`` for some ``x`` in the
+def _any_at_least_py(cells, shape, strides, periodic, radius, a, floor, out):
+    """Write to ``out`` the cells ``c = cells[t]`` with ``a[x] >= floor[t]`` for some ``x`` in the
     cross around ``c`` (``c`` included); return how many."""
     ndim = shape.size
     k = 0
     for t in range(cells.size):
         c = cells[t]
-        seen = last_eval[c]
-        stale = last_change[c] >= seen
+        least = floor[t]
+        hit = a[c] >= least
         rem = c
         d = ndim - 1
-        while d >= 0 and not stale:
+        while d >= 0 and not hit:
             n = shape[d]
             q = rem // n
             i = rem - q * n
@@ -176,12 +176,12 @@ def _stale_py(cells, shape, strides, periodic, radius, last_change, last_eval, o
                 if j < 0 or j >= n:
                     if not periodic[d]:
                         continue
-                    j = j + n if j < 0 else j - n
-                if last_change[c + (j - i) * st] >= seen:
-                    stale = True
+                    j %= n  # any radius, even one past the axis length
+                if a[c + (j - i) * st] >= least:
+                    hit = True
                     break
             d -= 1
-        if stale:
+        if hit:
             out[k] = c
             k += 1
     return k
@@ -195,9 +195,9 @@ if nb is not None:
     _keep = nb.njit(cache=True, inline="always")(_keep_py)
     _dilate = nb.njit(cache=True)(_dilate_py)
     _dilate_threaded = nb.njit(cache=True, parallel=True)(_dilate_threaded_py)
-    _stale = nb.njit(cache=True)(_stale_py)
+    _any_at_least = nb.njit(cache=True)(_any_at_least_py)
 else:  # pragma: no cover
-    _stale = _stale_py
+    _any_at_least = _any_at_least_py
     _mark_cross = _mark_cross_py
     _keep = _keep_py
     _dilate = _dilate_py
@@ -267,12 +267,32 @@ def dilate_in_band(grid, radius: int, cells: np.ndarray, values: np.ndarray, lo:
     return _run(grid, radius, cells, mark, values.reshape(-1), lo, hi, True)
 
 
+def _any_in_cross_at_least(grid, radius: int, cells, a: np.ndarray, floor: np.ndarray) -> np.ndarray:
+    cells = np.ascontiguousarray(cells, dtype=np.int64)
+    out = np.empty(cells.size, dtype=np.int64)
+    k = _any_at_least(cells, np.asarray(grid.shape, dtype=np.int64), grid.strides,
+                      np.asarray(grid.periodic, dtype=np.bool_), int(radius), a, floor, out)
+    return out[:k].copy()
+
+
 def stale_cells(grid, radius: int, cells: np.ndarray, last_change: np.ndarray, last_eval: np.ndarray) -> np.ndarray:
     """Those of ``cells`` whose cross of ``radius`` (the cell included) holds a cell changed at or
     after the cell's own last evaluation: ``last_change[x] >= last_eval[c]`` (iteration numbers,
     flat grid-sized integer arrays; -1 = never). The others' Hamiltonians read nothing new."""
     cells = np.ascontiguousarray(cells, dtype=np.int64)
-    out = np.empty(cells.size, dtype=np.int64)
-    k = _stale(cells, np.asarray(grid.shape, dtype=np.int64), grid.strides, np.asarray(grid.periodic, dtype=np.bool_),
-               int(radius), last_change, last_eval, out)
-    return out[:k].copy()
+    return _any_in_cross_at_least(grid, radius, cells, last_change, np.ascontiguousarray(last_eval[cells]))
+
+
+def near_kernel(grid, radius: int, cells: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """Those of ``cells`` whose cross of ``radius`` (the cell included) holds a kernel cell
+    (``values >= 0``, flat): with ``radius`` the stencil radius, the cells some kernel cell's
+    Hamiltonian reads. Cost in the number of ``cells``."""
+    cells = np.ascontiguousarray(cells, dtype=np.int64)
+    return _any_in_cross_at_least(grid, radius, cells, values.reshape(-1), np.zeros(cells.size))
+
+
+def near_kernel_mask(grid, radius: int, values: np.ndarray) -> np.ndarray:
+    """Flat mask of every cell within the cross of ``radius`` of a kernel cell (``values >= 0``)."""
+    mask = np.zeros(grid.size, dtype=bool)
+    mask[dilate(grid, radius, np.flatnonzero(values.reshape(-1) >= 0))] = True
+    return mask

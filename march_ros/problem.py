@@ -215,7 +215,8 @@ class RefineProblem:
         result.certificate = certify(self.grid, self.dynamics, result.values, self.settings.scheme,
                                      self.certificate_eps, self.certificate_tol, self.settings.boundary,
                                      exclude=certified, below=self.certificate_below,
-                                     dissipation=self.settings.dissipation)
+                                     dissipation=self.settings.dissipation,
+                                     outside_cells=self.settings.outside_cells)
         return result
 
     def value_grid(self, result: RefineResult) -> ValueGrid:

@@ -33,7 +33,8 @@ class IterationStats:
 class Certificate:
     """Independent check of a value grid: Hamiltonians recomputed on the whole band.
 
-    ``leaky_cells`` counts band cells (-below < V < eps) whose numerical Hamiltonian
+    ``leaky_cells`` counts band cells (-below < V < eps; with ``outside_cells``, failure-side
+    cells only within that many cells of the kernel) whose numerical Hamiltonian
     is below ``-tol``; 0 means no boundary cell leaks, i.e. the zero superlevel
     set is control invariant to the tolerance of the scheme.
     """
@@ -46,6 +47,7 @@ class Certificate:
     scheme: str
     excluded_cells: int = 0
     below: float = 0.0
+    outside_cells: int | None = None
 
     @property
     def passed(self) -> bool:

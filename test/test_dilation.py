@@ -26,7 +26,7 @@ def brute_force(shape, periodic, radius, cells):
 
 @pytest.mark.parametrize("shape,periodic", [((7, 9), (False, False)), ((5, 6, 8), (False, True, False)),
                                             ((6, 5, 7, 4), (False, False, True, True))])
-@pytest.mark.parametrize("radius", [1, 2, 3])
+@pytest.mark.parametrize("radius", [1, 2, 3, 6])  # 6: past the length of the periodic axes of 4 and 7
 def test_dilate_matches_brute_force(shape, periodic, radius):
     grid = Grid(lo=[0.0] * len(shape), hi=[1.0] * len(shape), shape=shape, periodic=periodic)
     rng = np.random.default_rng(radius)
@@ -121,3 +121,22 @@ def test_stale_cells_matches_brute_force(shape, periodic, radius):
             if last_change[brute_force(shape, periodic, radius, np.array([c]))].max() >= last_eval[c]]
     np.testing.assert_array_equal(stale_cells(grid, radius, cells, last_change, last_eval), want)
     assert 0 < len(want) < cells.size  # both outcomes occur
+
+
+@pytest.mark.parametrize("shape,periodic", [((7, 9), (False, True)), ((6, 5, 7, 4), (False, False, True, True))])
+@pytest.mark.parametrize("radius", [1, 3, 6])
+def test_near_kernel_matches_brute_force(shape, periodic, radius):
+    """near_kernel keeps a cell when its cross holds a kernel cell (V >= 0); near_kernel_mask is the same
+    test on every cell."""
+    from march_ros.dilation import near_kernel, near_kernel_mask
+
+    grid = Grid(lo=[0.0] * len(shape), hi=[1.0] * len(shape), shape=shape, periodic=periodic)
+    rng = np.random.default_rng(10 + radius)
+    values = -0.01 - rng.random(grid.size)
+    values[rng.choice(grid.size, 2, replace=False)] = [0.0, 0.3]  # two kernel cells (V = 0 counts)
+    reach = np.zeros(grid.size, dtype=bool)
+    reach[brute_force(shape, periodic, radius, np.flatnonzero(values >= 0))] = True
+    cells = np.unique(rng.integers(0, grid.size, size=grid.size // 2))
+    np.testing.assert_array_equal(near_kernel(grid, radius, cells, values), cells[reach[cells]])
+    np.testing.assert_array_equal(near_kernel_mask(grid, radius, values), reach)
+    assert 0 < reach[cells].sum() < cells.size  # both outcomes occur

@@ -7,13 +7,26 @@ from typing import Callable
 
 import numpy as np
 
+from .. import dilation
 from ..dynamics import ControlAffineDynamics
 from ..grid import Grid
 from ..hamiltonian import DISSIPATIONS, HamiltonianEvaluator
 from ..result import IterationStats, RefineResult
 from ..time_integration import RK_ORDERS, TIME_STEPS, cfl_time_step, local_time_steps
 
-__all__ = ["SolverSettings", "Solver", "Cancelled"]
+__all__ = ["SolverSettings", "Solver", "Cancelled", "OUTSIDE_STENCILS", "outside_reach"]
+
+#: the ``outside_cells`` keywords: that many stencil radii
+OUTSIDE_STENCILS = {"stencil": 1, "two_stencils": 2}
+
+
+def outside_reach(outside_cells: int | str | None, stencil_radius: int) -> int | None:
+    """The ``outside_cells`` setting in cells for a scheme of ``stencil_radius`` (None: no limit)."""
+    if outside_cells is None:
+        return None
+    if isinstance(outside_cells, str):
+        return OUTSIDE_STENCILS[outside_cells] * int(stencil_radius)
+    return int(outside_cells)
 
 
 class Cancelled(Exception):
@@ -53,6 +66,12 @@ class SolverSettings:
             band cells whose stencil changed since they were last evaluated are
             evaluated (a check) and the march goes on from any leaky ones; it
             stops at a check without leaks, i.e. on the same condition.
+        outside_cells: width of the band on the failure side in cells: a cell with ``V < 0``
+            belongs to the band only while a kernel cell (``V >= 0``) lies within this many
+            cells of it along an axis (the narrow-band tube of level-set methods). ``stencil``:
+            the scheme's stencil radius, i.e. exactly the cells that kernel cells' Hamiltonians
+            read; cells further out are frozen. None (default): no such limit, only ``band_below``.
+            All three solvers and the certificate use the same band.
     """
 
     scheme: str = "weno5"
@@ -67,6 +86,7 @@ class SolverSettings:
     band_below: float | None = None
     time_step: str = "uniform"
     halo: int | None = None
+    outside_cells: int | str | None = None
 
     @property
     def below(self) -> float:
@@ -98,10 +118,20 @@ class SolverSettings:
             raise ValueError(f"dissipation: must be one of {list(DISSIPATIONS)}, got {self.dissipation!r}")
         if int(self.max_iterations) < 1:
             raise ValueError("max_iterations: must be >= 1")
+        oc = self.outside_cells
+        if oc is not None and oc not in OUTSIDE_STENCILS and not (isinstance(oc, int) and not isinstance(oc, bool)
+                                                                  and oc >= 1):
+            raise ValueError(f"outside_cells: must be one of {list(OUTSIDE_STENCILS)}, an integer >= 1 (cells) "
+                             f"or null, got {oc!r}")
         if self.halo is not None and not (isinstance(self.halo, int) and not isinstance(self.halo, bool)
                                           and self.halo >= 1):
             raise ValueError(f"halo: must be an integer >= 1 (cells) or null for the stencil radius, "
                              f"got {self.halo!r}")
+
+    def outside_reach(self, stencil_radius: int) -> int | None:
+        """``outside_cells`` in cells (``stencil`` / ``two_stencils`` resolved from the scheme's
+        ``stencil_radius``), or None."""
+        return outside_reach(self.outside_cells, stencil_radius)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -129,6 +159,21 @@ class Solver:
                                               dissipation=self.settings.dissipation)
         self.progress = progress
         self.show_progress = show_progress
+        self.reach = self.settings.outside_reach(self.evaluator.radius)
+
+    def band_mask(self, values: np.ndarray) -> np.ndarray:
+        """Flat mask of the band of flat ``values``: ``-below < V < eps``, and with
+        ``outside_cells`` only the failure-side cells within that many cells of the kernel."""
+        band = self.settings.in_band(values)
+        if self.reach is not None:
+            band &= dilation.near_kernel_mask(self.grid, self.reach, values)
+        return band
+
+    def in_reach(self, cells: np.ndarray, values: np.ndarray) -> np.ndarray:
+        """Those of ``cells`` within ``outside_cells`` of a kernel cell (all of them when unset)."""
+        if self.reach is None or cells.size == 0:
+            return cells
+        return dilation.near_kernel(self.grid, self.reach, cells, values)
 
     def check_values(self, values: np.ndarray) -> np.ndarray:
         """Validate initial values; return a float64 C-contiguous copy."""

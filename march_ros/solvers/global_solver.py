@@ -15,7 +15,8 @@ class GlobalReachability(Solver):
 
     Converged when, in one step, the kernel did not change and no cell near
     the zero level set (the band ``-band_below < V < eps``) moved faster than ``tol``
-    (``max |min(0, H_num)| < tol``). Far from the zero level, first-order
+    (``max |min(0, H_num)| < tol``; with ``outside_cells`` the band's failure side is the
+    tube within that many cells of the kernel, as for the march). Far from the zero level, first-order
     dissipation keeps lowering values for ever, so that region is not judged.
     """
 
@@ -35,7 +36,7 @@ class GlobalReachability(Solver):
         for it in range(int(s.max_iterations)):
             ti = self.now()
             first = self.rate(v, cells)
-            near = s.in_band(v)
+            near = self.band_mask(v)
             moving = int(np.count_nonzero(first[near] < -s.tol))
             count = tvd_rk_update(v, cells, self.rate, step, s.rk_order, first_rate=first) + cells.size
             new_kernel = v >= 0

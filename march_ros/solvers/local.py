@@ -17,7 +17,8 @@ class LocalReachability(Solver):
     value is above ``-band_below``); each step lowers the cells of the active set
     that still fall faster than ``tol`` (``H_num < -tol``), and the next active
     set is the stencil dilation of those changed cells, excluding cells already
-    deeper than ``-band_below`` in the failure set. Unlike the march there is no
+    deeper than ``-band_below`` in the failure set (and, with ``outside_cells``, failure-side
+    cells further than that from the kernel). Unlike the march there is no
     upper band limit: the whole safe side keeps being updated while it moves.
     """
 
@@ -28,7 +29,7 @@ class LocalReachability(Solver):
         t0 = self.now()
         v = self.check_values(initial_values).reshape(-1)
         if changed is None:
-            q = np.flatnonzero(v > -s.below)
+            q = self.in_reach(np.flatnonzero(v > -s.below), v)
         else:
             q = self.evaluator.neighbours(np.flatnonzero(self.check_mask(changed, "changed")))
         kernel = int(np.count_nonzero(v >= 0))
@@ -55,7 +56,7 @@ class LocalReachability(Solver):
             st = IterationStats(it, int(q.size), int(moved.size), int(count), kernel, dt, self.now() - ti)
             stats.append(st)
             self._report(st, bar)
-            q = self.evaluator.neighbours_in_band(moved, v, -s.below, np.inf, mark)
+            q = self.in_reach(self.evaluator.neighbours_in_band(moved, v, -s.below, np.inf, mark), v)
         if kernel == 0:
             stop = "empty_kernel"
         return self._finish(v, stop, stats, t0, bar)

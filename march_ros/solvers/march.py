@@ -6,6 +6,11 @@
           Q_{k+1} = dilate(Q_k^-) within {|V_{k+1}| < eps}
     until Q_k^- is empty ("no_leaks"); an empty kernel is a failure ("empty_kernel").
 
+With ``outside_cells`` the band on the failure side is also a tube: a cell with
+V < 0 stays in it only while a kernel cell lies within that many cells (the
+stencil radius: the cells kernel Hamiltonians read); the kernel only shrinks, so
+the tube only shrinks, and each candidate set is filtered in its own size.
+
 ``dilate`` is the cross of the scheme's stencil radius: exactly the cells whose
 Hamiltonian can change when Q_k^- changes. With ``halo`` set smaller, the march
 dilates by that radius (fewer cells re-checked per iteration); when that finds no
@@ -85,7 +90,7 @@ class BoundaryMarch(Solver):
             if qm.size == 0 and check:
                 stop = "no_leaks"
                 break
-            q = self.evaluator.neighbours_in_band(qm, v, -s.below, s.eps, mark, radius=halo)
+            q = self.in_reach(self.evaluator.neighbours_in_band(qm, v, -s.below, s.eps, mark, radius=halo), v)
             check = not small  # with the full radius every iteration is a check
         if kernel == 0:
             stop = "empty_kernel"
@@ -107,7 +112,7 @@ class BoundaryMarch(Solver):
 
     def _band_cells(self, v: np.ndarray, certified: np.ndarray | None) -> np.ndarray:
         """Flat cells of the band of ``v`` that are not in C (Q_0)."""
-        band = self.settings.in_band(v)
+        band = self.band_mask(v)
         if certified is not None:
             band &= ~certified
         return np.flatnonzero(band)
@@ -118,7 +123,7 @@ class BoundaryMarch(Solver):
         iteration ``last_check``, the previous check)."""
         s = self.settings
         lowered = np.flatnonzero(last_change >= last_check)
-        cells = self.evaluator.neighbours_in_band(lowered, v, -s.below, s.eps, mark)
+        cells = self.in_reach(self.evaluator.neighbours_in_band(lowered, v, -s.below, s.eps, mark), v)
         if certified is not None and cells.size:
             cells = cells[~certified.reshape(-1)[cells]]
         return dilation.stale_cells(self.grid, self.evaluator.radius, cells, last_change, last_eval)

@@ -255,9 +255,9 @@ def test_action_feedback_cancel_and_busy_goal(launch_node, rclpy_node, tmp_path)
     assert all(f.active_cells > 0 for f in feedback)
     good_hash = res.result.problem_hash
 
-    # a long goal (201x201: ~400 iterations), canceled after three feedback messages
+    # a long goal (global on 201x201: ~200 steps of the whole grid, seconds), canceled after three feedbacks
     fb2 = []
-    big = _request(shape=(201, 201), force=True, cls=RefineAction.Goal)
+    big = _request(shape=(201, 201), solver="global", force=True, cls=RefineAction.Goal)
     gh2 = _wait(executor, ac.send_goal_async(big, feedback_callback=lambda f: fb2.append(f.feedback)), proc)
     assert gh2.accepted
     deadline = time.monotonic() + 30
@@ -280,7 +280,7 @@ def test_action_feedback_cancel_and_busy_goal(launch_node, rclpy_node, tmp_path)
     assert all(g >= 0.099 for g in gaps), gaps
     msg = _latest_grid(node, executor, topic, proc)
     assert msg.problem_hash == good_hash and msg.kernel_cells == CRUISE_KERNEL_75
-    big_hash = RefineProblem.from_file(str(CRUISE)).with_overrides(grid_shape=[201, 201]).problem_hash()
+    big_hash = RefineProblem.from_file(str(CRUISE)).with_overrides(solver="global", grid_shape=[201, 201]).problem_hash()
     assert res2.result.problem_hash == big_hash
     assert not (tmp_path / "grids" / f"{big_hash}.npz").exists()
     # the node is free again

@@ -17,6 +17,11 @@ is the whole grid) is dilated densely instead: the set as a grid-shaped mask,
 OR-ed with its shifts along each axis (numpy slices, periodic axes wrapped), then
 the band test and ``flatnonzero``; the same sorted list, about three times faster
 there, and still within a constant factor of the number of cells.
+
+Two filters walk each given cell's cross and stop at the first hit, so their cost
+is in the number of cells given: ``stale_cells`` (a cell changed since the cell
+was last evaluated) and ``near_kernel`` (a kernel cell within reach: the tube of
+``outside_cells``).
 """
 from __future__ import annotations
 

@@ -68,10 +68,11 @@ class SolverSettings:
             stops at a check without leaks, i.e. on the same condition.
         outside_cells: width of the band on the failure side in cells: a cell with ``V < 0``
             belongs to the band only while a kernel cell (``V >= 0``) lies within this many
-            cells of it along an axis (the narrow-band tube of level-set methods). ``stencil``:
-            the scheme's stencil radius, i.e. exactly the cells that kernel cells' Hamiltonians
-            read; cells further out are frozen. None (default): no such limit, only ``band_below``.
-            All three solvers and the certificate use the same band.
+            cells of it along an axis (the narrow-band tube of level-set methods); cells further
+            out are frozen. ``stencil``: the scheme's stencil radius, exactly the cells kernel
+            cells' Hamiltonians read; ``two_stencils``: twice that, also the cells *their*
+            Hamiltonians read; or a number of cells. None (default): no such limit, only
+            ``band_below``. All three solvers and the certificate use the same band.
     """
 
     scheme: str = "weno5"

@@ -180,3 +180,28 @@ def test_small_halo_check_is_exact_on_a_planted_leak():
 def test_halo_setting_is_validated(bad):
     with pytest.raises(ValueError, match="halo"):
         SolverSettings(halo=bad).validate()
+
+
+def test_march_work_does_not_grow_with_the_grid():
+    """The cruise problem on the same cells with r stretched from [20, 80] to [20, 500] m (8x the cells):
+    the march evaluates exactly the same Hamiltonians in the same iterations and ends at the same values
+    on the common cells; global's work grows with the grid."""
+    import copy
+
+    from march_ros.problem import RefineProblem, load_config
+
+    def solve(factor, solver):
+        cfg = copy.deepcopy(load_config("config/cruise.yaml"))
+        cfg["grid"] = {"lo": [-20.0, 20.0], "hi": [20.0, 20.0 + 60.0 * factor], "shape": [75, 80 * factor + 1]}
+        cfg["solver"]["name"] = solver
+        return RefineProblem(cfg).solve()
+
+    small, big = solve(1, "march"), solve(8, "march")
+    assert big.grid.size == 75 * 641 and small.grid.size == 75 * 81
+    assert big.hamiltonians == small.hamiltonians and len(big.iterations) == len(small.iterations)
+    assert [s.active_cells for s in big.iterations] == [s.active_cells for s in small.iterations]
+    np.testing.assert_array_equal(big.values[:, :81], small.values)
+    assert big.kernel_cells == small.kernel_cells and big.certificate.leaky_cells == 0
+    g_small, g_big = solve(1, "global"), solve(8, "global")
+    assert g_big.kernel_cells == g_small.kernel_cells == small.kernel_cells
+    assert g_big.hamiltonians >= 7 * g_small.hamiltonians

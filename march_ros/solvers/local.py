@@ -31,7 +31,7 @@ class LocalReachability(Solver):
         if changed is None:
             q = self.in_reach(np.flatnonzero(v > -s.below), v)
         else:
-            q = self.evaluator.neighbours(np.flatnonzero(self.check_mask(changed, "changed")))
+            q = self.in_reach(self.evaluator.neighbours(np.flatnonzero(self.check_mask(changed, "changed"))), v)
         kernel = int(np.count_nonzero(v >= 0))
         mark = np.zeros(self.grid.size, dtype=bool)
         stats: list[IterationStats] = []

@@ -20,7 +20,7 @@ solver:
   cfl: 0.75
   eps: 10.5                    # band reaches 10.5 m inside: deeper than any cell the kernel loses
   band_below: 3.0              # and 3 m into the failure side (null: |V| < eps as in Algorithm 1); 2.0: same kernel, but the filter let one of 1000 Monte Carlo starts out by 0.9 mm
-  outside_cells: two_stencils  # failure side: only cells within 2 stencil radii (6) of the kernel; same kernel and Monte Carlo, 26% fewer Hamiltonians (stencil: 40%, but 1 of 1000 filtered starts left the set)
+  outside_cells: 9             # failure side: only cells within 9 of the kernel (tube; cells it leaves go to -band_below): same kernel and filter Monte Carlo at 75x75 and 201x201, 16% fewer Hamiltonians; README "the tube"
   time_step: local             # each cell its own CFL step: same kernel, about half the Hamiltonians
   halo: 1                      # radius-1 dilate(Q_k^-); when no leaks, check the cells whose stencil changed: 7% fewer Hamiltonians, same kernel
   tol: 1.0e-3                  # a cell leaks when H_num < -tol

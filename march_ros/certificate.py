@@ -8,7 +8,6 @@ from .dynamics import ControlAffineDynamics
 from .grid import Grid
 from .hamiltonian import HamiltonianEvaluator
 from .result import Certificate
-from .solvers.base import outside_reach
 
 __all__ = ["certify"]
 
@@ -16,12 +15,11 @@ __all__ = ["certify"]
 def certify(grid: Grid, dynamics: ControlAffineDynamics, values: np.ndarray, scheme: str = "weno5",
             eps: float = 1.0, tol: float = 1e-3, boundary: str = "linear",
             exclude: np.ndarray | None = None, below: float | None = None,
-            dissipation: str = "auto", outside_cells: int | str | None = None) -> Certificate:
+            dissipation: str = "auto", outside_cells: int | None = None) -> Certificate:
     """Count band cells (``-below < V < eps``, below defaults to eps) whose Hamiltonian is below ``-tol``.
 
-    ``outside_cells`` (cells, or ``stencil`` / ``two_stencils`` for one / two stencil radii) limits the
-    failure side of the band to cells within that many cells of a kernel cell, as the
-    solvers' setting of that name does; None: no limit.
+    ``outside_cells`` limits the failure side of the band to cells within that many cells of a
+    kernel cell, as the solvers' setting of that name does; None: no limit.
 
     It shares no state with the solver that made ``values``: the band is found
     afresh and every band cell is evaluated. ``exclude`` (e.g. oracle-certified
@@ -32,7 +30,7 @@ def certify(grid: Grid, dynamics: ControlAffineDynamics, values: np.ndarray, sch
         raise ValueError(f"values: shape {v.shape} does not match grid shape {grid.shape}")
     ev = HamiltonianEvaluator(grid, dynamics, scheme, boundary, dissipation=dissipation)
     band = (v < eps) & (v > -(eps if below is None else below))
-    reach = outside_reach(outside_cells, ev.radius)
+    reach = None if outside_cells is None else int(outside_cells)
     if reach is not None:
         band &= near_kernel_mask(grid, reach, v).reshape(v.shape)
     excluded = 0

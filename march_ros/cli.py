@@ -72,14 +72,13 @@ def _problem(args):
 
 
 def _outside_cells(text: str):
-    """``--outside-cells``: ``stencil``, ``two_stencils``, ``none`` or a whole number of cells."""
-    if text in ("stencil", "two_stencils", "none"):
+    """``--outside-cells``: a whole number of cells >= 1, or ``none``."""
+    if text == "none":
         return text
     try:
         return int(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"must be stencil, two_stencils, none or a number of cells, "
-                                         f"got {text!r}") from None
+        raise argparse.ArgumentTypeError(f"must be a number of cells or none, got {text!r}") from None
 
 
 def _oracle_mask(problem, depth: int):
@@ -218,9 +217,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--halo", type=int, metavar="CELLS",
                    help="march: dilate(Q_k^-) radius while marching; when no leaks, check the band cells whose "
                         "stencil changed since their last evaluation (default: the stencil radius throughout)")
-    r.add_argument("--outside-cells", type=_outside_cells, metavar="CELLS|stencil|two_stencils|none",
-                   help="failure side of the band: only cells within CELLS of the kernel (stencil / two_stencils: "
-                        "one / two stencil radii of the scheme; none: no limit)")
+    r.add_argument("--outside-cells", type=_outside_cells, metavar="CELLS|none",
+                   help="failure side of the band: only cells within CELLS of the kernel; cells the tube leaves "
+                        "are lowered to the band floor (none: no tube)")
     r.add_argument("--warm-start", metavar="FILE", help="start from the values of a .npz (nominal.type grid_file)")
     r.add_argument("--oracle", type=int, metavar="DEPTH",
                    help="MLP nominal only: certify band cells by interval bounds (split depth) and take them out of Q_0")

@@ -1,8 +1,10 @@
 """The failure side of the band as a tube (``outside_cells``): march, global, local, certificate, CLI.
 
-Cruise 75x75 with the shipped settings (WENO5, RK3, local steps, halo 1, eps 10.5, band_below 3).
-Measured: the march evaluates 122,767 Hamiltonians with two_stencils (6 cells) vs 165,695 without,
-the global 1,535,625 vs 1,653,750; every kernel is the exact one (667 cells).
+Cruise with the shipped settings (WENO5, RK3, local steps, halo 1, eps 10.5, band_below 3).
+Measured on 75x75: the march evaluates 139,455 Hamiltonians with a 9-cell tube vs 165,695 without,
+global 1,535,625 vs 1,653,750; every kernel is the exact one (667 cells). Freezing the cells the
+tube leaves where they were (instead of lowering them to the band floor) let the 401x401 kernel
+hold 22 cells outside the exact kernel with a 6-cell tube; the test on 401x401 below fails then.
 """
 import json
 from dataclasses import replace
@@ -18,67 +20,84 @@ from march_ros.dilation import near_kernel_mask
 BASE = SolverSettings(scheme="weno5", rk_order=3, eps=10.5, band_below=3.0, tol=1e-3, time_step="local", halo=1)
 
 
+def cruise_grid(n: int) -> Grid:
+    return Grid([-20, 20], [20, 80], [n, n])
+
+
 @pytest.fixture(scope="module")
 def runs():
     sysm = Cruise()
-    g = Grid([-20, 20], [20, 80], [75, 75])
+    g = cruise_grid(75)
     l = sysm.failure_margin(g.mesh())
     out = {"full": BoundaryMarch(g, sysm, BASE).run(l)}
-    for oc in ("stencil", "two_stencils"):
-        st = replace(BASE, outside_cells=oc)
-        out[oc] = BoundaryMarch(g, sysm, st).run(l)
-        out["global_" + oc] = GlobalReachability(g, sysm, st).run(l)
-    out["local_two_stencils"] = LocalReachability(g, sysm, replace(BASE, outside_cells="two_stencils")).run(l)
+    for width in (3, 9):
+        st = replace(BASE, outside_cells=width)
+        out[width] = BoundaryMarch(g, sysm, st).run(l)
+        out[f"global_{width}"] = GlobalReachability(g, sysm, st).run(l)
+    out["local_9"] = LocalReachability(g, sysm, replace(BASE, outside_cells=9)).run(l)
     return sysm, g, l, cruise_exact_kernel(sysm, *g.mesh()), out
 
 
-@pytest.mark.parametrize("oc", ["stencil", "two_stencils"])
-def test_tube_keeps_the_exact_kernel_with_fewer_hamiltonians(runs, oc):
+@pytest.mark.parametrize("width", [3, 9])
+def test_tube_keeps_the_exact_kernel_with_fewer_hamiltonians(runs, width):
     _, _, _, exact, out = runs
-    full, tube, glob = out["full"], out[oc], out["global_" + oc]
+    full, tube, glob = out["full"], out[width], out[f"global_{width}"]
     assert tube.stop_reason == "no_leaks" and glob.stop_reason == "converged"
     np.testing.assert_array_equal(tube.kernel, full.kernel)
     np.testing.assert_array_equal(glob.kernel, full.kernel)
     np.testing.assert_array_equal(full.kernel, exact)
-    assert tube.hamiltonians < 0.8 * full.hamiltonians
+    assert tube.hamiltonians < 0.9 * full.hamiltonians
     # the acceptance figure of issue 2, both solvers on the same band: >= 10x fewer Hamiltonians
     assert glob.hamiltonians >= 10 * tube.hamiltonians
 
 
 def test_local_solver_uses_the_tube(runs):
-    _, _, _, exact, out = runs
-    loc = out["local_two_stencils"]
+    _, g, _, exact, out = runs
+    loc = out["local_9"]
     assert loc.stop_reason == "converged"
     np.testing.assert_array_equal(loc.kernel, exact)
+    outside = (loc.values < 0) & ~near_kernel_mask(g, 9, loc.values).reshape(g.shape)
+    assert np.any(loc.values[outside] == -3.0)  # local lowers the cells the tube leaves as the march does
 
 
-def test_cells_beyond_the_tube_are_frozen_and_not_judged(runs):
-    """Cells further than 6 cells from the kernel keep a value the full band would still lower: the
-    certificate on the tube passes, on the whole value band it finds those cells leaky."""
+def test_cells_the_tube_leaves_sit_at_the_band_floor(runs):
+    """Cells further than 9 cells from the final kernel that the march ever touched hold -band_below or
+    less (never a value above what the full band leaves them); the certificate on the tube passes, and a
+    planted leak inside it is found."""
     sysm, g, l, _, out = runs
-    tube = out["two_stencils"].values
-    reach = near_kernel_mask(g, 6, tube).reshape(g.shape)
-    value_band = (l < 10.5) & (l > -3.0)
-    frozen = value_band & ~reach
-    assert frozen.any()
-    lowered_by_full = out["full"].values < l
-    assert np.any(frozen & lowered_by_full & (tube == l)), "the tube froze nothing the full band moves"
-    on_tube = certify(g, sysm, tube, "weno5", 10.5, 1e-3, below=3.0, outside_cells="two_stencils")
-    assert on_tube.leaky_cells == 0 and on_tube.outside_cells == 6
+    tube, full = out[9].values, out["full"].values
+    reach = near_kernel_mask(g, 9, tube).reshape(g.shape)
+    touched = tube != l
+    left = touched & ~reach
+    assert left.sum() > 50
+    assert np.all(tube[left] <= -3.0)  # at the floor, or below it where a step had overshot it before
+    assert np.count_nonzero(tube[left] == -3.0) > 50
+    assert np.all(tube[~reach] <= np.maximum(full[~reach], -3.0))
+    on_tube = certify(g, sysm, tube, "weno5", 10.5, 1e-3, below=3.0, outside_cells=9)
+    assert on_tube.leaky_cells == 0 and on_tube.outside_cells == 9
     assert on_tube.band_cells == int(((tube < 10.5) & (tube > -3.0) & reach).sum())
-    assert certify(g, sysm, tube, "weno5", 10.5, 1e-3, below=3.0).leaky_cells > 0
-
-
-def test_certificate_on_the_tube_still_finds_a_planted_leak(runs):
-    sysm, g, _, _, out = runs
-    v = out["two_stencils"].values.copy()
+    v = tube.copy()
     i = int(np.argmin(np.abs(g.axes[0] - 15.0)))
     j = int(np.argmin(np.abs(g.axes[1] - 45.0)))
     v[i - 1:i + 2, j - 1:j + 2] = 0.5  # claim safety closing at 15 m/s 5 m from r_min
-    assert certify(g, sysm, v, "weno5", 10.5, 1e-3, below=3.0, outside_cells="two_stencils").leaky_cells > 0
+    assert certify(g, sysm, v, "weno5", 10.5, 1e-3, below=3.0, outside_cells=9).leaky_cells > 0
 
 
-@pytest.mark.parametrize("bad", [0, -2, 2.5, True, "three", "Stencil"])
+def test_tube_never_adds_cells_outside_the_exact_kernel_on_a_fine_grid():
+    """401x401, 6-cell tube: the kernel may shrink (conservative) but holds no cell outside the exact
+    kernel; measured 19,167 cells vs 19,241 without the tube and 19,243 exact. (Freezing the cells the
+    tube leaves where they were gave 19,263 cells, 22 of them outside the exact kernel.)"""
+    sysm = Cruise()
+    g = cruise_grid(401)
+    l = sysm.failure_margin(g.mesh())
+    exact = cruise_exact_kernel(sysm, *g.mesh())
+    res = BoundaryMarch(g, sysm, replace(BASE, outside_cells=6)).run(l)
+    assert res.stop_reason == "no_leaks"
+    assert not np.any(res.kernel & ~exact)
+    assert res.kernel.sum() >= 0.99 * exact.sum()
+
+
+@pytest.mark.parametrize("bad", [0, -2, 2.5, True, "three", "stencil"])
 def test_outside_cells_is_validated(bad):
     with pytest.raises(ValueError, match="outside_cells"):
         SolverSettings(outside_cells=bad).validate()
@@ -86,16 +105,18 @@ def test_outside_cells_is_validated(bad):
 
 def test_cli_sets_clears_and_verifies_the_tube(tmp_path, capsys):
     r, n = str(tmp_path / "R.npz"), str(tmp_path / "N.npz")
-    assert main(["refine", "--grid", "41,41", "--outside-cells", "stencil", "--out", r, "--json"]) == 0
+    assert main(["refine", "--grid", "41,41", "--outside-cells", "4", "--out", r, "--json"]) == 0
     tube = json.loads(capsys.readouterr().out)
-    assert tube["certificate"]["outside_cells"] == 3 and tube["leaky_cells"] == 0
+    assert tube["certificate"]["outside_cells"] == 4 and tube["leaky_cells"] == 0
     assert main(["refine", "--grid", "41,41", "--outside-cells", "none", "--out", n, "--json"]) == 0
     full = json.loads(capsys.readouterr().out)
     assert full["certificate"]["outside_cells"] is None
     assert full["certificate"]["band_cells"] > tube["certificate"]["band_cells"]
     assert main(["verify", r, "--json"]) == 0  # the file's own tube
     got = json.loads(capsys.readouterr().out)
-    assert got["outside_cells"] == 3 and got["band_cells"] == tube["certificate"]["band_cells"]
+    assert got["outside_cells"] == 4 and got["band_cells"] == tube["certificate"]["band_cells"]
     with pytest.raises(SystemExit):
         main(["refine", "--grid", "41,41", "--outside-cells", "wide"])
     assert "--outside-cells" in capsys.readouterr().err
+    assert main(["refine", "--grid", "41,41", "--outside-cells", "0"]) == 2
+    assert "outside_cells" in capsys.readouterr().err

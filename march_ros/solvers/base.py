@@ -14,19 +14,7 @@ from ..hamiltonian import DISSIPATIONS, HamiltonianEvaluator
 from ..result import IterationStats, RefineResult
 from ..time_integration import RK_ORDERS, TIME_STEPS, cfl_time_step, local_time_steps
 
-__all__ = ["SolverSettings", "Solver", "Cancelled", "OUTSIDE_STENCILS", "outside_reach"]
-
-#: the ``outside_cells`` keywords: that many stencil radii
-OUTSIDE_STENCILS = {"stencil": 1, "two_stencils": 2}
-
-
-def outside_reach(outside_cells: int | str | None, stencil_radius: int) -> int | None:
-    """The ``outside_cells`` setting in cells for a scheme of ``stencil_radius`` (None: no limit)."""
-    if outside_cells is None:
-        return None
-    if isinstance(outside_cells, str):
-        return OUTSIDE_STENCILS[outside_cells] * int(stencil_radius)
-    return int(outside_cells)
+__all__ = ["SolverSettings", "Solver", "Cancelled"]
 
 
 class Cancelled(Exception):
@@ -66,13 +54,14 @@ class SolverSettings:
             band cells whose stencil changed since they were last evaluated are
             evaluated (a check) and the march goes on from any leaky ones; it
             stops at a check without leaks, i.e. on the same condition.
-        outside_cells: width of the band on the failure side in cells: a cell with ``V < 0``
-            belongs to the band only while a kernel cell (``V >= 0``) lies within this many
-            cells of it along an axis (the narrow-band tube of level-set methods); cells further
-            out are frozen. ``stencil``: the scheme's stencil radius, exactly the cells kernel
-            cells' Hamiltonians read; ``two_stencils``: twice that, also the cells *their*
-            Hamiltonians read; or a number of cells. None (default): no such limit, only
-            ``band_below``. All three solvers and the certificate use the same band.
+        outside_cells: width of the band on the failure side in cells (the narrow-band tube of
+            level-set methods): a cell with ``V < 0`` belongs to the band only while a kernel cell
+            (``V >= 0``) lies within this many cells of it along an axis. A cell the tube leaves
+            (the kernel shrank away from it) is lowered to the band floor ``-below`` and frozen
+            there, so values outside the tube are never above what the full band would leave
+            (freezing them where they were let the cruise kernel grow past the exact one on fine
+            grids). A width trades work for accuracy (README "the tube"); None (default): no
+            tube, only ``band_below``. All three solvers and the certificate use the same band.
     """
 
     scheme: str = "weno5"
@@ -87,7 +76,7 @@ class SolverSettings:
     band_below: float | None = None
     time_step: str = "uniform"
     halo: int | None = None
-    outside_cells: int | str | None = None
+    outside_cells: int | None = None
 
     @property
     def below(self) -> float:
@@ -120,19 +109,13 @@ class SolverSettings:
         if int(self.max_iterations) < 1:
             raise ValueError("max_iterations: must be >= 1")
         oc = self.outside_cells
-        if oc is not None and oc not in OUTSIDE_STENCILS and not (isinstance(oc, int) and not isinstance(oc, bool)
-                                                                  and oc >= 1):
-            raise ValueError(f"outside_cells: must be one of {list(OUTSIDE_STENCILS)}, an integer >= 1 (cells) "
-                             f"or null, got {oc!r}")
+        if oc is not None and not (isinstance(oc, int) and not isinstance(oc, bool) and oc >= 1):
+            raise ValueError(f"outside_cells: must be an integer >= 1 (cells from the kernel) or null for no tube, "
+                             f"got {oc!r}")
         if self.halo is not None and not (isinstance(self.halo, int) and not isinstance(self.halo, bool)
                                           and self.halo >= 1):
             raise ValueError(f"halo: must be an integer >= 1 (cells) or null for the stencil radius, "
                              f"got {self.halo!r}")
-
-    def outside_reach(self, stencil_radius: int) -> int | None:
-        """``outside_cells`` in cells (``stencil`` / ``two_stencils`` resolved from the scheme's
-        ``stencil_radius``), or None."""
-        return outside_reach(self.outside_cells, stencil_radius)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -160,7 +143,7 @@ class Solver:
                                               dissipation=self.settings.dissipation)
         self.progress = progress
         self.show_progress = show_progress
-        self.reach = self.settings.outside_reach(self.evaluator.radius)
+        self.reach = self.settings.outside_cells
 
     def band_mask(self, values: np.ndarray) -> np.ndarray:
         """Flat mask of the band of flat ``values``: ``-below < V < eps``, and with
@@ -175,6 +158,23 @@ class Solver:
         if self.reach is None or cells.size == 0:
             return cells
         return dilation.near_kernel(self.grid, self.reach, cells, values)
+
+    def leave_tube(self, values: np.ndarray, left: np.ndarray, lowered: np.ndarray, mark: np.ndarray) -> np.ndarray:
+        """After the cells ``left`` left the kernel: lower the failure-side band cells that no kernel
+        cell is within ``outside_cells`` of any more to the band floor ``-below`` (out of the band,
+        frozen); return ``lowered`` (sorted) with them added, so that their neighbours are
+        re-evaluated. Cost in the cells within reach of ``left``."""
+        if self.reach is None or left.size == 0:
+            return lowered
+        s = self.settings
+        cand = dilation.dilate_in_band(self.grid, self.reach, left, values, -s.below, 0.0, mark)
+        if cand.size == 0:
+            return lowered
+        out = cand[~np.isin(cand, dilation.near_kernel(self.grid, self.reach, cand, values), assume_unique=True)]
+        if out.size == 0:
+            return lowered
+        values[out] = -s.below
+        return np.union1d(lowered, out)
 
     def check_values(self, values: np.ndarray) -> np.ndarray:
         """Validate initial values; return a float64 C-contiguous copy."""

@@ -18,7 +18,7 @@ class LocalReachability(Solver):
     that still fall faster than ``tol`` (``H_num < -tol``), and the next active
     set is the stencil dilation of those changed cells, excluding cells already
     deeper than ``-band_below`` in the failure set (and, with ``outside_cells``, failure-side
-    cells further than that from the kernel). Unlike the march there is no
+    cells further than that from the kernel, lowered to the band floor as the march does). Unlike the march there is no
     upper band limit: the whole safe side keeps being updated while it moves.
     """
 
@@ -49,10 +49,12 @@ class LocalReachability(Solver):
             dt = float(np.min(step)) if np.size(step) else 0.0
             count = q.size
             if moved.size:
-                before = int(np.count_nonzero(v[moved] >= 0))
+                was_kernel = v[moved] >= 0
                 count += tvd_rk_update(v, moved, self.rate, step, s.rk_order,
                                        first_rate=np.minimum(ev.hamiltonian[moving], 0.0))
-                kernel += int(np.count_nonzero(v[moved] >= 0)) - before
+                left = moved[was_kernel & (v[moved] < 0)]
+                kernel -= int(left.size)
+                moved = self.leave_tube(v, left, moved, mark)  # cells the shrinking tube leaves: to the floor
             st = IterationStats(it, int(q.size), int(moved.size), int(count), kernel, dt, self.now() - ti)
             stats.append(st)
             self._report(st, bar)

@@ -7,9 +7,10 @@
     until Q_k^- is empty ("no_leaks"); an empty kernel is a failure ("empty_kernel").
 
 With ``outside_cells`` the band on the failure side is also a tube: a cell with
-V < 0 stays in it only while a kernel cell lies within that many cells (the
-stencil radius: the cells kernel Hamiltonians read); the kernel only shrinks, so
-the tube only shrinks, and each candidate set is filtered in its own size.
+V < 0 stays in it only while a kernel cell lies within that many cells. The
+kernel only shrinks, so the tube only shrinks; a cell it leaves is lowered to the
+band floor and counts as lowered (its neighbours are re-evaluated and checked),
+and each candidate set is filtered in its own size.
 
 ``dilate`` is the cross of the scheme's stencil radius: exactly the cells whose
 Hamiltonian can change when Q_k^- changes. With ``halo`` set smaller, the march
@@ -73,6 +74,7 @@ class BoundaryMarch(Solver):
                 break
             ti = self.now()
             ev = self.evaluator.evaluate(v, q)
+            before = v[q] if self.reach is not None else None  # (a copy) to find the cells that leave the kernel
             if s.rk_order == 1:  # the common steady-state setting: one compiled pass
                 qm, gained, dt = euler_update_leaky(v, q, ev.hamiltonian, ev.cfl_rate, s.tol, s.cfl, s.max_dt,
                                                     s.time_step == "local")
@@ -80,6 +82,8 @@ class BoundaryMarch(Solver):
             else:
                 qm, gained, dt, stages = self._rk_step(v, q, ev)
             kernel += gained
+            if before is not None and gained < 0:  # cells left the kernel: the tube shrinks
+                qm = self.leave_tube(v, q[(before >= 0) & (v[q] < 0)], qm, mark)
             if small:
                 last_eval[q] = it
                 last_change[qm] = it

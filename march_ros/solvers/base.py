@@ -170,11 +170,15 @@ class Solver:
         cand = dilation.dilate_in_band(self.grid, self.reach, left, values, -s.below, 0.0, mark)
         if cand.size == 0:
             return lowered
-        out = cand[~np.isin(cand, dilation.near_kernel(self.grid, self.reach, cand, values), assume_unique=True)]
+        far = np.ones(cand.size, dtype=bool)
+        far[np.searchsorted(cand, dilation.near_kernel(self.grid, self.reach, cand, values))] = False
+        out = cand[far]  # (near_kernel keeps cand's order, so the search finds each of its cells)
         if out.size == 0:
             return lowered
         values[out] = -s.below
-        return np.union1d(lowered, out)
+        merged = np.concatenate([lowered, out])
+        merged.sort()  # both sorted, may overlap (a cell lowered this iteration that left the tube)
+        return merged[np.concatenate([[True], merged[1:] != merged[:-1]])]
 
     def check_values(self, values: np.ndarray) -> np.ndarray:
         """Validate initial values; return a float64 C-contiguous copy."""

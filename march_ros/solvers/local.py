@@ -17,9 +17,10 @@ class LocalReachability(Solver):
     value is above ``-band_below``); each step lowers the cells of the active set
     that still fall faster than ``tol`` (``H_num < -tol``), and the next active
     set is the stencil dilation of those changed cells, excluding cells already
-    deeper than ``-band_below`` in the failure set (and, with ``outside_cells``, failure-side
-    cells further than that from the kernel, lowered to the band floor as the march does). Unlike the march there is no
-    upper band limit: the whole safe side keeps being updated while it moves.
+    deeper than ``-band_below`` in the failure set (and, with ``outside_cells``,
+    failure-side cells further than that from the kernel, lowered to the band floor
+    as the march does). Unlike the march there is no upper band limit: the whole
+    safe side keeps being updated while it moves.
     """
 
     name = "local"
@@ -48,6 +49,7 @@ class LocalReachability(Solver):
             step = self.time_steps(ev.cfl_rate, moving)
             dt = float(np.min(step)) if np.size(step) else 0.0
             count = q.size
+            leaky = int(moved.size)
             if moved.size:
                 was_kernel = v[moved] >= 0
                 count += tvd_rk_update(v, moved, self.rate, step, s.rk_order,
@@ -55,7 +57,7 @@ class LocalReachability(Solver):
                 left = moved[was_kernel & (v[moved] < 0)]
                 kernel -= int(left.size)
                 moved = self.leave_tube(v, left, moved, mark)  # cells the shrinking tube leaves: to the floor
-            st = IterationStats(it, int(q.size), int(moved.size), int(count), kernel, dt, self.now() - ti)
+            st = IterationStats(it, int(q.size), leaky, int(count), kernel, dt, self.now() - ti)
             stats.append(st)
             self._report(st, bar)
             q = self.in_reach(self.evaluator.neighbours_in_band(moved, v, -s.below, np.inf, mark), v)

@@ -82,12 +82,13 @@ class BoundaryMarch(Solver):
             else:
                 qm, gained, dt, stages = self._rk_step(v, q, ev)
             kernel += gained
+            leaky = int(qm.size)
             if before is not None and gained < 0:  # cells left the kernel: the tube shrinks
                 qm = self.leave_tube(v, q[(before >= 0) & (v[q] < 0)], qm, mark)
             if small:
                 last_eval[q] = it
                 last_change[qm] = it
-            st = IterationStats(it, int(q.size), int(qm.size), int(q.size + stages), kernel, dt, self.now() - ti,
+            st = IterationStats(it, int(q.size), leaky, int(q.size + stages), kernel, dt, self.now() - ti,
                                 check=check)
             stats.append(st)
             self._report(st, bar)

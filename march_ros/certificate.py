@@ -28,7 +28,6 @@ def certify(grid: Grid, dynamics: ControlAffineDynamics, values: np.ndarray, sch
     v = np.asarray(values, dtype=np.float64)
     if v.shape != grid.shape:
         raise ValueError(f"values: shape {v.shape} does not match grid shape {grid.shape}")
-    ev = HamiltonianEvaluator(grid, dynamics, scheme, boundary, dissipation=dissipation)
     band = (v < eps) & (v > -(eps if below is None else below))
     reach = None if outside_cells is None else int(outside_cells)
     if reach is not None:
@@ -39,6 +38,7 @@ def certify(grid: Grid, dynamics: ControlAffineDynamics, values: np.ndarray, sch
         excluded = int(ex.sum())
         band &= ~ex
     cells = np.flatnonzero(band.reshape(-1))
+    ev = HamiltonianEvaluator(grid, dynamics, scheme, boundary, dissipation=dissipation)
     ham = ev.evaluate(np.ascontiguousarray(v).reshape(-1), cells).hamiltonian if cells.size else np.zeros(0)
     return Certificate(band_cells=int(cells.size), leaky_cells=int(np.count_nonzero(ham < -tol)),
                        min_hamiltonian=float(ham.min()) if ham.size else 0.0, tol=float(tol),

@@ -159,6 +159,13 @@ class Solver:
             return cells
         return dilation.near_kernel(self.grid, self.reach, cells, values)
 
+    def band_neighbours(self, cells: np.ndarray, values: np.ndarray, hi: float, mark: np.ndarray,
+                        radius: int | None = None) -> np.ndarray:
+        """The stencil-cross neighbours of ``cells`` (``radius``: default the stencil radius) in the
+        band ``-below < V < hi`` and, with ``outside_cells``, within the tube."""
+        near = self.evaluator.neighbours_in_band(cells, values, -self.settings.below, hi, mark, radius=radius)
+        return self.in_reach(near, values)
+
     def leave_tube(self, values: np.ndarray, left: np.ndarray, lowered: np.ndarray, mark: np.ndarray) -> np.ndarray:
         """After the cells ``left`` left the kernel: lower the failure-side band cells that no kernel
         cell is within ``outside_cells`` of any more to the band floor ``-below`` (out of the band,

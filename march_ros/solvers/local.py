@@ -60,7 +60,7 @@ class LocalReachability(Solver):
             st = IterationStats(it, int(q.size), leaky, int(count), kernel, dt, self.now() - ti)
             stats.append(st)
             self._report(st, bar)
-            q = self.in_reach(self.evaluator.neighbours_in_band(moved, v, -s.below, np.inf, mark), v)
+            q = self.band_neighbours(moved, v, np.inf, mark)
         if kernel == 0:
             stop = "empty_kernel"
         return self._finish(v, stop, stats, t0, bar)

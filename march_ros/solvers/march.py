@@ -95,7 +95,7 @@ class BoundaryMarch(Solver):
             if qm.size == 0 and check:
                 stop = "no_leaks"
                 break
-            q = self.in_reach(self.evaluator.neighbours_in_band(qm, v, -s.below, s.eps, mark, radius=halo), v)
+            q = self.band_neighbours(qm, v, s.eps, mark, radius=halo)
             check = not small  # with the full radius every iteration is a check
         if kernel == 0:
             stop = "empty_kernel"
@@ -128,7 +128,7 @@ class BoundaryMarch(Solver):
         iteration ``last_check``, the previous check)."""
         s = self.settings
         lowered = np.flatnonzero(last_change >= last_check)
-        cells = self.in_reach(self.evaluator.neighbours_in_band(lowered, v, -s.below, s.eps, mark), v)
+        cells = self.band_neighbours(lowered, v, s.eps, mark)
         if certified is not None and cells.size:
             cells = cells[~certified.reshape(-1)[cells]]
         return dilation.stale_cells(self.grid, self.evaluator.radius, cells, last_change, last_eval)

@@ -1,4 +1,14 @@
-"""Independent certificate of a value grid: recompute Hamiltonians on the whole band."""
+"""Independent certificate of a value grid: Hamiltonians recomputed on every cell it depends on.
+
+The cells checked are the *certified region*: the whole zero superlevel set
+``{V >= 0}`` and the failure side above the band floor ``-below < V < 0`` (with
+``outside_cells``, only the failure-side cells within that many cells of the
+kernel), which holds every cell the kernel's stencils read that a solver
+resolves. There is no upper limit: a leaky cell deep inside the kernel fails the
+certificate however thin the band a solver used, so a certificate cannot be made
+to pass by giving it a thinner band. Leaky cells are reported inside the band
+(``V < eps``) and above it separately; a non-finite value or Hamiltonian fails it.
+"""
 from __future__ import annotations
 
 import numpy as np
@@ -9,38 +19,55 @@ from .grid import Grid
 from .hamiltonian import HamiltonianEvaluator
 from .result import Certificate
 
-__all__ = ["certify"]
+__all__ = ["certify", "certified_region"]
+
+
+def certified_region(grid: Grid, values: np.ndarray, below: float, outside_cells: int | None = None) -> np.ndarray:
+    """Mask of the cells a certified ``values`` must hold non-leaky: ``V >= 0``, and ``-below < V < 0``
+    (within ``outside_cells`` cells of a kernel cell when that is set)."""
+    v = np.asarray(values, dtype=np.float64)
+    failure_side = (v < 0) & (v > -float(below))
+    if outside_cells is not None:
+        failure_side &= near_kernel_mask(grid, int(outside_cells), v).reshape(v.shape)
+    return (v >= 0) | failure_side
 
 
 def certify(grid: Grid, dynamics: ControlAffineDynamics, values: np.ndarray, scheme: str = "weno5",
             eps: float = 1.0, tol: float = 1e-3, boundary: str = "linear",
             exclude: np.ndarray | None = None, below: float | None = None,
             dissipation: str = "auto", outside_cells: int | None = None) -> Certificate:
-    """Count band cells (``-below < V < eps``, below defaults to eps) whose Hamiltonian is below ``-tol``.
+    """Count the cells of the certified region whose numerical Hamiltonian is below ``-tol``.
 
-    ``outside_cells`` limits the failure side of the band to cells within that many cells of a
-    kernel cell, as the solvers' setting of that name does; None: no limit.
-
-    It shares no state with the solver that made ``values``: the band is found
-    afresh and every band cell is evaluated. ``exclude`` (e.g. oracle-certified
-    cells) are not counted.
+    ``below`` (default ``eps``) is the depth of the failure side that is checked; ``eps`` only
+    splits the count into leaky cells inside the band (``V < eps``) and above it.
+    ``outside_cells`` limits the failure side to cells within that many cells of a kernel cell,
+    as the solvers' setting of that name does. ``exclude`` (e.g. oracle-certified cells) are not
+    counted. It shares no state with the solver that made ``values``: every cell of the region
+    is evaluated afresh, with the given scheme, dissipation and tolerance.
     """
     v = np.asarray(values, dtype=np.float64)
     if v.shape != grid.shape:
         raise ValueError(f"values: shape {v.shape} does not match grid shape {grid.shape}")
-    band = (v < eps) & (v > -(eps if below is None else below))
-    reach = None if outside_cells is None else int(outside_cells)
-    if reach is not None:
-        band &= near_kernel_mask(grid, reach, v).reshape(v.shape)
+    below = float(eps if below is None else below)
+    nonfinite_values = int(np.count_nonzero(~np.isfinite(v)))
+    region = certified_region(grid, np.where(np.isfinite(v), v, -np.inf), below, outside_cells)
     excluded = 0
     if exclude is not None:
-        ex = np.asarray(exclude, dtype=bool) & band
+        ex = np.asarray(exclude, dtype=bool) & region
         excluded = int(ex.sum())
-        band &= ~ex
-    cells = np.flatnonzero(band.reshape(-1))
+        region &= ~ex
+    cells = np.flatnonzero(region.reshape(-1))
     ev = HamiltonianEvaluator(grid, dynamics, scheme, boundary, dissipation=dissipation)
-    ham = ev.evaluate(np.ascontiguousarray(v).reshape(-1), cells).hamiltonian if cells.size else np.zeros(0)
-    return Certificate(band_cells=int(cells.size), leaky_cells=int(np.count_nonzero(ham < -tol)),
-                       min_hamiltonian=float(ham.min()) if ham.size else 0.0, tol=float(tol),
-                       eps=float(eps), scheme=scheme, excluded_cells=excluded,
-                       below=float(eps if below is None else below), outside_cells=reach)
+    flat = np.ascontiguousarray(v).reshape(-1)
+    ham = ev.evaluate(flat, cells).hamiltonian if cells.size else np.zeros(0)
+    bad = ~np.isfinite(ham)
+    leaky = (ham < -tol) | bad  # a NaN Hamiltonian is never "not leaky"
+    above = flat[cells] >= eps
+    return Certificate(band_cells=int(cells.size), leaky_cells=int(np.count_nonzero(leaky)),
+                       min_hamiltonian=float(np.nanmin(ham)) if ham.size and not bad.all() else 0.0,
+                       tol=float(tol), eps=float(eps), scheme=scheme, excluded_cells=excluded,
+                       below=below, outside_cells=None if outside_cells is None else int(outside_cells),
+                       leaky_in_band=int(np.count_nonzero(leaky & ~above)),
+                       leaky_above_band=int(np.count_nonzero(leaky & above)),
+                       nonfinite_cells=int(np.count_nonzero(bad)) + nonfinite_values,
+                       kernel_cells=int(np.count_nonzero(v >= 0)))

@@ -31,12 +31,14 @@ class IterationStats:
 
 @dataclass
 class Certificate:
-    """Independent check of a value grid: Hamiltonians recomputed on the whole band.
+    """Independent check of a value grid: Hamiltonians recomputed on the certified region.
 
-    ``leaky_cells`` counts band cells (-below < V < eps; with ``outside_cells``, failure-side
-    cells only within that many cells of the kernel) whose numerical Hamiltonian
-    is below ``-tol``; 0 means no boundary cell leaks, i.e. the zero superlevel
-    set is control invariant to the tolerance of the scheme.
+    ``band_cells`` is the number of cells checked: the whole superlevel set ``V >= 0`` and the
+    failure side ``-below < V < 0`` (with ``outside_cells``, only within that many cells of the
+    kernel). ``leaky_cells`` counts those whose numerical Hamiltonian is below ``-tol`` or not
+    finite, split into ``leaky_in_band`` (``V < eps``) and ``leaky_above_band``; it passes when
+    there are none and every value is finite, i.e. the zero superlevel set is control invariant
+    to the tolerance of the scheme.
     """
 
     band_cells: int
@@ -48,10 +50,14 @@ class Certificate:
     excluded_cells: int = 0
     below: float = 0.0
     outside_cells: int | None = None
+    leaky_in_band: int = 0
+    leaky_above_band: int = 0
+    nonfinite_cells: int = 0
+    kernel_cells: int = 0
 
     @property
     def passed(self) -> bool:
-        return self.leaky_cells == 0
+        return self.leaky_cells == 0 and self.nonfinite_cells == 0
 
 
 @dataclass

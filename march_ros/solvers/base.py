@@ -153,6 +153,15 @@ class Solver:
             band &= dilation.near_kernel_mask(self.grid, self.reach, values)
         return band
 
+    def region_mask(self, values: np.ndarray) -> np.ndarray:
+        """Flat mask of the cells a certified result must hold non-leaky: ``V > -below`` (the whole
+        superlevel set and the failure side down to the band floor; with ``outside_cells`` that
+        side only within the tube). No upper limit: ``eps`` is never part of it."""
+        region = values > -self.settings.below
+        if self.reach is not None:
+            region &= dilation.near_kernel_mask(self.grid, self.reach, values)
+        return region
+
     def in_reach(self, cells: np.ndarray, values: np.ndarray) -> np.ndarray:
         """Those of ``cells`` within ``outside_cells`` of a kernel cell (all of them when unset)."""
         if self.reach is None or cells.size == 0:

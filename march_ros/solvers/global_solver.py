@@ -13,11 +13,12 @@ __all__ = ["GlobalReachability"]
 class GlobalReachability(Solver):
     """Vanilla viability iteration on the whole grid, warm-started from given values.
 
-    Converged when, in one step, the kernel did not change and no cell near
-    the zero level set (the band ``-band_below < V < eps``) moved faster than ``tol``
-    (``max |min(0, H_num)| < tol``; with ``outside_cells`` the band's failure side is the
-    tube within that many cells of the kernel, as for the march). Far from the zero level, first-order
-    dissipation keeps lowering values for ever, so that region is not judged.
+    Converged when the last step did not change the kernel and, at the values returned, no cell
+    above the band floor
+    (``V > -band_below``: the whole superlevel set, whatever ``eps`` is) moved faster than
+    ``tol`` (``max |min(0, H_num)| < tol``; with ``outside_cells`` the failure side is the
+    tube within that many cells of the kernel, as for the march). Cells deeper in the
+    failure set are not judged.
     """
 
     name = "global"
@@ -33,11 +34,18 @@ class GlobalReachability(Solver):
         stats: list[IterationStats] = []
         bar = self._bar()
         stop = "max_iterations"
+        changed = True  # the kernel changed in the previous step (none taken yet)
         for it in range(int(s.max_iterations)):
             ti = self.now()
             first = self.rate(v, cells)
-            near = self.band_mask(v)
-            moving = int(np.count_nonzero(first[near] < -s.tol))
+            moving = int(np.count_nonzero(first[self.region_mask(v)] < -s.tol))
+            if moving == 0 and not changed:  # the values as they are: no judged cell moves
+                st = IterationStats(it, int(cells.size), 0, int(cells.size), int(kernel_mask.sum()), 0.0,
+                                    self.now() - ti, check=True)
+                stats.append(st)
+                self._report(st, bar)
+                stop = "converged"
+                break
             count = tvd_rk_update(v, cells, self.rate, step, s.rk_order, first_rate=first) + cells.size
             new_kernel = v >= 0
             changed = bool(np.any(new_kernel != kernel_mask))
@@ -46,9 +54,6 @@ class GlobalReachability(Solver):
                                 self.now() - ti)
             stats.append(st)
             self._report(st, bar)
-            if moving == 0 and not changed:
-                stop = "converged"
-                break
         if not kernel_mask.any():
             stop = "empty_kernel"
         return self._finish(v, stop, stats, t0, bar)

@@ -3,8 +3,19 @@
     Q_0   = {|V_0| < eps} \\ C        (band: -band_below < V < eps when band_below is set)
     loop: H = H_num(V_k) on Q_k;  Q_k^- = {x in Q_k : H < -tol}
           V_{k+1} = V_k + dt * min(0, H)   on Q_k^- only (TVD-RK stages on Q_k^-)
-          Q_{k+1} = dilate(Q_k^-) within {|V_{k+1}| < eps}
-    until Q_k^- is empty ("no_leaks"); an empty kernel is a failure ("empty_kernel").
+          Q_{k+1} = dilate(Q_k^-) within {V_{k+1} > -band_below}
+    until Q_k^- is empty; then once, the sweep: every cell of {V > -band_below} \\ C
+    not evaluated so far (the cells above the band); the march goes on from any
+    leaky cell it finds and stops ("no_leaks") when nothing leaks; an empty kernel is a
+    failure ("empty_kernel").
+
+``eps`` only chooses Q_0: the dilation is not cut off above (a cell of any value
+whose stencil holds a lowered cell is evaluated), and the sweep evaluates the
+superlevel cells that were never reached, so a candidate that is wrong deep
+inside (or a kernel that must shrink by more than ``eps``) is found and marched
+too. At the stop every cell of ``{V > -band_below} \\ C`` has been evaluated
+non-leaky and nothing its Hamiltonian reads has changed since: the condition the
+certificate checks (:mod:`march_ros.certificate`).
 
 With ``outside_cells`` the band on the failure side is also a tube: a cell with
 V < 0 stays in it only while a kernel cell lies within that many cells. The
@@ -16,16 +27,15 @@ and each candidate set is filtered in its own size.
 Hamiltonian can change when Q_k^- changes. With ``halo`` set smaller, the march
 dilates by that radius (fewer cells re-checked per iteration); when that finds no
 leaks, the next iteration is a *check*: Q = the cells whose stencil (full radius)
-holds a cell lowered since the previous check (Q_0 is the first check), within
-the band. Every other band cell was evaluated non-leaky before and nothing its
-Hamiltonian reads has changed since, so a check with no leaky cell means no band
-cell leaks: the march stops on Algorithm 1's condition. A check with leaky cells
-updates them like any iteration and the radius-``halo`` march goes on. Each
-iteration's time step comes from the CFL bound of Q_k alone (``time_step:
-local``: each cell's own bound). Every per-iteration cost is in the number of
-cells of Q_k (the kernel count is kept incrementally; the grid-sized passes are
-the byte scan of the dilation mark, or for a set of 1/8 of the grid or more the
-dense dilation, and one scan of the lowering stamps per check).
+holds a cell lowered since they were last evaluated. Every other evaluated cell was
+non-leaky and nothing its Hamiltonian reads has changed since, so a check with no
+leaky cell means no evaluated cell leaks. A check with leaky cells updates them
+like any iteration and the radius-``halo`` march goes on. Each iteration's time
+step comes from the CFL bound of Q_k alone (``time_step: local``: each cell's own
+bound). Every per-iteration cost is in the number of cells of Q_k (the kernel count
+is kept incrementally; the grid-sized passes are the byte scan of the dilation
+mark, or for a set of 1/8 of the grid or more the dense dilation, one scan of the
+lowering stamps per check, and one scan of the grid for the sweep).
 """
 from __future__ import annotations
 
@@ -60,16 +70,19 @@ class BoundaryMarch(Solver):
         radius = self.evaluator.radius
         halo = radius if s.halo is None else min(int(s.halo), radius)
         small = halo < radius
-        if small:  # when each cell was last evaluated / lowered (iteration numbers, -1 = never)
-            last_eval = np.full(self.grid.size, -1, dtype=np.int32)
-            last_change = np.full(self.grid.size, -1, dtype=np.int32)
+        # when each cell was last evaluated / lowered (iteration numbers, -1 = never)
+        last_eval = np.full(self.grid.size, -1, dtype=np.int32)
+        last_change = np.full(self.grid.size, -1, dtype=np.int32) if small else None
         check = True  # Q_0 evaluates the whole band
+        swept = False  # the cells above the band not reached by the march are evaluated once, at the end
         last_check = 0
         for it in range(int(s.max_iterations)):
             if q.size == 0 and not check:  # the small-halo march found no leaks: check what it may have missed
                 q = self._check_cells(v, certified, mark, last_change, last_eval, last_check)
                 check, last_check = True, it
-            if q.size == 0:  # an empty band or an empty check: nothing left that can leak
+            if q.size == 0 and not swept:  # nothing leaks among the evaluated cells: evaluate the rest once
+                q, swept, check = self._sweep_cells(v, certified, last_eval), True, True
+            if q.size == 0:  # an empty band or an empty check after the sweep: nothing left that can leak
                 stop = "no_leaks"
                 break
             ti = self.now()
@@ -85,17 +98,20 @@ class BoundaryMarch(Solver):
             leaky = int(qm.size)
             if before is not None and gained < 0:  # cells left the kernel: the tube shrinks
                 qm = self.leave_tube(v, q[(before >= 0) & (v[q] < 0)], qm, mark)
+            last_eval[q] = it
             if small:
-                last_eval[q] = it
                 last_change[qm] = it
             st = IterationStats(it, int(q.size), leaky, int(q.size + stages), kernel, dt, self.now() - ti,
                                 check=check)
             stats.append(st)
             self._report(st, bar)
             if qm.size == 0 and check:
-                stop = "no_leaks"
-                break
-            q = self.band_neighbours(qm, v, s.eps, mark, radius=halo)
+                if swept:
+                    stop = "no_leaks"
+                    break
+                q, swept = self._sweep_cells(v, certified, last_eval), True
+                continue
+            q = self.band_neighbours(qm, v, np.inf, mark, radius=halo)
             check = not small  # with the full radius every iteration is a check
         if kernel == 0:
             stop = "empty_kernel"
@@ -122,13 +138,21 @@ class BoundaryMarch(Solver):
             band &= ~certified
         return np.flatnonzero(band)
 
+    def _sweep_cells(self, v: np.ndarray, certified: np.ndarray | None, last_eval: np.ndarray) -> np.ndarray:
+        """The cells of the certified region (``V > -below``, the tube, not C) never evaluated yet:
+        the superlevel cells above the band that no dilation reached."""
+        region = self.region_mask(v) & (last_eval < 0)
+        if certified is not None:
+            region &= ~certified
+        return np.flatnonzero(region)
+
     def _check_cells(self, v, certified, mark, last_change, last_eval, last_check: int) -> np.ndarray:
-        """The band cells (not in C) whose full-radius stencil holds a cell lowered since the cell was
+        """The cells (not in C, above the band floor) whose full-radius stencil holds a cell lowered since the cell was
         last evaluated (candidates: the stencil-radius dilation of the cells lowered in or after
         iteration ``last_check``, the previous check)."""
         s = self.settings
         lowered = np.flatnonzero(last_change >= last_check)
-        cells = self.band_neighbours(lowered, v, s.eps, mark)
+        cells = self.band_neighbours(lowered, v, np.inf, mark)
         if certified is not None and cells.size:
             cells = cells[~certified.reshape(-1)[cells]]
         return dilation.stale_cells(self.grid, self.evaluator.radius, cells, last_change, last_eval)

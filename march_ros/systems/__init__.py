@@ -5,11 +5,27 @@ import importlib
 
 from ..dynamics import ControlAffineDynamics
 from .cruise import Cruise, cruise_exact_kernel
+from .double_integrator import DoubleIntegrator, double_integrator_exact_kernel
+from .double_integrator_unstable import DoubleIntegratorUnstable, double_integrator_unstable_exact_kernel
 from .quadcopter import Quadcopter
+from .rotating_drift import RotatingDrift, rotating_drift_exact_kernel
 
-__all__ = ["Cruise", "Quadcopter", "cruise_exact_kernel", "make_system", "BUILTIN_SYSTEMS"]
+__all__ = ["Cruise", "Quadcopter", "DoubleIntegrator", "DoubleIntegratorUnstable", "RotatingDrift",
+           "cruise_exact_kernel", "double_integrator_exact_kernel", "double_integrator_unstable_exact_kernel",
+           "rotating_drift_exact_kernel", "exact_kernel", "make_system", "BUILTIN_SYSTEMS"]
 
-BUILTIN_SYSTEMS = {"cruise": Cruise, "quadcopter": Quadcopter}
+BUILTIN_SYSTEMS = {"cruise": Cruise, "quadcopter": Quadcopter, "double_integrator": DoubleIntegrator,
+                   "double_integrator_unstable": DoubleIntegratorUnstable, "rotating_drift": RotatingDrift}
+
+_EXACT_KERNELS = {"cruise": cruise_exact_kernel, "double_integrator": double_integrator_exact_kernel,
+                  "double_integrator_unstable": double_integrator_unstable_exact_kernel,
+                  "rotating_drift": rotating_drift_exact_kernel}
+
+
+def exact_kernel(system: ControlAffineDynamics, mesh) -> "np.ndarray | None":
+    """The exact viability kernel of a built-in system with one on the mesh's points, else None."""
+    fn = _EXACT_KERNELS.get(system.name)
+    return None if fn is None or not isinstance(system, BUILTIN_SYSTEMS[system.name]) else fn(system, *mesh)
 
 
 def make_system(name: str, params: dict | None = None) -> ControlAffineDynamics:

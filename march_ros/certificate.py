@@ -6,8 +6,10 @@ The cells checked are the *certified region*: the whole zero superlevel set
 kernel), which holds every cell the kernel's stencils read that a solver
 resolves. There is no upper limit: a leaky cell deep inside the kernel fails the
 certificate however thin the band a solver used, so a certificate cannot be made
-to pass by giving it a thinner band. Leaky cells are reported inside the band
-(``V < eps``) and above it separately; a non-finite value or Hamiltonian fails it.
+to pass by giving it a thinner band: a failure side shallower than the stencil
+reaches at the boundary's slope (:func:`failure_side_depth`) fails it too. Leaky
+cells are reported inside the band (``V < eps``) and above it separately; a
+non-finite value or Hamiltonian fails it.
 """
 from __future__ import annotations
 
@@ -19,7 +21,7 @@ from .grid import Grid
 from .hamiltonian import HamiltonianEvaluator
 from .result import Certificate
 
-__all__ = ["certify", "certified_region"]
+__all__ = ["certify", "certified_region", "failure_side_depth"]
 
 
 def certified_region(grid: Grid, values: np.ndarray, below: float, outside_cells: int | None = None) -> np.ndarray:
@@ -42,7 +44,8 @@ def certify(grid: Grid, dynamics: ControlAffineDynamics, values: np.ndarray, sch
     splits the count into leaky cells inside the band (``V < eps``) and above it.
     ``outside_cells`` limits the failure side to cells within that many cells of a kernel cell,
     as the solvers' setting of that name does. ``exclude`` (e.g. oracle-certified cells) are not
-    counted. It shares no state with the solver that made ``values``: every cell of the region
+    counted. The failure side must be at least :func:`failure_side_depth` deep (else it fails,
+    saying so). It shares no state with the solver that made ``values``: every cell of the region
     is evaluated afresh, with the given scheme, dissipation and tolerance.
     """
     v = np.asarray(values, dtype=np.float64)
@@ -60,6 +63,7 @@ def certify(grid: Grid, dynamics: ControlAffineDynamics, values: np.ndarray, sch
     ev = HamiltonianEvaluator(grid, dynamics, scheme, boundary, dissipation=dissipation)
     flat = np.ascontiguousarray(v).reshape(-1)
     ham = ev.evaluate(flat, cells).hamiltonian if cells.size else np.zeros(0)
+    needed = failure_side_depth(grid, np.where(np.isfinite(v), v, 0.0), ev.radius)
     bad = ~np.isfinite(ham)
     leaky = (ham < -tol) | bad  # a NaN Hamiltonian is never "not leaky"
     above = flat[cells] >= eps
@@ -70,4 +74,30 @@ def certify(grid: Grid, dynamics: ControlAffineDynamics, values: np.ndarray, sch
                        leaky_in_band=int(np.count_nonzero(leaky & ~above)),
                        leaky_above_band=int(np.count_nonzero(leaky & above)),
                        nonfinite_cells=int(np.count_nonzero(bad)) + nonfinite_values,
-                       kernel_cells=int(np.count_nonzero(v >= 0)))
+                       kernel_cells=int(np.count_nonzero(v >= 0)), depth_needed=float(needed))
+
+
+
+def failure_side_depth(grid: Grid, values: np.ndarray, radius: int) -> float:
+    """How deep the failure side must be resolved: ``radius`` cells of the boundary's slope.
+
+    The slope is the median change of ``values`` between neighbouring cells (along an axis,
+    wrapping periodic axes) on opposite sides of the zero level. A kernel cell's stencil reads
+    ``radius`` cells into the failure side; a band floor shallower than that freezes those
+    cells near zero, flattens the boundary, and Hamiltonians computed there can no longer see
+    a leak (measured on the double integrator: a floor at 0.4 cells of slope held cells two
+    cells outside the exact kernel, one cell of slope none). 0 when nothing crosses zero.
+    """
+    v = np.asarray(values, dtype=np.float64)
+    found = []
+    for d in range(v.ndim):
+        if grid.periodic[d]:
+            a, b = v, np.roll(v, -1, axis=d)
+        else:
+            a = np.take(v, np.arange(v.shape[d] - 1), axis=d)
+            b = np.take(v, np.arange(1, v.shape[d]), axis=d)
+        across = (a >= 0) != (b >= 0)
+        found.append(np.abs(a - b)[across])
+    jumps = np.concatenate(found) if found else np.zeros(0)
+    jumps = jumps[np.isfinite(jumps)]
+    return float(radius * np.median(jumps)) if jumps.size else 0.0

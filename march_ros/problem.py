@@ -214,7 +214,8 @@ class RefineProblem:
         result = solver.run(v0, certified) if self.solver_name == "march" else solver.run(v0)
         result.certificate = certify(self.grid, self.dynamics, result.values, self.settings.scheme,
                                      self.certificate_eps, self.certificate_tol, self.settings.boundary,
-                                     exclude=certified, below=self.certificate_below,
+                                     exclude=certified,
+                                     below=max(self.certificate_below, result.settings.get("band_floor", 0.0)),
                                      dissipation=self.settings.dissipation,
                                      outside_cells=self.settings.outside_cells)
         return result

@@ -37,8 +37,9 @@ class Certificate:
     failure side ``-below < V < 0`` (with ``outside_cells``, only within that many cells of the
     kernel). ``leaky_cells`` counts those whose numerical Hamiltonian is below ``-tol`` or not
     finite, split into ``leaky_in_band`` (``V < eps``) and ``leaky_above_band``; it passes when
-    there are none and every value is finite, i.e. the zero superlevel set is control invariant
-    to the tolerance of the scheme.
+    there are none, every value is finite and the failure side is at least ``depth_needed`` deep
+    (:func:`march_ros.certificate.failure_side_depth`), i.e. the zero superlevel set is control
+    invariant to the tolerance of the scheme; :meth:`reasons` says why not.
     """
 
     band_cells: int
@@ -54,10 +55,24 @@ class Certificate:
     leaky_above_band: int = 0
     nonfinite_cells: int = 0
     kernel_cells: int = 0
+    depth_needed: float = 0.0
 
     @property
     def passed(self) -> bool:
-        return self.leaky_cells == 0 and self.nonfinite_cells == 0
+        return not self.reasons()
+
+    def reasons(self) -> list[str]:
+        """Why the grid is not certified (empty when it is)."""
+        out = []
+        if self.leaky_cells:
+            out.append(f"{self.leaky_cells} leaky cells ({self.leaky_in_band} in the band V < {self.eps:g}, "
+                       f"{self.leaky_above_band} above it; smallest H_num {self.min_hamiltonian:.4g} < -tol {self.tol:g})")
+        if self.nonfinite_cells:
+            out.append(f"{self.nonfinite_cells} non-finite values or Hamiltonians")
+        if self.below < self.depth_needed * (1 - 1e-9):
+            out.append(f"the failure side is resolved {self.below:g} deep, less than the stencil reaches at the "
+                       f"boundary's slope ({self.depth_needed:.4g}); use band_below >= {self.depth_needed:.4g}")
+        return out
 
 
 @dataclass

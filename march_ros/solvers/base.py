@@ -8,6 +8,7 @@ from typing import Callable
 import numpy as np
 
 from .. import dilation
+from ..certificate import failure_side_depth
 from ..dynamics import ControlAffineDynamics
 from ..grid import Grid
 from ..hamiltonian import DISSIPATIONS, HamiltonianEvaluator
@@ -29,7 +30,9 @@ class SolverSettings:
         scheme: derivative scheme (first, eno2, weno3, weno5).
         rk_order: TVD Runge-Kutta order (1, 2, 3).
         cfl: Courant number of the time step.
-        eps: half-width of the boundary band ``|V| < eps`` (state-value units).
+        eps: the march's starting band ``-below < V < eps`` (Q_0, state-value units). A
+            performance setting only: cells above it are evaluated when their stencil
+            changes, and once at the end (the sweep), so any ``eps > 0`` gives a sound result.
         tol: Hamiltonian tolerance: a cell leaks when ``H_num < -tol``; global
             and local stop when no cell near the zero level moves faster than tol.
         boundary: ``linear`` or ``away_from_zero`` extrapolation past grid edges.
@@ -44,9 +47,11 @@ class SolverSettings:
             cells' own bound) or ``local`` (each cell its own CFL step: a
             steady-state iteration with the same fixed point, fewer iterations).
         band_below: depth of the band on the failure side, ``-band_below < V``;
-            None (default) is Algorithm 1 as written, ``|V| < eps``. ``eps`` is
-            how deep the march may move the boundary inwards; ``band_below``
-            how far outside the zero level values keep being resolved.
+            None (default) is Algorithm 1 as written, ``|V| < eps``: how far outside
+            the zero level values keep being resolved (cells that fall below stay
+            frozen). Each run deepens it to at least the stencil radius times the
+            boundary's slope (:func:`march_ros.certificate.failure_side_depth`): a
+            shallower floor flattens the boundary and lets leaks pass unseen.
         halo: march only: radius of ``dilate(Q_k^-)`` while marching. None
             (default): the scheme's stencil radius, exactly the cells whose
             Hamiltonian can change (Algorithm 1). A smaller halo (e.g. 1)
@@ -82,10 +87,6 @@ class SolverSettings:
     def below(self) -> float:
         """Depth of the band under zero (``eps`` unless ``band_below`` is set)."""
         return float(self.eps if self.band_below is None else self.band_below)
-
-    def in_band(self, v: np.ndarray) -> np.ndarray:
-        """Mask of the boundary band ``-below < v < eps``."""
-        return (v < self.eps) & (v > -self.below)
 
     def validate(self) -> None:
         from ..finite_differences import get_scheme
@@ -144,11 +145,30 @@ class Solver:
         self.progress = progress
         self.show_progress = show_progress
         self.reach = self.settings.outside_cells
+        self.below = self.settings.below  # the band floor in use (see start())
+
+    def start(self, values: np.ndarray) -> np.ndarray:
+        """Check the initial values; set the band floor ``-below`` of this run: ``band_below`` (or
+        ``eps``), but never shallower than :func:`~march_ros.certificate.failure_side_depth` of the
+        initial values (a thinner failure side lets kernels hold non-viable cells)."""
+        v = self.check_values(values)
+        self.below = max(self.settings.below, failure_side_depth(self.grid, v, self.evaluator.radius))
+        return v.reshape(-1)
+
+    def deepen(self, values: np.ndarray) -> float | None:
+        """Lower the band floor to :func:`~march_ros.certificate.failure_side_depth` of ``values``
+        when that is deeper (the boundary steepened while solving); return the old depth, or None
+        when the floor stays."""
+        need = failure_side_depth(self.grid, values.reshape(self.grid.shape), self.evaluator.radius)
+        if need <= self.below * (1 + 1e-9):
+            return None
+        old, self.below = self.below, need
+        return old
 
     def band_mask(self, values: np.ndarray) -> np.ndarray:
         """Flat mask of the band of flat ``values``: ``-below < V < eps``, and with
         ``outside_cells`` only the failure-side cells within that many cells of the kernel."""
-        band = self.settings.in_band(values)
+        band = (values < self.settings.eps) & (values > -self.below)
         if self.reach is not None:
             band &= dilation.near_kernel_mask(self.grid, self.reach, values)
         return band
@@ -157,7 +177,7 @@ class Solver:
         """Flat mask of the cells a certified result must hold non-leaky: ``V > -below`` (the whole
         superlevel set and the failure side down to the band floor; with ``outside_cells`` that
         side only within the tube). No upper limit: ``eps`` is never part of it."""
-        region = values > -self.settings.below
+        region = values > -self.below
         if self.reach is not None:
             region &= dilation.near_kernel_mask(self.grid, self.reach, values)
         return region
@@ -172,7 +192,7 @@ class Solver:
                         radius: int | None = None) -> np.ndarray:
         """The stencil-cross neighbours of ``cells`` (``radius``: default the stencil radius) in the
         band ``-below < V < hi`` and, with ``outside_cells``, within the tube."""
-        near = self.evaluator.neighbours_in_band(cells, values, -self.settings.below, hi, mark, radius=radius)
+        near = self.evaluator.neighbours_in_band(cells, values, -self.below, hi, mark, radius=radius)
         return self.in_reach(near, values)
 
     def leave_tube(self, values: np.ndarray, left: np.ndarray, lowered: np.ndarray, mark: np.ndarray) -> np.ndarray:
@@ -182,8 +202,7 @@ class Solver:
         re-evaluated. Cost in the cells within reach of ``left``."""
         if self.reach is None or left.size == 0:
             return lowered
-        s = self.settings
-        cand = dilation.dilate_in_band(self.grid, self.reach, left, values, -s.below, 0.0, mark)
+        cand = dilation.dilate_in_band(self.grid, self.reach, left, values, -self.below, 0.0, mark)
         if cand.size == 0:
             return lowered
         far = np.ones(cand.size, dtype=bool)
@@ -191,7 +210,7 @@ class Solver:
         out = cand[far]  # (near_kernel keeps cand's order, so the search finds each of its cells)
         if out.size == 0:
             return lowered
-        values[out] = -s.below
+        values[out] = -self.below
         merged = np.concatenate([lowered, out])
         merged.sort()  # both sorted, may overlap (a cell lowered this iteration that left the tube)
         return merged[np.concatenate([[True], merged[1:] != merged[:-1]])]
@@ -253,7 +272,8 @@ class Solver:
             bar.close()
         return RefineResult(grid=self.grid, values=values.reshape(self.grid.shape), solver=self.name,
                             scheme=self.settings.scheme, stop_reason=stop_reason, iterations=stats,
-                            wall_time=time.perf_counter() - t0, settings=self.settings.to_dict())
+                            wall_time=time.perf_counter() - t0,
+                            settings=dict(self.settings.to_dict(), band_floor=float(self.below)))
 
     @staticmethod
     def now() -> float:

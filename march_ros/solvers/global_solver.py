@@ -26,7 +26,7 @@ class GlobalReachability(Solver):
     def run(self, initial_values: np.ndarray) -> RefineResult:
         s = self.settings
         t0 = self.now()
-        v = self.check_values(initial_values).reshape(-1)
+        v = self.start(initial_values)
         cells = np.arange(self.grid.size, dtype=np.int64)
         step = self.time_steps(self.evaluator.cfl_rates(cells))
         dt = float(np.min(step))
@@ -39,6 +39,8 @@ class GlobalReachability(Solver):
             ti = self.now()
             first = self.rate(v, cells)
             moving = int(np.count_nonzero(first[self.region_mask(v)] < -s.tol))
+            if moving == 0 and not changed and self.deepen(v) is not None:
+                moving = int(np.count_nonzero(first[self.region_mask(v)] < -s.tol))  # the floor went down
             if moving == 0 and not changed:  # the values as they are: no judged cell moves
                 st = IterationStats(it, int(cells.size), 0, int(cells.size), int(kernel_mask.sum()), 0.0,
                                     self.now() - ti, check=True)

@@ -28,9 +28,9 @@ class LocalReachability(Solver):
     def run(self, initial_values: np.ndarray, changed: np.ndarray | None = None) -> RefineResult:
         s = self.settings
         t0 = self.now()
-        v = self.check_values(initial_values).reshape(-1)
+        v = self.start(initial_values)
         if changed is None:
-            q = self.in_reach(np.flatnonzero(v > -s.below), v)
+            q = self.in_reach(np.flatnonzero(v > -self.below), v)
         else:
             q = self.in_reach(self.evaluator.neighbours(np.flatnonzero(self.check_mask(changed, "changed"))), v)
         kernel = int(np.count_nonzero(v >= 0))
@@ -40,8 +40,12 @@ class LocalReachability(Solver):
         stop = "max_iterations"
         for it in range(int(s.max_iterations)):
             if q.size == 0:
-                stop = "converged"
-                break
+                old = self.deepen(v)  # the boundary steepened past the floor: resolve the new layer too
+                if old is None:
+                    stop = "converged"
+                    break
+                q = np.flatnonzero(self.region_mask(v) & (v <= -old))
+                continue
             ti = self.now()
             ev = self.evaluator.evaluate(v, q)
             moving = ev.hamiltonian < -s.tol

@@ -4,10 +4,11 @@
     loop: H = H_num(V_k) on Q_k;  Q_k^- = {x in Q_k : H < -tol}
           V_{k+1} = V_k + dt * min(0, H)   on Q_k^- only (TVD-RK stages on Q_k^-)
           Q_{k+1} = dilate(Q_k^-) within {V_{k+1} > -band_below}
-    until Q_k^- is empty; then once, the sweep: every cell of {V > -band_below} \\ C
-    not evaluated so far (the cells above the band); the march goes on from any
-    leaky cell it finds and stops ("no_leaks") when nothing leaks; an empty kernel is a
-    failure ("empty_kernel").
+    until Q_k^- is empty; then the sweep: every cell of {V > -band_below} \\ C
+    not evaluated so far (the cells above the band), and the layer a deeper floor adds
+    when the boundary steepened past it; the march goes on from any leaky cell it
+    finds and stops ("no_leaks") when nothing leaks; an empty kernel is a failure
+    ("empty_kernel").
 
 ``eps`` only chooses Q_0: the dilation is not cut off above (a cell of any value
 whose stencil holds a lowered cell is evaluated), and the sweep evaluates the
@@ -58,7 +59,7 @@ class BoundaryMarch(Solver):
         """March from ``initial_values``; ``certified`` is an optional mask C removed from Q_0."""
         s = self.settings
         t0 = self.now()
-        v = self.check_values(initial_values).reshape(-1)
+        v = self.start(initial_values)
         if certified is not None:
             certified = self.check_mask(certified, "certified")
         q = self._band_cells(v, certified)
@@ -81,7 +82,7 @@ class BoundaryMarch(Solver):
                 q = self._check_cells(v, certified, mark, last_change, last_eval, last_check)
                 check, last_check = True, it
             if q.size == 0 and not swept:  # nothing leaks among the evaluated cells: evaluate the rest once
-                q, swept, check = self._sweep_cells(v, certified, last_eval), True, True
+                (q, swept), check = self._sweep(v, certified, last_eval), True
             if q.size == 0:  # an empty band or an empty check after the sweep: nothing left that can leak
                 stop = "no_leaks"
                 break
@@ -109,7 +110,7 @@ class BoundaryMarch(Solver):
                 if swept:
                     stop = "no_leaks"
                     break
-                q, swept = self._sweep_cells(v, certified, last_eval), True
+                q, swept = self._sweep(v, certified, last_eval)
                 continue
             q = self.band_neighbours(qm, v, np.inf, mark, radius=halo)
             check = not small  # with the full radius every iteration is a check
@@ -138,13 +139,19 @@ class BoundaryMarch(Solver):
             band &= ~certified
         return np.flatnonzero(band)
 
-    def _sweep_cells(self, v: np.ndarray, certified: np.ndarray | None, last_eval: np.ndarray) -> np.ndarray:
-        """The cells of the certified region (``V > -below``, the tube, not C) never evaluated yet:
-        the superlevel cells above the band that no dilation reached."""
-        region = self.region_mask(v) & (last_eval < 0)
+    def _sweep(self, v: np.ndarray, certified: np.ndarray | None, last_eval: np.ndarray):
+        """The sweep: the cells of the certified region (``V > -below``, the tube, not C) never
+        evaluated yet, i.e. the superlevel cells above the band that no dilation reached. When the
+        boundary has steepened past the band floor (:meth:`deepen`), the floor goes down and the
+        cells of the new layer are evaluated too, and another sweep follows the next stop.
+        Returns ``(cells, swept)``."""
+        old = self.deepen(v)
+        todo = self.region_mask(v) & (last_eval < 0)
+        if old is not None:
+            todo |= self.region_mask(v) & (v <= -old)
         if certified is not None:
-            region &= ~certified
-        return np.flatnonzero(region)
+            todo &= ~certified
+        return np.flatnonzero(todo), old is None
 
     def _check_cells(self, v, certified, mark, last_change, last_eval, last_check: int) -> np.ndarray:
         """The cells (not in C, above the band floor) whose full-radius stencil holds a cell lowered since the cell was

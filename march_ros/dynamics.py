@@ -6,6 +6,14 @@ system's ``f`` returns one array per axis, ``g`` an ``ndim x control_dim``
 nested list and ``k`` an ``ndim x disturbance_dim`` nested list whose entries
 are arrays or scalars (a scalar 0.0 is how a structural zero is written).
 
+The disturbance ``d`` lies in the box ``disturbance_lo <= d <= disturbance_hi``
+(one entry per column of ``k``); a system without a disturbance keeps the
+defaults (no ``k`` columns, empty bounds). A system with ``k`` declares its
+bounds as ``disturbance_lo`` / ``disturbance_hi`` (properties or class
+attributes); a problem file replaces them per instance with
+``system: {disturbance: {lo: [...], hi: [...]}}`` (see
+:meth:`ControlAffineDynamics.set_disturbance_bounds`).
+
 The Hamiltonian of viability (the control keeps the state safe, the
 disturbance works against it) is ``H(x, p) = max_u min_d p . (f + g u + k d)``.
 """
@@ -20,14 +28,39 @@ __all__ = ["ControlAffineDynamics"]
 Array = np.ndarray
 States = Sequence[Array]
 
+_BOUND_INDEX = {"disturbance_lo": 0, "disturbance_hi": 1}
+
+
+def _overridable_bound(attr: str, declared):
+    """A property returning the instance's disturbance bound override, else the declared one."""
+    index = _BOUND_INDEX[attr]
+
+    def get(self):
+        override = self.__dict__.get("_disturbance_override")
+        if override is not None:
+            return override[index]
+        return declared.fget(self) if isinstance(declared, property) else declared
+
+    return property(get, doc=getattr(declared, "__doc__", None) if isinstance(declared, property) else None)
+
 
 class ControlAffineDynamics:
     """Base class of control-affine systems with box control/disturbance bounds.
 
     Subclasses set the class attributes below and implement :meth:`f` and
-    :meth:`g` (and :meth:`k` when there is a disturbance). Parameters passed as
-    keyword arguments override ``default_params``; unknown names are refused.
+    :meth:`g` (and :meth:`k` with ``disturbance_lo`` / ``disturbance_hi`` when
+    there is a disturbance). Parameters passed as keyword arguments override
+    ``default_params``; unknown names are refused. The disturbance bounds a
+    subclass declares can be replaced on an instance by
+    :meth:`set_disturbance_bounds`.
     """
+
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        for attr in _BOUND_INDEX:  # a subclass's declared bounds yield to an instance override
+            declared = cls.__dict__.get(attr)
+            if declared is not None and (isinstance(declared, property) or not callable(declared)):
+                setattr(cls, attr, _overridable_bound(attr, declared))
 
     #: name used in configs and messages
     name: str = "system"
@@ -71,11 +104,61 @@ class ControlAffineDynamics:
 
     @property
     def disturbance_lo(self) -> Array:
-        return np.zeros(0)
+        """Lower corner of the disturbance box, one entry per column of ``k``; none by default."""
+        override = self.__dict__.get("_disturbance_override")
+        return np.zeros(0) if override is None else override[0]
 
     @property
     def disturbance_hi(self) -> Array:
-        return np.zeros(0)
+        """Upper corner of the disturbance box, one entry per column of ``k``; none by default."""
+        override = self.__dict__.get("_disturbance_override")
+        return np.zeros(0) if override is None else override[1]
+
+    @property
+    def has_disturbance_input(self) -> bool:
+        """Whether the class defines ``k`` (a disturbance input), whatever its bounds."""
+        return type(self).k is not ControlAffineDynamics.k
+
+    def set_disturbance_bounds(self, lo, hi, label: str | None = None) -> None:
+        """Replace this instance's disturbance box by ``lo <= d <= hi``.
+
+        ValueError (naming ``system.disturbance``) when the system has no ``k``, the
+        lengths differ from the declared bounds' (when it declares any) or from each
+        other, an entry is not finite, or ``lo > hi``.
+        """
+        name = label or self.name
+        if not self.has_disturbance_input:
+            raise ValueError(f"system.disturbance: system '{name}' has no disturbance input k(x); "
+                             "remove system.disturbance or give the class a k()")
+        arrays = []
+        for key, value in (("lo", lo), ("hi", hi)):
+            try:
+                arr = np.atleast_1d(np.asarray(value, dtype=float))
+            except (TypeError, ValueError):
+                raise ValueError(f"system.disturbance.{key}: must be a list of numbers, got {value!r}") from None
+            if arr.ndim != 1 or arr.size == 0:
+                raise ValueError(f"system.disturbance.{key}: must be a list of numbers, got {value!r}")
+            arrays.append(arr)
+        lo_a, hi_a = arrays
+        previous = self.__dict__.pop("_disturbance_override", None)
+        try:
+            d = self.disturbance_dim  # of the bounds the class declares
+        finally:
+            if previous is not None:
+                self.__dict__["_disturbance_override"] = previous
+        if d and lo_a.size != d:
+            raise ValueError(f"system.disturbance.lo: system '{name}' has {d} disturbance input(s) "
+                             f"(columns of k), got {lo_a.size} entries {lo_a.tolist()}")
+        if hi_a.size != lo_a.size:
+            raise ValueError(f"system.disturbance.hi: must have {lo_a.size} entries like lo, got {hi_a.tolist()}")
+        for key, arr in (("lo", lo_a), ("hi", hi_a)):
+            if not np.all(np.isfinite(arr)):
+                raise ValueError(f"system.disturbance.{key}: entries must be finite, got {arr.tolist()}")
+        bad = np.flatnonzero(lo_a > hi_a)
+        if bad.size:
+            j = int(bad[0])
+            raise ValueError(f"system.disturbance: need lo <= hi, got lo[{j}]={lo_a[j]} > hi[{j}]={hi_a[j]}")
+        self.__dict__["_disturbance_override"] = (lo_a, hi_a)
 
     def validate(self) -> None:
         """Check parameters; raise ValueError naming the bad one."""
@@ -189,4 +272,6 @@ class ControlAffineDynamics:
                 "axis_units": list(self.axis_units), "periodic_axes": list(self.periodic_axes),
                 "control_lo": np.atleast_1d(self.control_lo).tolist(),
                 "control_hi": np.atleast_1d(self.control_hi).tolist(),
+                "disturbance_lo": np.atleast_1d(self.disturbance_lo).tolist(),
+                "disturbance_hi": np.atleast_1d(self.disturbance_hi).tolist(),
                 "params": dict(self.params)}

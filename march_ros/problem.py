@@ -16,16 +16,25 @@ import yaml
 
 from .certificate import certify
 from .dynamics import ControlAffineDynamics
+from .dynamics_check import call_user, check_dynamics, first_bad_state, system_label
 from .grid import Grid, signed_distance
 from .result import RefineResult
 from .solvers import SOLVERS, SolverSettings, make_solver
-from .systems import make_system
+from .systems import make_system, system_spec
 from .value_grid import ValueGrid
 
 __all__ = ["RefineProblem", "load_config", "NOMINAL_TYPES"]
 
 NOMINAL_TYPES = ("failure_margin", "boxes", "grid_file", "mlp")
 _SETTING_NAMES = {f.name for f in fields(SolverSettings)}
+#: the keys each section of a problem file accepts (anything else is refused, naming these)
+SECTIONS = ("system", "grid", "nominal", "solver", "certificate", "description")
+SYSTEM_KEYS = ("name", "params", "disturbance")
+GRID_KEYS = ("lo", "hi", "shape")
+NOMINAL_KEYS = {"failure_margin": ("type",), "boxes": ("type", "boxes"), "grid_file": ("type", "path"),
+                "mlp": ("type", "path")}
+BOX_KEYS = ("lo", "hi")
+CERTIFICATE_KEYS = ("eps", "below", "tol")
 
 
 def load_config(path: str) -> dict:
@@ -35,6 +44,27 @@ def load_config(path: str) -> dict:
     if not isinstance(data, dict):
         raise ValueError(f"{path}: expected a YAML mapping with keys system, grid, nominal, solver")
     return data
+
+
+def _known_keys(section: str, value: dict, known) -> None:
+    """ValueError naming the unknown keys of ``section`` and the known ones."""
+    unknown = sorted(str(k) for k in set(value) - set(known))
+    if unknown:
+        raise ValueError(f"{section}: unknown key(s) {unknown}; known: {list(known)}")
+
+
+def _optional_number(section: dict, key: str, name: str, positive: bool):
+    """``section[key]`` as a float (None when absent or null); > 0 or >= 0 else ValueError naming it."""
+    value = section.get(key)
+    if value is None:
+        return None
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        number = float("nan")
+    if isinstance(value, bool) or not np.isfinite(number) or number < 0 or (positive and number == 0):
+        raise ValueError(f"{name}: must be a number {'> 0' if positive else '>= 0'}, got {value!r}")
+    return number
 
 
 def _number_list(value, name: str, n: int | None = None, integer: bool = False) -> list:
@@ -61,7 +91,7 @@ class RefineProblem:
         self.config = copy.deepcopy(config)
         cfg = self.config
         for key in cfg:
-            if key not in ("system", "grid", "nominal", "solver", "certificate", "description"):
+            if key not in SECTIONS:
                 raise ValueError(f"config: unknown section '{key}'; "
                                  "use system, grid, nominal, solver, certificate")
         sys_cfg = cfg.get("system")
@@ -69,9 +99,14 @@ class RefineProblem:
             sys_cfg = {"name": sys_cfg}
         if not isinstance(sys_cfg, dict) or "name" not in sys_cfg:
             raise ValueError("system: give {name: cruise|quadcopter|module:Class, params: {...}}")
-        self.dynamics: ControlAffineDynamics = make_system(sys_cfg["name"], sys_cfg.get("params") or {})
+        _known_keys("system", sys_cfg, SYSTEM_KEYS)
+        self.disturbance = sys_cfg.get("disturbance")
+        self.dynamics: ControlAffineDynamics = make_system(sys_cfg["name"], sys_cfg.get("params") or {},
+                                                           disturbance=self.disturbance)
         n = self.dynamics.state_dim
         g = cfg.get("grid")
+        if isinstance(g, dict):
+            _known_keys("grid", g, GRID_KEYS)
         if not isinstance(g, dict) or not all(k in g for k in ("lo", "hi", "shape")):
             raise ValueError("grid: give lo, hi and shape (one entry per state axis "
                              f"{list(self.dynamics.axis_names)})")
@@ -87,14 +122,27 @@ class RefineProblem:
             raise ValueError(f"solver: unknown setting(s) {unknown}; known: {sorted(_SETTING_NAMES)}")
         self.settings = SolverSettings(**s)
         self.settings.validate()
-        nom = dict(cfg.get("nominal") or {"type": "failure_margin"})
+        raw_nominal = cfg.get("nominal") or {"type": "failure_margin"}
+        if not isinstance(raw_nominal, dict):
+            raise ValueError(f"nominal: give {{type: {'|'.join(NOMINAL_TYPES)}, ...}}, got {raw_nominal!r}")
+        nom = dict(raw_nominal)
         if nom.get("type") not in NOMINAL_TYPES:
             raise ValueError(f"nominal.type: unknown {nom.get('type')!r}; choose one of {list(NOMINAL_TYPES)}")
+        _known_keys(f"nominal (type {nom['type']})", nom, NOMINAL_KEYS[nom["type"]])
+        if nom["type"] in ("grid_file", "mlp") and not nom.get("path"):
+            raise ValueError(f"nominal.path: give the {'.npz value-grid' if nom['type'] == 'grid_file' else 'MLP .npz'}"
+                             f" file for nominal.type {nom['type']}")
         self.nominal = nom
-        cert = dict(cfg.get("certificate") or {})
-        self.certificate_eps = float(cert.get("eps") or self.settings.eps)
-        self.certificate_below = float(cert.get("below") or self.settings.below)
-        self.certificate_tol = float(cert.get("tol") if cert.get("tol") is not None else self.settings.tol)
+        cert = cfg.get("certificate") or {}
+        if not isinstance(cert, dict):
+            raise ValueError(f"certificate: give a mapping with keys {list(CERTIFICATE_KEYS)}, got {cert!r}")
+        _known_keys("certificate", cert, CERTIFICATE_KEYS)
+        eps = _optional_number(cert, "eps", "certificate.eps", positive=True)
+        below = _optional_number(cert, "below", "certificate.below", positive=True)
+        tol = _optional_number(cert, "tol", "certificate.tol", positive=False)
+        self.certificate_eps = float(eps if eps is not None else self.settings.eps)
+        self.certificate_below = float(below if below is not None else self.settings.below)
+        self.certificate_tol = float(tol if tol is not None else self.settings.tol)
 
     @classmethod
     def from_dict(cls, config: dict) -> "RefineProblem":
@@ -106,14 +154,16 @@ class RefineProblem:
 
     def with_overrides(self, solver: str | None = None, scheme: str | None = None,
                        grid_shape=None, eps: float | None = None, **settings) -> "RefineProblem":
-        """A copy with some fields replaced (None / empty / 0 keeps the configured value)."""
+        """A copy with some fields replaced (None keeps the configured value; an empty solver,
+        scheme or grid_shape too). The new values are validated like the file's (``eps`` 0 is an
+        error, not "keep")."""
         cfg = copy.deepcopy(self.config)
-        cfg.setdefault("solver", {})
+        cfg["solver"] = dict(cfg.get("solver") or {})
         if solver:
             cfg["solver"]["name"] = solver
         if scheme:
             cfg["solver"]["scheme"] = scheme
-        if eps:
+        if eps is not None:
             cfg["solver"]["eps"] = float(eps)
         for key, value in settings.items():
             if value is not None:
@@ -124,15 +174,14 @@ class RefineProblem:
 
     # ---- inputs ---------------------------------------------------------
     def initial_values(self) -> np.ndarray:
-        """V_0 = l(x) from the nominal CBF source, on the grid."""
+        """V_0 = l(x) from the nominal CBF source, on the grid.
+
+        ValueError names the source when its values are not finite or have the wrong
+        shape, and the system when its ``failure_margin`` raises."""
         kind = self.nominal["type"]
         x = self.grid.mesh()
         if kind == "failure_margin":
-            fm = getattr(self.dynamics, "failure_margin", None)
-            if fm is None:
-                raise ValueError(f"nominal.type: system '{self.dynamics.name}' has no failure_margin(); "
-                                 "use nominal.type: boxes or grid_file")
-            return np.asarray(fm(x), dtype=np.float64)
+            return self._failure_margin(x, "nominal.type failure_margin")
         if kind == "boxes":
             boxes = self.nominal.get("boxes")
             if not isinstance(boxes, list) or not boxes:
@@ -140,6 +189,9 @@ class RefineProblem:
             failure = np.zeros(self.grid.shape, dtype=bool)
             n = self.grid.ndim
             for i, b in enumerate(boxes):
+                if not isinstance(b, dict):
+                    raise ValueError(f"nominal.boxes[{i}]: give {{lo: [...], hi: [...]}}, got {b!r}")
+                _known_keys(f"nominal.boxes[{i}]", b, BOX_KEYS)
                 lo = _number_list(b.get("lo"), f"nominal.boxes[{i}].lo", n)
                 hi = _number_list(b.get("hi"), f"nominal.boxes[{i}].hi", n)
                 inside = np.ones(self.grid.shape, dtype=bool)
@@ -156,7 +208,31 @@ class RefineProblem:
         if vg.grid.shape != self.grid.shape:
             raise ValueError(f"nominal.path: {path} has shape {vg.grid.shape}, grid.shape is "
                              f"{self.grid.shape}; make them match")
+        self._check_finite(vg.values, f"nominal.path ({path}, nominal.type grid_file)")
         return vg.values.copy()
+
+    def _check_finite(self, values: np.ndarray, source: str) -> None:
+        bad = ~np.isfinite(values)
+        if bad.any():
+            raise ValueError(f"{source}: the initial values are NaN/Inf at "
+                             f"{first_bad_state(self.dynamics, self.grid, bad)}; they must be finite everywhere")
+
+    def _failure_margin(self, x, source: str) -> np.ndarray:
+        """The system's ``failure_margin`` on the mesh ``x``, checked (shape, finite)."""
+        label = system_label(self.dynamics)
+        fm = getattr(self.dynamics, "failure_margin", None)
+        if fm is None:
+            raise ValueError(f"nominal.type: system '{label}' has no failure_margin(); "
+                             "use nominal.type: boxes or grid_file")
+        out = call_user(label, "failure_margin", fm, x)
+        try:
+            values = np.broadcast_to(np.asarray(out, dtype=np.float64), self.grid.shape)
+        except (TypeError, ValueError):
+            shape = getattr(out, "shape", type(out).__name__)
+            raise ValueError(f"{source}: system '{label}' failure_margin returned {shape}, expected an array "
+                             f"of the grid's shape {self.grid.shape}") from None
+        self._check_finite(values, f"{source} (system '{label}')")
+        return np.array(values, dtype=np.float64)
 
     def _mlp_initial_values(self) -> np.ndarray:
         """Thesis 5.2.1: L = {h < 0} (joined with the system's own failure set, so a network that
@@ -167,10 +243,11 @@ class RefineProblem:
         path = self.nominal.get("path")
         if not path:
             raise ValueError("nominal.path: give the MLP .npz for nominal.type mlp")
-        inside = mlp_values_on_grid(self.grid, self.resolve_path(path)) >= 0
-        fm = getattr(self.dynamics, "failure_margin", None)
-        if fm is not None:
-            inside &= np.asarray(fm(self.grid.mesh())) >= 0
+        h = mlp_values_on_grid(self.grid, self.resolve_path(path))
+        self._check_finite(h, f"nominal.path ({path}, nominal.type mlp): the network output")
+        inside = h >= 0
+        if getattr(self.dynamics, "failure_margin", None) is not None:
+            inside &= self._failure_margin(self.grid.mesh(), "nominal.type mlp") >= 0
         if inside.all() or not inside.any():
             raise ValueError(f"nominal.path: {path}: h >= 0 on {'every' if inside.all() else 'no'} safe grid cell, "
                              "so there is no boundary; check the network and grid.lo/hi")
@@ -200,14 +277,19 @@ class RefineProblem:
             with open(self.resolve_path(nominal["path"]), "rb") as fh:
                 nominal["file_sha256"] = _h.sha256(fh.read()).hexdigest()
             nominal.pop("path")
-        desc = {"system": self.dynamics.name, "params": self.dynamics.params, "grid": self.grid.to_dict(),
+        desc = {"system": system_spec(self.dynamics), "params": self.dynamics.params, "grid": self.grid.to_dict(),
                 "nominal": nominal, "solver": self.solver_name, "settings": self.settings.to_dict(),
                 "certificate": [self.certificate_eps, self.certificate_below, self.certificate_tol]}
+        if self.disturbance is not None:  # only then: the hashes of problems without one stay as they were
+            desc["disturbance"] = {k: np.atleast_1d(np.asarray(getattr(self.dynamics, f"disturbance_{k}"),
+                                                               dtype=float)).tolist() for k in ("lo", "hi")}
         return hashlib.sha256(json.dumps(desc, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
     # ---- solving --------------------------------------------------------
     def solve(self, progress=None, show_progress: bool = False, certified=None) -> RefineResult:
-        """Run the configured solver from :meth:`initial_values` and attach the certificate."""
+        """Check the dynamics on the grid, run the configured solver from :meth:`initial_values`
+        and attach the certificate."""
+        check_dynamics(self.dynamics, self.grid)
         solver = make_solver(self.solver_name, self.grid, self.dynamics, self.settings,
                              progress=progress, show_progress=show_progress)
         v0 = self.initial_values()

@@ -30,10 +30,59 @@ def default_config(system: str) -> str | None:
 
 
 def _ints(text: str) -> list[int]:
+    """``--grid``: comma-separated grid points per axis, each >= 2."""
     try:
-        return [int(t) for t in text.split(",") if t.strip()]
+        shape = [int(t) for t in text.split(",") if t.strip()]
     except ValueError:
-        raise argparse.ArgumentTypeError(f"--grid: expected comma-separated integers like 75,75, got {text!r}")
+        raise argparse.ArgumentTypeError(f"expected comma-separated integers like 75,75, got {text!r}") from None
+    if not shape:
+        raise argparse.ArgumentTypeError(f"expected comma-separated integers like 75,75, got {text!r}")
+    bad = [v for v in shape if v < 2]
+    if bad:
+        raise argparse.ArgumentTypeError(f"every axis needs >= 2 grid points, got {text!r}")
+    return shape
+
+
+def _number(text: str, lo: float | None = None, lo_open: bool = True, hi: float | None = None,
+            what: str = "") -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    low_ok = lo is None or (value > lo if lo_open else value >= lo)
+    if not (np.isfinite(value) and low_ok and (hi is None or value <= hi)):
+        raise argparse.ArgumentTypeError(f"must be {what}, got {text!r}")
+    return value
+
+
+def _positive(text: str) -> float:
+    """A finite number > 0 (``--eps``, ``--band-below``)."""
+    return _number(text, 0.0, True, what="a number > 0")
+
+
+def _non_negative(text: str) -> float:
+    """A finite number >= 0 (``--tol``)."""
+    return _number(text, 0.0, False, what="a number >= 0")
+
+
+def _courant(text: str) -> float:
+    """``--cfl`` in (0, 1]."""
+    return _number(text, 0.0, True, 1.0, what="a number in (0, 1]")
+
+
+def _count(minimum: int):
+    """A whole number >= ``minimum``."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be a whole number >= {minimum}, got {text!r}") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"must be a whole number >= {minimum}, got {text!r}")
+        return value
+
+    parse.__name__ = f"whole number >= {minimum}"
+    return parse
 
 
 def _problem(args):
@@ -76,9 +125,12 @@ def _outside_cells(text: str):
     if text == "none":
         return text
     try:
-        return int(text)
+        value = int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"must be a number of cells or none, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be a number of cells >= 1 or none, got {text!r}")
+    return value
 
 
 def _oracle_mask(problem, depth: int):
@@ -125,9 +177,8 @@ def _load(path):
 
 
 def _rebuild(vg):
-    from .systems import make_system
-
-    return make_system(vg.system, vg.system_params)
+    """The file's system (its recorded spec, parameters and disturbance box)."""
+    return vg.rebuild_system()
 
 
 def cmd_verify(args) -> int:
@@ -205,23 +256,23 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--grid", type=_ints, help="grid shape, e.g. 75,75")
     r.add_argument("--scheme", choices=["first", "eno2", "weno3", "weno5"])
     r.add_argument("--rk", type=int, choices=[1, 2, 3], help="TVD-RK order")
-    r.add_argument("--eps", type=float, help="band half-width")
-    r.add_argument("--band-below", type=float, help="band depth on the failure side")
+    r.add_argument("--eps", type=_positive, help="band half-width (> 0)")
+    r.add_argument("--band-below", type=_positive, help="band depth on the failure side (> 0)")
     r.add_argument("--time-step", choices=["uniform", "local"],
                    help="uniform CFL step per iteration, or each cell its own (steady state)")
-    r.add_argument("--tol", type=float, help="leak tolerance on H")
-    r.add_argument("--cfl", type=float, help="Courant number of the time step (0 < cfl <= 1)")
-    r.add_argument("--max-iterations", type=int)
+    r.add_argument("--tol", type=_non_negative, help="leak tolerance on H (>= 0)")
+    r.add_argument("--cfl", type=_courant, help="Courant number of the time step (0 < cfl <= 1)")
+    r.add_argument("--max-iterations", type=_count(1), help="iteration cap (>= 1)")
     r.add_argument("--dissipation", choices=["auto", "upwind", "llf"],
                    help="numerical Hamiltonian (default auto: upwind for --scheme first, llf otherwise)")
-    r.add_argument("--halo", type=int, metavar="CELLS",
+    r.add_argument("--halo", type=_count(1), metavar="CELLS",
                    help="march: dilate(Q_k^-) radius while marching; when no leaks, check the band cells whose "
                         "stencil changed since their last evaluation (default: the stencil radius throughout)")
     r.add_argument("--outside-cells", type=_outside_cells, metavar="CELLS|none",
                    help="failure side of the band: only cells within CELLS of the kernel; cells the tube leaves "
                         "are lowered to the band floor (none: no tube)")
     r.add_argument("--warm-start", metavar="FILE", help="start from the values of a .npz (nominal.type grid_file)")
-    r.add_argument("--oracle", type=int, metavar="DEPTH",
+    r.add_argument("--oracle", type=_count(0), metavar="DEPTH",
                    help="MLP nominal only: certify band cells by interval bounds (split depth) and take them out of Q_0")
     r.add_argument("--out", help="output .npz")
     r.add_argument("--json", action="store_true", help="print a JSON summary")
@@ -252,7 +303,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    """Run ``march``; returns the exit code (2 for invalid arguments or input, with a message on stderr)."""
+    try:
+        args = build_parser().parse_args(argv)
+    except SystemExit as exc:  # argparse: 2 after its message for a bad flag, 0 after --help
+        return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 2)
     try:
         return args.func(args)
     except (ValueError, FileNotFoundError) as exc:

@@ -58,9 +58,7 @@ def plot_demo(traj: np.ndarray, vg, path: str, title: str) -> str:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from .systems import make_system
-
-    dyn = make_system(vg.system, vg.system_params)
+    dyn = vg.rebuild_system()
     v_ax, r_ax = vg.grid.axes
     fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(12, 5))
     V, R = np.meshgrid(v_ax, r_ax, indexing="ij")

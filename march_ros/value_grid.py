@@ -1,11 +1,17 @@
 """A refined value grid as a file: atomic, checksummed ``.npz`` (``allow_pickle=False``).
 
 Keys: ``values``, ``lo``, ``hi``, ``shape``, ``periodic``, ``axis_0`` ...
-(coordinates of each axis), ``axis_names``, ``axis_units``, ``system``,
-``system_params_json``, ``control_lo``, ``control_hi``, ``meta_json``
-(solver, scheme, stop reason, kernel cells, certificate, problem hash, ...),
-per-iteration stats ``stats_<field>`` and ``checksum`` (sha256 of everything
-else), so a consumer needs nothing but the file.
+(coordinates of each axis), ``axis_names``, ``axis_units``, ``system`` (what
+:func:`~march_ros.systems.make_system` rebuilds it from: the built-in name or
+the import path ``module:Class`` of a user system), ``system_name`` (the class's
+display ``name``), ``system_params_json``, ``control_lo``, ``control_hi``,
+``disturbance_lo``, ``disturbance_hi`` (the disturbance box the result was
+computed with; empty without a disturbance), ``meta_json`` (solver, scheme,
+stop reason, kernel cells, certificate, problem hash, ...), per-iteration stats
+``stats_<field>`` and ``checksum`` (sha256 of everything else), so a consumer
+needs nothing but the file (:meth:`ValueGrid.rebuild_system`). Files written
+before ``system_name`` and the disturbance keys load with ``system_name`` ""
+and the disturbance None (the class's own bounds).
 """
 from __future__ import annotations
 
@@ -51,6 +57,11 @@ class ValueGrid:
     control_hi: np.ndarray
     meta: dict = field(default_factory=dict)
     stats: dict = field(default_factory=dict)
+    #: the class's display name (``system`` is the spec that rebuilds it)
+    system_name: str = ""
+    #: disturbance box of the result (empty: no disturbance; None: not recorded, the class's bounds)
+    disturbance_lo: np.ndarray | None = None
+    disturbance_hi: np.ndarray | None = None
 
     def __post_init__(self):
         self.values = np.asarray(self.values, dtype=np.float64)
@@ -58,17 +69,38 @@ class ValueGrid:
             raise ValueError(f"values: shape {self.values.shape} does not match grid shape {self.grid.shape}")
         self.control_lo = np.atleast_1d(np.asarray(self.control_lo, dtype=float))
         self.control_hi = np.atleast_1d(np.asarray(self.control_hi, dtype=float))
+        if (self.disturbance_lo is None) != (self.disturbance_hi is None):
+            raise ValueError("disturbance_lo/disturbance_hi: give both or neither")
+        if self.disturbance_lo is not None:
+            self.disturbance_lo = np.atleast_1d(np.asarray(self.disturbance_lo, dtype=float))
+            self.disturbance_hi = np.atleast_1d(np.asarray(self.disturbance_hi, dtype=float))
+            if self.disturbance_lo.shape != self.disturbance_hi.shape or self.disturbance_lo.ndim != 1:
+                raise ValueError(f"disturbance_lo/disturbance_hi: need two 1-D arrays of one length, got "
+                                 f"{self.disturbance_lo.shape} and {self.disturbance_hi.shape}")
 
     @classmethod
     def from_result(cls, result, dynamics, meta: dict | None = None) -> "ValueGrid":
         """Wrap a :class:`~march_ros.result.RefineResult` for saving or publishing."""
         m = dict(result.summary())
         m.update(meta or {})
+        from .systems import system_spec
+
         stats = {f: np.array([getattr(s, f) for s in result.iterations]) for f in STAT_FIELDS}
-        return cls(grid=result.grid, values=result.values, system=dynamics.name,
+        return cls(grid=result.grid, values=result.values, system=system_spec(dynamics),
                    system_params=dict(dynamics.params), axis_names=list(dynamics.axis_names),
                    axis_units=list(dynamics.axis_units), control_lo=dynamics.control_lo,
-                   control_hi=dynamics.control_hi, meta=m, stats=stats)
+                   control_hi=dynamics.control_hi, meta=m, stats=stats, system_name=str(dynamics.name),
+                   disturbance_lo=dynamics.disturbance_lo, disturbance_hi=dynamics.disturbance_hi)
+
+    def rebuild_system(self):
+        """The system this grid was computed for, from what the file records (spec, parameters,
+        disturbance box); ValueError when it cannot be imported or built."""
+        from .systems import make_system
+
+        disturbance = None
+        if self.disturbance_lo is not None and self.disturbance_lo.size:
+            disturbance = {"lo": self.disturbance_lo.tolist(), "hi": self.disturbance_hi.tolist()}
+        return make_system(self.system, self.system_params, disturbance=disturbance)
 
     @property
     def kernel_cells(self) -> int:
@@ -82,7 +114,11 @@ class ValueGrid:
                   "axis_units": np.array(self.axis_units, dtype=str), "system": np.array(self.system),
                   "system_params_json": np.array(json.dumps(self.system_params, sort_keys=True)),
                   "control_lo": self.control_lo, "control_hi": self.control_hi,
+                  "system_name": np.array(self.system_name),
                   "meta_json": np.array(json.dumps(self.meta, sort_keys=True, default=float))}
+        if self.disturbance_lo is not None:
+            arrays["disturbance_lo"] = self.disturbance_lo
+            arrays["disturbance_hi"] = self.disturbance_hi
         for d, ax in enumerate(g.axes):
             arrays[f"axis_{d}"] = ax
         for key, col in self.stats.items():
@@ -132,4 +168,6 @@ class ValueGrid:
                    axis_units=[str(a) for a in arrays.get("axis_units", [])],
                    control_lo=arrays.get("control_lo", np.zeros(0)),
                    control_hi=arrays.get("control_hi", np.zeros(0)),
-                   meta=json.loads(str(arrays.get("meta_json", "{}"))), stats=stats)
+                   meta=json.loads(str(arrays.get("meta_json", "{}"))), stats=stats,
+                   system_name=str(arrays.get("system_name", "")),
+                   disturbance_lo=arrays.get("disturbance_lo"), disturbance_hi=arrays.get("disturbance_hi"))

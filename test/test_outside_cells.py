@@ -115,8 +115,7 @@ def test_cli_sets_clears_and_verifies_the_tube(tmp_path, capsys):
     assert main(["verify", r, "--json"]) == 0  # the file's own tube
     got = json.loads(capsys.readouterr().out)
     assert got["outside_cells"] == 4 and got["band_cells"] == tube["certificate"]["band_cells"]
-    with pytest.raises(SystemExit):
-        main(["refine", "--grid", "41,41", "--outside-cells", "wide"])
+    assert main(["refine", "--grid", "41,41", "--outside-cells", "wide"]) == 2
     assert "--outside-cells" in capsys.readouterr().err
     assert main(["refine", "--grid", "41,41", "--outside-cells", "0"]) == 2
-    assert "outside_cells" in capsys.readouterr().err
+    assert "--outside-cells: must be a number of cells >= 1" in capsys.readouterr().err

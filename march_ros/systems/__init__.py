@@ -81,10 +81,13 @@ def make_system(name: str, params: dict | None = None, disturbance: dict | None 
         raise ValueError(f"system.params: must be a mapping of parameter names to values, got {params!r}")
     try:
         dynamics = cls(**params)
-    except ValueError as exc:
-        if str(exc).startswith("system"):
-            raise
-        raise ValueError(f"system '{name}': {exc}") from None
+    except ValueError as exc:  # the class's validate(): named by the spec, not the display name
+        message, display = str(exc), f"system '{getattr(cls, 'name', '')}'"
+        if message.startswith(display):
+            message = f"system '{name}'" + message[len(display):]
+        elif not message.startswith("system"):
+            message = f"system '{name}': {message}"
+        raise ValueError(message) from None
     except Exception as exc:
         raise ValueError(f"system '{name}': constructor raised {type(exc).__name__}: {exc}") from None
     dynamics.__dict__["_system_spec"] = name

@@ -40,7 +40,10 @@ CERTIFICATE_KEYS = ("eps", "below", "tol")
 def load_config(path: str) -> dict:
     """Read a YAML problem file; ValueError when it is not a mapping."""
     with open(path) as fh:
-        data = yaml.safe_load(fh)
+        try:
+            data = yaml.safe_load(fh)
+        except yaml.YAMLError as exc:
+            raise ValueError(f"{path}: not valid YAML ({exc})") from None
     if not isinstance(data, dict):
         raise ValueError(f"{path}: expected a YAML mapping with keys system, grid, nominal, solver")
     return data

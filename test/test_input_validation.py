@@ -286,3 +286,12 @@ def test_files_without_the_new_keys_still_load(tmp_path):
     assert type(dyn).__name__ == "Cruise" and dyn.disturbance_dim == 0
     assert vg.save(str(tmp_path / "again.npz"))  # and it can be written again
     assert ValueGrid.load(str(tmp_path / "again.npz")).disturbance_lo is None
+
+
+def test_malformed_yaml_and_params_are_exit_2_naming_them(tmp_path, capsys):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("system: {name: cruise\ngrid: [")
+    assert main(["refine", "--config", str(bad)]) == 2
+    assert "bad.yaml: not valid YAML" in capsys.readouterr().err
+    with pytest.raises(ValueError, match=r"system.params: must be a mapping of parameter names to values, got \[1, 2\]"):
+        RefineProblem.from_dict(_cfg(system={"name": DI, "params": [1, 2]}))

@@ -56,6 +56,8 @@ def make_system(name: str, params: dict | None = None, disturbance: dict | None 
     system, bad parameters or bounds; an exception raised by a user system's
     constructor becomes a ValueError naming the system.
     """
+    if params is not None and not isinstance(params, dict):
+        raise ValueError(f"system.params: must be a mapping of parameter names to values, got {params!r}")
     params = dict(params or {})
     if not isinstance(name, str) or not name:
         raise ValueError("system: give a built-in name "
@@ -77,8 +79,6 @@ def make_system(name: str, params: dict | None = None, disturbance: dict | None 
         cls = getattr(module, cls_name, None)
         if not (isinstance(cls, type) and issubclass(cls, ControlAffineDynamics)):
             raise ValueError(f"system: '{name}' is not a ControlAffineDynamics subclass")
-    if not isinstance(params, dict):
-        raise ValueError(f"system.params: must be a mapping of parameter names to values, got {params!r}")
     try:
         dynamics = cls(**params)
     except ValueError as exc:  # the class's validate(): named by the spec, not the display name

@@ -35,7 +35,7 @@ refiner:
     # Override solver.name: march | global | local; "" keeps the file's.
     solver: ""
 
-    # Override solver.eps, the half-width of the boundary band (state-value units,
+    # Override solver.eps, the march's starting band -band_below < V < eps (state-value units,
     # > 0, e.g. 10.5 for cruise). 0.0 keeps the file's value.
     eps: 0.0
 

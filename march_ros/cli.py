@@ -152,11 +152,14 @@ def cmd_refine(args) -> int:
     result = problem.solve(show_progress=not args.json and sys.stderr.isatty() or args.progress,
                            certified=certified)
     vg = problem.value_grid(result)
-    if args.out:
+    ok = result.succeeded and result.certificate.passed
+    written = bool(args.out) and (ok or args.keep_uncertified)
+    if written:  # a result that is not certified is not written unless asked for (and is flagged so)
         vg.save(args.out)
     summary = result.summary()
     summary["problem_hash"] = vg.meta["problem_hash"]
-    summary["out"] = args.out
+    summary["out"] = args.out if written else None
+    summary["certified"] = ok
     if oracle_stats is not None:
         summary["oracle"] = {k: v for k, v in dict(oracle_stats).items() if isinstance(v, (int, float, str))}
     if args.json:
@@ -166,8 +169,13 @@ def cmd_refine(args) -> int:
         print(f"{result.solver}/{result.scheme} on {list(result.grid.shape)}: {result.stop_reason} after "
               f"{len(result.iterations)} iterations, {result.hamiltonians} Hamiltonians, "
               f"{result.wall_time:.2f} s; kernel {result.kernel_cells} cells; certificate: "
-              f"{c.leaky_cells} leaky of {c.band_cells} band cells" + (f"; wrote {args.out}" if args.out else ""))
-    return 0 if result.succeeded and result.certificate.passed else 3
+              f"{c.leaky_cells} leaky of {c.band_cells} cells checked ({c.leaky_in_band} in the band, "
+              f"{c.leaky_above_band} above it)" + (f"; wrote {args.out}" if written else "")
+              + ("" if c.passed else "; NOT CERTIFIED: " + "; ".join(c.reasons())))
+    if args.out and not written:
+        print(f"march refine: not certified, {args.out} not written (--keep-uncertified writes it, flagged "
+              "certified: false)", file=sys.stderr)
+    return 0 if ok else 3
 
 
 def _load(path):
@@ -200,15 +208,18 @@ def cmd_verify(args) -> int:
     outside = s.get("outside_cells")  # the tube the file was certified on (None: no limit)
     c = certify(vg.grid, _rebuild(vg), vg.values, scheme, eps, tol, boundary, below=below,
                 dissipation=dissipation, outside_cells=outside)
-    out = {"file": args.file, "kernel_cells": vg.kernel_cells, "band_cells": c.band_cells,
-           "leaky_cells": c.leaky_cells, "min_hamiltonian": c.min_hamiltonian, "scheme": scheme,
-           "dissipation": dissipation, "eps": eps, "below": below, "outside_cells": outside, "tol": tol,
-           "passed": c.passed}
+    out = {"file": args.file, "kernel_cells": vg.kernel_cells, "checked_cells": c.band_cells,
+           "leaky_cells": c.leaky_cells, "leaky_in_band": c.leaky_in_band, "leaky_above_band": c.leaky_above_band,
+           "nonfinite_cells": c.nonfinite_cells, "min_hamiltonian": c.min_hamiltonian, "scheme": scheme,
+           "dissipation": dissipation, "eps": eps, "below": below, "depth_needed": c.depth_needed,
+           "outside_cells": outside, "tol": tol, "passed": c.passed, "reasons": c.reasons()}
+    region = (f"V >= 0 and -{below:g} < V < 0" + (f" within {outside} cells of the kernel" if outside is not None
+                                                   else ""))
     print(json.dumps(out) if args.json else
-          f"{args.file}: {'CERTIFIED' if c.passed else 'LEAKY'}: {c.leaky_cells} leaky of {c.band_cells} band "
-          f"cells (scheme {scheme}, {dissipation}, band -{below} < V < {eps}"
-          + (f" within {outside} cells of the kernel" if outside is not None else "") + f", tol {tol}); "
-          f"kernel {vg.kernel_cells} cells")
+          f"{args.file}: {'CERTIFIED' if c.passed else 'NOT CERTIFIED'}: {c.leaky_cells} leaky of {c.band_cells} "
+          f"cells checked ({c.leaky_in_band} with V < {eps:g}, {c.leaky_above_band} above; {region}; scheme "
+          f"{scheme}, {dissipation}, tol {tol}); kernel {vg.kernel_cells} cells"
+          + ("" if c.passed else "\n  why: " + "; ".join(c.reasons())))
     return 0 if c.passed else 3
 
 
@@ -275,6 +286,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--oracle", type=_count(0), metavar="DEPTH",
                    help="MLP nominal only: certify band cells by interval bounds (split depth) and take them out of Q_0")
     r.add_argument("--out", help="output .npz")
+    r.add_argument("--keep-uncertified", action="store_true",
+                   help="write --out even when the result is not certified (flagged certified: false; the filter "
+                        "refuses such a grid)")
     r.add_argument("--json", action="store_true", help="print a JSON summary")
     r.add_argument("--progress", action="store_true", help="show a progress bar even when not on a terminal")
     r.set_defaults(func=cmd_refine)

@@ -297,13 +297,16 @@ class RefineProblem:
                              progress=progress, show_progress=show_progress)
         v0 = self.initial_values()
         result = solver.run(v0, certified) if self.solver_name == "march" else solver.run(v0)
-        result.certificate = certify(self.grid, self.dynamics, result.values, self.settings.scheme,
-                                     self.certificate_eps, self.certificate_tol, self.settings.boundary,
-                                     exclude=certified,
-                                     below=max(self.certificate_below, result.settings.get("band_floor", 0.0)),
-                                     dissipation=self.settings.dissipation,
-                                     outside_cells=self.settings.outside_cells)
+        result.certificate = self.certify(result.values, result.settings.get("band_floor", 0.0), certified)
         return result
+
+    def certify(self, values, band_floor: float = 0.0, exclude=None):
+        """The certificate of ``values`` with this problem's scheme, dissipation, tolerance and tube,
+        over the whole superlevel set and the failure side down to ``max(certificate.below, band_floor)``."""
+        return certify(self.grid, self.dynamics, values, self.settings.scheme, self.certificate_eps,
+                       self.certificate_tol, self.settings.boundary, exclude=exclude,
+                       below=max(self.certificate_below, float(band_floor)),
+                       dissipation=self.settings.dissipation, outside_cells=self.settings.outside_cells)
 
     def value_grid(self, result: RefineResult) -> ValueGrid:
         """Package a result with this problem's hash for saving / publishing."""

@@ -50,7 +50,7 @@ uint64 certificate_leaky_cells
 # Hash identifying the problem (system, parameters, grid, controls, solver
 # settings); used as the cache key.
 string problem_hash
-# Solver that produced the grid (e.g. "hj", "cbf") and its numerical scheme.
+# Solver that produced the grid ("march", "global" or "local") and its numerical scheme.
 string solver
 string scheme
 # Number of solver iterations (sweeps / time steps) performed.

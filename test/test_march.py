@@ -38,13 +38,15 @@ def test_march_equals_global_with_fewer_hamiltonians(cruise75):
     assert kernel_iou(res["local"].kernel, res["global"].kernel) >= 0.99
 
 
-def test_march_only_touches_the_band(cruise75):
+def test_march_only_touches_cells_above_the_band_floor(cruise75):
     sysm, g, st, _, res = cruise75
     v0 = sysm.failure_margin(g.mesh())
     changed = res["march"].values != v0
-    assert not np.any(changed & ~st.in_band(v0)), "the march changed a cell that never was in the band"
-    # Hamiltonians per iteration never exceed the band of that iteration
-    assert max(s.active_cells for s in res["march"].iterations) <= int(st.in_band(v0).sum())
+    floor = res["march"].settings["band_floor"]
+    assert floor >= st.below
+    assert not np.any(changed & ~(v0 > -floor)), "the march changed a cell below the band floor"
+    # Hamiltonians per iteration never exceed the cells above the floor
+    assert max(s.active_cells for s in res["march"].iterations) <= int((v0 > -floor).sum())
 
 
 def test_certificate_passes_and_finds_planted_leak(cruise75):

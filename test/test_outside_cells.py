@@ -75,7 +75,7 @@ def test_cells_the_tube_leaves_sit_at_the_band_floor(runs):
     assert np.all(tube[~reach] <= np.maximum(full[~reach], -3.0))
     on_tube = certify(g, sysm, tube, "weno5", 10.5, 1e-3, below=3.0, outside_cells=9)
     assert on_tube.leaky_cells == 0 and on_tube.outside_cells == 9
-    assert on_tube.band_cells == int(((tube < 10.5) & (tube > -3.0) & reach).sum())
+    assert on_tube.band_cells == int(((tube >= 0) | ((tube > -3.0) & reach)).sum())
     v = tube.copy()
     i = int(np.argmin(np.abs(g.axes[0] - 15.0)))
     j = int(np.argmin(np.abs(g.axes[1] - 45.0)))
@@ -114,7 +114,7 @@ def test_cli_sets_clears_and_verifies_the_tube(tmp_path, capsys):
     assert full["certificate"]["band_cells"] > tube["certificate"]["band_cells"]
     assert main(["verify", r, "--json"]) == 0  # the file's own tube
     got = json.loads(capsys.readouterr().out)
-    assert got["outside_cells"] == 4 and got["band_cells"] == tube["certificate"]["band_cells"]
+    assert got["outside_cells"] == 4 and got["checked_cells"] == tube["certificate"]["band_cells"]
     assert main(["refine", "--grid", "41,41", "--outside-cells", "wide"]) == 2
     assert "--outside-cells" in capsys.readouterr().err
     assert main(["refine", "--grid", "41,41", "--outside-cells", "0"]) == 2

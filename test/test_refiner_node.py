@@ -511,3 +511,25 @@ def test_params_file_runs_node_and_documents_every_parameter(launch_node, rclpy_
     assert vals[2].bool_value is True and vals[3].string_value == "eno2"
     msg = _latest_grid(node, executor, topic, proc)
     assert msg.scheme == "eno2" and list(msg.shape) == [75, 75] and msg.certified
+
+
+def test_thin_eps_request_publishes_a_sound_grid(launch_node, rclpy_node, tmp_path):
+    """A ~/refine request with a band far thinner than the kernel must move (the cruise
+    l is wrong deep inside at high closing speed) still gives a grid within one cell of
+    the exact kernel, certified over the whole superlevel set."""
+    from march_ros.systems import cruise_exact_kernel
+    from test_soundness_sweep import beyond_one_cell
+
+    topic = _topic()
+    proc = _start(launch_node, tmp_path / "grids", topic)
+    proc.wait_for_log(r"published value grid", timeout=60)
+    node, executor = rclpy_node
+    resp = _call(node, executor, proc, _request(eps=0.3, force=True), timeout=120)
+    assert resp.error_code == R.OK, resp.error_msg
+    msg = _latest_grid(node, executor, topic, proc)
+    want = RefineProblem.from_file(str(CRUISE)).with_overrides(eps=0.3)
+    assert msg.problem_hash == want.problem_hash() and msg.certified and msg.certificate_leaky_cells == 0
+    kernel = _values(msg) >= 0
+    exact = cruise_exact_kernel(want.dynamics, *want.grid.mesh())
+    assert beyond_one_cell(kernel, exact, (False, False)) == 0
+    assert abs(int(kernel.sum()) - int(exact.sum())) <= 0.02 * exact.sum()

@@ -267,7 +267,8 @@ class RefinerNode(LifecycleNode):
         self.declare_parameter("solver", "", desc(
             f"Override solver.name ({', '.join(sorted(SOLVERS))}); '' = config file"))
         self.declare_parameter("eps", 0.0, desc(
-            "Override solver.eps (band half-width, > 0, state-value units); 0 = config file", dynamic=True))
+            "Override solver.eps (the march's starting band, > 0, state-value units; performance only); "
+            "0 = config file", dynamic=True))
         self.declare_parameter("tol", -1.0, desc(
             "Override solver.tol (a cell leaks when H_num < -tol, >= 0); < 0 = config file", dynamic=True))
         self.declare_parameter("output_dir", "", desc(
@@ -521,8 +522,14 @@ class RefinerNode(LifecycleNode):
                 f"(certified={meta.get('certified')}, stop_reason={meta.get('stop_reason')!r}), "
                 f"expected a certified result of {h}")
             return None
+        floor = float((meta.get("settings") or {}).get("band_floor", 0.0))
+        cert = problem.certify(vg.values, floor)  # the file's flag is not trusted: certified again here
+        if not cert.passed:
+            self.get_logger().warning(f"cache file rejected, recomputing: {path} does not pass the certificate "
+                                      f"({'; '.join(cert.reasons())})")
+            return None
         self.get_logger().info(f"reloaded from cache {path} (hash {h}, kernel_cells {vg.kernel_cells}, "
-                               f"load {time.perf_counter() - t0:.3f} s)")
+                               f"certified again: {cert.band_cells} cells, load {time.perf_counter() - t0:.3f} s)")
         return vg
 
     def _outcome_from_grid(self, vg: ValueGrid, path: str, from_cache: bool) -> Outcome:
@@ -582,8 +589,7 @@ class RefinerNode(LifecycleNode):
                        f"{len(result.iterations)} iterations); raise solver.max_iterations")
         elif cert is not None and not cert.passed:
             out.code = NO_VALID_CBF
-            out.msg = (f"no valid CBF: the certificate failed ({cert.leaky_cells} leaky cells, min "
-                       f"Hamiltonian {cert.min_hamiltonian:.3g} < -tol {cert.tol:g}); try a finer grid, "
+            out.msg = (f"no valid CBF: the certificate failed ({'; '.join(cert.reasons())}); try a finer grid, "
                        "another scheme or check certificate.tol")
         if out.code != OK:
             log.error(f"{origin}: {CODE_NAMES[out.code]}: {out.msg}; keeping the last good grid "

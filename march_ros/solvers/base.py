@@ -88,6 +88,10 @@ class SolverSettings:
         """Depth of the band under zero (``eps`` unless ``band_below`` is set)."""
         return float(self.eps if self.band_below is None else self.band_below)
 
+    def in_band(self, v: np.ndarray) -> np.ndarray:
+        """Mask of the starting band ``-below < v < eps`` (the march's Q_0, before any deepening)."""
+        return (v < self.eps) & (v > -self.below)
+
     def validate(self) -> None:
         from ..finite_differences import get_scheme
 

@@ -63,8 +63,12 @@ class DoubleIntegrator(ControlAffineDynamics):
 
 
 def double_integrator_exact_kernel(system: DoubleIntegrator, x: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Exact viability kernel: the worst-case stopping distance ``v^2 / 2a`` fits before the wall."""
+    """Exact viability kernel: the worst-case stopping distance ``v^2 / 2a`` fits before the wall
+    (``a`` from the system's disturbance box, which ``system.disturbance`` may have replaced)."""
     p = system.params
-    a = p["u_max"] - p["d_max"]
-    stop = v * np.abs(v) / (2 * a)
+    d_lo, d_hi = float(np.min(system.disturbance_lo)), float(np.max(system.disturbance_hi))
+    a_fwd, a_back = p["u_max"] - max(d_hi, 0.0), p["u_max"] + min(d_lo, 0.0)  # braking a v > 0 / v < 0 motion
+    if min(a_fwd, a_back) <= 0:
+        raise ValueError("double_integrator: the disturbance box is as strong as the control; no kernel formula")
+    stop = np.where(v >= 0, v * v / (2 * a_fwd), -v * v / (2 * a_back))
     return (np.abs(x) <= p["x_max"]) & (x + stop <= p["x_max"]) & (x + stop >= -p["x_max"])

@@ -1,0 +1,157 @@
+"""Soundness for any band: certified kernels against exact kernels derived by hand.
+
+Four systems with kernels known in closed form (march_ros/systems): a double
+integrator with a bounded disturbance, the cruise system with other mass, force
+and limits on a wider grid, a 3-D product (double integrator x unstable mode)
+and a system with a periodic axis. For each, ``eps`` (and with it the default
+failure-side depth) goes from far too thin to wide, and other settings a user may
+give (a thin ``band_below``, ``halo: 1``, a tube, RK1) are tried: a result that
+says certified must hold no grid point more than one cell outside the exact
+kernel. Before the march evaluated cells above the band, the double integrator
+at eps 0.05 was certified with 1173 cells outside (kernel IoU 0.47).
+"""
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+
+import numpy as np
+import pytest
+import yaml
+from scipy import ndimage
+
+from march_ros import cli
+from march_ros.problem import RefineProblem
+from march_ros.systems import exact_kernel
+
+CASES = {
+    "double_integrator": ({"name": "double_integrator", "params": {"u_max": 1.0, "d_max": 0.25, "x_max": 1.0}},
+                          [-1.5, -2.5], [1.5, 2.5], [61, 61]),
+    "cruise_other": ({"name": "cruise", "params": {"mass": 1200.0, "u_max": 3000.0, "r_min": 30.0, "r_max": 70.0}},
+                     [-25.0, 10.0], [25.0, 90.0], [81, 81]),
+    "product_3d": ({"name": "double_integrator_unstable"}, [-1.5, -2.0, -1.5], [1.5, 2.0, 1.5], [25, 25, 25]),
+    "periodic": ({"name": "rotating_drift"}, [-np.pi, -1.5], [np.pi, 1.5], [48, 41]),
+}
+EPS = (0.02, 0.2, 3.0)
+
+
+def beyond_one_cell(kernel: np.ndarray, exact: np.ndarray, periodic) -> int:
+    """Kernel points more than one cell (in any axis, wrapping periodic ones) from the exact kernel."""
+    grown = exact.copy()
+    for d in range(exact.ndim):
+        step = np.zeros_like(grown)
+        for shift in (-1, 1):
+            if periodic[d]:
+                step |= np.roll(grown, shift, axis=d)
+            else:
+                step |= ndimage.shift(grown.astype(np.uint8), [shift if a == d else 0 for a in range(exact.ndim)],
+                                      order=0, cval=0).astype(bool)
+        grown |= step
+    return int(np.count_nonzero(kernel & ~grown))
+
+
+def solve(case: str, solver: str, **settings):
+    system, lo, hi, shape = CASES[case]
+    cfg = {"system": system, "grid": {"lo": lo, "hi": hi, "shape": shape}, "nominal": {"type": "failure_margin"},
+           "solver": dict({"name": solver, "scheme": "weno5", "rk_order": 3, "tol": 1e-3, "max_iterations": 20000},
+                          **settings)}
+    problem = RefineProblem.from_dict(cfg)
+    result = problem.solve()
+    exact = exact_kernel(problem.dynamics, problem.grid.mesh())
+    return problem, result, exact
+
+
+def test_beyond_one_cell_counts_cells_past_the_dilation():
+    exact = np.zeros((9, 9), bool)
+    exact[3:6, 3:6] = True
+    kernel = exact.copy()
+    kernel[2, 2] = kernel[6, 3] = True  # one cell out (diagonal and along an axis): allowed
+    assert beyond_one_cell(kernel, exact, (False, False)) == 0
+    kernel[7, 4] = kernel[0, 0] = True
+    assert beyond_one_cell(kernel, exact, (False, False)) == 2
+    wrap = np.zeros((9, 9), bool)
+    wrap[0, 4] = True
+    far = np.zeros((9, 9), bool)
+    far[8, 4] = True  # next to row 0 across the periodic edge only
+    assert beyond_one_cell(far, wrap, (True, False)) == 0 and beyond_one_cell(far, wrap, (False, False)) == 1
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+@pytest.mark.parametrize("solver", ["march", "local"])
+def test_certified_kernels_stay_within_one_cell_for_every_eps(case, solver):
+    certified = 0
+    for eps in EPS:
+        problem, r, exact = solve(case, solver, eps=eps)
+        out = beyond_one_cell(r.kernel, exact, problem.grid.periodic)
+        ok = r.succeeded and r.certificate.passed
+        assert not ok or out == 0, f"{case} {solver} eps={eps}: certified with {out} cells outside the exact kernel"
+        if not ok:  # a run that does not certify must say why
+            assert r.certificate.reasons() or not r.succeeded
+        certified += ok
+        assert r.kernel_cells > 0.5 * exact.sum(), f"{case} {solver} eps={eps}: kernel eroded"
+    assert certified == len(EPS), "every eps should end certified on these problems"
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_global_certified_kernels_stay_within_one_cell(case):
+    for eps in (EPS[0], EPS[-1]):
+        problem, r, exact = solve(case, "global", eps=eps)
+        assert r.succeeded and r.certificate.passed
+        assert beyond_one_cell(r.kernel, exact, problem.grid.periodic) == 0
+
+
+@pytest.mark.parametrize("settings", [
+    {"eps": 3.0, "band_below": 0.01},           # a failure side far thinner than one cell of slope
+    {"eps": 0.05, "halo": 1},
+    {"eps": 0.05, "band_below": 0.5, "outside_cells": 3},
+    {"eps": 0.05, "rk_order": 1, "time_step": "local"},
+])
+@pytest.mark.parametrize("case", ["double_integrator", "cruise_other", "periodic"])
+def test_march_is_sound_for_other_settings(case, settings):
+    problem, r, exact = solve(case, "march", **settings)
+    out = beyond_one_cell(r.kernel, exact, problem.grid.periodic)
+    assert r.succeeded and r.certificate.passed, r.certificate.reasons()
+    assert out == 0, f"{case} {settings}: certified with {out} cells outside the exact kernel"
+
+
+def test_thin_eps_costs_far_less_than_global_and_marches_above_the_band():
+    """The double integrator's l is wrong deep inside (high speed): with a thin band those
+    cells are reached by the dilation or the sweep, and the work stays far below global's."""
+    _, thin, exact = solve("double_integrator", "march", eps=0.05)
+    _, glob, _ = solve("double_integrator", "global", eps=0.05)
+    assert thin.certificate.passed and beyond_one_cell(thin.kernel, exact, (False, False)) == 0
+    assert glob.hamiltonians >= 3 * thin.hamiltonians
+    l = RefineProblem.from_dict({"system": CASES["double_integrator"][0],
+                                 "grid": dict(zip(("lo", "hi", "shape"), CASES["double_integrator"][1:])),
+                                 "solver": {"eps": 0.05}}).initial_values()
+    lowered_above = (thin.values < l - 1e-12) & (l >= 0.05)
+    assert lowered_above.sum() > 100, "cells above the band must have been lowered"
+
+
+def test_verify_with_a_thin_band_still_finds_the_leaks_of_an_unsound_file(tmp_path):
+    """A file whose values are the double integrator's l (leaky deep inside, at speed) and that claims
+    a certificate on a thin band: ``march verify`` with that band, or an even thinner one, fails it
+    and counts the leaks above the band; the refine path writes no such file."""
+    problem, r, _ = solve("double_integrator", "march", eps=0.05, max_iterations=1)
+    assert not r.certificate.passed and r.certificate.leaky_above_band > 0
+    vg = problem.value_grid(r)
+    vg.meta["certified"] = True  # a hand-edited claim
+    vg.meta["certificate"] = dict(vg.meta.get("certificate") or {}, eps=0.01, below=0.01, leaky_cells=0)
+    path = tmp_path / "unsound.npz"
+    vg.save(str(path))
+    for extra in ([], ["--eps", "0.001", "--below", "0.001"]):
+        buf = io.StringIO()
+        with contextlib.redirect_stdout(buf):
+            code = cli.main(["verify", str(path), "--json", *extra])
+        got = json.loads(buf.getvalue())
+        assert code == 3 and not got["passed"], got
+        assert got["leaky_above_band"] > 0 and got["reasons"]
+    cfg = tmp_path / "di.yaml"
+    cfg.write_text(yaml.safe_dump({"system": CASES["double_integrator"][0],
+                                   "grid": {"lo": [-1.5, -2.5], "hi": [1.5, 2.5], "shape": [61, 61]},
+                                   "nominal": {"type": "failure_margin"},
+                                   "solver": {"name": "march", "eps": 0.05, "max_iterations": 1}}))
+    dest = tmp_path / "never.npz"
+    assert cli.main(["refine", "--config", str(cfg), "--out", str(dest), "--json"]) == 3
+    assert not dest.exists()

@@ -68,6 +68,19 @@ def test_the_check_runs_before_the_solver():
         p.solve()
 
 
+@pytest.mark.parametrize("solver", ["march", "local", "global"])
+def test_a_nan_hamiltonian_inside_a_solver_is_an_error_never_not_leaky(solver):
+    """Past the dynamics check (solver called directly): a NaN Hamiltonian raises, naming the state."""
+    from march_ros.solvers import SolverSettings, make_solver
+
+    dyn = make_system("user_systems:NaNCornerF")
+    grid = Grid([-1.5, -2.0], [1.5, 2.0], [31, 31])
+    v0 = np.minimum(1.0 - np.abs(grid.mesh()[0]), 0.9)  # the NaN corner lies in every band
+    run = make_solver(solver, grid, dyn, SolverSettings(eps=3.0, band_below=3.0, max_iterations=5))
+    with pytest.raises(ValueError, match=r"non-finite (Hamiltonians|CFL rates) .*state \[1\.5, 2\.0\]"):
+        run.run(v0)
+
+
 def test_an_exception_in_the_constructor_names_the_system():
     with pytest.raises(ValueError, match=r"system 'user_systems:RaisingConstructor': constructor raised "
                                          r"RuntimeError: calibration file missing"):

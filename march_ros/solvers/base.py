@@ -234,6 +234,16 @@ class Solver:
                              "the initial values must be finite everywhere")
         return np.array(v, dtype=np.float64, order="C", copy=True)
 
+    def require_finite(self, hamiltonian: np.ndarray, cells: np.ndarray, what: str = "Hamiltonians") -> None:
+        """Raise ValueError when a Hamiltonian (or CFL rate) is NaN/Inf (never read as "not leaky"),
+        naming the first such cell's state."""
+        bad = ~np.isfinite(hamiltonian)
+        if bad.any():
+            cell = int(cells[int(np.flatnonzero(bad)[0])])
+            x = [float(c[0]) for c in self.grid.coordinates(np.array([cell]))]
+            raise ValueError(f"{self.name}: {int(bad.sum())} non-finite {what} (first at cell {cell}, "
+                             f"state {x}); check the system's f/g/k and the values near that state")
+
     def check_mask(self, mask: np.ndarray, name: str) -> np.ndarray:
         """A boolean cell mask of the grid's shape, flattened; ValueError names ``name``."""
         m = np.asarray(mask, dtype=bool)
@@ -242,8 +252,10 @@ class Solver:
         return m.reshape(-1)
 
     def rate(self, values: np.ndarray, cells: np.ndarray) -> np.ndarray:
-        """``min(0, H_num)`` at cells: the viability time derivative."""
-        return np.minimum(self.evaluator.evaluate(values, cells).hamiltonian, 0.0)
+        """``min(0, H_num)`` at cells: the viability time derivative (ValueError on NaN/Inf)."""
+        ham = self.evaluator.evaluate(values, cells).hamiltonian
+        self.require_finite(ham, cells)
+        return np.minimum(ham, 0.0)
 
     def time_steps(self, cfl_rate: np.ndarray, updated: np.ndarray | None = None):
         """The step(s) for the ``updated`` cells (a mask over ``cfl_rate``; None: all of them).

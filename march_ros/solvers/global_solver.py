@@ -28,7 +28,9 @@ class GlobalReachability(Solver):
         t0 = self.now()
         v = self.start(initial_values)
         cells = np.arange(self.grid.size, dtype=np.int64)
-        step = self.time_steps(self.evaluator.cfl_rates(cells))
+        rates = self.evaluator.cfl_rates(cells)
+        self.require_finite(rates, cells, "CFL rates")
+        step = self.time_steps(rates)
         dt = float(np.min(step))
         kernel_mask = v >= 0
         stats: list[IterationStats] = []

@@ -48,6 +48,7 @@ class LocalReachability(Solver):
                 continue
             ti = self.now()
             ev = self.evaluator.evaluate(v, q)
+            self.require_finite(ev.hamiltonian, q)
             moving = ev.hamiltonian < -s.tol
             moved = q[moving]  # the changed cells: updated, then they and their neighbours stay active
             step = self.time_steps(ev.cfl_rate, moving)

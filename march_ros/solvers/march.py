@@ -88,6 +88,7 @@ class BoundaryMarch(Solver):
                 break
             ti = self.now()
             ev = self.evaluator.evaluate(v, q)
+            self.require_finite(ev.hamiltonian, q)
             before = v[q] if self.reach is not None else None  # (a copy) to find the cells that leave the kernel
             if s.rk_order == 1:  # the common steady-state setting: one compiled pass
                 qm, gained, dt = euler_update_leaky(v, q, ev.hamiltonian, ev.cfl_rate, s.tol, s.cfl, s.max_dt,

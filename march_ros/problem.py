@@ -18,6 +18,7 @@ from .certificate import certify
 from .dynamics import ControlAffineDynamics
 from .dynamics_check import call_user, check_dynamics, first_bad_state, system_label
 from .grid import Grid, signed_distance
+from .obstacles import obstacle_margin, parse_obstacles
 from .result import RefineResult
 from .solvers import SOLVERS, SolverSettings, make_solver
 from .systems import make_system, system_spec
@@ -25,14 +26,14 @@ from .value_grid import ValueGrid
 
 __all__ = ["RefineProblem", "load_config", "NOMINAL_TYPES"]
 
-NOMINAL_TYPES = ("failure_margin", "boxes", "grid_file", "mlp")
+NOMINAL_TYPES = ("failure_margin", "boxes", "grid_file", "mlp", "obstacles")
 _SETTING_NAMES = {f.name for f in fields(SolverSettings)}
 #: the keys each section of a problem file accepts (anything else is refused, naming these)
 SECTIONS = ("system", "grid", "nominal", "solver", "certificate", "description")
 SYSTEM_KEYS = ("name", "params", "disturbance")
 GRID_KEYS = ("lo", "hi", "shape")
 NOMINAL_KEYS = {"failure_margin": ("type",), "boxes": ("type", "boxes"), "grid_file": ("type", "path"),
-                "mlp": ("type", "path")}
+                "mlp": ("type", "path"), "obstacles": ("type", "obstacles", "axes")}
 BOX_KEYS = ("lo", "hi")
 CERTIFICATE_KEYS = ("eps", "below", "tol")
 
@@ -136,6 +137,9 @@ class RefineProblem:
             raise ValueError(f"nominal.path: give the {'.npz value-grid' if nom['type'] == 'grid_file' else 'MLP .npz'}"
                              f" file for nominal.type {nom['type']}")
         self.nominal = nom
+        if nom["type"] == "obstacles":  # refused at load time, not at solve time
+            parse_obstacles(nom.get("obstacles"))
+            self.plane_axes()
         cert = cfg.get("certificate") or {}
         if not isinstance(cert, dict):
             raise ValueError(f"certificate: give a mapping with keys {list(CERTIFICATE_KEYS)}, got {cert!r}")
@@ -204,6 +208,8 @@ class RefineProblem:
             return signed_distance(self.grid, ~failure)
         if kind == "mlp":
             return self._mlp_initial_values()
+        if kind == "obstacles":
+            return self.obstacle_values(parse_obstacles(self.nominal.get("obstacles")))
         path = self.nominal.get("path")
         if not path:
             raise ValueError("nominal.path: give the .npz value-grid file for nominal.type grid_file")
@@ -213,6 +219,33 @@ class RefineProblem:
                              f"{self.grid.shape}; make them match")
         self._check_finite(vg.values, f"nominal.path ({path}, nominal.type grid_file)")
         return vg.values.copy()
+
+    def plane_axes(self) -> tuple[int, int]:
+        """The two position axes the obstacles live in (``nominal.axes``, default the first two)."""
+        names = list(self.dynamics.axis_names)
+        axes = self.nominal.get("axes") or names[:2]
+        if not (isinstance(axes, list) and len(axes) == 2 and all(a in names for a in axes)):
+            raise ValueError(f"nominal.axes: give two axis names of {names}, got {axes!r}")
+        return names.index(axes[0]), names.index(axes[1])
+
+    def obstacle_values(self, obstacles: list) -> np.ndarray:
+        """``l(x) = min(failure_margin(x), signed distance to the obstacles)`` on the grid."""
+        x = self.grid.mesh()
+        i, j = self.plane_axes()
+        walls = self._failure_margin(x, "nominal.type obstacles")
+        return np.minimum(walls, obstacle_margin(obstacles, x[i], x[j]))
+
+    def obstacles(self) -> list:
+        """The obstacles of an ``obstacles`` nominal ([] for other types)."""
+        return parse_obstacles(self.nominal.get("obstacles")) if self.nominal["type"] == "obstacles" else []
+
+    def with_obstacles(self, obstacles: list) -> "RefineProblem":
+        """A copy whose nominal is ``obstacles`` (a list of :class:`~march_ros.obstacles.Obstacle`)."""
+        if self.nominal["type"] != "obstacles":
+            raise ValueError("nominal.type: obstacles can only change for nominal.type obstacles")
+        cfg = copy.deepcopy(self.config)
+        cfg["nominal"] = dict(cfg["nominal"], obstacles=[o.to_dict() for o in obstacles])
+        return RefineProblem(cfg)
 
     def _check_finite(self, values: np.ndarray, source: str) -> None:
         bad = ~np.isfinite(values)
@@ -289,14 +322,20 @@ class RefineProblem:
         return hashlib.sha256(json.dumps(desc, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
     # ---- solving --------------------------------------------------------
-    def solve(self, progress=None, show_progress: bool = False, certified=None) -> RefineResult:
+    def solve(self, progress=None, show_progress: bool = False, certified=None, initial_values=None,
+              warm_from=None, warm_floor: float | None = None) -> RefineResult:
         """Check the dynamics on the grid, run the configured solver from :meth:`initial_values`
-        and attach the certificate."""
+        (or ``initial_values``) and attach the certificate. ``warm_from``/``warm_floor`` (march
+        only): a certified grid the start differs from in a few cells, see
+        :meth:`~march_ros.solvers.march.BoundaryMarch.run`."""
         check_dynamics(self.dynamics, self.grid)
         solver = make_solver(self.solver_name, self.grid, self.dynamics, self.settings,
                              progress=progress, show_progress=show_progress)
-        v0 = self.initial_values()
-        result = solver.run(v0, certified) if self.solver_name == "march" else solver.run(v0)
+        v0 = self.initial_values() if initial_values is None else initial_values
+        if self.solver_name == "march":
+            result = solver.run(v0, certified, warm_from=warm_from, warm_floor=warm_floor)
+        else:
+            result = solver.run(v0)
         result.certificate = self.certify(result.values, result.settings.get("band_floor", 0.0), certified)
         return result
 

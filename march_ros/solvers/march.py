@@ -55,14 +55,23 @@ class BoundaryMarch(Solver):
 
     name = "march"
 
-    def run(self, initial_values: np.ndarray, certified: np.ndarray | None = None) -> RefineResult:
-        """March from ``initial_values``; ``certified`` is an optional mask C removed from Q_0."""
+    def run(self, initial_values: np.ndarray, certified: np.ndarray | None = None,
+            warm_from: np.ndarray | None = None, warm_floor: float | None = None) -> RefineResult:
+        """March from ``initial_values``; ``certified`` is an optional mask C removed from Q_0.
+
+        ``warm_from``: values that passed the certificate with these settings and band floor
+        ``warm_floor`` (e.g. the grid in use before an obstacle was added; ``initial_values`` is then
+        ``min(warm_from, l_new)``). Q_0 is the cells that differ from it and the cells whose stencil
+        holds one; every other cell above the old floor read only unchanged values when it was
+        certified, so it counts as evaluated non-leaky and the sweep skips it. The result is
+        certified afresh by the caller like any other."""
         s = self.settings
         t0 = self.now()
         v = self.start(initial_values)
         if certified is not None:
             certified = self.check_mask(certified, "certified")
-        q = self._band_cells(v, certified)
+        prev = None if warm_from is None else self.check_values(warm_from).reshape(-1)
+        q = self._band_cells(v, certified) if prev is None else self._changed_cells(v, prev, certified)
         kernel = int(np.count_nonzero(v >= 0))
         mark = np.zeros(self.grid.size, dtype=bool)
         stats: list[IterationStats] = []
@@ -74,6 +83,10 @@ class BoundaryMarch(Solver):
         # when each cell was last evaluated / lowered (iteration numbers, -1 = never)
         last_eval = np.full(self.grid.size, -1, dtype=np.int32)
         last_change = np.full(self.grid.size, -1, dtype=np.int32) if small else None
+        if prev is not None:  # the cells certified before count as evaluated; the changed ones as lowered
+            last_eval[prev > -(self.below if warm_floor is None else float(warm_floor))] = 0
+            if small:
+                last_change[v != prev] = 0
         check = True  # Q_0 evaluates the whole band
         swept = False  # the cells above the band not reached by the march are evaluated once, at the end
         last_check = 0
@@ -139,6 +152,19 @@ class BoundaryMarch(Solver):
         if certified is not None:
             band &= ~certified
         return np.flatnonzero(band)
+
+    def _changed_cells(self, v: np.ndarray, prev: np.ndarray, certified: np.ndarray | None) -> np.ndarray:
+        """Q_0 of a warm start: the cells above the floor that differ from ``prev`` and the cells whose
+        stencil holds one (not in C)."""
+        changed = np.flatnonzero(v != prev)
+        if changed.size == 0:
+            return changed
+        mark = np.zeros(self.grid.size, dtype=bool)
+        near = self.band_neighbours(changed, v, np.inf, mark)
+        cells = np.union1d(near, changed[self.region_mask(v)[changed]])
+        if certified is not None and cells.size:
+            cells = cells[~certified.reshape(-1)[cells]]
+        return cells
 
     def _sweep(self, v: np.ndarray, certified: np.ndarray | None, last_eval: np.ndarray):
         """The sweep: the cells of the certified region (``V > -below``, the tube, not C) never

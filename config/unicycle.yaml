@@ -5,7 +5,7 @@ system:
   params:
     v_min: 0.1                 # m/s, least forward speed (it cannot stop)
     v_max: 0.22                # m/s, TurtleBot3 Burger
-    omega_max: 1.0             # rad/s, turn rate limit (tightest circle v_min / omega_max = 0.1 m)
+    omega_max: 0.4             # rad/s, turn rate limit (tightest circle v_min / omega_max = 0.25 m)
     x_lo: -2.0                 # m, workspace walls
     x_hi: 2.0
     y_lo: -2.0

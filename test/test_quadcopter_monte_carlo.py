@@ -110,9 +110,11 @@ def test_one_step_fallback_loses_inverted_climbing_starts_that_the_lookahead_kee
     assert la["violating_starts"] == 0, np.round(starts[np.flatnonzero(la["violating"])[:5]], 3).tolist()
 
 
-def test_lookahead_flips_where_the_one_step_control_cuts_the_thrust(grid):
-    """One state of a trajectory that the one-step fallback lost (README): inverted (phi 2.8 rad),
-    climbing at 4.6 m/s, V about 1.7; no bounded thrust keeps dV/dt >= -gamma V."""
+def test_fallback_flips_an_inverted_climbing_state(grid):
+    """Inverted (phi 2.8 rad), climbing at 4.56 m/s, V about 1.7: no bounded thrust keeps
+    dV/dt >= -gamma V, and the fallback commands full torque to flip. The lookahead plans it; the
+    one-step control argmax gradV . g u agrees here because the march refines the values above its
+    starting band too (frozen there, they pointed the gradient at cutting the thrust)."""
     from march_ros.filter import FilterConfig, SafetyFilter
 
     vg, _ = grid
@@ -121,7 +123,7 @@ def test_lookahead_flips_where_the_one_step_control_cuts_the_thrust(grid):
     one = SafetyFilter(FilterConfig(system="quadcopter", lookahead_horizon=0.0), vg).filter(x, u_nom, 0.0)
     la = SafetyFilter(FilterConfig(system="quadcopter"), vg).filter(x, u_nom, 0.0)
     assert one.reason == la.reason == "qp_infeasible"
-    assert list(one.u_safe) == [0.0, 0.0]                 # thrust points down: cut it
     t_max = float(vg.control_hi[0])
     assert abs(la.u_safe[1] - la.u_safe[0]) == pytest.approx(t_max)   # full torque: flip
+    assert abs(one.u_safe[1] - one.u_safe[0]) == pytest.approx(t_max)
     assert "lookahead" in la.detail

@@ -14,7 +14,7 @@ HJ_BENCH_ARGS ?= --x64
 export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 export FASTDDS_DEFAULT_PROFILES_FILE := $(CURDIR)/config/fastdds_localhost.xml
 
-.PHONY: setup test demo bench bench-hj clean
+.PHONY: setup test demo bench bench-hj lint clean
 
 setup:
 	bash scripts/setup.sh
@@ -36,6 +36,11 @@ bench: setup
 bench-hj:
 	bash scripts/setup_bench.sh
 	nice -n 10 .venv-bench/bin/python bench/hj_reachability_step.py $(HJ_BENCH_ARGS)
+
+# ruff (ruff.toml) and the version check; not part of `make test` or CI
+lint: setup
+	.venv/bin/ruff check .
+	$(PY) scripts/check_version.py
 
 # removes the cmake build dir (not the venv)
 clean:

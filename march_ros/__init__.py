@@ -12,6 +12,9 @@ from pkgutil import extend_path
 
 __path__ = extend_path(__path__, __name__)
 
+#: the package version; package.xml holds the same string (`make lint` checks it)
+__version__ = "0.1.0"
+
 _EXPORTS = {
     "Grid": "grid", "signed_distance": "grid",
     "ControlAffineDynamics": "dynamics",

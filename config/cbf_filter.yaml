@@ -8,7 +8,7 @@ cbf_filter:
     # R_diag: [1.0]                # QP cost weight diagonal, one entry > 0 per control; unset = identity
     state_timeout: 0.5             # [s] a state older than this is stale -> fallback (fail-closed)
     # fallback_command: [0.0]      # blind fallback (no grid yet / no gradient); unset = control-bound midpoint
-    fallback_mode: safest          # safest = bang-bang argmax_u gradV.g u from the grid; command = fallback_command
+    fallback_mode: safest          # safest = lookahead planner (one-step bang-bang if lookahead_horizon is 0, docs/filter.md); command = fallback_command
     margin: 0.0                    # CBF offset: keep V - margin >= 0
     lookahead_horizon: 0.6         # [s] fallback planner horizon (best bang-bang sequence by min(l, V(T))); 0 = one-step bang-bang
     lookahead_segments: 3          # constant pieces per planned sequence, 1..4 ((2^m + 1)^pieces sequences)
@@ -24,4 +24,4 @@ cbf_filter:
     diagnostics_period: 1.0        # [s] between /diagnostics messages (fault counts)
     grid_file: ""                  # optional .npz loaded at configure; a published grid replaces it
     autostart: true                # configure and activate right after start
-    executor: single               # single (SingleThreadedExecutor) or events (experimental, see README)
+    executor: single               # single (SingleThreadedExecutor) or events (experimental, docs/filter.md)

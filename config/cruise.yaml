@@ -1,4 +1,5 @@
-# Active cruise control (thesis 5.1). Every key is documented in config/README.md.
+# Active cruise control (thesis 5.1). Every key is documented in docs/problem-files.md;
+# the measurements behind these settings are in docs/benchmarks.md.
 description: ACC keeps 40 <= r <= 60 m with |u| <= 0.3 g m
 system:
   name: cruise                 # built-in system, or 'module:Class'
@@ -18,11 +19,11 @@ solver:
   scheme: weno5                # first | eno2 | weno3 | weno5
   rk_order: 3                  # TVD-RK 1 | 2 | 3
   cfl: 0.75
-  eps: 10.5                    # band reaches 10.5 m inside: deeper than any cell the kernel loses
-  band_below: 3.0              # and 3 m into the failure side (null: |V| < eps as in Algorithm 1); 2.0: same kernel, but the filter let one of 1000 Monte Carlo starts out by 0.9 mm
-  outside_cells: 9             # failure side: only cells within 9 of the kernel (tube; cells it leaves go to -band_below): same kernel and filter Monte Carlo at 75x75 and 201x201, 16% fewer Hamiltonians; README "the tube"
-  time_step: local             # each cell its own CFL step: same kernel, about half the Hamiltonians
-  halo: 1                      # radius-1 dilate(Q_k^-); when no leaks, check the cells whose stencil changed: 7% fewer Hamiltonians, same kernel
+  eps: 10.5                    # starting band reaches 10.5 m inside the zero level (performance only)
+  band_below: 3.0              # band floor 3 m into the failure side (null: |V| < eps as in Algorithm 1)
+  outside_cells: 9             # failure side only within 9 cells of the kernel (tube; cells it leaves go to -band_below)
+  time_step: local             # each cell its own CFL step
+  halo: 1                      # radius-1 dilate(Q_k^-); when no leaks, check the cells whose stencil changed
   tol: 1.0e-3                  # a cell leaks when H_num < -tol
   boundary: linear             # extrapolation past non-periodic grid edges
   dissipation: auto            # numerical Hamiltonian: upwind for scheme first, llf (local Lax-Friedrichs) otherwise

@@ -1,4 +1,5 @@
-# Vertical quadcopter (thesis 5.2). Every key is documented in config/README.md.
+# Vertical quadcopter (thesis 5.2). Every key is documented in docs/problem-files.md;
+# the measurements behind these settings are in docs/benchmarks.md.
 description: planar quadcopter keeps 1 <= z <= 9 m with 0 <= T1, T2 <= 0.75 g m
 system:
   name: quadcopter
@@ -22,13 +23,13 @@ nominal:
 solver:
   name: march
   scheme: weno5
-  rk_order: 1                  # steady state: the integrator shapes the path, not the equation; RK3 costs 3 Hamiltonians a step
-  cfl: 0.9                     # forward Euler: monotone up to 1; 0.9 vs 0.75 changed the 31x25x41x25 kernel by 0.13%
-  eps: 4.5
-  band_below: null             # symmetric band, Algorithm 1 as written: a truncated band (1.0) gave a 3% larger kernel here (IoU 0.971 vs global)
-  time_step: uniform           # NOT local here: per-cell steps erode the llf kernels of ENO2/WENO3/WENO5 (31x25x41x25: -3.7%, 11x9x15x9: -36%)
+  rk_order: 1                  # forward Euler: one Hamiltonian per step (docs/decisions/0002-rk1-neural.md)
+  cfl: 0.9                     # Courant number; forward Euler with a monotone scheme is stable up to 1
+  eps: 4.5                     # starting band |V| < 4.5 (performance only)
+  band_below: null             # symmetric band, as in Algorithm 1
+  time_step: uniform           # one CFL step per iteration (per-cell steps stop at a smaller kernel here, docs/numerics.md)
   halo: 1                      # radius-1 dilate(Q_k^-); when no leaks, check the cells whose stencil changed since their last evaluation
   tol: 1.0e-3
   boundary: linear
-  dissipation: auto            # upwind for scheme first (llf erodes its kernel to 0 cells), llf otherwise
+  dissipation: auto            # upwind for scheme first, llf (local Lax-Friedrichs) otherwise
   max_iterations: 20000

@@ -1,5 +1,6 @@
 # Vertical quadcopter refined from the shipped leaky neural CBF (thesis 5.2).
-# Every key is documented in config/README.md.
+# Every key is documented in docs/problem-files.md; the measurements behind these
+# settings are in docs/benchmarks.md.
 description: planar quadcopter, V_0 = signed distance to L = {h < 0} of config/neural/quadcopter_ncbf.npz
 system:
   name: quadcopter
@@ -15,13 +16,13 @@ nominal:
 solver:
   name: march
   scheme: weno5
-  rk_order: 1                  # steady-state iteration: RK3 gives the same fixed-point equation at 2.5x the Hamiltonians (kernel IoU 0.985 RK1 vs RK3, 31x25x41x25)
+  rk_order: 1                  # forward Euler: one Hamiltonian per step (docs/decisions/0002-rk1-neural.md)
   cfl: 0.75
-  eps: 1.5
-  band_below: null             # symmetric band: IoU vs global 0.988 (0.966 with band_below 0.5), measured on 31x25x41x25
-  time_step: local             # IoU 0.9989 vs uniform steps (21x17x31x17), 2.4x fewer Hamiltonians
+  eps: 1.5                     # starting band |V| < 1.5 (performance only)
+  band_below: null             # symmetric band, as in Algorithm 1
+  time_step: local             # each cell its own CFL step
   tol: 1.0e-3
-  halo: 1                      # radius-1 halos, then checks of the cells whose stencil changed: 32% fewer Hamiltonians on 75x41x75x41 than halo null
+  halo: 1                      # radius-1 dilate(Q_k^-); when no leaks, check the cells whose stencil changed
   boundary: linear
   dissipation: auto
   max_iterations: 20000

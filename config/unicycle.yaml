@@ -1,4 +1,5 @@
-# Unicycle ground robot in a 4 m x 4 m room with a round obstacle. Keys: config/README.md.
+# Unicycle ground robot in a 4 m x 4 m room with a round obstacle. Every key is documented
+# in docs/problem-files.md.
 description: unicycle (TurtleBot3-like speeds, least forward speed 0.1 m/s) keeps off the walls and the obstacles
 system:
   name: unicycle
@@ -23,7 +24,7 @@ nominal:
 solver:
   name: march
   scheme: weno5
-  rk_order: 1                  # steady state: the fixed point does not depend on the RK order
+  rk_order: 1                  # forward Euler: one Hamiltonian per step (docs/decisions/0002-rk1-neural.md)
   cfl: 0.75
   eps: 0.3                     # starting band (performance only)
   band_below: 0.3

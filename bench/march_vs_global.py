@@ -18,11 +18,9 @@ import argparse
 import json
 import os
 import sys
-import time
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
-import numpy as np  # noqa: E402
 
 from march_ros.cli import kernel_iou  # noqa: E402
 from march_ros.problem import RefineProblem  # noqa: E402

@@ -85,8 +85,7 @@ def failure_side_depth(grid: Grid, values: np.ndarray, radius: int) -> float:
     wrapping periodic axes) on opposite sides of the zero level. A kernel cell's stencil reads
     ``radius`` cells into the failure side; a band floor shallower than that freezes those
     cells near zero, flattens the boundary, and Hamiltonians computed there can no longer see
-    a leak (measured on the double integrator: a floor at 0.4 cells of slope held cells two
-    cells outside the exact kernel, one cell of slope none). 0 when nothing crosses zero.
+    a leak (docs/algorithm.md). 0 when nothing crosses zero.
     """
     v = np.asarray(values, dtype=np.float64)
     found = []

@@ -7,7 +7,6 @@ keeps it. Measured on this grid (config/quadcopter.yaml otherwise: RK1, CFL 0.9,
 halo 1): first (upwind) 2402 cells, ENO2 (llf) 2541, IoU 0.772; first with llf: empty (RK3, CFL
 0.75: 2404, 2561, 0.775).
 """
-import numpy as np
 
 from march_ros.cli import kernel_iou
 from march_ros.problem import RefineProblem

@@ -7,8 +7,8 @@ and a system with a periodic axis. For each, ``eps`` (and with it the default
 failure-side depth) goes from far too thin to wide, and other settings a user may
 give (a thin ``band_below``, ``halo: 1``, a tube, RK1) are tried: a result that
 says certified must hold no grid point more than one cell outside the exact
-kernel. Before the march evaluated cells above the band, the double integrator
-at eps 0.05 was certified with 1173 cells outside (kernel IoU 0.47).
+kernel. A march that never evaluates cells above its band fails these tests
+(the double integrator's ``l`` ignores braking, so it is wrong deep inside).
 """
 from __future__ import annotations
 

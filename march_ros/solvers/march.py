@@ -181,10 +181,9 @@ class BoundaryMarch(Solver):
         return np.flatnonzero(todo), old is None
 
     def _check_cells(self, v, certified, mark, last_change, last_eval, last_check: int) -> np.ndarray:
-        """The cells (not in C, above the band floor) whose full-radius stencil holds a cell lowered since the cell was
-        last evaluated (candidates: the stencil-radius dilation of the cells lowered in or after
-        iteration ``last_check``, the previous check)."""
-        s = self.settings
+        """The cells (not in C, above the band floor) whose full-radius stencil holds a cell lowered
+        since the cell was last evaluated (candidates: the stencil-radius dilation of the cells
+        lowered in or after iteration ``last_check``, the previous check)."""
         lowered = np.flatnonzero(last_change >= last_check)
         cells = self.band_neighbours(lowered, v, np.inf, mark)
         if certified is not None and cells.size:

@@ -336,7 +336,7 @@ class RefineProblem:
             result = solver.run(v0, certified, warm_from=warm_from, warm_floor=warm_floor)
         else:
             result = solver.run(v0)
-        result.certificate = self.certify(result.values, result.settings.get("band_floor", 0.0), certified)
+        result.certificate = self.certify(result.values, result.settings.get("band_floor", 0.0))
         return result
 
     def certify(self, values, band_floor: float = 0.0, exclude=None):

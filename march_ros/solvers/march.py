@@ -57,7 +57,9 @@ class BoundaryMarch(Solver):
 
     def run(self, initial_values: np.ndarray, certified: np.ndarray | None = None,
             warm_from: np.ndarray | None = None, warm_floor: float | None = None) -> RefineResult:
-        """March from ``initial_values``; ``certified`` is an optional mask C removed from Q_0.
+        """March from ``initial_values``; ``certified`` is an optional mask C (e.g. oracle-certified
+        cells) removed from Q_0: those cells are evaluated later, by a dilation or the sweep, like
+        the cells above the band, so the result does not rest on the oracle.
 
         ``warm_from``: values that passed the certificate with these settings and band floor
         ``warm_floor`` (e.g. the grid in use before an obstacle was added; ``initial_values`` is then
@@ -92,10 +94,10 @@ class BoundaryMarch(Solver):
         last_check = 0
         for it in range(int(s.max_iterations)):
             if q.size == 0 and not check:  # the small-halo march found no leaks: check what it may have missed
-                q = self._check_cells(v, certified, mark, last_change, last_eval, last_check)
+                q = self._check_cells(v, mark, last_change, last_eval, last_check)
                 check, last_check = True, it
             if q.size == 0 and not swept:  # nothing leaks among the evaluated cells: evaluate the rest once
-                (q, swept), check = self._sweep(v, certified, last_eval), True
+                (q, swept), check = self._sweep(v, last_eval), True
             if q.size == 0:  # an empty band or an empty check after the sweep: nothing left that can leak
                 stop = "no_leaks"
                 break
@@ -124,7 +126,7 @@ class BoundaryMarch(Solver):
                 if swept:
                     stop = "no_leaks"
                     break
-                q, swept = self._sweep(v, certified, last_eval)
+                q, swept = self._sweep(v, last_eval)
                 continue
             q = self.band_neighbours(qm, v, np.inf, mark, radius=halo)
             check = not small  # with the full radius every iteration is a check
@@ -166,8 +168,8 @@ class BoundaryMarch(Solver):
             cells = cells[~certified.reshape(-1)[cells]]
         return cells
 
-    def _sweep(self, v: np.ndarray, certified: np.ndarray | None, last_eval: np.ndarray):
-        """The sweep: the cells of the certified region (``V > -below``, the tube, not C) never
+    def _sweep(self, v: np.ndarray, last_eval: np.ndarray):
+        """The sweep: the cells of the certified region (``V > -below``, the tube, C included) never
         evaluated yet, i.e. the superlevel cells above the band that no dilation reached. When the
         boundary has steepened past the band floor (:meth:`deepen`), the floor goes down and the
         cells of the new layer are evaluated too, and another sweep follows the next stop.
@@ -176,16 +178,12 @@ class BoundaryMarch(Solver):
         todo = self.region_mask(v) & (last_eval < 0)
         if old is not None:
             todo |= self.region_mask(v) & (v <= -old)
-        if certified is not None:
-            todo &= ~certified
         return np.flatnonzero(todo), old is None
 
-    def _check_cells(self, v, certified, mark, last_change, last_eval, last_check: int) -> np.ndarray:
-        """The cells (not in C, above the band floor) whose full-radius stencil holds a cell lowered
+    def _check_cells(self, v, mark, last_change, last_eval, last_check: int) -> np.ndarray:
+        """The cells above the band floor whose full-radius stencil holds a cell lowered
         since the cell was last evaluated (candidates: the stencil-radius dilation of the cells
         lowered in or after iteration ``last_check``, the previous check)."""
         lowered = np.flatnonzero(last_change >= last_check)
         cells = self.band_neighbours(lowered, v, np.inf, mark)
-        if certified is not None and cells.size:
-            cells = cells[~certified.reshape(-1)[cells]]
         return dilation.stale_cells(self.grid, self.evaluator.radius, cells, last_change, last_eval)

@@ -100,3 +100,37 @@ def failure_side_depth(grid: Grid, values: np.ndarray, radius: int) -> float:
     jumps = np.concatenate(found) if found else np.zeros(0)
     jumps = jumps[np.isfinite(jumps)]
     return float(radius * np.median(jumps)) if jumps.size else 0.0
+
+
+def certificate_settings(meta: dict, scheme: str | None = None, eps: float | None = None,
+                         below: float | None = None, tol: float | None = None,
+                         dissipation: str | None = None) -> dict:
+    """The settings a value grid's certificate is recomputed with, from its metadata (``meta`` of a
+    :class:`~march_ros.value_grid.ValueGrid`: the run's scheme, dissipation, boundary, tolerance,
+    band floor and tube); each keyword given replaces the file's value."""
+    from .hamiltonian import resolve_dissipation
+
+    meta = meta if isinstance(meta, dict) else {}
+    cert = meta.get("certificate") or {}
+    settings = meta.get("settings") or {}
+    scheme = scheme or meta.get("scheme") or "weno5"
+    eps = float(eps or cert.get("eps") or settings.get("eps") or 1.0)
+    below = float(below or cert.get("below") or max(float(settings.get("band_floor") or 0.0), eps))
+    tol = float(tol if tol is not None else cert.get("tol", settings.get("tol", 1e-3)))
+    # files written before the dissipation setting have settings without it: they were llf
+    dissipation = resolve_dissipation(dissipation or settings.get("dissipation", "llf" if settings else "auto"),
+                                      scheme)
+    return {"scheme": scheme, "eps": eps, "below": below, "tol": tol, "dissipation": dissipation,
+            "boundary": settings.get("boundary", "linear"), "outside_cells": cert.get("outside_cells")}
+
+
+def certify_value_grid(vg, dynamics: ControlAffineDynamics, max_tol: float | None = None, **overrides):
+    """Recompute the certificate of a :class:`~march_ros.value_grid.ValueGrid` from its values alone,
+    with :func:`certificate_settings` (``overrides`` replace the file's). ``max_tol`` caps the
+    tolerance the file asks for (a consumer's own limit). Returns ``(Certificate, settings)``."""
+    s = certificate_settings(vg.meta, **overrides)
+    if max_tol is not None and s["tol"] > max_tol:
+        s["tol"] = float(max_tol)
+    c = certify(vg.grid, dynamics, vg.values, s["scheme"], s["eps"], s["tol"], s["boundary"], below=s["below"],
+                dissipation=s["dissipation"], outside_cells=s["outside_cells"])
+    return c, s

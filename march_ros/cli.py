@@ -190,24 +190,13 @@ def _rebuild(vg):
 
 
 def cmd_verify(args) -> int:
-    from .certificate import certify
+    from .certificate import certify_value_grid
 
     vg = _load(args.file)
-    s = vg.meta.get("certificate") or {}
-    eps = args.eps or s.get("eps") or 1.0
-    below = args.below or s.get("below") or eps
-    tol = args.tol if args.tol is not None else s.get("tol", 1e-3)
-    scheme = args.scheme or vg.meta.get("scheme") or "weno5"
-    settings = vg.meta.get("settings") or {}
-    boundary = settings.get("boundary", "linear")
-    # files written before the dissipation setting have settings without it: they were llf
-    from .hamiltonian import resolve_dissipation
-
-    dissipation = resolve_dissipation(args.dissipation or settings.get("dissipation", "llf" if settings else "auto"),
-                                      scheme)
-    outside = s.get("outside_cells")  # the tube the file was certified on (None: no limit)
-    c = certify(vg.grid, _rebuild(vg), vg.values, scheme, eps, tol, boundary, below=below,
-                dissipation=dissipation, outside_cells=outside)
+    c, st = certify_value_grid(vg, _rebuild(vg), scheme=args.scheme, eps=args.eps, below=args.below, tol=args.tol,
+                               dissipation=args.dissipation)
+    scheme, eps, below, tol = st["scheme"], st["eps"], st["below"], st["tol"]
+    dissipation, outside = st["dissipation"], st["outside_cells"]
     out = {"file": args.file, "kernel_cells": vg.kernel_cells, "checked_cells": c.band_cells,
            "leaky_cells": c.leaky_cells, "leaky_in_band": c.leaky_in_band, "leaky_above_band": c.leaky_above_band,
            "nonfinite_cells": c.nonfinite_cells, "min_hamiltonian": c.min_hamiltonian, "scheme": scheme,

@@ -7,6 +7,7 @@ cbf_filter:
     gamma: 1.0                     # [1/s] class-K gain: gradV.(f + g u) >= -gamma (V - margin), >= 0
     # R_diag: [1.0]                # QP cost weight diagonal, one entry > 0 per control; unset = identity
     state_timeout: 0.5             # [s] a state older than this is stale -> fallback (fail-closed)
+    nominal_timeout: 0.1           # [s] a nominal received longer ago is stale -> the fallback command, filtered (never the stale nominal)
     # fallback_command: [0.0]      # blind fallback (no grid yet / no gradient); unset = control-bound midpoint
     fallback_mode: safest          # safest = bang-bang argmax_u gradV.g u from the grid; command = fallback_command
     margin: 0.0                    # CBF offset: keep V - margin >= 0

@@ -8,7 +8,7 @@ bool intervened
 bool fallback
 # Machine-readable reason for the outcome: "inactive" (nominal was safe, passed
 # unchanged), "ok" (QP changed it), or a fail-closed fault, for which the
-# fallback was published: "no_grid", "bad_input", "stale_state",
+# fallback was published: "no_grid", "bad_input", "stale_state", "stale_nominal",
 # "state_outside_grid", "qp_infeasible", "qp_failed".
 string reason
 # CBF value h(x) at the current state (>= 0 means safe), from the value grid.

@@ -71,7 +71,8 @@ __all__ = ["FilterSolution", "cbf_qp_filter", "CachedOsqpQp", "FilterConfig", "D
            "SafetyFilter", "FAULT_REASONS", "NORMAL_REASONS", "SLACK_TOL"]
 
 #: Reasons of fail-closed outcomes (the fallback control is published).
-FAULT_REASONS = ("no_grid", "bad_input", "stale_state", "state_outside_grid", "qp_infeasible", "qp_failed")
+FAULT_REASONS = ("no_grid", "bad_input", "stale_state", "stale_nominal", "state_outside_grid", "qp_infeasible",
+                 "qp_failed")
 #: Reasons of normal outcomes: the nominal control was safe ("inactive") or the QP changed it ("ok").
 NORMAL_REASONS = ("inactive", "ok")
 #: A solution must satisfy the CBF constraint with slack >= -SLACK_TOL.
@@ -364,6 +365,8 @@ class FilterConfig:
         gamma: class-K gain of the CBF constraint (1/s), >= 0.
         R_diag: diagonal of the QP cost weight (one entry > 0 per control); None = identity.
         state_timeout: a state older than this (s), or stamped more than this in the future, is stale.
+        nominal_timeout: a nominal command received more than this many seconds ago is stale: the
+            filter then filters the blind fallback command instead (reason ``stale_nominal``).
         fallback_command: blind fallback control (see module docstring); None = bounds midpoint.
         fallback_mode: "safest" (bang-bang from the grid) or "command" (always fallback_command).
         margin: CBF offset; the filter keeps ``V - margin >= 0`` (same units as the values).
@@ -381,6 +384,7 @@ class FilterConfig:
     gamma: float = 1.0
     R_diag: tuple | None = None
     state_timeout: float = 0.5
+    nominal_timeout: float = 0.1
     fallback_command: tuple | None = None
     fallback_mode: str = "safest"
     margin: float = 0.0
@@ -396,6 +400,9 @@ class FilterConfig:
             raise ValueError(f"gamma: must be a finite number >= 0, got {self.gamma!r}")
         if not (math.isfinite(self.state_timeout) and self.state_timeout > 0):
             raise ValueError(f"state_timeout: must be > 0 seconds, got {self.state_timeout!r}")
+        if not (isinstance(self.nominal_timeout, (int, float)) and math.isfinite(self.nominal_timeout)
+                and self.nominal_timeout > 0):
+            raise ValueError(f"nominal_timeout: must be > 0 seconds, got {self.nominal_timeout!r}")
         if not math.isfinite(self.margin):
             raise ValueError(f"margin: must be finite, got {self.margin!r}")
         if not (isinstance(self.lookahead_horizon, (int, float)) and math.isfinite(self.lookahead_horizon)
@@ -599,24 +606,26 @@ class SafetyFilter:
         return _Active(vg, vf, dyn, lo, hi, tie, np.diag(R) if R is not None else np.eye(m), qp, planner)
 
     # ---- filtering ------------------------------------------------------
-    def filter(self, x, u_nom, state_age: float = 0.0) -> Decision:
+    def filter(self, x, u_nom, state_age: float = 0.0, nominal_age: float = 0.0) -> Decision:
         """Filter one nominal control at state ``x`` measured ``state_age`` seconds ago. Never raises.
 
         ``x=None`` means no state was received yet (stale_state), ``u_nom=None``
-        no nominal command yet (bad_input).
+        no nominal command yet (bad_input). A nominal received more than
+        ``nominal_timeout`` s ago (``nominal_age``) is never used: the blind
+        fallback command is filtered in its place (``stale_nominal``, a fault).
         """
         t0 = time.perf_counter()
         act = self._active  # one read: a concurrent swap cannot mix two grids
         self.steps += 1
         try:
-            return self._filter(act, x, u_nom, state_age, t0)
+            return self._filter(act, x, u_nom, state_age, t0, nominal_age)
         except Exception as exc:  # a bug must not crash the node nor fail open
             u = self._blind.copy()
             return self._fault(act, "qp_failed", u, math.nan, math.nan, "exception",
                                f"internal error {type(exc).__name__}: {exc}", t0,
                                np.full(u.size, math.nan), float(state_age) if _isnum(state_age) else math.nan)
 
-    def _filter(self, act, x, u_nom, state_age, t0) -> Decision:
+    def _filter(self, act, x, u_nom, state_age, t0, nominal_age=0.0) -> Decision:
         cfg = self.config
         xa = _to_vec(x)
         un = _to_vec(u_nom)
@@ -657,6 +666,14 @@ class SafetyFilter:
             return self._fault(act, "state_outside_grid", u, val, math.nan, "",
                                f"state {xa.tolist()} outside the grid box {list(act.vf.grid.lo)}.."
                                f"{list(act.vf.grid.hi)}", t0, un, age)
+        n_age = float(nominal_age) if _isnum(nominal_age) else math.inf
+        stale_nominal = not abs(n_age) <= cfg.nominal_timeout
+        if stale_nominal:  # never the stale nominal: the blind fallback command, filtered
+            if cfg.fallback_mode == "command":
+                return self._fault(act, "stale_nominal", self._blind.copy(), math.nan, math.nan, "",
+                                   f"nominal command is {n_age:.3f} s old (nominal_timeout "
+                                   f"{cfg.nominal_timeout} s)", t0, un_pub, age)
+            un = np.asarray(act.tie, dtype=float).copy()
         V, dV = act.vf.value_and_gradient(xa)
         f, g = act.dyn.drift_and_input(xa)
         a = g.T @ dV
@@ -672,6 +689,9 @@ class SafetyFilter:
         if not sol.success:
             reason = "qp_infeasible" if sol.status == "infeasible" else "qp_failed"
             detail = sol.detail
+            if stale_nominal:
+                reason, detail = "stale_nominal", (f"nominal command is {n_age:.3f} s old (nominal_timeout "
+                                                   f"{cfg.nominal_timeout} s); {detail}")
             if cfg.fallback_mode == "safest":
                 u = act.bang_bang(dV, g)
                 if act.planner is not None:
@@ -679,9 +699,14 @@ class SafetyFilter:
             else:
                 u = self._blind.copy()
             return self._fault(act, reason, u, V, prep.slack(u), sol.solver_status or sol.status,
-                               detail, t0, un, age)
+                               detail, t0, un_pub if stale_nominal else un, age)
         u = sol.u
         self._last_u = u
+        if stale_nominal:
+            return self._fault(act, "stale_nominal", u, V, sol.slack, sol.solver_status or sol.status,
+                               f"nominal command is {n_age:.3f} s old (nominal_timeout {cfg.nominal_timeout} s): "
+                               f"filtering the fallback command {np.round(act.tie, 6).tolist()} instead",
+                               t0, un_pub, age)
         intervened = sol.status != "inactive" and bool((np.abs(u - un) > 1e-9 * np.maximum(1.0, np.abs(un))).any())
         if intervened:
             self.interventions += 1

@@ -9,11 +9,22 @@ the node clock).
 
 Command handling (subscribes ``command_topic``, default ``safe_command``; remap
 it to ``nominal_command`` to run without the filter): zero-order hold of the
-last command; **u = 0 before the first command and when the last command was
-received more than ``command_timeout`` s ago** (wall time of receipt, so
-pipeline latency does not count); commands are clamped to ``|u| <= u_max``
-(a clamp is counted). Malformed commands (wrong length, NaN) are ignored and
-counted.
+last command; commands are clamped to ``|u| <= u_max`` (a clamp is counted).
+Malformed commands (wrong length, NaN) are ignored and counted.
+
+**Watchdog.** Before the first command and whenever the last command was
+received more than ``command_timeout`` s ago (wall time of receipt, so pipeline
+latency does not count) the plant applies its own safe action,
+``timeout_action``: ``brake`` (default) brakes toward zero closing speed,
+``u = -clip(m v / dt, -b, b)`` with ``b = brake_fraction * u_max``
+(:func:`brake_command`): full braking until the step that reaches ``v = 0``
+exactly, then ``u = 0``, no overshoot. For a double integrator whose only
+constraint is the gap, full braking is the viability strategy: from every
+state of the viability kernel of ``r_min <= r <= r_max`` it keeps the gap in
+the band (``brake_fraction < 1`` gives that up for comfort). ``zero`` coasts
+(u = 0, the behaviour without a watchdog). Timeouts are counted per step
+(``timeouts``) and per episode (``timeout_episodes``), and every episode is
+logged (``WATCHDOG: ...``).
 
 With ``wait_for_command`` true the plant republishes the initial state without
 integrating until the first command arrives (so a test or demo starts once the
@@ -31,7 +42,7 @@ import sys
 
 import numpy as np
 
-__all__ = ["cruise_step", "cruise_step_batch", "PLANT_DEFAULTS", "main"]
+__all__ = ["cruise_step", "cruise_step_batch", "brake_command", "PLANT_DEFAULTS", "main"]
 
 PLANT_DEFAULTS = {"mass": 1650.0, "u_max": 4855.95, "r_min": 40.0, "r_max": 60.0}
 
@@ -50,6 +61,11 @@ def cruise_step_batch(x: np.ndarray, u: np.ndarray, dt: float, mass: float = 165
     return np.column_stack([v + a * dt, r - v * dt - 0.5 * a * dt * dt])
 
 
+def brake_command(v: float, dt: float, mass: float = 1650.0, u_brake: float = 4855.95) -> float:
+    """The watchdog's brake: ``-clip(mass v / dt, -u_brake, u_brake)``, reaching ``v = 0`` without overshoot."""
+    return -min(max(mass * float(v) / dt, -u_brake), u_brake)
+
+
 def main(argv: list[str] | None = None) -> int:
     from march_ros.ros_env import apply_loopback_env
 
@@ -60,7 +76,7 @@ def main(argv: list[str] | None = None) -> int:
         NODE_NAME = "cruise_plant"
         INITIAL_STATE = [0.0, 50.0]
         INITIAL_STATE_DESC = "initial (v [m/s], r [m])"
-        TIMEOUT_DESC = "u = 0 if the last command is older (s)"
+        TIMEOUT_DESC = "watchdog (timeout_action) if the last command is older (s), > 0"
         COMMAND_HINT = "1 finite entry"
         CSV_HEADER = "t,v,r,u"
         WATCHED = ("r", 1)
@@ -74,9 +90,25 @@ def main(argv: list[str] | None = None) -> int:
                     or not all(math.isfinite(v) for v in x0):
                 raise ValueError("cruise_plant: need rate > 0, mass > 0, u_max > 0 and "
                                  "initial_state = [v, r] finite")
+            self.timeout_action = str(self.param(
+                "timeout_action", "brake", "watchdog on command timeout: 'brake' (toward zero closing speed) "
+                "or 'zero' (coast)"))
+            self.brake_fraction = float(self.param(
+                "brake_fraction", 1.0, "watchdog brake force as a fraction of u_max, in (0, 1]"))
+            if self.timeout_action not in ("brake", "zero"):
+                raise ValueError(f"timeout_action: must be 'brake' or 'zero', got {self.timeout_action!r}")
+            if not 0.0 < self.brake_fraction <= 1.0:
+                raise ValueError(f"brake_fraction: must be in (0, 1], got {self.brake_fraction}")
+            self.WATCHDOG_DESC = (f"brake toward v = 0 with up to {self.brake_fraction * self.u_max:.6g} N"
+                                  if self.timeout_action == "brake" else "u = 0")
             self.u_idle, self.u_lo, self.u_hi = [0.0], -self.u_max, self.u_max
             self.band = (self.r_min, self.r_max)
             return x0
+
+        def watchdog(self, x):
+            if self.timeout_action == "zero":
+                return [0.0]
+            return [brake_command(x[0], self.dt, self.mass, self.brake_fraction * self.u_max)]
 
         def step(self, x, u, dt):
             return cruise_step(x, u[0], dt, self.mass)

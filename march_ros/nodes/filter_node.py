@@ -13,18 +13,23 @@ Topics (names are parameters):
     ``diagnostics_period`` s, with the fault counters).
 
 Publishing trigger (``trigger``): ``nominal`` = once per nominal command (with
-the latest state), ``state`` = once per state (with the latest nominal),
-``timer`` = at ``rate`` Hz. Missing inputs are faults like any other: no state
-yet -> ``stale_state``, no nominal yet -> ``bad_input``; the fallback is
-published either way (fail-closed). FilterStatus.reason is one of
-``inactive`` (nominal passed unchanged), ``ok`` (QP changed it) or a fault:
-``no_grid``, ``bad_input``, ``stale_state``, ``state_outside_grid``,
-``qp_infeasible``, ``qp_failed``; ``state_age`` is -1 when no state was received.
+the latest state) and, for a state whose nominal is missing or older than
+``nominal_timeout``, once per state; ``state`` = once per state (with the
+latest nominal); ``timer`` = at ``rate`` Hz. So with every trigger each state
+is answered even when the nominal controller is dead. Missing inputs are faults
+like any other: no state yet -> ``stale_state``, no nominal yet -> ``bad_input``,
+a nominal received more than ``nominal_timeout`` s ago -> ``stale_nominal`` (the
+fallback command is filtered through the QP in its place; the stale nominal is
+never published); the fallback is published either way (fail-closed).
+FilterStatus.reason is one of ``inactive`` (nominal passed unchanged), ``ok``
+(QP changed it) or a fault: ``no_grid``, ``bad_input``, ``stale_state``,
+``stale_nominal``, ``state_outside_grid``, ``qp_infeasible``, ``qp_failed``;
+``state_age`` is -1 when no state was received.
 
 Parameters (all validated in on_configure; an invalid one makes configure fail
 with an error naming the parameter and the fix; the node stays alive in
 ``unconfigured`` and can be fixed with set_parameters + change_state configure):
-system, system_params_json, gamma, R_diag, state_timeout, fallback_command,
+system, system_params_json, gamma, R_diag, state_timeout, nominal_timeout, fallback_command,
 fallback_mode, margin, backend, lookahead_horizon, lookahead_segments,
 lookahead_dt, trigger, rate, value_grid_topic, state_topic, nominal_topic,
 command_topic, status_topic, diagnostics_period, grid_file, autostart, executor. Runtime changes are checked one parameter at a time and a
@@ -54,6 +59,8 @@ PARAMETERS = {
     "gamma": (1.0, "class-K gain of the CBF constraint gradV.(f+gu) >= -gamma (V - margin), 1/s, >= 0"),
     "R_diag": (None, "diagonal of the QP cost weight, one entry > 0 per control; unset = identity"),
     "state_timeout": (0.5, "a state older than this many seconds is stale -> fallback"),
+    "nominal_timeout": (0.1, "a nominal command received more than this many seconds ago is stale -> the "
+                             "fallback command, filtered (never the stale nominal); > 0"),
     "fallback_command": (None, "blind fallback control (no grid yet / no gradient); unset = bounds midpoint"),
     "fallback_mode": ("safest", "'safest' = bang-bang argmax gradV.g u from the grid, 'command' = fallback_command"),
     "margin": (0.0, "CBF offset: keep V - margin >= 0"),
@@ -143,6 +150,7 @@ def parse_parameters(values: dict):
         gamma=_num("gamma", values["gamma"], 0.0),
         R_diag=_vec("R_diag", values["R_diag"]),
         state_timeout=_num("state_timeout", values["state_timeout"], 0.0, lo_open=True),
+        nominal_timeout=_num("nominal_timeout", values["nominal_timeout"], 0.0, lo_open=True),
         fallback_command=_vec("fallback_command", values["fallback_command"]),
         fallback_mode=_str("fallback_mode", values["fallback_mode"]),
         margin=_num("margin", values["margin"]),
@@ -192,7 +200,7 @@ def main(argv: list[str] | None = None) -> int:
             self._timers = []
             self._active = False
             self._state = None          # (x list, stamp msg, stamp seconds)
-            self._nominal = None        # list of floats
+            self._nominal = None        # (list of floats, receipt time in seconds of the node clock)
             self.get_logger().info("cbf_filter created (unconfigured)")
 
         # ---------------------------------------------------- parameters
@@ -215,7 +223,7 @@ def main(argv: list[str] | None = None) -> int:
                     return SetParametersResult(successful=False, reason=str(exc))
             if self.filter is not None:
                 for p in params:
-                    if p.name in ("gamma", "state_timeout", "margin"):
+                    if p.name in ("gamma", "state_timeout", "nominal_timeout", "margin"):
                         setattr(self.filter.config, p.name, float(p.value))
             return SetParametersResult(successful=True)
 
@@ -334,11 +342,19 @@ def main(argv: list[str] | None = None) -> int:
         def _on_state(self, msg):
             st = msg.header.stamp
             self._state = (list(msg.x), st, st.sec + 1e-9 * st.nanosec)
-            if self.settings.get("trigger") == "state":
+            trigger = self.settings.get("trigger")
+            if trigger == "state":
                 self._step()
+            elif trigger == "nominal" and self.filter is not None:
+                # the filter always answers: a state whose nominal is missing or older than
+                # nominal_timeout gets the fallback now instead of waiting for a nominal that may never come
+                nom = self._nominal
+                now_s = self.get_clock().now().nanoseconds * 1e-9
+                if nom is None or now_s - nom[1] > self.filter.config.nominal_timeout:
+                    self._step()
 
         def _on_nominal(self, msg):
-            self._nominal = list(msg.u)
+            self._nominal = (list(msg.u), self.get_clock().now().nanoseconds * 1e-9)
             if self.settings.get("trigger") == "nominal":
                 self._step()
 
@@ -360,8 +376,9 @@ def main(argv: list[str] | None = None) -> int:
                 x, stamp, age = None, now.to_msg(), math.inf
             else:
                 x, stamp, age = st[0], st[1], now_s - st[2]
-            u_nom = self._nominal
-            d = flt.filter(x, u_nom, age)
+            nom = self._nominal
+            u_nom, nominal_age = (None, math.inf) if nom is None else (nom[0], now_s - nom[1])
+            d = flt.filter(x, u_nom, age, nominal_age)
             cmd = Control()
             cmd.header.stamp = stamp
             cmd.u = [float(v) for v in d.u_safe]

@@ -13,10 +13,16 @@ classical RK4 step with the held control (:func:`quadcopter_step`), wraps
 
 Conventions are those of ``cruise_plant``: subscribes ``command_topic``
 (default ``safe_command``; remap to ``nominal_command`` to run without the
-filter), zero-order hold; **before the first command and when the last one is
-older than ``command_timeout`` s the plant applies ``timeout_command``**
-(``hover``, the default: ``T1 = T2 = m g / 2`` clamped to the bounds, or
-``zero``: both thrusts 0); commands are clamped to the bounds (counted);
+filter), zero-order hold. **Watchdog:** before the first command and when the
+last one is older than ``command_timeout`` s the plant applies
+``timeout_command``: ``level`` (the default, :func:`level_command`), a state
+feedback that levels the vehicle (PD on phi and omega through the thrust
+difference, which has priority in the clamp) and brings the vertical velocity to
+zero and the height back toward the middle of ``[z_min, z_max]`` (thrust sum
+``m (g + kv (-v_z) + kz (z_mid - z)) / cos(phi)`` when upright, ``m g`` while
+``cos(phi) < 0.3``); ``hover`` (``T1 = T2 = m g / 2`` clamped to the bounds,
+open loop) or ``zero`` (both thrusts 0). Every timeout episode is logged and
+counted (``timeouts`` per step, ``timeout_episodes``). Commands are clamped to the bounds (counted);
 malformed commands (not 2 finite entries) are ignored and counted. With
 ``wait_for_command`` the initial state is held until the first command. After
 ``duration`` s of simulated time it prints ``PLANT_SUMMARY {json}`` (steps,
@@ -33,7 +39,7 @@ import numpy as np
 
 from ..systems.quadcopter import Quadcopter
 
-__all__ = ["QUAD_DEFAULTS", "quadcopter_step", "quadcopter_step_batch", "hover_thrust", "wrap_angle", "main"]
+__all__ = ["QUAD_DEFAULTS", "LEVEL_GAINS", "level_command", "quadcopter_step", "quadcopter_step_batch", "hover_thrust", "wrap_angle", "main"]
 
 QUAD_DEFAULTS = dict(Quadcopter.default_params)
 
@@ -47,6 +53,37 @@ def hover_thrust(params: dict | None = None) -> float:
     """Per-rotor thrust that balances gravity at phi = 0, clamped to [T_min, T_max]."""
     p = QUAD_DEFAULTS if params is None else {**QUAD_DEFAULTS, **params}
     return float(min(max(0.5 * p["mass"] * p["gravity"], p["T_min"]), p["T_max"]))
+
+
+#: gains of the watchdog's level law (1/s^2, 1/s): attitude PD, vertical velocity and height
+LEVEL_GAINS = {"kp_phi": 16.0, "kd_phi": 8.0, "kv": 2.0, "kz": 0.5}
+
+
+def level_command(x, params: dict | None = None, gains: dict | None = None) -> list:
+    """The watchdog's level law at ``x = (z, v_z, phi, omega)``: thrusts ``(T1, T2)`` in the bounds.
+
+    Thrust difference ``D = Iyy (-kp_phi phi - kd_phi omega + Cd_phi/Iyy omega) / arm`` (attitude
+    first: it is kept whole by the clamp where the bounds allow); thrust sum
+    ``S = m (g + kv (-v_z) + kz (z_mid - z) + Cd_v/m v_z) / cos(phi)`` for ``cos(phi) >= 0.3``,
+    else ``m g`` (righting the vehicle before climbing); then ``S`` is clamped to what the bounds
+    leave after ``D``.
+    """
+    p = QUAD_DEFAULTS if params is None else {**QUAD_DEFAULTS, **params}
+    k = LEVEL_GAINS if gains is None else {**LEVEL_GAINS, **gains}
+    z, vz, phi, om = (float(v) for v in x)
+    phi = float(wrap_angle(phi))
+    lo, hi, m = p["T_min"], p["T_max"], p["mass"]
+    tau = p["Iyy"] * (-k["kp_phi"] * phi - k["kd_phi"] * om) + p["Cd_phi"] * om
+    d = min(max(tau / p["arm"], -(hi - lo)), hi - lo)
+    c = math.cos(phi)
+    z_mid = 0.5 * (p["z_min"] + p["z_max"])
+    if c >= 0.3:
+        a = -k["kv"] * vz + k["kz"] * (z_mid - z)
+        total = m * (p["gravity"] + a) / c + p["Cd_v"] * vz / c
+    else:
+        total = m * p["gravity"]
+    total = min(max(total, 2 * lo + abs(d)), 2 * hi - abs(d))
+    return [0.5 * (total - d), 0.5 * (total + d)]
 
 
 def _rhs(x: np.ndarray, u: np.ndarray, p: dict) -> np.ndarray:
@@ -100,22 +137,31 @@ def main(argv: list[str] | None = None) -> int:
             self.p = {}
             for key, default in QUAD_DEFAULTS.items():
                 self.p[key] = float(self.param(key, float(default), f"quadcopter parameter {key}"))
-            self.timeout_mode = str(self.param("timeout_command", "hover", "'hover' (T = m g / 2 each) or 'zero'"))
+            self.timeout_mode = str(self.param("timeout_command", "level",
+                                               "watchdog on command timeout: 'level' (level law), "
+                                               "'hover' (T = m g / 2 each) or 'zero'"))
             if not (math.isfinite(self.rate) and self.rate > 0):
                 raise ValueError(f"rate: must be > 0 Hz, got {self.rate}")
             if len(x0) != 4 or not all(math.isfinite(v) for v in x0):
                 raise ValueError(f"initial_state: need 4 finite numbers [z, v_z, phi, omega], got {x0}")
-            if self.timeout_mode not in ("hover", "zero"):
-                raise ValueError(f"timeout_command: must be 'hover' or 'zero', got {self.timeout_mode!r}")
+            if self.timeout_mode not in ("level", "hover", "zero"):
+                raise ValueError(f"timeout_command: must be 'level', 'hover' or 'zero', got {self.timeout_mode!r}")
+            self.WATCHDOG_DESC = {"level": "level law", "hover": "hover thrust", "zero": "zero thrust"}[
+                self.timeout_mode]
             if not (math.isfinite(self.timeout) and self.timeout > 0):
                 raise ValueError(f"command_timeout: must be > 0 s, got {self.timeout}")
             Quadcopter(**self.p).validate()  # ValueError names the bad parameter
             self.u_lo, self.u_hi = self.p["T_min"], self.p["T_max"]
-            self.u_idle = ([hover_thrust(self.p)] * 2 if self.timeout_mode == "hover"
-                           else [min(max(0.0, self.u_lo), self.u_hi)] * 2)
+            self.u_idle = ([min(max(0.0, self.u_lo), self.u_hi)] * 2 if self.timeout_mode == "zero"
+                           else [hover_thrust(self.p)] * 2)
             self.band = (self.p["z_min"], self.p["z_max"])
             x0[2] = float(wrap_angle(x0[2]))
             return x0
+
+        def watchdog(self, x):
+            if self.timeout_mode == "level":
+                return level_command(x, self.p)
+            return list(self.u_idle)
 
         def step(self, x, u, dt):
             return quadcopter_step(x, u, dt, self.p)

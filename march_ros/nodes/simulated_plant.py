@@ -41,6 +41,8 @@ class SimulatedPlant(Node):
     TIMEOUT_DESC: str = ""
     #: what a command must hold, for the warning about a malformed one
     COMMAND_HINT: str = ""
+    #: what the watchdog applies (for the log line of a command timeout)
+    WATCHDOG_DESC: str = "u_idle"
     #: first line of the CSV log (t, the state, the applied control)
     CSV_HEADER: str = ""
     #: name and index of the coordinate kept in ``self.band`` (summary ``min_<name>``/``max_<name>``)
@@ -66,7 +68,8 @@ class SimulatedPlant(Node):
         self.started = not self.wait
         self.done = False
         self.stats = {"violations": 0, "first_violation_t": None, "clamped": 0, "bad_commands": 0,
-                      "timeouts": 0, "commands": 0}
+                      "timeouts": 0, "timeout_episodes": 0, "commands": 0}
+        self._in_timeout = False
         self.wmin = self.wmax = x0[self.WATCHED[1]]
         self.traj = [(0.0, *x0, *self.u_idle)]
         self.latency_ns = []
@@ -83,12 +86,17 @@ class SimulatedPlant(Node):
     def configure(self, x0: list) -> list:
         """Declare and check the model's parameters (ValueError names a bad one); return x0.
 
-        Must set ``self.u_idle`` (control applied before the first command and
-        after a timeout; its length is the control dimension), ``self.u_lo`` /
+        Must set ``self.u_idle`` (a control of the right length, the watchdog's
+        default; its length is the control dimension), ``self.u_lo`` /
         ``self.u_hi`` (clamp bounds of every control entry) and ``self.band``
         (``(lo, hi)`` of the coordinate ``WATCHED``).
         """
         raise NotImplementedError
+
+    def watchdog(self, x: tuple) -> list:
+        """The plant's watchdog: the safe action held before the first command and whenever the last
+        command is older than ``command_timeout`` (a state feedback of the plant's own; default u_idle)."""
+        return list(self.u_idle)
 
     def step(self, x: tuple, u: list, dt: float) -> tuple:
         """State after ``dt`` s from ``x`` under the held control ``u`` (the ROS-free core)."""
@@ -141,7 +149,17 @@ class SimulatedPlant(Node):
         if u is None or time.monotonic() - self.t_cmd > self.timeout:
             if u is not None:
                 self.stats["timeouts"] += 1
-            u = self.u_idle
+                if not self._in_timeout:
+                    self._in_timeout = True
+                    self.stats["timeout_episodes"] += 1
+                    self.get_logger().warn(
+                        f"WATCHDOG: no command for {time.monotonic() - self.t_cmd:.3f} s (command_timeout "
+                        f"{self.timeout} s): holding the plant's safe action ({self.WATCHDOG_DESC})")
+            u = self.watchdog(self.x)
+        elif self._in_timeout:
+            self._in_timeout = False
+            self.get_logger().info(f"WATCHDOG: commands again after {self.stats['timeouts']} timeout step(s) "
+                                   "in total")
         uc = [min(max(v, self.u_lo), self.u_hi) for v in u]
         if uc != list(u):
             self.stats["clamped"] += 1

@@ -12,7 +12,7 @@ gamma (1.0), grid_source (auto | refiner | grid_server), cache_dir (/tmp/march_r
 
 Unlike the Python launcher this does not wait for the filter to accept the grid
 before starting the plant; the plant holds its initial state until the first
-command (wait_for_command), and the filter publishes its fallback until the grid arrives.
+command (wait_for_command), and the filter publishes no command until the grid arrives (the plant's watchdog holds its safe action).
 """
 import os
 import sys

@@ -75,7 +75,8 @@ class LoopConfig:
     use_filter: bool = True             # False: nominal_command goes straight to the plant
     gamma: float = 1.0
     state_timeout: float = 0.5
-    fallback_command: tuple = (0.0,)    # cruise blind fallback: coast (u = 0 N)
+    fallback_command: tuple = ()        # blind fallback; () = unset: the filter publishes no unchecked
+                                        # command (no grid / no state) and the plant's watchdog acts
     trigger: str = "nominal"
     command_timeout: float = 0.2
     config_file: str = "config/cruise.yaml"
@@ -85,7 +86,8 @@ class LoopConfig:
     nominal_period: float = 4.0
     extra_filter_args: tuple = ()       # more "-p name:=value" for the filter
     trajectory_file: str = ""           # plant CSV ('' = <log_dir>/trajectory.csv)
-    executor: str = "single"            # single | events (filter, nominal, plant)
+    executor: str = "single"            # single | events (nominal, plant)
+    filter_executor: str = "multi"      # multi (grids decoded off the command path) | single | events
     system: str = "cruise"              # cruise | quadcopter (which nominal/plant nodes, filter system)
     grid_shape: tuple = ()              # grid override for the grid publisher (() = the config's)
 
@@ -132,8 +134,7 @@ def node_parameters(cfg: LoopConfig, config_file: str, cache_dir: str, trajector
         "refiner": {"config_file": config_file, "output_dir": cache_dir, "publish_topic": "value_grid",
                     "autostart": True, "refine_on_startup": True},
         "cbf_filter": {"system": system, "gamma": cfg.gamma, "state_timeout": cfg.state_timeout,
-                       "fallback_command": list(cfg.fallback_command), "trigger": cfg.trigger,
-                       "executor": cfg.executor},
+                       "trigger": cfg.trigger, "executor": getattr(cfg, "filter_executor", "multi")},
         "nominal_controller": {"phase": cfg.nominal_phase, "period": cfg.nominal_period,
                                "executor": cfg.executor},
         "cruise_plant": {"rate": cfg.rate, "duration": cfg.duration, "initial_state": list(cfg.initial_state),
@@ -141,6 +142,8 @@ def node_parameters(cfg: LoopConfig, config_file: str, cache_dir: str, trajector
                          "command_timeout": cfg.command_timeout, "wait_for_command": True,
                          "log_file": trajectory_file, "executor": cfg.executor},
     }
+    if cfg.fallback_command:
+        out["cbf_filter"]["fallback_command"] = list(cfg.fallback_command)
     if shape:
         out["grid_server"]["grid_shape"] = shape
         out["refiner"]["grid_shape"] = shape

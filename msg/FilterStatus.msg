@@ -21,7 +21,8 @@ string qp_status
 float64 compute_time
 # Nominal (requested) control input.
 float64[] u_nominal
-# Control input actually sent after filtering.
+# Control input actually sent after filtering; empty when nothing was sent (an unchecked blind
+# fallback - no grid or no usable state - with no fallback_command configured).
 float64[] u_safe
 # Running totals since the filter started: number of interventions and fallbacks.
 uint64 interventions

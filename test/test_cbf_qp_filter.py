@@ -234,6 +234,8 @@ def test_fault_logged_once_per_episode(cruise_grid):
 
 
 def test_bad_grid_is_rejected_and_the_old_one_kept(cruise_grid):
+    from march_ros.grid import Grid
+
     sf = SafetyFilter(FilterConfig(), cruise_grid)
     good_hash = sf.problem_hash
     before = sf.filter([5.0, 46.0], [U_MAX], 0.0).u_safe.copy()
@@ -242,7 +244,7 @@ def test_bad_grid_is_rejected_and_the_old_one_kept(cruise_grid):
         vg = copy.deepcopy(cruise_grid)
         for k, v in changes.items():
             setattr(vg, k, v)
-        vg.meta = dict(vg.meta, problem_hash="other")
+        vg.meta = dict(vg.meta, problem_hash="other") if "meta" not in changes else changes["meta"]
         return vg
 
     nan_values = cruise_grid.values.copy()
@@ -251,7 +253,14 @@ def test_bad_grid_is_rejected_and_the_old_one_kept(cruise_grid):
         (variant(values=nan_values), "NaN"),
         (variant(system="quadcopter"), "ValueGrid.system"),
         (variant(control_lo=np.zeros(0)), "control_lo"),
-        (variant(control_lo=np.array([10.0]), control_hi=np.array([-10.0])), "lo <= hi"),
+        (variant(control_lo=np.array([10.0]), control_hi=np.array([-10.0])), "ValueGrid.control_lo"),
+        (variant(control_lo=np.array([-20 * U_MAX]), control_hi=np.array([20 * U_MAX])), "ValueGrid.control_lo"),
+        (variant(meta={"certified": False}), "ValueGrid.certified"),
+        (variant(meta={}), "ValueGrid.certified"),
+        (variant(system_params={"mass": 3300.0}), "ValueGrid.system_params_json: mass"),
+        (variant(axis_names=["r", "v"]), "ValueGrid.axis_names"),
+        (variant(grid=Grid(cruise_grid.grid.lo, cruise_grid.grid.hi, cruise_grid.grid.shape, [False, True])),
+         "ValueGrid.periodic"),
         (variant(values=-np.abs(cruise_grid.values) - 1.0), "empty safe set"),
         (variant(system_params={"mass": -1.0}), "mass"),
         (variant(system_params={"bogus": 1.0}), "unknown parameter"),
@@ -390,7 +399,7 @@ def test_quadcopter_grid_two_controls_and_periodic_axis():
     vg = ValueGrid(grid=grid, values=values, system="quadcopter", system_params=dict(dyn.params),
                    axis_names=list(dyn.axis_names), axis_units=list(dyn.axis_units),
                    control_lo=dyn.control_lo, control_hi=dyn.control_hi, meta={"problem_hash": "quad"})
-    cfg = dict(system="quadcopter", gamma=2.0)
+    cfg = dict(system="quadcopter", gamma=2.0, require_certified=False)  # a hand-made candidate
     a = SafetyFilter(FilterConfig(**cfg), vg)
     b = SafetyFilter(FilterConfig(backend="qpsolvers", **cfg), vg)
     rng = np.random.default_rng(3)
@@ -430,3 +439,23 @@ def test_drift_and_input_batch_matches_single_states():
             f1, g1 = dyn.drift_and_input(x)
             np.testing.assert_allclose(f[i], f1, rtol=1e-12, atol=1e-12)
             np.testing.assert_allclose(g[i], g1, rtol=1e-12, atol=1e-12)
+
+
+def test_stale_nominal_filters_the_fallback_command_never_the_nominal(cruise_grid):
+    sf = SafetyFilter(FilterConfig(nominal_timeout=0.1), cruise_grid)
+    # fresh nominal: passed / filtered as usual
+    assert sf.filter([0.0, 50.0], [500.0], 0.0, 0.05).reason == "inactive"
+    # stale nominal at a safe state: the fallback command (0 N midpoint) passes the QP unchanged
+    d = sf.filter([0.0, 50.0], [U_MAX], 0.0, 0.5)
+    assert (d.reason, d.fallback, list(d.u_safe), list(d.u_nominal)) == ("stale_nominal", True, [0.0], [U_MAX])
+    assert d.checked and d.constraint_slack >= -SLACK_TOL and "0.500 s old" in d.log
+    # closing fast near the floor: 0 N would violate the constraint, so the QP brakes
+    d = sf.filter([5.0, 46.0], [U_MAX], 0.0, 0.5)
+    assert d.reason == "stale_nominal" and d.u_safe[0] < 0.0 and d.u_safe[0] != U_MAX
+    assert sf.fault_counts["stale_nominal"] == 2
+    # no grid / no state: the blind fallback, marked unchecked (the node withholds it)
+    assert not SafetyFilter(FilterConfig()).filter([0.0, 50.0], [0.0], 0.0).checked
+    assert not sf.filter(None, [0.0], math.inf).checked
+    assert sf.filter([5.0, 46.0], [U_MAX], 0.8).checked  # stale state: safest control from the grid
+    with pytest.raises(ValueError, match="nominal_timeout"):
+        FilterConfig(nominal_timeout=-1.0).validate()

@@ -379,6 +379,8 @@ class FilterConfig:
             0 = the one-step bang-bang control ``argmax_u gradV . g u``.
         lookahead_segments: constant pieces of the planner's bang-bang sequences (1..4).
         lookahead_dt: largest integration step (s) of the planner's prediction.
+        require_certified: refuse grids whose ``certified`` flag (``meta["certified"]``) is not
+            true (the ROS node always requires it; hand-made grids in tests may opt out).
     """
 
     gamma: float = 1.0
@@ -394,6 +396,7 @@ class FilterConfig:
     lookahead_horizon: float = 0.6
     lookahead_segments: int = 3
     lookahead_dt: float = 0.1
+    require_certified: bool = True
 
     def validate(self) -> None:
         if not (isinstance(self.gamma, (int, float)) and math.isfinite(self.gamma) and self.gamma >= 0):
@@ -464,6 +467,8 @@ class Decision:
     #: message to log (set once per fault kind per episode and when an episode ends), else None
     log: str | None = None
     log_level: str = "warn"
+    #: False when ``u_safe`` is the blind fallback (no grid, no usable state: nothing could check it)
+    checked: bool = True
 
 
 class _Active:
@@ -564,6 +569,9 @@ class SafetyFilter:
         if cfg.system is not None and vg.system != cfg.system:
             raise ValueError(f"ValueGrid.system: grid is for system {vg.system!r}, this filter controls "
                              f"{cfg.system!r}; publish a grid refined for {cfg.system!r} or set the system parameter")
+        if cfg.require_certified and not (isinstance(vg.meta, dict) and vg.meta.get("certified") is True):
+            raise ValueError("ValueGrid.certified: the grid is not marked certified; the filter only uses "
+                             "grids whose certificate passed (refine again, or fix the refiner)")
         try:
             dyn = make_system(vg.system, vg.system_params)
         except ValueError as exc:
@@ -571,6 +579,8 @@ class SafetyFilter:
         if vg.grid.ndim != dyn.state_dim:
             raise ValueError(f"ValueGrid.shape: {vg.grid.ndim} axes, system {vg.system!r} has "
                              f"{dyn.state_dim} states")
+        if self._sys_dyn is not None:
+            _match_system(vg, dyn, self._sys_dyn)
         m = dyn.control_dim
         lo = np.asarray(vg.control_lo, dtype=float).reshape(-1)
         hi = np.asarray(vg.control_hi, dtype=float).reshape(-1)
@@ -751,13 +761,50 @@ class SafetyFilter:
         self._episode[reason] += 1
         un_arr = un if un is not None else np.zeros(0)
         intervened = not (un_arr.size == u.size and bool((un_arr == u).all()))
+        # no value at the state = nothing from the grid went into u: the blind fallback
+        checked = not (isinstance(value, float) and math.isnan(value))
         return Decision(np.asarray(u, dtype=float), intervened, True, reason, value, slack, qp_status,
-                        time.perf_counter() - t0, un_arr, age, detail=detail, log=log, log_level="warn")
+                        time.perf_counter() - t0, un_arr, age, detail=detail, log=log, log_level="warn",
+                        checked=checked)
 
     def counters(self) -> dict:
         """Plain-data counters (for diagnostics)."""
         return {"steps": self.steps, "interventions": self.interventions, "fallbacks": self.fallbacks,
                 "grid_rejections": self.grid_rejections, **self.fault_counts}
+
+
+def _close(a, b) -> bool:
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    return a.shape == b.shape and bool(np.allclose(a, b, rtol=1e-9, atol=1e-12))
+
+
+def _match_system(vg: ValueGrid, dyn, ref) -> None:
+    """The grid must describe the filter's configured system ``ref``; ValueError names the field."""
+    fix = f"publish a grid refined for the configured system ({ref.name}, {ref.params}) or configure that system"
+    if set(dyn.params) != set(ref.params):
+        raise ValueError(f"ValueGrid.system_params_json: parameters {sorted(dyn.params)} differ from the "
+                         f"configured {sorted(ref.params)}; {fix}")
+    for key in sorted(ref.params):
+        if not _close(dyn.params[key], ref.params[key]):
+            raise ValueError(f"ValueGrid.system_params_json: {key} = {dyn.params[key]!r}, the filter's "
+                             f"system has {ref.params[key]!r}; {fix}")
+    for name, got, want in (("control_lo", vg.control_lo, ref.control_lo),
+                            ("control_hi", vg.control_hi, ref.control_hi)):
+        if not _close(np.atleast_1d(got), np.atleast_1d(want)):
+            raise ValueError(f"ValueGrid.{name}: {np.atleast_1d(got).tolist()}, the filter's system has "
+                             f"{np.atleast_1d(want).tolist()}; {fix}")
+    if list(vg.axis_names) != list(ref.axis_names):
+        raise ValueError(f"ValueGrid.axis_names: {list(vg.axis_names)}, the filter's system has "
+                         f"{list(ref.axis_names)}")
+    want_per = [i in tuple(ref.periodic_axes) for i in range(ref.state_dim)]
+    if list(vg.grid.periodic) != want_per:
+        raise ValueError(f"ValueGrid.periodic: {list(vg.grid.periodic)}, the filter's system has "
+                         f"{want_per} (periodic axes {list(ref.periodic_axes)})")
+    for i in ref.periodic_axes:
+        span = float(vg.grid.hi[i] - vg.grid.lo[i])
+        if not abs(span - 2.0 * math.pi) <= 1e-6:
+            raise ValueError(f"ValueGrid.lo/hi: periodic axis {i} ({ref.axis_names[i]}) spans {span!r}, "
+                             f"an angle needs [lo, lo + 2 pi)")
 
 
 def _isnum(v) -> bool:

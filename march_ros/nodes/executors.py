@@ -5,9 +5,13 @@ __all__ = ["make_executor"]
 
 
 def make_executor(kind: str, node):
-    """'single' = SingleThreadedExecutor, 'events' = rclpy.experimental.EventsExecutor (experimental)."""
-    from rclpy.executors import SingleThreadedExecutor
+    """'single' = SingleThreadedExecutor, 'multi' = MultiThreadedExecutor (3 threads: callbacks of
+    different callback groups run concurrently), 'events' = rclpy.experimental.EventsExecutor
+    (experimental)."""
+    from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
 
+    if kind == "multi":
+        return MultiThreadedExecutor(num_threads=3)
     if kind == "events":
         node.get_logger().warning(
             "executor 'events' (rclpy.experimental.EventsExecutor) is experimental: with the PyPI Kilted "

@@ -80,7 +80,9 @@ PARAMETERS = {
     "diagnostics_period": (1.0, "seconds between /diagnostics messages"),
     "grid_file": ("", "optional .npz value-grid file loaded at configure (a published grid replaces it)"),
     "autostart": (True, "configure and activate right after start"),
-    "executor": ("single", "'single' (SingleThreadedExecutor) or 'events' (rclpy.experimental.EventsExecutor)"),
+    "executor": ("multi", "'multi' (MultiThreadedExecutor: grids are decoded and validated in their own "
+                          "callback group, off the command path), 'single' (SingleThreadedExecutor: a large "
+                          "grid delays commands) or 'events' (rclpy.experimental.EventsExecutor)"),
 }
 TRIGGERS = ("nominal", "state", "timer")
 
@@ -173,7 +175,8 @@ def main(argv: list[str] | None = None) -> int:
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
     from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
-    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+    from rclpy.executors import ExternalShutdownException
     from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
@@ -194,6 +197,8 @@ def main(argv: list[str] | None = None) -> int:
             for name, (default, desc) in PARAMETERS.items():
                 self.declare_parameter(name, default, ParameterDescriptor(description=desc, dynamic_typing=True))
             self.add_on_set_parameters_callback(self._on_set_parameters)
+            self._grid_group = MutuallyExclusiveCallbackGroup()   # grid decoding + validation
+            self._cmd_group = MutuallyExclusiveCallbackGroup()    # states, nominals, timers
             self.filter: SafetyFilter | None = None
             self.settings: dict = {}
             self._entities = []
@@ -251,10 +256,15 @@ def main(argv: list[str] | None = None) -> int:
             self.pub_cmd = self.create_lifecycle_publisher(Control, s["command_topic"], 10)
             self.pub_status = self.create_lifecycle_publisher(FilterStatus, s["status_topic"], 10)
             self.pub_diag = self.create_lifecycle_publisher(DiagnosticArray, "/diagnostics", 10)
+            # grids are taken, decoded and validated in their own callback group: with the
+            # multi-threaded executor a large grid never holds up the command path
             self._entities = [
-                self.create_subscription(ValueGridMsg, s["value_grid_topic"], self._on_grid, grid_qos),
-                self.create_subscription(State, s["state_topic"], self._on_state, 10),
-                self.create_subscription(Control, s["nominal_topic"], self._on_nominal, 10),
+                self.create_subscription(ValueGridMsg, s["value_grid_topic"], self._on_grid, grid_qos,
+                                         callback_group=self._grid_group),
+                self.create_subscription(State, s["state_topic"], self._on_state, 10,
+                                         callback_group=self._cmd_group),
+                self.create_subscription(Control, s["nominal_topic"], self._on_nominal, 10,
+                                         callback_group=self._cmd_group),
             ]
             self.get_logger().info(
                 f"configured: system={cfg.system} gamma={cfg.gamma} state_timeout={cfg.state_timeout} "
@@ -267,9 +277,11 @@ def main(argv: list[str] | None = None) -> int:
             from now on every trigger publishes a command (the fallback if there is no grid yet)."""
             ret = super().on_activate(state)
             self._active = True
-            self._timers.append(self.create_timer(self.settings["diagnostics_period"], self._publish_diagnostics))
+            self._timers.append(self.create_timer(self.settings["diagnostics_period"], self._publish_diagnostics,
+                                                  callback_group=self._cmd_group))
             if self.settings["trigger"] == "timer":
-                self._timers.append(self.create_timer(1.0 / self.settings["rate"], self._step))
+                self._timers.append(self.create_timer(1.0 / self.settings["rate"], self._step,
+                                                      callback_group=self._cmd_group))
             self.get_logger().info("activated: filtering "
                                    f"{self.settings['nominal_topic']} -> {self.settings['command_topic']}")
             return ret
@@ -382,7 +394,11 @@ def main(argv: list[str] | None = None) -> int:
             cmd = Control()
             cmd.header.stamp = stamp
             cmd.u = [float(v) for v in d.u_safe]
-            self.pub_cmd.publish(cmd)
+            # an unchecked blind fallback (no grid / no usable state) is published only when the user
+            # configured fallback_command; else nothing is, and the plant's watchdog acts
+            withheld = not d.checked and flt.config.fallback_command is None
+            if not withheld:
+                self.pub_cmd.publish(cmd)
             s = FilterStatus()
             s.header.stamp = now.to_msg()
             s.intervened = bool(d.intervened)
@@ -393,19 +409,23 @@ def main(argv: list[str] | None = None) -> int:
             s.qp_status = d.qp_status
             s.compute_time = float(d.compute_time)
             s.u_nominal = [float(v) for v in d.u_nominal]
-            s.u_safe = cmd.u
+            s.u_safe = [] if withheld else cmd.u
             s.interventions = flt.interventions
             s.fallbacks = flt.fallbacks
-            s.fault_names = list(FAULT_REASONS)
-            s.fault_counts = [int(flt.fault_counts[r]) for r in FAULT_REASONS]
+            s.fault_names = list(FAULT_REASONS) + ["grid_rejected"]
+            s.fault_counts = [int(flt.fault_counts[r]) for r in FAULT_REASONS] + [int(flt.grid_rejections)]
             s.problem_hash = flt.problem_hash
             s.state_age = float(age) if math.isfinite(age) else -1.0
             self.pub_status.publish(s)
             if d.log:  # after publishing: logging can never delay or block the command
+                text = d.log
+                if withheld:
+                    text = text.replace("publishing fallback", "NOT publishing the blind fallback (no "
+                                        "fallback_command configured: the plant's watchdog acts)")
                 if d.log_level == "warn":
-                    self.get_logger().warning(d.log)
+                    self.get_logger().warning(text)
                 else:
-                    self.get_logger().info(d.log)
+                    self.get_logger().info(text)
 
         def _publish_diagnostics(self):
             flt = self.filter

@@ -25,4 +25,4 @@ cbf_filter:
     diagnostics_period: 1.0        # [s] between /diagnostics messages (fault counts)
     grid_file: ""                  # optional .npz loaded at configure; a published grid replaces it
     autostart: true                # configure and activate right after start
-    executor: multi                # multi (grids decoded off the command path), single or events (experimental, see README)
+    executor: single               # command path: single, multi or events (experimental, see README); grids arrive on their own participant and thread

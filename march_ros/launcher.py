@@ -87,7 +87,7 @@ class LoopConfig:
     extra_filter_args: tuple = ()       # more "-p name:=value" for the filter
     trajectory_file: str = ""           # plant CSV ('' = <log_dir>/trajectory.csv)
     executor: str = "single"            # single | events (nominal, plant)
-    filter_executor: str = "multi"      # multi (grids decoded off the command path) | single | events
+    filter_executor: str = "single"     # single | multi | events (grids always arrive off the command path)
     system: str = "cruise"              # cruise | quadcopter (which nominal/plant nodes, filter system)
     grid_shape: tuple = ()              # grid override for the grid publisher (() = the config's)
 
@@ -134,7 +134,7 @@ def node_parameters(cfg: LoopConfig, config_file: str, cache_dir: str, trajector
         "refiner": {"config_file": config_file, "output_dir": cache_dir, "publish_topic": "value_grid",
                     "autostart": True, "refine_on_startup": True},
         "cbf_filter": {"system": system, "gamma": cfg.gamma, "state_timeout": cfg.state_timeout,
-                       "trigger": cfg.trigger, "executor": getattr(cfg, "filter_executor", "multi")},
+                       "trigger": cfg.trigger, "executor": getattr(cfg, "filter_executor", "single")},
         "nominal_controller": {"phase": cfg.nominal_phase, "period": cfg.nominal_period,
                                "executor": cfg.executor},
         "cruise_plant": {"rate": cfg.rate, "duration": cfg.duration, "initial_state": list(cfg.initial_state),

@@ -102,7 +102,10 @@ def _filter_args(prefix, *extra):
     return ["-p", f"state_topic:={prefix}/state", "-p", f"nominal_topic:={prefix}/nominal",
             "-p", f"value_grid_topic:={prefix}/grid", "-p", f"command_topic:={prefix}/safe",
             "-p", f"status_topic:={prefix}/status", "-p", f"fallback_command:=[{BLIND}]",
-            "-p", "state_timeout:=0.5", "-p", "diagnostics_period:=0.3", *extra]
+            "-p", "state_timeout:=0.5", "-p", "diagnostics_period:=0.3",
+            # this peer sends nominals sporadically (not at a loop rate): a long nominal timeout keeps
+            # them fresh between exchanges (stale nominals: test_fail_closed.py)
+            "-p", "nominal_timeout:=5.0", *extra]
 
 
 def test_filter_node_fail_closed_over_dds(launch_node, rclpy_node, ros_env, grid_msg):
@@ -113,8 +116,9 @@ def test_filter_node_fail_closed_over_dds(launch_node, rclpy_node, ros_env, grid
     peer = Peer(node, executor, prefix)
 
     # 1. before any grid: the configured fallback, reason no_grid (never the nominal)
-    s, c, st = peer.exchange([0.0, 50.0], [1000.0], lambda s: s.reason == "no_grid" and s.state_age >= 0,
-                             proc=proc)
+    # (a state arriving before its nominal is answered too: wait for the answer to the nominal)
+    s, c, st = peer.exchange([0.0, 50.0], [1000.0], lambda s: s.reason == "no_grid" and s.state_age >= 0
+                             and list(s.u_nominal) == [1000.0], proc=proc)
     assert s.fallback and list(c.u) == [BLIND] and list(s.u_safe) == [BLIND] and s.problem_hash == ""
     assert list(s.u_nominal) == [1000.0]
     # the command carries the stamp of a state we sent (latency measurable end to end)
@@ -195,6 +199,8 @@ def test_filter_node_fail_closed_over_dds(launch_node, rclpy_node, ros_env, grid
     names = list(s.fault_names)
     counts = dict(zip(names, s.fault_counts))
     assert counts["no_grid"] >= 1 and counts["stale_state"] >= 1 and counts["state_outside_grid"] >= 1
+    rejected = counts.pop("grid_rejected")  # a rejected grid is a fault but publishes no fallback
+    assert rejected == 2
     assert counts["bad_input"] >= 4 and s.fallbacks >= sum(counts.values()) - 1
     peer.diags.clear()
     deadline = time.monotonic() + 10

@@ -145,8 +145,8 @@ def test_large_grid_never_delays_a_command(ros_env, tmp_path, rclpy_node, good_g
         while len(cmds) < 150 and time.monotonic() < end:
             executor.spin_once(timeout_sec=0.01)
         assert len(cmds) >= 150
+        pub.publish(big)  # (serialising it holds this process' GIL for a few tenths of a second)
         t_pub = time.monotonic()
-        pub.publish(big)
         flt = loop.child("cbf_filter")
         plant = loop.child("cruise_plant")
         while not plant.wait_for_or_none(r"^PLANT_SUMMARY ", 0.0):
@@ -156,8 +156,9 @@ def test_large_grid_never_delays_a_command(ros_env, tmp_path, rclpy_node, good_g
         flt_log = flt.log_text()
     finally:
         loop.stop()
-    gaps = np.diff([t for t in cmds if t > t_pub - 1.0])
-    print(f"\nsummary {summary}\nlargest gap between safe_commands seen by the test: {gaps.max():.3f} s")
+    gaps = np.diff([t for t in cmds if t > t_pub])
+    print(f"\nsummary {summary}\nlargest gap between safe_commands seen by the test after publishing: "
+          f"{gaps.max():.3f} s")
     assert "accepted ValueGrid: system=cruise shape=[3000, 3000]" in flt_log, flt_log[-3000:]
     assert summary["violations"] == 0, summary
     assert summary["timeouts"] == 0, summary  # no command gap reached the plant's command timeout

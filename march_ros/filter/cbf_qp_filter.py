@@ -637,8 +637,8 @@ class SafetyFilter:
 
     def _filter(self, act, x, u_nom, state_age, t0, nominal_age=0.0) -> Decision:
         cfg = self.config
-        xa = _to_vec(x)
-        un = _to_vec(u_nom)
+        xa = _to_vec(x) if x is not None else None
+        un = _to_vec(u_nom) if u_nom is not None else None
         age = float(state_age) if _isnum(state_age) else math.nan
         un_pub = un if un is not None else np.zeros(0)
         if act is None:

@@ -44,6 +44,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import sys
 import time
 
@@ -80,9 +81,9 @@ PARAMETERS = {
     "diagnostics_period": (1.0, "seconds between /diagnostics messages"),
     "grid_file": ("", "optional .npz value-grid file loaded at configure (a published grid replaces it)"),
     "autostart": (True, "configure and activate right after start"),
-    "executor": ("multi", "'multi' (MultiThreadedExecutor: grids are decoded and validated in their own "
-                          "callback group, off the command path), 'single' (SingleThreadedExecutor: a large "
-                          "grid delays commands) or 'events' (rclpy.experimental.EventsExecutor)"),
+    "executor": ("single", "'single' (SingleThreadedExecutor), 'multi' (MultiThreadedExecutor) or 'events' "
+                           "(rclpy.experimental.EventsExecutor) for the command path; grids always arrive on "
+                           "a participant and thread of their own"),
 }
 TRIGGERS = ("nominal", "state", "timer")
 
@@ -178,16 +179,72 @@ def main(argv: list[str] | None = None) -> int:
     from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
     from rclpy.executors import ExternalShutdownException
     from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
-    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
     from march_ros.filter import FAULT_REASONS, SafetyFilter
     from march_ros.msg import Control, FilterStatus, State
-    from march_ros.msg import ValueGrid as ValueGridMsg
-    from march_ros.nodes.conversions import msg_to_value_grid
     from march_ros.value_grid import ValueGrid
 
-    grid_qos = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE,
-                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+    class GridReceiver:
+        """Grids arrive through a child process (:mod:`march_ros.nodes.grid_receiver`): it takes the
+        ValueGrid off DDS (which holds the GIL of its own process for the whole deserialisation)
+        and hands each one over as a checksummed file; a thread of this process loads it and calls
+        ``callback(value_grid, None)``, or ``callback(None, error_text)`` for a broken message."""
+
+        def __init__(self, name, namespace, logger):
+            import subprocess
+            import threading
+
+            self.logger = logger
+            self.callback = None
+            self.proc = subprocess.Popen(
+                [sys.executable, "-m", "march_ros.nodes.grid_receiver", name, namespace],
+                stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, bufsize=1)
+            self.thread = threading.Thread(target=self._read, name="grid_rx", daemon=True)
+            self.thread.start()
+
+        def _read(self):
+            for line in self.proc.stdout:
+                kind, _, arg = line.rstrip("\n").partition(" ")
+                cb = self.callback
+                if kind == "GRID":
+                    err = None
+                    try:
+                        vg = ValueGrid.load(arg)
+                    except (OSError, ValueError) as exc:
+                        vg, err = None, f"ValueGrid: hand-over file unreadable ({exc})"
+                    try:
+                        os.unlink(arg)
+                    except OSError:
+                        pass
+                    if cb is not None:
+                        cb(vg, err)
+                elif kind == "ERROR" and cb is not None:
+                    cb(None, arg)
+            if self.proc.poll() is not None and self.proc.returncode not in (0, None, -2, -15):
+                self.logger.error(f"grid receiver exited with {self.proc.returncode}: no new grids are received")
+
+        def _send(self, line):
+            try:
+                self.proc.stdin.write(line + "\n")
+                self.proc.stdin.flush()
+            except (BrokenPipeError, OSError, ValueError):
+                self.logger.error("grid receiver is not running: no new grids are received")
+
+        def subscribe(self, topic, callback):
+            self.callback = callback
+            self._send(f"SUB {topic}")
+
+        def unsubscribe(self):
+            self.callback = None
+            self._send("UNSUB")
+
+        def close(self):
+            try:
+                self.proc.stdin.close()
+                self.proc.wait(timeout=5)
+            except Exception:
+                self.proc.kill()
 
     class FilterNode(LifecycleNode):
         """The ``cbf_filter`` lifecycle node (see module docstring)."""
@@ -197,8 +254,8 @@ def main(argv: list[str] | None = None) -> int:
             for name, (default, desc) in PARAMETERS.items():
                 self.declare_parameter(name, default, ParameterDescriptor(description=desc, dynamic_typing=True))
             self.add_on_set_parameters_callback(self._on_set_parameters)
-            self._grid_group = MutuallyExclusiveCallbackGroup()   # grid decoding + validation
             self._cmd_group = MutuallyExclusiveCallbackGroup()    # states, nominals, timers
+            self._grid_rx = GridReceiver(f"{self.get_name()}_grid_rx", self.get_namespace(), self.get_logger())
             self.filter: SafetyFilter | None = None
             self.settings: dict = {}
             self._entities = []
@@ -256,11 +313,10 @@ def main(argv: list[str] | None = None) -> int:
             self.pub_cmd = self.create_lifecycle_publisher(Control, s["command_topic"], 10)
             self.pub_status = self.create_lifecycle_publisher(FilterStatus, s["status_topic"], 10)
             self.pub_diag = self.create_lifecycle_publisher(DiagnosticArray, "/diagnostics", 10)
-            # grids are taken, decoded and validated in their own callback group: with the
-            # multi-threaded executor a large grid never holds up the command path
+            # grids arrive on a participant and thread of their own (see GridReceiver): a large
+            # grid is received, decoded and validated off the command path
+            self._grid_rx.subscribe(self.resolve_topic_name(s["value_grid_topic"]), self._on_grid)
             self._entities = [
-                self.create_subscription(ValueGridMsg, s["value_grid_topic"], self._on_grid, grid_qos,
-                                         callback_group=self._grid_group),
                 self.create_subscription(State, s["state_topic"], self._on_state, 10,
                                          callback_group=self._cmd_group),
                 self.create_subscription(Control, s["nominal_topic"], self._on_nominal, 10,
@@ -320,6 +376,7 @@ def main(argv: list[str] | None = None) -> int:
 
         def _teardown(self):
             self._destroy_timers()
+            self._grid_rx.unsubscribe()
             for sub in self._entities:
                 self.destroy_subscription(sub)
             self._entities = []
@@ -331,16 +388,15 @@ def main(argv: list[str] | None = None) -> int:
             self.filter = None
 
         # ---------------------------------------------------- callbacks
-        def _on_grid(self, msg):
+        def _on_grid(self, vg, error):
+            """A grid from the receiver (its thread, never the command path): validate, swap in."""
             flt = self.filter
             if flt is None:
                 return
             old = flt.problem_hash or "none"
-            try:
-                vg = msg_to_value_grid(msg)
-            except Exception as exc:  # conversion refused the message (ValueError names the field)
+            if vg is None:  # the message did not decode (error names the field)
                 flt.grid_rejections += 1
-                self.get_logger().error(f"rejected ValueGrid message: {exc}; keeping the last good grid "
+                self.get_logger().error(f"rejected ValueGrid message: {error}; keeping the last good grid "
                                         f"(problem_hash {old})")
                 return
             try:
@@ -468,6 +524,7 @@ def main(argv: list[str] | None = None) -> int:
             executor.shutdown()
         except Exception:
             pass
+        node._grid_rx.close()
         node.destroy_node()
         rclpy.try_shutdown()
     return 0

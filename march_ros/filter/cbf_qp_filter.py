@@ -56,6 +56,7 @@ brake would instead drive the gap out of 40..60 m within a few seconds).
 from __future__ import annotations
 
 import math
+import re
 import time
 from dataclasses import dataclass, field
 
@@ -75,6 +76,7 @@ FAULT_REASONS = ("no_grid", "bad_input", "stale_state", "stale_nominal", "state_
                  "qp_failed")
 #: Reasons of normal outcomes: the nominal control was safe ("inactive") or the QP changed it ("ok").
 NORMAL_REASONS = ("inactive", "ok")
+_NUMBER = re.compile(r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?|nan|inf")
 #: A solution must satisfy the CBF constraint with slack >= -SLACK_TOL.
 SLACK_TOL = 1e-6
 _OSQP_SETTINGS = dict(eps_abs=1e-9, eps_rel=1e-9, polishing=True, max_iter=4000, verbose=False)
@@ -519,6 +521,7 @@ class SafetyFilter:
         self.fallbacks = 0
         self.steps = 0
         self._episode: dict[str, int] = {}
+        self._logged: set = set()
         self._last_u: np.ndarray | None = None
         if value_grid is not None:
             self.set_grid(value_grid)
@@ -527,6 +530,16 @@ class SafetyFilter:
     @property
     def has_grid(self) -> bool:
         return self._active is not None
+
+    @property
+    def episode_open(self) -> bool:
+        """True while a fault episode lasts (faults since the last normal filtering step)."""
+        return bool(self._episode)
+
+    @property
+    def open_faults(self) -> list:
+        """The fault kinds of the open episode."""
+        return sorted(self._episode)
 
     @property
     def problem_hash(self) -> str:
@@ -725,6 +738,7 @@ class SafetyFilter:
             log = (f"recovered: normal filtering resumed after {sum(self._episode.values())} fallback(s) "
                    f"({', '.join(f'{k} x{v}' for k, v in self._episode.items())})")
             self._episode = {}
+            self._logged = set()
         return Decision(u, intervened, False, "ok" if intervened else "inactive", V, sol.slack,
                         sol.solver_status or sol.status, time.perf_counter() - t0, un, age,
                         log=log, log_level="info")
@@ -754,11 +768,14 @@ class SafetyFilter:
         self.fault_counts[reason] += 1
         self.fallbacks += 1
         log = None
-        if reason not in self._episode:
+        # logged once per episode for each kind of fault and each kind of detail (numbers aside):
+        # a NaN state and then a state of the wrong length in one episode are both logged
+        key = (reason, _NUMBER.sub("#", detail)[:300])
+        if key not in self._logged:
             log = (f"FAIL-CLOSED {reason}: {detail}; publishing fallback u={np.round(u, 6).tolist()} "
                    f"(fault #{self.fault_counts[reason]} of this kind; logged once per episode)")
-            self._episode[reason] = 0
-        self._episode[reason] += 1
+            self._logged.add(key)
+        self._episode[reason] = self._episode.get(reason, 0) + 1
         un_arr = un if un is not None else np.zeros(0)
         intervened = not (un_arr.size == u.size and bool((un_arr == u).all()))
         # no value at the state = nothing from the grid went into u: the blind fallback

@@ -86,10 +86,13 @@ def main(argv: list[str] | None = None) -> int:
             self.u_max = float(self.param("u_max", PLANT_DEFAULTS["u_max"], "force bound |u| <= u_max (N)"))
             self.r_min = float(self.param("r_min", PLANT_DEFAULTS["r_min"], "safe band lower gap (m)"))
             self.r_max = float(self.param("r_max", PLANT_DEFAULTS["r_max"], "safe band upper gap (m)"))
-            if self.rate <= 0 or self.mass <= 0 or self.u_max <= 0 or len(x0) != 2 \
-                    or not all(math.isfinite(v) for v in x0):
-                raise ValueError("cruise_plant: need rate > 0, mass > 0, u_max > 0 and "
-                                 "initial_state = [v, r] finite")
+            for name, val in (("rate", self.rate), ("mass", self.mass), ("u_max", self.u_max)):
+                if not val > 0:
+                    raise ValueError(f"parameter {name}: must be > 0, got {val}")
+            if not self.r_min < self.r_max:
+                raise ValueError(f"parameter r_min/r_max: need r_min < r_max, got {self.r_min} >= {self.r_max}")
+            if len(x0) != 2 or not all(math.isfinite(v) for v in x0):
+                raise ValueError(f"parameter initial_state: need [v, r], 2 finite numbers, got {x0}")
             self.timeout_action = str(self.param(
                 "timeout_action", "brake", "watchdog on command timeout: 'brake' (toward zero closing speed) "
                 "or 'zero' (coast)"))

@@ -36,7 +36,12 @@ def run_node(name: str, factory, argv=None, on_exit=None) -> int:
     import rclpy
     from rclpy.executors import ExternalShutdownException
 
-    rclpy.init(args=sys.argv if argv is None else argv)
+    try:
+        rclpy.init(args=sys.argv if argv is None else argv)
+    except Exception as exc:  # e.g. "-p x:=[1.0, a]": rcl cannot parse the override
+        print(f"{name}: bad parameter: {str(exc).split(', at /')[0]}; fix it with -p <name>:=<value> "
+              "(see the module docstring)", file=sys.stderr, flush=True)
+        return 2
     try:
         node = factory()
     except Exception as exc:  # bad parameter (value or type): clear message, no traceback

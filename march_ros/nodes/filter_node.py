@@ -50,6 +50,7 @@ import time
 
 from march_ros.ros_env import apply_loopback_env
 from march_ros.nodes.executors import make_executor
+from march_ros.nodes.params import check_node_parameters
 
 __all__ = ["main", "PARAMETERS"]
 
@@ -255,6 +256,12 @@ def main(argv: list[str] | None = None) -> int:
                 self.declare_parameter(name, default, ParameterDescriptor(description=desc, dynamic_typing=True))
             self.add_on_set_parameters_callback(self._on_set_parameters)
             self._cmd_group = MutuallyExclusiveCallbackGroup()    # states, nominals, timers
+            # /diagnostics from construction on, with a plain publisher: a failed configure is visible
+            self._configure_error = ""
+            self._diag_faults = 0       # fault total at the last /diagnostics message
+            self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+            self._diag_timer = self.create_timer(PARAMETERS["diagnostics_period"][0], self._publish_diagnostics,
+                                                 callback_group=self._cmd_group)
             self._grid_rx = GridReceiver(f"{self.get_name()}_grid_rx", self.get_namespace(), self.get_logger())
             self.filter: SafetyFilter | None = None
             self.settings: dict = {}
@@ -296,6 +303,9 @@ def main(argv: list[str] | None = None) -> int:
             the lifecycle publishers. Any invalid parameter: log the error, return FAILURE (stays
             unconfigured, alive)."""
             try:
+                problems = check_node_parameters(self, PARAMETERS)
+                if problems:
+                    raise ValueError("; ".join(problems) + f"; known parameters: {sorted(PARAMETERS)}")
                 cfg, s = parse_parameters(self._values())
                 flt = SafetyFilter(cfg)
                 if s["grid_file"]:
@@ -305,14 +315,21 @@ def main(argv: list[str] | None = None) -> int:
                         raise ValueError(f"parameter grid_file: {exc}") from None
                     self.get_logger().info(f"loaded grid file {s['grid_file']}: {summary}")
             except ValueError as exc:
-                self.get_logger().error(f"configure failed: {exc}")
+                self._configure_error = str(exc)
+                self.get_logger().error(f"configure failed: {exc}. Fix it (-p / params file, or "
+                                        f"set_parameters) and trigger configure of /{self.get_name()} again")
+                self._publish_diagnostics()
                 return TransitionCallbackReturn.FAILURE
+            self._configure_error = ""
+            if self._diag_timer.timer_period_ns != int(s["diagnostics_period"] * 1e9):
+                self.destroy_timer(self._diag_timer)
+                self._diag_timer = self.create_timer(s["diagnostics_period"], self._publish_diagnostics,
+                                                     callback_group=self._cmd_group)
             self.filter, self.settings = flt, s
             self._state = None
             self._nominal = None
             self.pub_cmd = self.create_lifecycle_publisher(Control, s["command_topic"], 10)
             self.pub_status = self.create_lifecycle_publisher(FilterStatus, s["status_topic"], 10)
-            self.pub_diag = self.create_lifecycle_publisher(DiagnosticArray, "/diagnostics", 10)
             # grids arrive on a participant and thread of their own (see GridReceiver): a large
             # grid is received, decoded and validated off the command path
             self._grid_rx.subscribe(self.resolve_topic_name(s["value_grid_topic"]), self._on_grid)
@@ -333,8 +350,6 @@ def main(argv: list[str] | None = None) -> int:
             from now on every trigger publishes a command (the fallback if there is no grid yet)."""
             ret = super().on_activate(state)
             self._active = True
-            self._timers.append(self.create_timer(self.settings["diagnostics_period"], self._publish_diagnostics,
-                                                  callback_group=self._cmd_group))
             if self.settings["trigger"] == "timer":
                 self._timers.append(self.create_timer(1.0 / self.settings["rate"], self._step,
                                                       callback_group=self._cmd_group))
@@ -380,7 +395,7 @@ def main(argv: list[str] | None = None) -> int:
             for sub in self._entities:
                 self.destroy_subscription(sub)
             self._entities = []
-            for name in ("pub_cmd", "pub_status", "pub_diag"):
+            for name in ("pub_cmd", "pub_status"):
                 pub = getattr(self, name, None)
                 if pub is not None:
                     self.destroy_lifecycle_publisher(pub)
@@ -484,23 +499,39 @@ def main(argv: list[str] | None = None) -> int:
                     self.get_logger().info(text)
 
         def _publish_diagnostics(self):
-            flt = self.filter
-            if not self._active or flt is None:
-                return
+            """ERROR: configure failed (the message says what to fix) or no grid; WARN: a fault in the
+            last period or a fault episode still open; OK otherwise (it returns to OK when faults clear).
+            Published in every lifecycle state."""
             arr = DiagnosticArray()
             arr.header.stamp = self.get_clock().now().to_msg()
             st = DiagnosticStatus()
             st.name = "march_ros: cbf_filter"
-            st.hardware_id = flt.config.system or ""
-            faults = sum(flt.fault_counts.values())
-            if not flt.has_grid:
-                st.level, st.message = DiagnosticStatus.ERROR, "no value grid: publishing the fallback"
-            elif faults:
-                st.level, st.message = DiagnosticStatus.WARN, f"{faults} fail-closed fallback(s) so far"
+            flt = self.filter
+            if flt is None:
+                st.hardware_id = str(self.get_parameter("system").value)
+                if self._configure_error:
+                    st.level = DiagnosticStatus.ERROR
+                    st.message = (f"configure failed: {self._configure_error}; fix it and configure again "
+                                  "(no commands are published)")
+                else:
+                    st.level, st.message = DiagnosticStatus.WARN, "unconfigured: no commands are published"
             else:
-                st.level, st.message = DiagnosticStatus.OK, "filtering"
-            st.values = [KeyValue(key=k, value=str(v)) for k, v in flt.counters().items()]
-            st.values.append(KeyValue(key="problem_hash", value=flt.problem_hash))
+                st.hardware_id = flt.config.system or ""
+                faults = sum(flt.fault_counts.values()) + flt.grid_rejections
+                recent = faults - self._diag_faults
+                self._diag_faults = faults
+                if not self._active:
+                    st.level, st.message = DiagnosticStatus.WARN, "inactive: no commands are published"
+                elif not flt.has_grid:
+                    st.level, st.message = DiagnosticStatus.ERROR, "no value grid: publishing the fallback"
+                elif recent or flt.episode_open:
+                    st.level = DiagnosticStatus.WARN
+                    st.message = (f"{recent} fault(s) in the last period ({faults} in total); open: "
+                                  f"{', '.join(flt.open_faults) or '-'}")
+                else:
+                    st.level, st.message = DiagnosticStatus.OK, f"filtering ({faults} fault(s) in total, none now)"
+                st.values = [KeyValue(key=k, value=str(v)) for k, v in flt.counters().items()]
+                st.values.append(KeyValue(key="problem_hash", value=flt.problem_hash))
             arr.status = [st]
             self.pub_diag.publish(arr)
 

@@ -16,11 +16,11 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 
 from march_ros.msg import Control, State
 from march_ros.nodes.executors import run_node
+from march_ros.nodes.params import check_node_parameters, typed_param
 
 __all__ = ["NominalNode"]
 
@@ -39,11 +39,13 @@ class NominalNode(Node):
         super().__init__(self.NODE_NAME)
         self.p = {}
         for key, default in self.DEFAULTS.items():
-            self.p[key] = float(self.declare_parameter(
-                key, float(default), ParameterDescriptor(description=f"nominal law parameter {key}")).value)
+            self.p[key] = typed_param(self, key, float(default), f"nominal law parameter {key}")
         self.check(self.p)
-        state_topic = self.declare_parameter("state_topic", "state").value
-        cmd_topic = self.declare_parameter("command_topic", "nominal_command").value
+        state_topic = typed_param(self, "state_topic", "state", "state topic")
+        cmd_topic = typed_param(self, "command_topic", "nominal_command", "nominal command topic")
+        problems = check_node_parameters(self, set(self.DEFAULTS) | {"state_topic", "command_topic", "executor"})
+        if problems:
+            raise ValueError("; ".join(problems))
         self.t0 = None
         self.x_first = None
         self.pub = self.create_publisher(Control, cmd_topic, 10)

@@ -52,6 +52,7 @@ from pathlib import Path
 
 import rclpy
 from builtin_interfaces.msg import Time as TimeMsg
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParametersResult
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import ReentrantCallbackGroup
@@ -66,6 +67,7 @@ from march_ros.action import Refine as RefineAction
 from march_ros.finite_differences import SCHEMES
 from march_ros.msg import ValueGrid as ValueGridMsg
 from march_ros.nodes.conversions import value_grid_to_msg
+from march_ros.nodes.params import check_node_parameters
 from march_ros.problem import NOMINAL_TYPES, RefineProblem, load_config
 from march_ros.ros_env import apply_loopback_env, source_root
 from march_ros.solvers import SOLVERS, Cancelled
@@ -226,10 +228,36 @@ class RefinerNode(LifecycleNode):
         self._output_dir = ""
         self._worker: threading.Thread | None = None
         self._cb = ReentrantCallbackGroup()
+        # /diagnostics from construction on (a plain publisher: a failed configure is visible too)
+        self._configure_error = ""
+        self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self._diag_timer = self.create_timer(1.0, self._publish_diagnostics)
         self._srv = self.create_service(RefineSrv, "~/refine", self._on_service, callback_group=self._cb)
         self._action = ActionServer(self, RefineAction, "~/refine", execute_callback=self._on_execute,
                                     goal_callback=self._on_goal, cancel_callback=self._on_cancel,
                                     callback_group=self._cb)
+
+    def _publish_diagnostics(self) -> None:
+        """ERROR while the last configure failed (with what to fix), WARN while no grid is served yet
+        (unconfigured or refining), OK while a certified grid is served."""
+        st = DiagnosticStatus(name="march_ros: refiner", hardware_id=NODE_NAME)
+        grid = self._grid
+        if self._configure_error:
+            st.level = DiagnosticStatus.ERROR
+            st.message = f"configure failed: {self._configure_error}; fix the parameter and configure again"
+        elif grid is None:
+            st.level = DiagnosticStatus.WARN
+            what = self._running or ("no result yet: call ~/refine" if self._configured else "not configured")
+            st.message = f"no grid served yet ({what})"
+        else:
+            st.level = DiagnosticStatus.OK
+            st.message = f"serving grid {grid.meta.get('problem_hash', '')}"
+        arr = DiagnosticArray(status=[st])
+        arr.header.stamp = self.get_clock().now().to_msg()
+        try:
+            self._diag_pub.publish(arr)
+        except Exception:  # context shutting down
+            pass
 
     # ------------------------------------------------------------ parameters
     def declare_parameter(self, name, value=None, descriptor=None, ignore_override=False):
@@ -384,6 +412,9 @@ class RefinerNode(LifecycleNode):
         a log naming it and the fix; the node stays unconfigured and can be configured again."""
         log = self.get_logger()
         try:
+            problems = check_node_parameters(self, set(self._parameters))
+            if problems:
+                raise RequestError("; ".join(problems) + f"; known parameters: {sorted(self._parameters)}")
             problem = self._problem_from_parameters()
             try:
                 h = problem.problem_hash()
@@ -399,12 +430,15 @@ class RefinerNode(LifecycleNode):
                 raise RequestError(f"parameter output_dir: cannot use {out!r} ({exc}); give a writable "
                                    "folder") from None
         except RequestError as exc:
+            self._configure_error = str(exc)
             log.error(f"configure failed: {exc}. Set a valid value (ros2 param set /{NODE_NAME} ...) "
                       "and configure again")
             return TransitionCallbackReturn.FAILURE
         except Exception as exc:  # never leave the node dead
+            self._configure_error = f"{type(exc).__name__}: {exc}"
             log.error(f"configure failed: {type(exc).__name__}: {exc}")
             return TransitionCallbackReturn.FAILURE
+        self._configure_error = ""
         self._output_dir = os.path.abspath(out)
         topic = self._param("publish_topic")
         if self._pub is None:

@@ -19,12 +19,12 @@ import math
 import time
 
 import numpy as np
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from std_msgs.msg import UInt64
 
 from march_ros.msg import Control, State
 from march_ros.nodes.executors import run_node
+from march_ros.nodes.params import check_node_parameters, typed_param
 
 __all__ = ["SimulatedPlant"]
 
@@ -59,6 +59,15 @@ class SimulatedPlant(Node):
         cmd_topic = self.param("command_topic", "safe_command", "command topic (remap to run without filter)")
         state_topic = self.param("state_topic", "state", "state topic")
         x0 = self.configure(x0)
+        if not self.rate > 0:
+            raise ValueError(f"parameter rate: must be > 0 Hz, got {self.rate}")
+        if not self.timeout > 0:
+            raise ValueError(f"parameter command_timeout: must be > 0 s (the watchdog's delay), got {self.timeout}")
+        if not self.duration >= 0:
+            raise ValueError(f"parameter duration: must be >= 0 s (0 = forever), got {self.duration}")
+        problems = check_node_parameters(self, self._declared | {"executor"})
+        if problems:
+            raise ValueError("; ".join(problems))
         self.dt = 1.0 / self.rate
         self.x = tuple(x0)
         self.t = 0.0
@@ -70,6 +79,7 @@ class SimulatedPlant(Node):
         self.stats = {"violations": 0, "first_violation_t": None, "clamped": 0, "bad_commands": 0,
                       "timeouts": 0, "timeout_episodes": 0, "commands": 0}
         self._in_timeout = False
+        self._violating = False
         self.wmin = self.wmax = x0[self.WATCHED[1]]
         self.traj = [(0.0, *x0, *self.u_idle)]
         self.latency_ns = []
@@ -109,8 +119,10 @@ class SimulatedPlant(Node):
 
     # ------------------------------------------------------------ ROS side
     def param(self, name: str, default, desc: str):
-        """Declare parameter ``name`` with a description and return its value."""
-        return self.declare_parameter(name, default, ParameterDescriptor(description=desc)).value
+        """Declare parameter ``name`` (dynamically typed) and return its value converted to the type of
+        ``default`` (an int for a float is accepted; a wrong type raises ValueError naming it)."""
+        self.__dict__.setdefault("_declared", set()).add(name)
+        return typed_param(self, name, default, desc)
 
     def on_cmd(self, msg):
         u = list(msg.u)
@@ -173,8 +185,14 @@ class SimulatedPlant(Node):
             self.stats["violations"] += 1
             if self.stats["first_violation_t"] is None:
                 self.stats["first_violation_t"] = round(self.t, 4)
+            if not self._violating:  # every violation episode is logged
+                self._violating = True
                 self.get_logger().warn(f"VIOLATION at t={self.t:.2f} s: {name}={w:.3f} outside "
                                        f"[{self.band[0]}, {self.band[1]}]")
+        elif self._violating:
+            self._violating = False
+            self.get_logger().info(f"back inside [{self.band[0]}, {self.band[1]}] at t={self.t:.2f} s "
+                                   f"({self.stats['violations']} violation step(s) in total)")
         self.traj.append((self.t, *self.x, *uc))
         self.publish_state()
         self.pub_v.publish(UInt64(data=self.stats["violations"]))

@@ -1,0 +1,131 @@
+"""Parameter checks shared by the nodes: typed declaration, unknown names, params-file sections.
+
+* :func:`typed_param` declares a parameter dynamically typed (so a value of the
+  wrong type never kills the node at declaration) and converts it to the type of
+  its default: an int where a float is expected is accepted and converted; a
+  string, a bool where a number is expected, or a non-finite number raises
+  ValueError naming the parameter.
+* :func:`unknown_parameters` lists the overrides given to a node (``-p`` or a
+  params file section for it) that it does not declare, with close matches:
+  ``gama`` -> "did you mean 'gamma'".
+* :func:`params_file_problems` names a ``--params-file`` with no section for
+  this node (e.g. a misspelled node key ``cbf_fliter:``).
+
+:func:`check_node_parameters` combines the last two; every node calls it after
+declaring its parameters. rclpy is not imported here (the node is passed in).
+"""
+from __future__ import annotations
+
+import difflib
+import math
+import sys
+
+__all__ = ["typed_param", "unknown_parameters", "params_file_problems", "check_node_parameters",
+           "coerce"]
+
+#: parameters rclpy itself may receive; never reported as unknown
+_RCLPY_OWN = {"use_sim_time", "start_type_description_service", "start_parameter_event_publisher"}
+
+
+def _num(name, v):
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise ValueError(f"parameter {name}: must be a number, got {v!r} ({type(v).__name__})")
+    v = float(v)
+    if not math.isfinite(v):
+        raise ValueError(f"parameter {name}: must be finite, got {v}")
+    return v
+
+
+def coerce(name: str, value, default):
+    """``value`` converted to the type of ``default`` (int -> float accepted); ValueError names ``name``."""
+    if value is None:
+        return default
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise ValueError(f"parameter {name}: must be true or false, got {value!r}")
+        return value
+    if isinstance(default, float):
+        return _num(name, value)
+    if isinstance(default, int):
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or float(value) != int(value):
+            raise ValueError(f"parameter {name}: must be an integer, got {value!r}")
+        return int(value)
+    if isinstance(default, str):
+        if not isinstance(value, str):
+            raise ValueError(f"parameter {name}: must be a string, got {value!r}")
+        return value
+    if isinstance(default, (list, tuple)):
+        if isinstance(value, (str, bytes)) or not hasattr(value, "__iter__"):
+            raise ValueError(f"parameter {name}: must be a list, e.g. {list(default)}, got {value!r}")
+        items = list(value)
+        if default and isinstance(default[0], float):
+            return [_num(f"{name}[{i}]", v) for i, v in enumerate(items)]
+        if default and isinstance(default[0], int) and not isinstance(default[0], bool):
+            return [coerce(f"{name}[{i}]", v, 0) for i, v in enumerate(items)]
+        return items
+    return value
+
+
+def typed_param(node, name: str, default, desc: str = ""):
+    """Declare ``name`` dynamically typed and return its value converted to the type of ``default``."""
+    from rcl_interfaces.msg import ParameterDescriptor
+
+    value = node.declare_parameter(name, default, ParameterDescriptor(description=desc, dynamic_typing=True)).value
+    return coerce(name, value, default)
+
+
+def unknown_parameters(node, known) -> list[str]:
+    """Messages for overrides of this node that it does not declare (with the closest known names)."""
+    overrides = getattr(node, "_parameter_overrides", {}) or {}
+    known = set(known) | set(node._parameters) if hasattr(node, "_parameters") else set(known)
+    out = []
+    for name in sorted(overrides):
+        if name in known or name in _RCLPY_OWN or name.startswith("qos_overrides."):
+            continue
+        close = difflib.get_close_matches(name, sorted(known), n=1)
+        out.append(f"unknown parameter {name!r}" + (f" (did you mean {close[0]!r}?)" if close else ""))
+    return out
+
+
+def _params_files(argv) -> list[str]:
+    files, in_ros = [], False
+    argv = list(argv)
+    for i, a in enumerate(argv):
+        if a == "--ros-args":
+            in_ros = True
+        elif a == "--" and in_ros:
+            in_ros = False
+        elif in_ros and a == "--params-file" and i + 1 < len(argv):
+            files.append(argv[i + 1])
+    return files
+
+
+def params_file_problems(node, argv=None) -> list[str]:
+    """Messages for each ``--params-file`` that has no section for this node."""
+    import yaml
+
+    name = node.get_name()
+    fqn = node.get_fully_qualified_name()
+    ns = node.get_namespace().rstrip("/")
+    accepted = {"/**", "**", name, "/" + name, fqn, fqn.lstrip("/"), f"/**/{name}", f"**/{name}"}
+    if ns:
+        accepted |= {f"{ns}/**", f"{ns.lstrip('/')}/**"}
+    out = []
+    for path in _params_files(sys.argv if argv is None else argv):
+        try:
+            with open(path) as fh:
+                doc = yaml.safe_load(fh) or {}
+        except (OSError, yaml.YAMLError) as exc:
+            out.append(f"params file {path}: cannot be read ({exc})")
+            continue
+        keys = [str(k) for k in doc] if isinstance(doc, dict) else []
+        if not any(k in accepted for k in keys):
+            close = difflib.get_close_matches(name, [k.lstrip("/") for k in keys], n=1)
+            out.append(f"params file {path}: no section for node {fqn!r} (sections: {keys})"
+                       + (f"; did you mean {name!r} instead of {close[0]!r}?" if close else ""))
+    return out
+
+
+def check_node_parameters(node, known, argv=None) -> list[str]:
+    """All parameter-name problems of ``node`` (unknown overrides, params files without its section)."""
+    return unknown_parameters(node, known) + params_file_problems(node, argv)

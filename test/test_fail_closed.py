@@ -7,8 +7,11 @@ asserts what is published and that the plant saw 0 violations of 40 <= r <= 60.
 from __future__ import annotations
 
 import os
+import re
 import signal
 import time
+
+import numpy as np
 
 import pytest
 
@@ -69,8 +72,10 @@ def test_kill_nominal_filter_keeps_answering(ros_env, tmp_path, rclpy_node):
     try:
         loop.start(timeout=90)
         envs = {c.name: proc_environ(c.pid) for c in loop.children}
-        assert lis.spin_until(lambda: len(lis.cmds) >= 200, 60, loop), "loop did not start"
-        t_kill = time.monotonic()
+        # kill once the loop filters normally (DDS discovery of the nominal may take a few seconds)
+        assert lis.spin_until(lambda: sum(s.reason in ("ok", "inactive") for _, s in lis.status) >= 100, 60,
+                              loop), "loop did not start"
+        t_kill, t_kill_wall = time.monotonic(), time.time()
         _kill9(loop.child("nominal_controller"))
         plant = loop.child("cruise_plant")
         while not plant.wait_for_or_none(r"^PLANT_SUMMARY ", 0.0):
@@ -79,14 +84,19 @@ def test_kill_nominal_filter_keeps_answering(ros_env, tmp_path, rclpy_node):
         summary = loop.wait_done(timeout=60)
         lis.spin_until(lambda: False, 0.3)
         flt_log = loop.child("cbf_filter").log_text()
+        plant_log = plant.log_text()
         assert loop.child("cbf_filter").alive()
     finally:
         loop.stop()
-    print(f"\nsummary {summary}")
+    gaps = np.diff([t for t, _ in lis.cmds if t >= t_kill])
+    print(f"\nsummary {summary}\nlargest command gap after the kill: {gaps.max():.3f} s")
     assert summary["violations"] == 0 and 40.0 <= summary["min_r"] and summary["max_r"] <= 60.0, summary
-    # commands kept coming: the plant never waited longer than its command timeout
-    assert summary["timeouts"] == 0, summary
-    assert summary["commands"] >= 0.9 * summary["steps"], summary
+    # commands kept coming: no gap reached the plant's command timeout after the kill, and the plant's
+    # watchdog never had to act from then on
+    assert gaps.max() < COMMAND_TIMEOUT, gaps.max()
+    late = [float(m) for m in re.findall(r"\[WARN\] \[(\d+\.\d+)\] \[cruise_plant\]: WATCHDOG: no command",
+                                         plant_log)]
+    assert not [t for t in late if t > t_kill_wall], plant_log[-2000:]
     after = [s for t, s in lis.status if t > t_kill + 0.5]
     assert len(after) > 100, len(after)
     assert {s.reason for s in after} <= {"stale_nominal"}, {s.reason for s in after}

@@ -55,6 +55,10 @@ def run_node(name: str, factory, argv=None, on_exit=None) -> int:
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception:
+        if rclpy.ok():
+            raise
+        # SIGINT shut the context down while a message was being taken: that is a shutdown too
     finally:
         if on_exit is not None:
             on_exit(node)

@@ -46,8 +46,9 @@ def _load_grid(cache_dir: str):
             return ValueGrid.load(f)
         except (OSError, ValueError):
             continue
-    root = source_root() or Path(".")
-    problem = RefineProblem.from_file(str(root / "config" / "cruise.yaml"))
+    from .nodes.grid_server import resolve_config
+
+    problem = RefineProblem.from_file(resolve_config("config/cruise.yaml"))
     return problem.value_grid(problem.solve())
 
 

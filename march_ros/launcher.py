@@ -270,10 +270,14 @@ class ClosedLoop:
     # --------------------------------------------------------------------
     def start(self, timeout: float = 60.0) -> "ClosedLoop":
         cfg = self.cfg
-        config_file = cfg.config_file
-        root = source_root()
-        if not os.path.isabs(config_file) and root is not None and (root / config_file).is_file():
-            config_file = str(root / config_file)
+        # shipped configs resolve from the source tree or the installed package (share/march_ros),
+        # so the loop starts from any directory; a missing file is named with where it was looked for
+        from .nodes.grid_server import resolve_config
+
+        try:
+            config_file = resolve_config(cfg.config_file)
+        except FileNotFoundError as exc:
+            raise RuntimeError(f"LoopConfig.config_file: {exc}") from None
         cache = cfg.grid_cache_dir or str(self.log_dir / "grids")
         os.makedirs(cache, exist_ok=True)
         traj = cfg.trajectory_file or str(self.log_dir / "trajectory.csv")

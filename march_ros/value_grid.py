@@ -19,7 +19,7 @@ import numpy as np
 
 from .grid import Grid
 
-__all__ = ["ValueGrid", "STAT_FIELDS"]
+__all__ = ["ValueGrid", "STAT_FIELDS", "remove_stale_temps"]
 
 STAT_FIELDS = ("iteration", "active_cells", "leaky_cells", "hamiltonians", "kernel_cells", "dt", "wall_time", "check")
 
@@ -35,6 +35,39 @@ def _checksum(arrays: dict) -> str:
         h.update(str(a.shape).encode())
         h.update(a.tobytes())
     return h.hexdigest()
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def remove_stale_temps(folder: str) -> list:
+    """Delete ``.tmp-<pid>-*.npz`` left by a :meth:`ValueGrid.save` whose process is gone (killed mid-save).
+
+    Temp files of running processes are kept (they may be writing); files of the older naming
+    (``.tmp-*.npz`` without a pid) are removed when older than an hour. Returns the removed paths.
+    """
+    import glob
+    import re
+    import time
+
+    removed = []
+    for path in glob.glob(os.path.join(folder, ".tmp-*.npz")):
+        m = re.match(r"\.tmp-(\d+)-", os.path.basename(path))
+        try:
+            stale = (not _pid_alive(int(m.group(1)))) if m else (time.time() - os.path.getmtime(path) > 3600)
+            if stale:
+                os.unlink(path)
+                removed.append(path)
+        except OSError:
+            continue
+    return removed
 
 
 @dataclass
@@ -95,7 +128,8 @@ class ValueGrid:
         path = os.path.abspath(path)
         folder = os.path.dirname(path)
         os.makedirs(folder, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".npz", dir=folder)
+        remove_stale_temps(folder)
+        fd, tmp = tempfile.mkstemp(prefix=f".tmp-{os.getpid()}-", suffix=".npz", dir=folder)
         try:
             with os.fdopen(fd, "wb") as fh:
                 np.savez(fh, **self.to_arrays())

@@ -172,8 +172,18 @@ def parse_parameters(values: dict):
     return cfg, s
 
 
+def _spawn_grid_receiver():
+    """Start the grid receiver child first, so its start-up overlaps this process' imports."""
+    import subprocess
+
+    return subprocess.Popen([sys.executable, "-m", "march_ros.nodes.grid_receiver",
+                             f"cbf_filter_grid_rx_{os.getpid()}", "/"],
+                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, bufsize=1)
+
+
 def main(argv: list[str] | None = None) -> int:
     apply_loopback_env()
+    grid_rx_proc = _spawn_grid_receiver()
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
     from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
@@ -192,15 +202,12 @@ def main(argv: list[str] | None = None) -> int:
         and hands each one over as a checksummed file; a thread of this process loads it and calls
         ``callback(value_grid, None)``, or ``callback(None, error_text)`` for a broken message."""
 
-        def __init__(self, name, namespace, logger):
-            import subprocess
+        def __init__(self, proc, logger):
             import threading
 
             self.logger = logger
             self.callback = None
-            self.proc = subprocess.Popen(
-                [sys.executable, "-m", "march_ros.nodes.grid_receiver", name, namespace],
-                stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, bufsize=1)
+            self.proc = proc
             self.thread = threading.Thread(target=self._read, name="grid_rx", daemon=True)
             self.thread.start()
 
@@ -262,7 +269,7 @@ def main(argv: list[str] | None = None) -> int:
             self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
             self._diag_timer = self.create_timer(PARAMETERS["diagnostics_period"][0], self._publish_diagnostics,
                                                  callback_group=self._cmd_group)
-            self._grid_rx = GridReceiver(f"{self.get_name()}_grid_rx", self.get_namespace(), self.get_logger())
+            self._grid_rx = GridReceiver(grid_rx_proc, self.get_logger())
             self.filter: SafetyFilter | None = None
             self.settings: dict = {}
             self._entities = []

@@ -193,13 +193,14 @@ def main(argv: list[str] | None = None) -> int:
 
     from march_ros.filter import FAULT_REASONS, SafetyFilter
     from march_ros.msg import Control, FilterStatus, State
+    from march_ros.nodes.grid_receiver import read_handover
     from march_ros.value_grid import ValueGrid
 
 
     class GridReceiver:
         """Grids arrive through a child process (:mod:`march_ros.nodes.grid_receiver`): it takes the
         ValueGrid off DDS (which holds the GIL of its own process for the whole deserialisation)
-        and hands each one over as a checksummed file; a thread of this process loads it and calls
+        and hands each one over as files; a thread of this process reads them and calls
         ``callback(value_grid, None)``, or ``callback(None, error_text)`` for a broken message."""
 
         def __init__(self, proc, logger):
@@ -218,13 +219,9 @@ def main(argv: list[str] | None = None) -> int:
                 if kind == "GRID":
                     err = None
                     try:
-                        vg = ValueGrid.load(arg)
-                    except (OSError, ValueError) as exc:
-                        vg, err = None, f"ValueGrid: hand-over file unreadable ({exc})"
-                    try:
-                        os.unlink(arg)
-                    except OSError:
-                        pass
+                        vg = read_handover(arg)
+                    except Exception as exc:
+                        vg, err = None, f"ValueGrid: hand-over files unreadable ({type(exc).__name__}: {exc})"
                     if cb is not None:
                         cb(vg, err)
                 elif kind == "ERROR" and cb is not None:

@@ -4,13 +4,16 @@ Why a process: taking a large ValueGrid in rclpy holds the Python GIL for the
 whole deserialisation (3000x3000 float64: 0.15-0.25 s measured here), which
 stalls every other thread of the process, the command path included. This
 child does the take and the structural decode (:func:`msg_to_value_grid`)
-and hands each grid to the filter as an atomic, checksummed ``.npz``
-(:meth:`ValueGrid.save`); the filter loads and validates it in a thread of
-its own, which leaves the GIL free between numpy calls.
+and hands each grid to the filter as two files written atomically
+(:func:`write_handover`); the filter reads them (:func:`read_handover`, a
+memory map copied with ``np.copyto``) and validates the grid in a thread of its
+own; neither step holds the GIL for long (an ``.npz`` with its sha256 check did:
+0.11 s for 3000x3000).
 
 Protocol (lines): stdin ``SUB <topic>`` (subscribe, reliable + transient_local,
 depth 1, replacing any earlier subscription) and ``UNSUB``; stdout ``READY``,
-``GRID <path>`` (the filter loads the file and deletes it) and ``ERROR <text>``
+``GRID <base>`` (``<base>.npy`` holds the values, ``<base>.json`` the rest; the
+filter reads them with :func:`read_handover`, which deletes them) and ``ERROR <text>``
 (a message that does not decode, the text names the field). The child exits
 when its stdin closes (the filter stopped or was killed) and removes its
 folder. It takes the loopback environment from the filter.
@@ -24,6 +27,57 @@ import tempfile
 import threading
 
 from march_ros.ros_env import apply_loopback_env
+
+
+def write_handover(vg, base: str) -> str:
+    """Write ``<base>.npy`` (the values) and then ``<base>.json`` (everything else), each atomically."""
+    import json
+
+    import numpy as np
+
+    np.save(base + ".tmp.npy", np.ascontiguousarray(vg.values, dtype=np.float64))
+    os.replace(base + ".tmp.npy", base + ".npy")
+    g = vg.grid
+    doc = {"lo": [float(v) for v in g.lo], "hi": [float(v) for v in g.hi], "shape": [int(n) for n in g.shape],
+           "periodic": [bool(p) for p in g.periodic], "system": vg.system, "system_params": vg.system_params,
+           "axis_names": list(vg.axis_names), "axis_units": list(vg.axis_units),
+           "control_lo": [float(v) for v in vg.control_lo], "control_hi": [float(v) for v in vg.control_hi],
+           "meta": vg.meta}
+    with open(base + ".tmp.json", "w") as fh:
+        json.dump(doc, fh)
+    os.replace(base + ".tmp.json", base + ".json")
+    return base
+
+
+def read_handover(base: str):
+    """The ValueGrid written by :func:`write_handover`; both files are removed. The values are copied
+    from a memory map with ``np.copyto`` (which releases the GIL), so reading a large grid never
+    holds up the other threads of the reader."""
+    import json
+
+    import numpy as np
+
+    from march_ros.grid import Grid
+    from march_ros.value_grid import ValueGrid
+
+    try:
+        with open(base + ".json") as fh:
+            d = json.load(fh)
+        mm = np.load(base + ".npy", mmap_mode="r", allow_pickle=False)
+        values = np.empty(mm.shape, dtype=np.float64)
+        np.copyto(values, mm)
+        del mm
+    finally:
+        for ext in (".json", ".npy"):
+            try:
+                os.unlink(base + ext)
+            except OSError:
+                pass
+    grid = Grid(d["lo"], d["hi"], d["shape"], d["periodic"])
+    return ValueGrid(grid=grid, values=values.reshape(grid.shape), system=d["system"],
+                     system_params=d["system_params"], axis_names=d["axis_names"], axis_units=d["axis_units"],
+                     control_lo=np.array(d["control_lo"], dtype=float),
+                     control_hi=np.array(d["control_hi"], dtype=float), meta=d["meta"])
 
 
 def main() -> int:
@@ -63,11 +117,11 @@ def main() -> int:
             return
         seq[0] += 1
         try:
-            path = vg.save(os.path.join(folder, f"grid-{seq[0]}.npz"))
+            base = write_handover(vg, os.path.join(folder, f"grid-{seq[0]}"))
         except Exception as exc:
             emit(f"ERROR ValueGrid: cannot be handed over ({type(exc).__name__}: {exc})")
             return
-        emit(f"GRID {path}")
+        emit(f"GRID {base}")
 
     def control():
         for line in sys.stdin:  # EOF: the filter is gone

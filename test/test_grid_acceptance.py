@@ -15,6 +15,7 @@ import copy
 import json
 import math
 import os
+import re
 import time
 
 import numpy as np
@@ -134,17 +135,22 @@ def test_large_grid_never_delays_a_command(ros_env, tmp_path, rclpy_node, good_g
     node, executor = rclpy_node
     big = _fine_grid_msg(good_grid)
     pub = node.create_publisher(ValueGrid, "/value_grid", _latched())
-    cmds = []
+    from march_ros.msg import FilterStatus
+
+    cmds, status = [], []
     node.create_subscription(Control, "/safe_command", lambda m: cmds.append(time.monotonic()), 200)
+    node.create_subscription(FilterStatus, "/filter_status", status.append, 200)
     cfg = LoopConfig(duration=10.0, initial_state=(0.0, 50.0), command_timeout=0.2,
                      grid_cache_dir=str(tmp_path / "grids"))
     loop = ClosedLoop(cfg, log_dir=str(tmp_path / "loop"), domain_id=ros_env.domain_id)
     try:
         loop.start(timeout=90)
+        # publish once the loop filters normally (DDS endpoints of a fresh loop match over a few s)
         end = time.monotonic() + 60
-        while len(cmds) < 150 and time.monotonic() < end:
+        while sum(s.reason in ("ok", "inactive") for s in status) < 100 and time.monotonic() < end:
             executor.spin_once(timeout_sec=0.01)
-        assert len(cmds) >= 150
+        assert sum(s.reason in ("ok", "inactive") for s in status) >= 100
+        t_pub_wall = time.time()
         pub.publish(big)  # (serialising it holds this process' GIL for a few tenths of a second)
         t_pub = time.monotonic()
         flt = loop.child("cbf_filter")
@@ -153,7 +159,7 @@ def test_large_grid_never_delays_a_command(ros_env, tmp_path, rclpy_node, good_g
             executor.spin_once(timeout_sec=0.01)
             assert plant.alive() and flt.alive(), flt.log_text()[-3000:]
         summary = loop.wait_done(timeout=60)
-        flt_log = flt.log_text()
+        flt_log, plant_log = flt.log_text(), plant.log_text()
     finally:
         loop.stop()
     gaps = np.diff([t for t in cmds if t > t_pub])
@@ -161,6 +167,10 @@ def test_large_grid_never_delays_a_command(ros_env, tmp_path, rclpy_node, good_g
           f"{gaps.max():.3f} s")
     assert "accepted ValueGrid: system=cruise shape=[3000, 3000]" in flt_log, flt_log[-3000:]
     assert summary["violations"] == 0, summary
-    assert summary["timeouts"] == 0, summary  # no command gap reached the plant's command timeout
-    assert summary["commands"] >= 0.95 * summary["steps"], summary
+    # from the publish on, no command gap reached the plant's command timeout: the plant's watchdog never
+    # acted, and the largest gap the test saw is below the timeout too
+    late = [float(m) for m in re.findall(r"\[WARN\] \[(\d+\.\d+)\] \[cruise_plant\]: WATCHDOG: no command",
+                                         plant_log)]
+    assert not [t for t in late if t > t_pub_wall], plant_log[-2000:]
+    assert gaps.max() < 0.2, gaps.max()
     assert "Traceback" not in flt_log

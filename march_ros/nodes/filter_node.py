@@ -270,7 +270,7 @@ def main(argv: list[str] | None = None) -> int:
             self.filter: SafetyFilter | None = None
             self.settings: dict = {}
             self._entities = []
-            self._timers = []
+            self._loop_timers = []      # the rate timer (rclpy's Node keeps its own self._timers)
             self._active = False
             self._state = None          # (x list, stamp msg, stamp seconds)
             self._nominal = None        # (list of floats, receipt time in seconds of the node clock)
@@ -355,7 +355,7 @@ def main(argv: list[str] | None = None) -> int:
             ret = super().on_activate(state)
             self._active = True
             if self.settings["trigger"] == "timer":
-                self._timers.append(self.create_timer(1.0 / self.settings["rate"], self._step,
+                self._loop_timers.append(self.create_timer(1.0 / self.settings["rate"], self._step,
                                                       callback_group=self._cmd_group))
             self.get_logger().info("activated: filtering "
                                    f"{self.settings['nominal_topic']} -> {self.settings['command_topic']}")
@@ -389,9 +389,9 @@ def main(argv: list[str] | None = None) -> int:
             return TransitionCallbackReturn.SUCCESS
 
         def _destroy_timers(self):
-            for t in self._timers:
+            for t in self._loop_timers:
                 self.destroy_timer(t)
-            self._timers = []
+            self._loop_timers = []
 
         def _teardown(self):
             self._destroy_timers()
@@ -527,7 +527,10 @@ def main(argv: list[str] | None = None) -> int:
                 if not self._active:
                     st.level, st.message = DiagnosticStatus.WARN, "inactive: no commands are published"
                 elif not flt.has_grid:
-                    st.level, st.message = DiagnosticStatus.ERROR, "no value grid: publishing the fallback"
+                    st.level = DiagnosticStatus.ERROR
+                    st.message = ("no value grid: publishing fallback_command" if flt.config.fallback_command
+                                  is not None else "no value grid: no command is published (the plant's "
+                                  "watchdog acts)")
                 elif recent or flt.episode_open:
                     st.level = DiagnosticStatus.WARN
                     st.message = (f"{recent} fault(s) in the last period ({faults} in total); open: "

@@ -8,7 +8,7 @@ bool intervened
 bool fallback
 # Machine-readable reason for the outcome: "inactive" (nominal was safe, passed
 # unchanged), "ok" (QP changed it), or a fail-closed fault, for which the
-# fallback was published: "no_grid", "bad_input", "stale_state",
+# fallback was published: "no_grid", "bad_input", "stale_state", "stale_nominal",
 # "state_outside_grid", "qp_infeasible", "qp_failed".
 string reason
 # CBF value h(x) at the current state (>= 0 means safe), from the value grid.
@@ -21,7 +21,8 @@ string qp_status
 float64 compute_time
 # Nominal (requested) control input.
 float64[] u_nominal
-# Control input actually sent after filtering.
+# Control input actually sent after filtering; empty when nothing was sent (an unchecked blind
+# fallback - no grid or no usable state - with no fallback_command configured).
 float64[] u_safe
 # Running totals since the filter started: number of interventions and fallbacks.
 uint64 interventions

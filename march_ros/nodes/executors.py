@@ -5,9 +5,13 @@ __all__ = ["make_executor"]
 
 
 def make_executor(kind: str, node):
-    """'single' = SingleThreadedExecutor, 'events' = rclpy.experimental.EventsExecutor (experimental)."""
-    from rclpy.executors import SingleThreadedExecutor
+    """'single' = SingleThreadedExecutor, 'multi' = MultiThreadedExecutor (3 threads: callbacks of
+    different callback groups run concurrently), 'events' = rclpy.experimental.EventsExecutor
+    (experimental)."""
+    from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
 
+    if kind == "multi":
+        return MultiThreadedExecutor(num_threads=3)
     if kind == "events":
         node.get_logger().warning(
             "executor 'events' (rclpy.experimental.EventsExecutor) is experimental: with the PyPI Kilted "
@@ -32,7 +36,12 @@ def run_node(name: str, factory, argv=None, on_exit=None) -> int:
     import rclpy
     from rclpy.executors import ExternalShutdownException
 
-    rclpy.init(args=sys.argv if argv is None else argv)
+    try:
+        rclpy.init(args=sys.argv if argv is None else argv)
+    except Exception as exc:  # e.g. "-p x:=[1.0, a]": rcl cannot parse the override
+        print(f"{name}: bad parameter: {str(exc).split(', at /')[0]}; fix it with -p <name>:=<value> "
+              "(see the module docstring)", file=sys.stderr, flush=True)
+        return 2
     try:
         node = factory()
     except Exception as exc:  # bad parameter (value or type): clear message, no traceback
@@ -46,6 +55,10 @@ def run_node(name: str, factory, argv=None, on_exit=None) -> int:
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception:
+        if rclpy.ok():
+            raise
+        # SIGINT shut the context down while a message was being taken: that is a shutdown too
     finally:
         if on_exit is not None:
             on_exit(node)

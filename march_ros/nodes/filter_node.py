@@ -13,18 +13,23 @@ Topics (names are parameters):
     ``diagnostics_period`` s, with the fault counters).
 
 Publishing trigger (``trigger``): ``nominal`` = once per nominal command (with
-the latest state), ``state`` = once per state (with the latest nominal),
-``timer`` = at ``rate`` Hz. Missing inputs are faults like any other: no state
-yet -> ``stale_state``, no nominal yet -> ``bad_input``; the fallback is
-published either way (fail-closed). FilterStatus.reason is one of
-``inactive`` (nominal passed unchanged), ``ok`` (QP changed it) or a fault:
-``no_grid``, ``bad_input``, ``stale_state``, ``state_outside_grid``,
-``qp_infeasible``, ``qp_failed``; ``state_age`` is -1 when no state was received.
+the latest state) and, for a state whose nominal is missing or older than
+``nominal_timeout``, once per state; ``state`` = once per state (with the
+latest nominal); ``timer`` = at ``rate`` Hz. So with every trigger each state
+is answered even when the nominal controller is dead. Missing inputs are faults
+like any other: no state yet -> ``stale_state``, no nominal yet -> ``bad_input``,
+a nominal received more than ``nominal_timeout`` s ago -> ``stale_nominal`` (the
+fallback command is filtered through the QP in its place; the stale nominal is
+never published); the fallback is published either way (fail-closed).
+FilterStatus.reason is one of ``inactive`` (nominal passed unchanged), ``ok``
+(QP changed it) or a fault: ``no_grid``, ``bad_input``, ``stale_state``,
+``stale_nominal``, ``state_outside_grid``, ``qp_infeasible``, ``qp_failed``;
+``state_age`` is -1 when no state was received.
 
 Parameters (all validated in on_configure; an invalid one makes configure fail
 with an error naming the parameter and the fix; the node stays alive in
 ``unconfigured`` and can be fixed with set_parameters + change_state configure):
-system, system_params_json, gamma, R_diag, state_timeout, fallback_command,
+system, system_params_json, gamma, R_diag, state_timeout, nominal_timeout, fallback_command,
 fallback_mode, margin, backend, lookahead_horizon, lookahead_segments,
 lookahead_dt, trigger, rate, value_grid_topic, state_topic, nominal_topic,
 command_topic, status_topic, diagnostics_period, grid_file, autostart, executor. Runtime changes are checked one parameter at a time and a
@@ -39,11 +44,13 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import sys
 import time
 
 from march_ros.ros_env import apply_loopback_env
 from march_ros.nodes.executors import make_executor
+from march_ros.nodes.params import check_node_parameters
 
 __all__ = ["main", "PARAMETERS"]
 
@@ -54,6 +61,8 @@ PARAMETERS = {
     "gamma": (1.0, "class-K gain of the CBF constraint gradV.(f+gu) >= -gamma (V - margin), 1/s, >= 0"),
     "R_diag": (None, "diagonal of the QP cost weight, one entry > 0 per control; unset = identity"),
     "state_timeout": (0.5, "a state older than this many seconds is stale -> fallback"),
+    "nominal_timeout": (0.1, "a nominal command received more than this many seconds ago is stale -> the "
+                             "fallback command, filtered (never the stale nominal); > 0"),
     "fallback_command": (None, "blind fallback control (no grid yet / no gradient); unset = bounds midpoint"),
     "fallback_mode": ("safest", "'safest' = bang-bang argmax gradV.g u from the grid, 'command' = fallback_command"),
     "margin": (0.0, "CBF offset: keep V - margin >= 0"),
@@ -73,7 +82,9 @@ PARAMETERS = {
     "diagnostics_period": (1.0, "seconds between /diagnostics messages"),
     "grid_file": ("", "optional .npz value-grid file loaded at configure (a published grid replaces it)"),
     "autostart": (True, "configure and activate right after start"),
-    "executor": ("single", "'single' (SingleThreadedExecutor) or 'events' (rclpy.experimental.EventsExecutor)"),
+    "executor": ("single", "'single' (SingleThreadedExecutor), 'multi' (MultiThreadedExecutor) or 'events' "
+                           "(rclpy.experimental.EventsExecutor) for the command path; grids always arrive on "
+                           "a participant and thread of their own"),
 }
 TRIGGERS = ("nominal", "state", "timer")
 
@@ -143,6 +154,7 @@ def parse_parameters(values: dict):
         gamma=_num("gamma", values["gamma"], 0.0),
         R_diag=_vec("R_diag", values["R_diag"]),
         state_timeout=_num("state_timeout", values["state_timeout"], 0.0, lo_open=True),
+        nominal_timeout=_num("nominal_timeout", values["nominal_timeout"], 0.0, lo_open=True),
         fallback_command=_vec("fallback_command", values["fallback_command"]),
         fallback_mode=_str("fallback_mode", values["fallback_mode"]),
         margin=_num("margin", values["margin"]),
@@ -160,23 +172,84 @@ def parse_parameters(values: dict):
     return cfg, s
 
 
+def _spawn_grid_receiver():
+    """Start the grid receiver child first, so its start-up overlaps this process' imports."""
+    import subprocess
+
+    return subprocess.Popen([sys.executable, "-m", "march_ros.nodes.grid_receiver",
+                             f"cbf_filter_grid_rx_{os.getpid()}", "/"],
+                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, bufsize=1)
+
+
 def main(argv: list[str] | None = None) -> int:
     apply_loopback_env()
+    grid_rx_proc = _spawn_grid_receiver()
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
     from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
-    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+    from rclpy.executors import ExternalShutdownException
     from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
-    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
     from march_ros.filter import FAULT_REASONS, SafetyFilter
     from march_ros.msg import Control, FilterStatus, State
-    from march_ros.msg import ValueGrid as ValueGridMsg
-    from march_ros.nodes.conversions import msg_to_value_grid
+    from march_ros.nodes.grid_receiver import read_handover
     from march_ros.value_grid import ValueGrid
 
-    grid_qos = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE,
-                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+    class GridReceiver:
+        """Grids arrive through a child process (:mod:`march_ros.nodes.grid_receiver`): it takes the
+        ValueGrid off DDS (which holds the GIL of its own process for the whole deserialisation)
+        and hands each one over as files; a thread of this process reads them and calls
+        ``callback(value_grid, None)``, or ``callback(None, error_text)`` for a broken message."""
+
+        def __init__(self, proc, logger):
+            import threading
+
+            self.logger = logger
+            self.callback = None
+            self.proc = proc
+            self.thread = threading.Thread(target=self._read, name="grid_rx", daemon=True)
+            self.thread.start()
+
+        def _read(self):
+            for line in self.proc.stdout:
+                kind, _, arg = line.rstrip("\n").partition(" ")
+                cb = self.callback
+                if kind == "GRID":
+                    err = None
+                    try:
+                        vg = read_handover(arg)
+                    except Exception as exc:
+                        vg, err = None, f"ValueGrid: hand-over files unreadable ({type(exc).__name__}: {exc})"
+                    if cb is not None:
+                        cb(vg, err)
+                elif kind == "ERROR" and cb is not None:
+                    cb(None, arg)
+            if self.proc.poll() is not None and self.proc.returncode not in (0, None, -2, -15):
+                self.logger.error(f"grid receiver exited with {self.proc.returncode}: no new grids are received")
+
+        def _send(self, line):
+            try:
+                self.proc.stdin.write(line + "\n")
+                self.proc.stdin.flush()
+            except (BrokenPipeError, OSError, ValueError):
+                self.logger.error("grid receiver is not running: no new grids are received")
+
+        def subscribe(self, topic, callback):
+            self.callback = callback
+            self._send(f"SUB {topic}")
+
+        def unsubscribe(self):
+            self.callback = None
+            self._send("UNSUB")
+
+        def close(self):
+            try:
+                self.proc.stdin.close()
+                self.proc.wait(timeout=5)
+            except Exception:
+                self.proc.kill()
 
     class FilterNode(LifecycleNode):
         """The ``cbf_filter`` lifecycle node (see module docstring)."""
@@ -186,13 +259,21 @@ def main(argv: list[str] | None = None) -> int:
             for name, (default, desc) in PARAMETERS.items():
                 self.declare_parameter(name, default, ParameterDescriptor(description=desc, dynamic_typing=True))
             self.add_on_set_parameters_callback(self._on_set_parameters)
+            self._cmd_group = MutuallyExclusiveCallbackGroup()    # states, nominals, timers
+            # /diagnostics from construction on, with a plain publisher: a failed configure is visible
+            self._configure_error = ""
+            self._diag_faults = 0       # fault total at the last /diagnostics message
+            self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+            self._diag_timer = self.create_timer(PARAMETERS["diagnostics_period"][0], self._publish_diagnostics,
+                                                 callback_group=self._cmd_group)
+            self._grid_rx = GridReceiver(grid_rx_proc, self.get_logger())
             self.filter: SafetyFilter | None = None
             self.settings: dict = {}
             self._entities = []
-            self._timers = []
+            self._loop_timers = []      # the rate timer (rclpy's Node keeps its own self._timers)
             self._active = False
             self._state = None          # (x list, stamp msg, stamp seconds)
-            self._nominal = None        # list of floats
+            self._nominal = None        # (list of floats, receipt time in seconds of the node clock)
             self.get_logger().info("cbf_filter created (unconfigured)")
 
         # ---------------------------------------------------- parameters
@@ -215,7 +296,7 @@ def main(argv: list[str] | None = None) -> int:
                     return SetParametersResult(successful=False, reason=str(exc))
             if self.filter is not None:
                 for p in params:
-                    if p.name in ("gamma", "state_timeout", "margin"):
+                    if p.name in ("gamma", "state_timeout", "nominal_timeout", "margin"):
                         setattr(self.filter.config, p.name, float(p.value))
             return SetParametersResult(successful=True)
 
@@ -226,6 +307,9 @@ def main(argv: list[str] | None = None) -> int:
             the lifecycle publishers. Any invalid parameter: log the error, return FAILURE (stays
             unconfigured, alive)."""
             try:
+                problems = check_node_parameters(self, PARAMETERS)
+                if problems:
+                    raise ValueError("; ".join(problems) + f"; known parameters: {sorted(PARAMETERS)}")
                 cfg, s = parse_parameters(self._values())
                 flt = SafetyFilter(cfg)
                 if s["grid_file"]:
@@ -235,18 +319,29 @@ def main(argv: list[str] | None = None) -> int:
                         raise ValueError(f"parameter grid_file: {exc}") from None
                     self.get_logger().info(f"loaded grid file {s['grid_file']}: {summary}")
             except ValueError as exc:
-                self.get_logger().error(f"configure failed: {exc}")
+                self._configure_error = str(exc)
+                self.get_logger().error(f"configure failed: {exc}. Fix it (-p / params file, or "
+                                        f"set_parameters) and trigger configure of /{self.get_name()} again")
+                self._publish_diagnostics()
                 return TransitionCallbackReturn.FAILURE
+            self._configure_error = ""
+            if self._diag_timer.timer_period_ns != int(s["diagnostics_period"] * 1e9):
+                self.destroy_timer(self._diag_timer)
+                self._diag_timer = self.create_timer(s["diagnostics_period"], self._publish_diagnostics,
+                                                     callback_group=self._cmd_group)
             self.filter, self.settings = flt, s
             self._state = None
             self._nominal = None
             self.pub_cmd = self.create_lifecycle_publisher(Control, s["command_topic"], 10)
             self.pub_status = self.create_lifecycle_publisher(FilterStatus, s["status_topic"], 10)
-            self.pub_diag = self.create_lifecycle_publisher(DiagnosticArray, "/diagnostics", 10)
+            # grids arrive on a participant and thread of their own (see GridReceiver): a large
+            # grid is received, decoded and validated off the command path
+            self._grid_rx.subscribe(self.resolve_topic_name(s["value_grid_topic"]), self._on_grid)
             self._entities = [
-                self.create_subscription(ValueGridMsg, s["value_grid_topic"], self._on_grid, grid_qos),
-                self.create_subscription(State, s["state_topic"], self._on_state, 10),
-                self.create_subscription(Control, s["nominal_topic"], self._on_nominal, 10),
+                self.create_subscription(State, s["state_topic"], self._on_state, 10,
+                                         callback_group=self._cmd_group),
+                self.create_subscription(Control, s["nominal_topic"], self._on_nominal, 10,
+                                         callback_group=self._cmd_group),
             ]
             self.get_logger().info(
                 f"configured: system={cfg.system} gamma={cfg.gamma} state_timeout={cfg.state_timeout} "
@@ -259,9 +354,9 @@ def main(argv: list[str] | None = None) -> int:
             from now on every trigger publishes a command (the fallback if there is no grid yet)."""
             ret = super().on_activate(state)
             self._active = True
-            self._timers.append(self.create_timer(self.settings["diagnostics_period"], self._publish_diagnostics))
             if self.settings["trigger"] == "timer":
-                self._timers.append(self.create_timer(1.0 / self.settings["rate"], self._step))
+                self._loop_timers.append(self.create_timer(1.0 / self.settings["rate"], self._step,
+                                                      callback_group=self._cmd_group))
             self.get_logger().info("activated: filtering "
                                    f"{self.settings['nominal_topic']} -> {self.settings['command_topic']}")
             return ret
@@ -294,16 +389,17 @@ def main(argv: list[str] | None = None) -> int:
             return TransitionCallbackReturn.SUCCESS
 
         def _destroy_timers(self):
-            for t in self._timers:
+            for t in self._loop_timers:
                 self.destroy_timer(t)
-            self._timers = []
+            self._loop_timers = []
 
         def _teardown(self):
             self._destroy_timers()
+            self._grid_rx.unsubscribe()
             for sub in self._entities:
                 self.destroy_subscription(sub)
             self._entities = []
-            for name in ("pub_cmd", "pub_status", "pub_diag"):
+            for name in ("pub_cmd", "pub_status"):
                 pub = getattr(self, name, None)
                 if pub is not None:
                     self.destroy_lifecycle_publisher(pub)
@@ -311,16 +407,15 @@ def main(argv: list[str] | None = None) -> int:
             self.filter = None
 
         # ---------------------------------------------------- callbacks
-        def _on_grid(self, msg):
+        def _on_grid(self, vg, error):
+            """A grid from the receiver (its thread, never the command path): validate, swap in."""
             flt = self.filter
             if flt is None:
                 return
             old = flt.problem_hash or "none"
-            try:
-                vg = msg_to_value_grid(msg)
-            except Exception as exc:  # conversion refused the message (ValueError names the field)
+            if vg is None:  # the message did not decode (error names the field)
                 flt.grid_rejections += 1
-                self.get_logger().error(f"rejected ValueGrid message: {exc}; keeping the last good grid "
+                self.get_logger().error(f"rejected ValueGrid message: {error}; keeping the last good grid "
                                         f"(problem_hash {old})")
                 return
             try:
@@ -334,11 +429,19 @@ def main(argv: list[str] | None = None) -> int:
         def _on_state(self, msg):
             st = msg.header.stamp
             self._state = (list(msg.x), st, st.sec + 1e-9 * st.nanosec)
-            if self.settings.get("trigger") == "state":
+            trigger = self.settings.get("trigger")
+            if trigger == "state":
                 self._step()
+            elif trigger == "nominal" and self.filter is not None:
+                # the filter always answers: a state whose nominal is missing or older than
+                # nominal_timeout gets the fallback now instead of waiting for a nominal that may never come
+                nom = self._nominal
+                now_s = self.get_clock().now().nanoseconds * 1e-9
+                if nom is None or now_s - nom[1] > self.filter.config.nominal_timeout:
+                    self._step()
 
         def _on_nominal(self, msg):
-            self._nominal = list(msg.u)
+            self._nominal = (list(msg.u), self.get_clock().now().nanoseconds * 1e-9)
             if self.settings.get("trigger") == "nominal":
                 self._step()
 
@@ -360,12 +463,17 @@ def main(argv: list[str] | None = None) -> int:
                 x, stamp, age = None, now.to_msg(), math.inf
             else:
                 x, stamp, age = st[0], st[1], now_s - st[2]
-            u_nom = self._nominal
-            d = flt.filter(x, u_nom, age)
+            nom = self._nominal
+            u_nom, nominal_age = (None, math.inf) if nom is None else (nom[0], now_s - nom[1])
+            d = flt.filter(x, u_nom, age, nominal_age)
             cmd = Control()
             cmd.header.stamp = stamp
             cmd.u = [float(v) for v in d.u_safe]
-            self.pub_cmd.publish(cmd)
+            # an unchecked blind fallback (no grid / no usable state) is published only when the user
+            # configured fallback_command; else nothing is, and the plant's watchdog acts
+            withheld = not d.checked and flt.config.fallback_command is None
+            if not withheld:
+                self.pub_cmd.publish(cmd)
             s = FilterStatus()
             s.header.stamp = now.to_msg()
             s.intervened = bool(d.intervened)
@@ -376,38 +484,61 @@ def main(argv: list[str] | None = None) -> int:
             s.qp_status = d.qp_status
             s.compute_time = float(d.compute_time)
             s.u_nominal = [float(v) for v in d.u_nominal]
-            s.u_safe = cmd.u
+            s.u_safe = [] if withheld else cmd.u
             s.interventions = flt.interventions
             s.fallbacks = flt.fallbacks
-            s.fault_names = list(FAULT_REASONS)
-            s.fault_counts = [int(flt.fault_counts[r]) for r in FAULT_REASONS]
+            s.fault_names = list(FAULT_REASONS) + ["grid_rejected"]
+            s.fault_counts = [int(flt.fault_counts[r]) for r in FAULT_REASONS] + [int(flt.grid_rejections)]
             s.problem_hash = flt.problem_hash
             s.state_age = float(age) if math.isfinite(age) else -1.0
             self.pub_status.publish(s)
             if d.log:  # after publishing: logging can never delay or block the command
+                text = d.log
+                if withheld:
+                    text = text.replace("publishing fallback", "NOT publishing the blind fallback (no "
+                                        "fallback_command configured: the plant's watchdog acts)")
                 if d.log_level == "warn":
-                    self.get_logger().warning(d.log)
+                    self.get_logger().warning(text)
                 else:
-                    self.get_logger().info(d.log)
+                    self.get_logger().info(text)
 
         def _publish_diagnostics(self):
-            flt = self.filter
-            if not self._active or flt is None:
-                return
+            """ERROR: configure failed (the message says what to fix) or no grid; WARN: a fault in the
+            last period or a fault episode still open; OK otherwise (it returns to OK when faults clear).
+            Published in every lifecycle state."""
             arr = DiagnosticArray()
             arr.header.stamp = self.get_clock().now().to_msg()
             st = DiagnosticStatus()
             st.name = "march_ros: cbf_filter"
-            st.hardware_id = flt.config.system or ""
-            faults = sum(flt.fault_counts.values())
-            if not flt.has_grid:
-                st.level, st.message = DiagnosticStatus.ERROR, "no value grid: publishing the fallback"
-            elif faults:
-                st.level, st.message = DiagnosticStatus.WARN, f"{faults} fail-closed fallback(s) so far"
+            flt = self.filter
+            if flt is None:
+                st.hardware_id = str(self.get_parameter("system").value)
+                if self._configure_error:
+                    st.level = DiagnosticStatus.ERROR
+                    st.message = (f"configure failed: {self._configure_error}; fix it and configure again "
+                                  "(no commands are published)")
+                else:
+                    st.level, st.message = DiagnosticStatus.WARN, "unconfigured: no commands are published"
             else:
-                st.level, st.message = DiagnosticStatus.OK, "filtering"
-            st.values = [KeyValue(key=k, value=str(v)) for k, v in flt.counters().items()]
-            st.values.append(KeyValue(key="problem_hash", value=flt.problem_hash))
+                st.hardware_id = flt.config.system or ""
+                faults = sum(flt.fault_counts.values()) + flt.grid_rejections
+                recent = faults - self._diag_faults
+                self._diag_faults = faults
+                if not self._active:
+                    st.level, st.message = DiagnosticStatus.WARN, "inactive: no commands are published"
+                elif not flt.has_grid:
+                    st.level = DiagnosticStatus.ERROR
+                    st.message = ("no value grid: publishing fallback_command" if flt.config.fallback_command
+                                  is not None else "no value grid: no command is published (the plant's "
+                                  "watchdog acts)")
+                elif recent or flt.episode_open:
+                    st.level = DiagnosticStatus.WARN
+                    st.message = (f"{recent} fault(s) in the last period ({faults} in total); open: "
+                                  f"{', '.join(flt.open_faults) or '-'}")
+                else:
+                    st.level, st.message = DiagnosticStatus.OK, f"filtering ({faults} fault(s) in total, none now)"
+                st.values = [KeyValue(key=k, value=str(v)) for k, v in flt.counters().items()]
+                st.values.append(KeyValue(key="problem_hash", value=flt.problem_hash))
             arr.status = [st]
             self.pub_diag.publish(arr)
 
@@ -431,6 +562,7 @@ def main(argv: list[str] | None = None) -> int:
             executor.shutdown()
         except Exception:
             pass
+        node._grid_rx.close()
         node.destroy_node()
         rclpy.try_shutdown()
     return 0

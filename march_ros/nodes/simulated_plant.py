@@ -19,12 +19,12 @@ import math
 import time
 
 import numpy as np
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from std_msgs.msg import UInt64
 
 from march_ros.msg import Control, State
 from march_ros.nodes.executors import run_node
+from march_ros.nodes.params import check_node_parameters, typed_param
 
 __all__ = ["SimulatedPlant"]
 
@@ -41,6 +41,8 @@ class SimulatedPlant(Node):
     TIMEOUT_DESC: str = ""
     #: what a command must hold, for the warning about a malformed one
     COMMAND_HINT: str = ""
+    #: what the watchdog applies (for the log line of a command timeout)
+    WATCHDOG_DESC: str = "u_idle"
     #: first line of the CSV log (t, the state, the applied control)
     CSV_HEADER: str = ""
     #: name and index of the coordinate kept in ``self.band`` (summary ``min_<name>``/``max_<name>``)
@@ -57,6 +59,15 @@ class SimulatedPlant(Node):
         cmd_topic = self.param("command_topic", "safe_command", "command topic (remap to run without filter)")
         state_topic = self.param("state_topic", "state", "state topic")
         x0 = self.configure(x0)
+        if not self.rate > 0:
+            raise ValueError(f"parameter rate: must be > 0 Hz, got {self.rate}")
+        if not self.timeout > 0:
+            raise ValueError(f"parameter command_timeout: must be > 0 s (the watchdog's delay), got {self.timeout}")
+        if not self.duration >= 0:
+            raise ValueError(f"parameter duration: must be >= 0 s (0 = forever), got {self.duration}")
+        problems = check_node_parameters(self, self._declared | {"executor"})
+        if problems:
+            raise ValueError("; ".join(problems))
         self.dt = 1.0 / self.rate
         self.x = tuple(x0)
         self.t = 0.0
@@ -66,7 +77,9 @@ class SimulatedPlant(Node):
         self.started = not self.wait
         self.done = False
         self.stats = {"violations": 0, "first_violation_t": None, "clamped": 0, "bad_commands": 0,
-                      "timeouts": 0, "commands": 0}
+                      "timeouts": 0, "timeout_episodes": 0, "commands": 0}
+        self._in_timeout = False
+        self._violating = False
         self.wmin = self.wmax = x0[self.WATCHED[1]]
         self.traj = [(0.0, *x0, *self.u_idle)]
         self.latency_ns = []
@@ -83,12 +96,17 @@ class SimulatedPlant(Node):
     def configure(self, x0: list) -> list:
         """Declare and check the model's parameters (ValueError names a bad one); return x0.
 
-        Must set ``self.u_idle`` (control applied before the first command and
-        after a timeout; its length is the control dimension), ``self.u_lo`` /
+        Must set ``self.u_idle`` (a control of the right length, the watchdog's
+        default; its length is the control dimension), ``self.u_lo`` /
         ``self.u_hi`` (clamp bounds of every control entry) and ``self.band``
         (``(lo, hi)`` of the coordinate ``WATCHED``).
         """
         raise NotImplementedError
+
+    def watchdog(self, x: tuple) -> list:
+        """The plant's watchdog: the safe action held before the first command and whenever the last
+        command is older than ``command_timeout`` (a state feedback of the plant's own; default u_idle)."""
+        return list(self.u_idle)
 
     def step(self, x: tuple, u: list, dt: float) -> tuple:
         """State after ``dt`` s from ``x`` under the held control ``u`` (the ROS-free core)."""
@@ -101,8 +119,10 @@ class SimulatedPlant(Node):
 
     # ------------------------------------------------------------ ROS side
     def param(self, name: str, default, desc: str):
-        """Declare parameter ``name`` with a description and return its value."""
-        return self.declare_parameter(name, default, ParameterDescriptor(description=desc)).value
+        """Declare parameter ``name`` (dynamically typed) and return its value converted to the type of
+        ``default`` (an int for a float is accepted; a wrong type raises ValueError naming it)."""
+        self.__dict__.setdefault("_declared", set()).add(name)
+        return typed_param(self, name, default, desc)
 
     def on_cmd(self, msg):
         u = list(msg.u)
@@ -141,7 +161,17 @@ class SimulatedPlant(Node):
         if u is None or time.monotonic() - self.t_cmd > self.timeout:
             if u is not None:
                 self.stats["timeouts"] += 1
-            u = self.u_idle
+                if not self._in_timeout:
+                    self._in_timeout = True
+                    self.stats["timeout_episodes"] += 1
+                    self.get_logger().warn(
+                        f"WATCHDOG: no command for {time.monotonic() - self.t_cmd:.3f} s (command_timeout "
+                        f"{self.timeout} s): holding the plant's safe action ({self.WATCHDOG_DESC})")
+            u = self.watchdog(self.x)
+        elif self._in_timeout:
+            self._in_timeout = False
+            self.get_logger().info(f"WATCHDOG: commands again after {self.stats['timeouts']} timeout step(s) "
+                                   "in total")
         uc = [min(max(v, self.u_lo), self.u_hi) for v in u]
         if uc != list(u):
             self.stats["clamped"] += 1
@@ -155,8 +185,14 @@ class SimulatedPlant(Node):
             self.stats["violations"] += 1
             if self.stats["first_violation_t"] is None:
                 self.stats["first_violation_t"] = round(self.t, 4)
+            if not self._violating:  # every violation episode is logged
+                self._violating = True
                 self.get_logger().warn(f"VIOLATION at t={self.t:.2f} s: {name}={w:.3f} outside "
                                        f"[{self.band[0]}, {self.band[1]}]")
+        elif self._violating:
+            self._violating = False
+            self.get_logger().info(f"back inside [{self.band[0]}, {self.band[1]}] at t={self.t:.2f} s "
+                                   f"({self.stats['violations']} violation step(s) in total)")
         self.traj.append((self.t, *self.x, *uc))
         self.publish_state()
         self.pub_v.publish(UInt64(data=self.stats["violations"]))

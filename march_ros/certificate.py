@@ -21,7 +21,8 @@ from .grid import Grid
 from .hamiltonian import HamiltonianEvaluator
 from .result import Certificate
 
-__all__ = ["certify", "certified_region", "failure_side_depth"]
+__all__ = ["certify", "certified_region", "failure_side_depth", "certificate_settings", "certify_value_grid",
+           "constraint_margin"]
 
 
 def certified_region(grid: Grid, values: np.ndarray, below: float, outside_cells: int | None = None) -> np.ndarray:
@@ -37,8 +38,13 @@ def certified_region(grid: Grid, values: np.ndarray, below: float, outside_cells
 def certify(grid: Grid, dynamics: ControlAffineDynamics, values: np.ndarray, scheme: str = "weno5",
             eps: float = 1.0, tol: float = 1e-3, boundary: str = "linear",
             exclude: np.ndarray | None = None, below: float | None = None,
-            dissipation: str = "auto", outside_cells: int | None = None) -> Certificate:
+            dissipation: str = "auto", outside_cells: int | None = None,
+            constraint: np.ndarray | None = None) -> Certificate:
     """Count the cells of the certified region whose numerical Hamiltonian is below ``-tol``.
+
+    ``constraint``: the failure margin ``l`` on the grid (``l < 0`` is the failure set); a kernel
+    cell with ``l < 0`` fails the certificate (the safe set must lie inside the constraint set;
+    a flat plateau of positive values over failure states has no leaky cell).
 
     ``below`` (default ``eps``) is the depth of the failure side that is checked; ``eps`` only
     splits the count into leaky cells inside the band (``V < eps``) and above it.
@@ -64,6 +70,10 @@ def certify(grid: Grid, dynamics: ControlAffineDynamics, values: np.ndarray, sch
     flat = np.ascontiguousarray(v).reshape(-1)
     ham = ev.evaluate(flat, cells).hamiltonian if cells.size else np.zeros(0)
     needed = failure_side_depth(grid, np.where(np.isfinite(v), v, 0.0), ev.radius)
+    unsafe = 0
+    if constraint is not None:
+        lc = np.broadcast_to(np.asarray(constraint, dtype=np.float64), v.shape)
+        unsafe = int(np.count_nonzero((v >= 0) & ~(lc >= 0)))
     bad = ~np.isfinite(ham)
     leaky = (ham < -tol) | bad  # a NaN Hamiltonian is never "not leaky"
     above = flat[cells] >= eps
@@ -74,7 +84,8 @@ def certify(grid: Grid, dynamics: ControlAffineDynamics, values: np.ndarray, sch
                        leaky_in_band=int(np.count_nonzero(leaky & ~above)),
                        leaky_above_band=int(np.count_nonzero(leaky & above)),
                        nonfinite_cells=int(np.count_nonzero(bad)) + nonfinite_values,
-                       kernel_cells=int(np.count_nonzero(v >= 0)), depth_needed=float(needed))
+                       kernel_cells=int(np.count_nonzero(v >= 0)), depth_needed=float(needed),
+                       unsafe_kernel_cells=unsafe, constraint_checked=constraint is not None)
 
 
 
@@ -124,13 +135,34 @@ def certificate_settings(meta: dict, scheme: str | None = None, eps: float | Non
             "boundary": settings.get("boundary", "linear"), "outside_cells": cert.get("outside_cells")}
 
 
+def constraint_margin(grid: Grid, dynamics: ControlAffineDynamics, meta: dict | None = None):
+    """The failure margin ``l`` on the grid a value grid's kernel must respect: the system's
+    ``failure_margin`` joined with the obstacles its metadata records (``meta["obstacles"]``);
+    None when the system has no failure margin and nothing is recorded."""
+    from .obstacles import obstacle_margin, parse_obstacles
+
+    x = grid.mesh()
+    fm = getattr(dynamics, "failure_margin", None)
+    out = None if fm is None else np.broadcast_to(np.asarray(fm(x), dtype=np.float64), grid.shape)
+    obstacles = (meta or {}).get("obstacles") if isinstance(meta, dict) else None
+    if obstacles:
+        axes = list(dynamics.axis_names)
+        pa = (meta.get("obstacle_axes") or axes[:2])
+        i, j = axes.index(pa[0]), axes.index(pa[1])
+        om = obstacle_margin(parse_obstacles(obstacles, "meta.obstacles"), x[i], x[j])
+        out = om if out is None else np.minimum(out, om)
+    return out
+
+
 def certify_value_grid(vg, dynamics: ControlAffineDynamics, max_tol: float | None = None, **overrides):
     """Recompute the certificate of a :class:`~march_ros.value_grid.ValueGrid` from its values alone,
-    with :func:`certificate_settings` (``overrides`` replace the file's). ``max_tol`` caps the
-    tolerance the file asks for (a consumer's own limit). Returns ``(Certificate, settings)``."""
+    with :func:`certificate_settings` (``overrides`` replace the file's) and the constraint of
+    :func:`constraint_margin`. ``max_tol`` caps the tolerance the file asks for (a consumer's own
+    limit). Returns ``(Certificate, settings)``."""
     s = certificate_settings(vg.meta, **overrides)
     if max_tol is not None and s["tol"] > max_tol:
         s["tol"] = float(max_tol)
     c = certify(vg.grid, dynamics, vg.values, s["scheme"], s["eps"], s["tol"], s["boundary"], below=s["below"],
-                dissipation=s["dissipation"], outside_cells=s["outside_cells"])
+                dissipation=s["dissipation"], outside_cells=s["outside_cells"],
+                constraint=constraint_margin(vg.grid, dynamics, vg.meta))
     return c, s

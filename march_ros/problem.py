@@ -341,14 +341,30 @@ class RefineProblem:
 
     def certify(self, values, band_floor: float = 0.0, exclude=None):
         """The certificate of ``values`` with this problem's scheme, dissipation, tolerance and tube,
-        over the whole superlevel set and the failure side down to ``max(certificate.below, band_floor)``."""
+        over the whole superlevel set and the failure side down to ``max(certificate.below, band_floor)``,
+        and with the kernel inside the constraint set (:meth:`constraint_margin`)."""
         return certify(self.grid, self.dynamics, values, self.settings.scheme, self.certificate_eps,
                        self.certificate_tol, self.settings.boundary, exclude=exclude,
                        below=max(self.certificate_below, float(band_floor)),
-                       dissipation=self.settings.dissipation, outside_cells=self.settings.outside_cells)
+                       dissipation=self.settings.dissipation, outside_cells=self.settings.outside_cells,
+                       constraint=self.constraint_margin())
+
+    def constraint_margin(self):
+        """``l`` whose zero superlevel set the kernel must lie in: the nominal's own failure margin for
+        ``failure_margin``, ``boxes`` and ``obstacles``; else the system's (None if it has none)."""
+        if self.nominal["type"] in ("failure_margin", "boxes", "obstacles"):
+            return self.initial_values()
+        if getattr(self.dynamics, "failure_margin", None) is None:
+            return None
+        return self._failure_margin(self.grid.mesh(), "the constraint check")
 
     def value_grid(self, result: RefineResult) -> ValueGrid:
-        """Package a result with this problem's hash for saving / publishing."""
-        return ValueGrid.from_result(result, self.dynamics, {"problem_hash": self.problem_hash(),
-                                                             "certified": bool(result.certificate
-                                                                               and result.certificate.passed)})
+        """Package a result with this problem's hash for saving / publishing (with the obstacles of an
+        ``obstacles`` nominal, so a consumer's certificate checks the kernel against them too)."""
+        extra = {"problem_hash": self.problem_hash(),
+                 "certified": bool(result.certificate and result.certificate.passed)}
+        if self.nominal["type"] == "obstacles":
+            i, j = self.plane_axes()
+            extra["obstacles"] = [o.to_dict() for o in self.obstacles()]
+            extra["obstacle_axes"] = [self.dynamics.axis_names[i], self.dynamics.axis_names[j]]
+        return ValueGrid.from_result(result, self.dynamics, extra)

@@ -56,6 +56,8 @@ class Certificate:
     nonfinite_cells: int = 0
     kernel_cells: int = 0
     depth_needed: float = 0.0
+    unsafe_kernel_cells: int = 0
+    constraint_checked: bool = False
 
     @property
     def passed(self) -> bool:
@@ -67,8 +69,10 @@ class Certificate:
         if self.leaky_cells:
             out.append(f"{self.leaky_cells} leaky cells ({self.leaky_in_band} in the band V < {self.eps:g}, "
                        f"{self.leaky_above_band} above it; smallest H_num {self.min_hamiltonian:.4g} < -tol {self.tol:g})")
+        if self.unsafe_kernel_cells:
+            out.append(f"{self.unsafe_kernel_cells} kernel cells lie in the failure set (l < 0)")
         if self.nonfinite_cells:
-            out.append(f"{self.nonfinite_cells} non-finite values or Hamiltonians")
+            out.append(f"{self.nonfinite_cells} NaN/Inf values or Hamiltonians")
         if self.below < self.depth_needed * (1 - 1e-9):
             out.append(f"the failure side is resolved {self.below:g} deep, less than the stencil reaches at the "
                        f"boundary's slope ({self.depth_needed:.4g}); use band_below >= {self.depth_needed:.4g}")

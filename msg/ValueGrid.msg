@@ -46,6 +46,10 @@ uint64 kernel_cells
 bool certified
 # Number of nodes that failed the certificate check (0 if certified).
 uint64 certificate_leaky_cells
+# How a consumer recomputes the certificate from the values: a JSON object
+# {scheme, eps, below, tol, dissipation, boundary, outside_cells}
+# (march_ros.certificate.certificate_settings). The filter does, before it uses a grid.
+string certificate_json
 
 # Hash identifying the problem (system, parameters, grid, controls, solver
 # settings); used as the cache key.

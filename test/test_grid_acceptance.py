@@ -69,6 +69,20 @@ def _hostile(good):
     m.axis_names = ["r", "v"]
     m.problem_hash = "swapped"
     out.append(("axes swapped", m, "ValueGrid.axis_names"))
+    m = copy.deepcopy(good)  # flagged certified, values edited: closing fast near the floor marked safe
+    v = np.frombuffer(memoryview(m.values), dtype=np.float64).reshape(tuple(m.shape)).copy()
+    v[v.shape[0] * 3 // 4:, : v.shape[1] // 4] = 1.0
+    m.values = array.array("d", v.tobytes())
+    m.problem_hash = "edited"
+    out.append(("values edited", m, "ValueGrid.values: the certificate recomputed"))
+    m = copy.deepcopy(good)  # a tolerance that would pass anything: capped by the filter
+    cs = json.loads(m.certificate_json)
+    cs["tol"] = 1e9
+    m.certificate_json = json.dumps(cs)
+    v[v.shape[0] * 3 // 4:, : v.shape[1] // 4] = 1.0
+    m.values = array.array("d", v.tobytes())
+    m.problem_hash = "tol1e9"
+    out.append(("tolerance 1e9", m, "ValueGrid.values: the certificate recomputed"))
     return out
 
 
@@ -85,7 +99,11 @@ def test_hostile_grids_rejected_last_good_grid_kept(launch_node, rclpy_node, goo
     s0, c0, _ = peer.exchange(x_edge, [U_MAX], lambda s: s.reason == "ok", proc=proc)
     for k, (name, msg, field) in enumerate(_hostile(good), start=1):
         peer.pub_grid.publish(msg)
-        proc.wait_for_log(rf"rejected ValueGrid message: {field}", timeout=30)
+        deadline = time.monotonic() + 60  # the k-th rejection (two cases share their field's text)
+        while len(re.findall(r"rejected ValueGrid message: ", proc.log_text())) < k:
+            assert time.monotonic() < deadline, proc.log_text()[-3000:]
+            time.sleep(0.05)
+        assert re.findall(r"rejected ValueGrid message: (.*)", proc.log_text())[k - 1].startswith(field), name
         # still the good grid: same hash, same decision at the same state, counted as a fault
         s, c, _ = peer.exchange(x_edge, [U_MAX], lambda s: s.reason == "ok", proc=proc)
         assert s.problem_hash == good.problem_hash, name
@@ -93,7 +111,7 @@ def test_hostile_grids_rejected_last_good_grid_kept(launch_node, rclpy_node, goo
         counts = dict(zip(s.fault_names, s.fault_counts))
         assert counts["grid_rejected"] == k, (name, counts)
     log = proc.log_text()
-    assert log.count("keeping the last good grid") == 5 and "Traceback" not in log
+    assert log.count("keeping the last good grid") == 7 and "Traceback" not in log
     assert log.count("accepted ValueGrid") == 1
     # a periodic axis of the right system must span 2 pi: checked by the core (no ROS needed)
     from march_ros.filter import FilterConfig, SafetyFilter
@@ -111,7 +129,7 @@ def test_hostile_grids_rejected_last_good_grid_kept(launch_node, rclpy_node, goo
 
 
 def _fine_grid_msg(vg, n=3000):
-    """The refined grid resampled (bilinear, separable) onto n x n nodes, same box, still certified."""
+    """The refined grid resampled (bilinear, separable) onto n x n nodes, same box, flagged certified."""
     from march_ros.nodes.conversions import value_grid_to_msg
 
     g = vg.grid
@@ -140,7 +158,8 @@ def test_large_grid_never_delays_a_command(ros_env, tmp_path, rclpy_node, good_g
     cmds, status = [], []
     node.create_subscription(Control, "/safe_command", lambda m: cmds.append(time.monotonic()), 200)
     node.create_subscription(FilterStatus, "/filter_status", status.append, 200)
-    cfg = LoopConfig(duration=10.0, initial_state=(0.0, 50.0), command_timeout=0.2,
+    # 30 s: the receiver (a background process) recomputes the certificate of 9 M cells while the loop runs
+    cfg = LoopConfig(duration=30.0, initial_state=(0.0, 50.0), command_timeout=0.2,
                      grid_cache_dir=str(tmp_path / "grids"))
     loop = ClosedLoop(cfg, log_dir=str(tmp_path / "loop"), domain_id=ros_env.domain_id)
     try:
@@ -165,7 +184,10 @@ def test_large_grid_never_delays_a_command(ros_env, tmp_path, rclpy_node, good_g
     gaps = np.diff([t for t in cmds if t > t_pub])
     print(f"\nsummary {summary}\nlargest gap between safe_commands seen by the test after publishing: "
           f"{gaps.max():.3f} s")
-    assert "accepted ValueGrid: system=cruise shape=[3000, 3000]" in flt_log, flt_log[-3000:]
+    # decoded, certified again in the receiver and validated by the filter: the bilinear resampling is no
+    # certified CBF at 3000x3000, so the recomputed certificate refuses it, after every other check
+    assert ("accepted ValueGrid: system=cruise shape=[3000, 3000]" in flt_log
+            or "rejected ValueGrid message: ValueGrid.values: the certificate recomputed" in flt_log), flt_log[-3000:]
     assert summary["violations"] == 0, summary
     # from the publish on, no command gap reached the plant's command timeout: the plant's watchdog never
     # acted, and the largest gap the test saw is below the timeout too

@@ -155,3 +155,20 @@ def test_verify_with_a_thin_band_still_finds_the_leaks_of_an_unsound_file(tmp_pa
     dest = tmp_path / "never.npz"
     assert cli.main(["refine", "--config", str(cfg), "--out", str(dest), "--json"]) == 3
     assert not dest.exists()
+
+
+def test_a_flagged_grid_whose_kernel_holds_failure_states_is_not_certified():
+    """A flat positive plateau over failure states has no leaky cell; the constraint check catches it,
+    in the problem's certificate and in the one a consumer recomputes from the file alone."""
+    from march_ros.certificate import certify_value_grid
+
+    problem, r, _ = solve("cruise_other", "march", eps=3.0)
+    assert r.certificate.passed and r.certificate.constraint_checked and r.certificate.unsafe_kernel_cells == 0
+    v = r.values.copy()
+    v[:, :8] = 1.0  # r < 36 m, below r_min = 30 m at the low end: failure states marked safe, flat
+    c = problem.certify(v, r.settings["band_floor"])
+    assert not c.passed and c.unsafe_kernel_cells > 0 and any("failure set" in s for s in c.reasons())
+    vg = problem.value_grid(r)
+    vg.values = v
+    c2, _ = certify_value_grid(vg, problem.dynamics)
+    assert not c2.passed and c2.unsafe_kernel_cells == c.unsafe_kernel_cells

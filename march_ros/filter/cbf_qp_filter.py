@@ -63,12 +63,16 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse as sp
 
+from ..certificate import certify_value_grid
 from ..systems import make_system
 from ..value_grid import ValueGrid
 from .lookahead import LookaheadPlanner
 from .value_function import ValueFunction
 
-__all__ = ["FilterSolution", "cbf_qp_filter", "CachedOsqpQp", "FilterConfig", "Decision",
+#: the largest Hamiltonian tolerance a grid's certificate may ask for before the filter uses it
+MAX_CERTIFICATE_TOL = 1e-3
+
+__all__ = ["MAX_CERTIFICATE_TOL", "FilterSolution", "cbf_qp_filter", "CachedOsqpQp", "FilterConfig", "Decision",
            "SafetyFilter", "FAULT_REASONS", "NORMAL_REASONS", "SLACK_TOL"]
 
 #: Reasons of fail-closed outcomes (the fallback control is published).
@@ -382,7 +386,10 @@ class FilterConfig:
         lookahead_segments: constant pieces of the planner's bang-bang sequences (1..4).
         lookahead_dt: largest integration step (s) of the planner's prediction.
         require_certified: refuse grids whose ``certified`` flag (``meta["certified"]``) is not
-            true (the ROS node always requires it; hand-made grids in tests may opt out).
+            true, and grids whose certificate, recomputed from their values
+            (:func:`~march_ros.certificate.certify_value_grid`, tolerance at most
+            :data:`MAX_CERTIFICATE_TOL`), fails (the ROS node always requires both; hand-made
+            grids in tests may opt out).
     """
 
     gamma: float = 1.0
@@ -556,14 +563,17 @@ class SafetyFilter:
         """The control published when there is no usable gradient (before any grid, NaN state)."""
         return self._blind.copy()
 
-    def set_grid(self, vg: ValueGrid) -> str:
+    def set_grid(self, vg: ValueGrid, verified: dict | None = None) -> str:
         """Validate ``vg`` and swap it in with one reference assignment.
+
+        ``verified``: the verdict ``{passed, reasons}`` of the certificate recomputed from
+        ``vg``'s values by a trusted process (the node's grid receiver); None: recomputed here.
 
         On any problem the current grid stays and ValueError (naming the field
         and the fix) is raised. Returns a one-line summary of the accepted grid.
         """
         try:
-            active = self._build(vg)
+            active = self._build(vg, verified)
         except ValueError:
             self.grid_rejections += 1
             raise
@@ -575,7 +585,7 @@ class SafetyFilter:
         return (f"system={vg.system} shape={list(vg.grid.shape)} kernel_cells={vg.kernel_cells} "
                 f"problem_hash={active.problem_hash or '-'}")
 
-    def _build(self, vg: ValueGrid) -> _Active:
+    def _build(self, vg: ValueGrid, verified: dict | None = None) -> _Active:
         cfg = self.config
         if not isinstance(vg, ValueGrid):
             raise ValueError(f"ValueGrid: expected a ValueGrid, got {type(vg).__name__}")
@@ -626,6 +636,14 @@ class SafetyFilter:
         if cfg.lookahead_horizon > 0 and cfg.fallback_mode == "safest":
             planner = LookaheadPlanner(dyn, vf, lo, hi, cfg.lookahead_horizon, cfg.lookahead_segments,
                                        cfg.lookahead_dt)
+        if cfg.require_certified:  # the flag is a claim: the certificate is recomputed from the values
+            verdict = verified
+            if verdict is None:
+                c, _ = certify_value_grid(vg, dyn, max_tol=MAX_CERTIFICATE_TOL)
+                verdict = {"passed": c.passed, "reasons": c.reasons()}
+            if not verdict.get("passed"):
+                raise ValueError("ValueGrid.values: the certificate recomputed from the grid fails ("
+                                 + "; ".join(verdict.get("reasons") or ["no verdict"]) + ")")
         return _Active(vg, vf, dyn, lo, hi, tie, np.diag(R) if R is not None else np.eye(m), qp, planner)
 
     # ---- filtering ------------------------------------------------------

@@ -6,6 +6,7 @@ import json
 
 import numpy as np
 
+from march_ros.certificate import certificate_settings
 from march_ros.grid import Grid
 from march_ros.msg import ValueGrid as ValueGridMsg
 from march_ros.value_grid import ValueGrid
@@ -37,6 +38,7 @@ def value_grid_to_msg(vg: ValueGrid, stamp=None, frame_id: str = "") -> ValueGri
     m.kernel_cells = int(vg.kernel_cells)
     m.certificate_leaky_cells = int(cert.get("leaky_cells", meta.get("leaky_cells", 0)) or 0)
     m.certified = bool(meta.get("certified", cert.get("leaky_cells", 1) == 0))
+    m.certificate_json = json.dumps(certificate_settings(meta))
     m.problem_hash = str(meta.get("problem_hash", ""))
     m.solver = str(meta.get("solver", ""))
     m.scheme = str(meta.get("scheme", ""))
@@ -70,6 +72,15 @@ def msg_to_value_grid(m: ValueGridMsg) -> ValueGrid:
             "iterations": int(m.iterations), "hamiltonians": int(m.hamiltonians),
             "wall_time": float(m.wall_time), "stop_reason": m.stop_reason, "certified": bool(m.certified),
             "certificate": {"leaky_cells": int(m.certificate_leaky_cells)}}
+    if m.certificate_json:  # how to recompute the certificate (only the known keys are taken)
+        try:
+            cs = json.loads(m.certificate_json)
+        except ValueError as exc:
+            raise ValueError(f"ValueGrid.certificate_json: not JSON ({exc})") from None
+        if not isinstance(cs, dict):
+            raise ValueError("ValueGrid.certificate_json: must be a JSON object")
+        meta["certificate"].update({k: cs[k] for k in ("eps", "below", "tol", "outside_cells") if k in cs})
+        meta["settings"] = {k: cs[k] for k in ("dissipation", "boundary") if k in cs}
     return ValueGrid(grid=grid, values=values.reshape(grid.shape).copy(), system=m.system,
                      system_params=params, axis_names=list(m.axis_names), axis_units=list(m.axis_units),
                      control_lo=np.array(m.control_lo, dtype=float), control_hi=np.array(m.control_hi, dtype=float),

@@ -419,7 +419,8 @@ def main(argv: list[str] | None = None) -> int:
                                         f"(problem_hash {old})")
                 return
             try:
-                summary = flt.set_grid(vg)  # counts its own rejections
+                # the receiver recomputed the certificate from the values (off this process's GIL)
+                summary = flt.set_grid(vg, verified=vg.meta.pop("receiver_certificate", None))
             except ValueError as exc:
                 self.get_logger().error(f"rejected ValueGrid message: {exc}; keeping the last good grid "
                                         f"(problem_hash {old})")

@@ -3,8 +3,9 @@
 Why a process: taking a large ValueGrid in rclpy holds the Python GIL for the
 whole deserialisation (3000x3000 float64: 0.15-0.25 s measured here), which
 stalls every other thread of the process, the command path included. This
-child does the take and the structural decode (:func:`msg_to_value_grid`)
-and hands each grid to the filter as two files written atomically
+child does the take, the structural decode (:func:`msg_to_value_grid`) and
+the certificate recomputed from the values (:func:`recertify`, seconds for a 4-D
+grid, GIL-holding compiled code) and hands each grid to the filter as two files written atomically
 (:func:`write_handover`); the filter reads them (:func:`read_handover`, a
 memory map copied with ``np.copyto``) and validates the grid in a thread of its
 own; neither step holds the GIL for long (an ``.npz`` with its sha256 check did:
@@ -49,6 +50,20 @@ def write_handover(vg, base: str) -> str:
     return base
 
 
+def recertify(vg, max_tol: float | None = None) -> dict:
+    """The certificate of ``vg`` recomputed from its values (its own system, rebuilt; the settings its
+    message carries, the tolerance capped at ``max_tol``, default
+    :data:`march_ros.filter.cbf_qp_filter.MAX_CERTIFICATE_TOL`): ``{passed, reasons, checked_cells}``."""
+    from march_ros.certificate import certify_value_grid
+    from march_ros.filter.cbf_qp_filter import MAX_CERTIFICATE_TOL
+    from march_ros.systems import make_system
+
+    dyn = make_system(vg.system, vg.system_params)
+    c, s = certify_value_grid(vg, dyn, max_tol=MAX_CERTIFICATE_TOL if max_tol is None else max_tol)
+    return {"passed": bool(c.passed), "reasons": c.reasons(), "checked_cells": int(c.band_cells),
+            "tol": float(s["tol"])}
+
+
 def read_handover(base: str):
     """The ValueGrid written by :func:`write_handover`; both files are removed. The values are copied
     from a memory map with ``np.copyto`` (which releases the GIL), so reading a large grid never
@@ -82,6 +97,16 @@ def read_handover(base: str):
 
 def main() -> int:
     apply_loopback_env()
+    try:  # background work: never take the cores from the filter's command path
+        os.nice(10)
+    except OSError:
+        pass
+    try:
+        import numba
+
+        numba.set_num_threads(1)
+    except Exception:
+        pass
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -114,6 +139,11 @@ def main() -> int:
             vg = msg_to_value_grid(msg)
         except Exception as exc:  # the message does not decode: the text names the field
             emit(f"ERROR {exc}")
+            return
+        try:  # the certificate, recomputed from the values here, off the filter's process and GIL
+            vg.meta["receiver_certificate"] = recertify(vg)
+        except Exception as exc:
+            emit(f"ERROR ValueGrid: the certificate cannot be recomputed ({type(exc).__name__}: {exc})")
             return
         seq[0] += 1
         try:

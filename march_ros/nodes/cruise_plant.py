@@ -67,9 +67,6 @@ def brake_command(v: float, dt: float, mass: float = 1650.0, u_brake: float = 48
 
 
 def main(argv: list[str] | None = None) -> int:
-    from march_ros.ros_env import apply_loopback_env
-
-    apply_loopback_env()
     from march_ros.nodes.simulated_plant import SimulatedPlant
 
     class CruisePlant(SimulatedPlant):

@@ -48,7 +48,6 @@ import os
 import sys
 import time
 
-from march_ros.ros_env import apply_loopback_env
 from march_ros.nodes.executors import make_executor
 from march_ros.nodes.params import check_node_parameters
 
@@ -182,7 +181,6 @@ def _spawn_grid_receiver():
 
 
 def main(argv: list[str] | None = None) -> int:
-    apply_loopback_env()
     grid_rx_proc = _spawn_grid_receiver()
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue

@@ -17,7 +17,7 @@ depth 1, replacing any earlier subscription) and ``UNSUB``; stdout ``READY``,
 filter reads them with :func:`read_handover`, which deletes them) and ``ERROR <text>``
 (a message that does not decode, the text names the field). The child exits
 when its stdin closes (the filter stopped or was killed) and removes its
-folder. It takes the loopback environment from the filter.
+folder. It runs in the filter's ROS environment (domain, discovery range), unchanged.
 """
 from __future__ import annotations
 
@@ -27,7 +27,6 @@ import sys
 import tempfile
 import threading
 
-from march_ros.ros_env import apply_loopback_env
 
 
 def write_handover(vg, base: str) -> str:
@@ -96,7 +95,6 @@ def read_handover(base: str):
 
 
 def main() -> int:
-    apply_loopback_env()
     try:  # background work: never take the cores from the filter's command path
         os.nice(10)
     except OSError:

@@ -60,9 +60,6 @@ def load_or_compute(config: str, grid_file: str = "", grid_shape=None):
 
 
 def main(argv: list[str] | None = None) -> int:
-    from march_ros.ros_env import apply_loopback_env
-
-    apply_loopback_env()
     import rclpy
     from rcl_interfaces.msg import ParameterDescriptor
     from rclpy.executors import ExternalShutdownException

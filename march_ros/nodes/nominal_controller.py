@@ -57,9 +57,6 @@ def nominal_control_batch(x: np.ndarray, t: np.ndarray, params: dict | None = No
 
 
 def main(argv: list[str] | None = None) -> int:
-    from march_ros.ros_env import apply_loopback_env
-
-    apply_loopback_env()
     from march_ros.nodes.nominal_node import NominalNode
 
     class NominalController(NominalNode):

@@ -65,9 +65,6 @@ def quadcopter_nominal_control(x, t: float, params: dict | None = None) -> np.nd
 
 
 def main(argv: list[str] | None = None) -> int:
-    from march_ros.ros_env import apply_loopback_env
-
-    apply_loopback_env()
     from march_ros.nodes.nominal_node import NominalNode
 
     class QuadcopterNominal(NominalNode):

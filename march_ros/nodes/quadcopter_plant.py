@@ -119,9 +119,6 @@ def quadcopter_step(x, u, dt: float, params: dict | None = None) -> tuple:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from march_ros.ros_env import apply_loopback_env
-
-    apply_loopback_env()
     from march_ros.nodes.simulated_plant import SimulatedPlant
 
     class QuadcopterPlant(SimulatedPlant):

@@ -69,7 +69,7 @@ from march_ros.msg import ValueGrid as ValueGridMsg
 from march_ros.nodes.conversions import value_grid_to_msg
 from march_ros.nodes.params import check_node_parameters
 from march_ros.problem import NOMINAL_TYPES, RefineProblem, load_config
-from march_ros.ros_env import apply_loopback_env, source_root
+from march_ros.ros_env import source_root
 from march_ros.solvers import SOLVERS, Cancelled
 from march_ros.srv import Refine as RefineSrv
 from march_ros.systems import BUILTIN_SYSTEMS
@@ -765,7 +765,6 @@ class RefinerNode(LifecycleNode):
 def main(args: list[str] | None = None) -> int:
     """Run the ``refiner`` node (loopback-only DDS) until SIGINT."""
     user_log_dir = os.environ.get("ROS_LOG_DIR") or None
-    apply_loopback_env()
     # Our own SIGINT/SIGTERM handling: stop the solver while the context is still valid.
     rclpy.init(args=sys.argv if args is None else args, signal_handler_options=SignalHandlerOptions.NO)
 

@@ -9,7 +9,7 @@ core (:meth:`SimulatedPlant.step`) and the safe band of one coordinate
 modules' docstrings.
 
 This module imports rclpy at module level: import it only from a node's
-``main()``, after :func:`march_ros.ros_env.apply_loopback_env` (never from the
+``main()`` (never from the
 numerical core, which must import without ROS).
 """
 from __future__ import annotations

@@ -140,9 +140,9 @@ def main() -> int:
             return
         try:  # the certificate, recomputed from the values here, off the filter's process and GIL
             vg.meta["receiver_certificate"] = recertify(vg)
-        except Exception as exc:
-            emit(f"ERROR ValueGrid: the certificate cannot be recomputed ({type(exc).__name__}: {exc})")
-            return
+        except Exception as exc:  # a failed verdict; the filter's own checks name the field first
+            vg.meta["receiver_certificate"] = {
+                "passed": False, "reasons": [f"it cannot be recomputed ({type(exc).__name__}: {exc})"]}
         seq[0] += 1
         try:
             base = write_handover(vg, os.path.join(folder, f"grid-{seq[0]}"))

@@ -90,15 +90,14 @@ class BoundaryMarch(Solver):
             if small:
                 last_change[v != prev] = 0
         check = True  # Q_0 evaluates the whole band
-        swept = False  # the cells above the band not reached by the march are evaluated once, at the end
         last_check = 0
         for it in range(int(s.max_iterations)):
             if q.size == 0 and not check:  # the small-halo march found no leaks: check what it may have missed
                 q = self._check_cells(v, mark, last_change, last_eval, last_check)
                 check, last_check = True, it
-            if q.size == 0 and not swept:  # nothing leaks among the evaluated cells: evaluate the rest once
-                (q, swept), check = self._sweep(v, last_eval), True
-            if q.size == 0:  # an empty band or an empty check after the sweep: nothing left that can leak
+            if q.size == 0:  # nothing leaks among the evaluated cells: the sweep evaluates the rest
+                q, check = self._sweep(v, last_eval), True
+            if q.size == 0:  # an empty band or check and an empty sweep: nothing left that can leak
                 stop = "no_leaks"
                 break
             ti = self.now()
@@ -122,11 +121,11 @@ class BoundaryMarch(Solver):
                                 check=check)
             stats.append(st)
             self._report(st, bar)
-            if qm.size == 0 and check:
-                if swept:
+            if qm.size == 0 and check:  # no evaluated cell leaks: stop unless the sweep finds cells to evaluate
+                q = self._sweep(v, last_eval)
+                if q.size == 0:
                     stop = "no_leaks"
                     break
-                q, swept = self._sweep(v, last_eval)
                 continue
             q = self.band_neighbours(qm, v, np.inf, mark, radius=halo)
             check = not small  # with the full radius every iteration is a check
@@ -172,13 +171,13 @@ class BoundaryMarch(Solver):
         """The sweep: the cells of the certified region (``V > -below``, the tube, C included) never
         evaluated yet, i.e. the superlevel cells above the band that no dilation reached. When the
         boundary has steepened past the band floor (:meth:`deepen`), the floor goes down and the
-        cells of the new layer are evaluated too, and another sweep follows the next stop.
-        Returns ``(cells, swept)``."""
+        cells of the new layer are evaluated too. The march stops at a sweep that finds nothing
+        to evaluate (after the first, only a deeper floor adds cells)."""
         old = self.deepen(v)
         todo = self.region_mask(v) & (last_eval < 0)
         if old is not None:
             todo |= self.region_mask(v) & (v <= -old)
-        return np.flatnonzero(todo), old is None
+        return np.flatnonzero(todo)
 
     def _check_cells(self, v, mark, last_change, last_eval, last_check: int) -> np.ndarray:
         """The cells above the band floor whose full-radius stencil holds a cell lowered

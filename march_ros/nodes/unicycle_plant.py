@@ -1,0 +1,346 @@
+"""Node ``unicycle_plant``: a simulated unicycle ground robot with standard ROS interfaces.
+
+State ``(x, y, theta)``: ``x' = v cos(theta)``, ``y' = v sin(theta)``,
+``theta' = omega`` (:class:`march_ros.systems.Unicycle`). Each timer tick
+(``rate`` Hz, step ``dt = 1 / rate`` of simulated time) integrates **exactly**
+over the step with the held control (a constant ``(v, omega)`` drives an arc of
+a circle, or a straight line for ``omega = 0``: :func:`unicycle_step`), then
+publishes ``nav_msgs/Odometry`` on ``odom_topic`` (pose with the heading as a
+quaternion about z, twist = the applied ``(v, omega)`` in the body frame,
+``header.frame_id`` = ``frame_id``, ``child_frame_id`` = ``child_frame_id``,
+stamped with the node clock).
+
+The system parameters (speed and turn-rate bounds, walls) and the obstacles
+(circles and boxes) come from the problem file ``config`` (default
+``unicycle.yaml``, looked up as given, then next to the shipped configs).
+
+Commands: ``geometry_msgs/Twist`` on ``cmd_vel_topic`` (``TwistStamped`` with
+``stamped: true``); ``linear.x`` is ``v`` and ``angular.z`` is ``omega``, each
+clipped to the system's bounds ``v_min <= v <= v_max``, ``|omega| <=
+omega_max`` (a clip is counted); non-finite commands are ignored and counted.
+Zero-order hold of the last command.
+
+**Watchdog**: before the first command and whenever the last one was received
+more than ``command_timeout`` s ago (wall time of receipt), the plant holds the
+safe action of a Dubins car: the least forward speed and the full turn rate
+(``(v_min, watchdog_turn * omega_max)``, the tightest circle, radius
+``v_min / omega_max``). Each timeout episode is logged (start and end) and
+counted.
+
+**Collisions**: the failure margin ``min(distance to the walls, signed distance
+to the obstacles)`` is evaluated at every step; a step with margin < 0 is a
+collision. The count is published on ``collisions_topic`` (std_msgs/UInt64)
+every step, and each collision episode is logged.
+
+With ``wait_for_command`` true the plant republishes the initial state without
+integrating until the first command arrives. After ``duration`` s of simulated
+time (0 = forever) it stops integrating, prints ``PLANT_SUMMARY {json}``
+(steps, collisions, collision episodes, least margin, timeouts, clips, final
+state) and writes the trajectory to ``log_file`` (CSV t,x,y,theta,v,omega,margin)
+when set.
+
+Parameters (each has a description, ``ros2 param describe``; a value of the
+wrong type, a bad value or an unknown parameter name stops the node at start
+with a message naming it):
+
+``rate`` (Hz, 50), ``initial_state`` ([x m, y m, theta rad], [-1.2, 0.0, 0.0]),
+``command_timeout`` (s, 0.5), ``duration`` (s, 0 = forever), ``wait_for_command``
+(false), ``log_file`` (''), ``config`` ('unicycle.yaml'), ``watchdog_turn`` (+1 =
+left, -1 = right), ``odom_topic`` ('odom'), ``cmd_vel_topic`` ('cmd_vel'),
+``stamped`` (false), ``collisions_topic`` ('collisions'), ``frame_id`` ('odom'),
+``child_frame_id`` ('base_link'), ``executor`` ('single').
+"""
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+
+import numpy as np
+
+__all__ = ["unicycle_step", "watchdog_action", "UnicycleModel", "PLANT_PARAMETERS", "main"]
+
+
+def unicycle_step(x, u, dt: float) -> tuple[float, float, float]:
+    """Exact step of the unicycle over ``dt`` under constant ``u = (v, omega)``; theta wrapped to [-pi, pi)."""
+    px, py, th = float(x[0]), float(x[1]), float(x[2])
+    v, w = float(u[0]), float(u[1])
+    if abs(w * dt) < 1e-9:  # straight line (second-order term of the arc kept)
+        c, s = math.cos(th + 0.5 * w * dt), math.sin(th + 0.5 * w * dt)
+        px, py = px + v * dt * c, py + v * dt * s
+    else:
+        th1 = th + w * dt
+        px += v / w * (math.sin(th1) - math.sin(th))
+        py -= v / w * (math.cos(th1) - math.cos(th))
+    th = (th + w * dt + math.pi) % (2.0 * math.pi) - math.pi
+    return px, py, th
+
+
+def watchdog_action(system, turn: float = 1.0) -> tuple[float, float]:
+    """The Dubins car's safe action: least forward speed, full turn rate (the tightest circle)."""
+    return float(system.params["v_min"]), float(math.copysign(system.params["omega_max"], turn))
+
+
+class UnicycleModel:
+    """The ROS-free part of the plant: the system and obstacles of a problem file, clipping, the margin."""
+
+    def __init__(self, config: str = "unicycle.yaml"):
+        from march_ros.problem import RefineProblem
+
+        problem = RefineProblem.from_file(RefineProblem.resolve_path(config))
+        if problem.dynamics.name != "unicycle":
+            raise ValueError(f"parameter config: {config} is a {problem.dynamics.name!r} problem; "
+                             "the unicycle plant needs system.name unicycle")
+        self.problem = problem
+        self.system = problem.dynamics
+        self.obstacles = problem.obstacles()
+        self.u_lo = np.asarray(self.system.control_lo, dtype=float)
+        self.u_hi = np.asarray(self.system.control_hi, dtype=float)
+
+    def clip(self, u) -> tuple[list[float], bool]:
+        """``u`` clipped to the control bounds, and whether anything was clipped."""
+        uc = [min(max(float(v), lo), hi) for v, lo, hi in zip(u, self.u_lo, self.u_hi)]
+        return uc, uc != [float(v) for v in u]
+
+    def margin(self, x) -> float:
+        """``min(distance to the walls, signed distance to the obstacles)`` at state ``x`` (< 0: collision)."""
+        from march_ros.obstacles import obstacle_margin
+
+        walls = float(self.system.failure_margin(np.asarray(x, dtype=float)))
+        obs = float(obstacle_margin(self.obstacles, np.array(float(x[0])), np.array(float(x[1]))))
+        return min(walls, obs)
+
+
+#: name -> (default, description) of every parameter of the node
+PLANT_PARAMETERS = {
+    "rate": (50.0, "integration and publishing rate (Hz); dt = 1/rate of simulated time"),
+    "initial_state": ([-1.2, 0.0, 0.0], "initial (x [m], y [m], theta [rad])"),
+    "command_timeout": (0.5, "watchdog: the safe action is held if the last command is older (s, > 0)"),
+    "duration": (0.0, "simulated seconds to run (0 = forever)"),
+    "wait_for_command": (False, "hold the initial state until a command arrives"),
+    "log_file": ("", "CSV trajectory file t,x,y,theta,v,omega,margin written at the end ('' = none)"),
+    "config": ("unicycle.yaml", "problem file with the system parameters and the obstacles"),
+    "watchdog_turn": (1.0, "turn direction of the watchdog's tightest circle (+1 = left, -1 = right)"),
+    "odom_topic": ("odom", "nav_msgs/Odometry output topic"),
+    "cmd_vel_topic": ("cmd_vel", "command input topic (geometry_msgs/Twist, or TwistStamped if stamped)"),
+    "stamped": (False, "commands are geometry_msgs/TwistStamped instead of Twist"),
+    "collisions_topic": ("collisions", "std_msgs/UInt64 count of steps with failure margin < 0"),
+    "frame_id": ("odom", "header.frame_id of the odometry (the world frame)"),
+    "child_frame_id": ("base_link", "child_frame_id of the odometry (the robot frame)"),
+}
+
+
+def _coerce(name: str, value, default):
+    """``value`` as the type of ``default`` (an int for a float accepted); ValueError names ``name``."""
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise ValueError(f"parameter {name}: must be true or false, got {value!r}")
+        return value
+    if isinstance(default, float):
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise ValueError(f"parameter {name}: must be a finite number, got {value!r}")
+        return float(value)
+    if isinstance(default, str):
+        if not isinstance(value, str):
+            raise ValueError(f"parameter {name}: must be a string, got {value!r}")
+        return value
+    if isinstance(default, list):
+        if isinstance(value, (str, bytes)) or not hasattr(value, "__iter__"):
+            raise ValueError(f"parameter {name}: must be a list like {default}, got {value!r}")
+        return [_coerce(f"{name}[{i}]", v, 0.0) for i, v in enumerate(value)]
+    return value
+
+
+def declare_checked(node, specs: dict) -> dict:
+    """Declare every parameter of ``specs`` (dynamically typed, described) and return their checked
+    values; ValueError names a wrong type or an override the node does not declare."""
+    import difflib
+
+    from rcl_interfaces.msg import ParameterDescriptor
+
+    out = {}
+    for name, (default, desc) in specs.items():
+        value = node.declare_parameter(name, default, ParameterDescriptor(description=desc,
+                                                                          dynamic_typing=True)).value
+        out[name] = _coerce(name, value, default)
+    known = set(specs) | {"executor", "use_sim_time", "start_type_description_service",
+                          "start_parameter_event_publisher"}
+    unknown = [n for n in sorted(getattr(node, "_parameter_overrides", {}) or {})
+               if n not in known and not n.startswith("qos_overrides.")]
+    if unknown:
+        msgs = []
+        for n in unknown:
+            close = difflib.get_close_matches(n, sorted(specs), n=1)
+            msgs.append(f"unknown parameter {n!r}" + (f" (did you mean {close[0]!r}?)" if close else ""))
+        raise ValueError("; ".join(msgs))
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    from march_ros.ros_env import apply_loopback_env
+
+    apply_loopback_env()
+    from geometry_msgs.msg import Twist, TwistStamped
+    from nav_msgs.msg import Odometry
+    from rclpy.node import Node
+    from std_msgs.msg import UInt64
+
+    from march_ros.nodes.executors import run_node
+    from march_ros.nodes.standard_messages import quaternion_from_yaw
+
+    class UnicyclePlant(Node):
+        def __init__(self):
+            super().__init__("unicycle_plant")
+            p = declare_checked(self, PLANT_PARAMETERS)
+            self.p = p
+            if not p["rate"] > 0:
+                raise ValueError(f"parameter rate: must be > 0 Hz, got {p['rate']}")
+            if not p["command_timeout"] > 0:
+                raise ValueError(f"parameter command_timeout: must be > 0 s, got {p['command_timeout']}")
+            if not p["duration"] >= 0:
+                raise ValueError(f"parameter duration: must be >= 0 s (0 = forever), got {p['duration']}")
+            if p["watchdog_turn"] not in (1.0, -1.0):
+                raise ValueError(f"parameter watchdog_turn: must be 1 (left) or -1 (right), got {p['watchdog_turn']}")
+            if len(p["initial_state"]) != 3:
+                raise ValueError(f"parameter initial_state: give [x, y, theta], got {p['initial_state']}")
+            try:
+                self.model = UnicycleModel(p["config"])
+            except (OSError, ValueError) as exc:
+                raise ValueError(f"parameter config: {exc}") from None
+            self.dt = 1.0 / p["rate"]
+            self.u_safe = watchdog_action(self.model.system, p["watchdog_turn"])
+            x0 = p["initial_state"]
+            self.x = (x0[0], x0[1], (x0[2] + math.pi) % (2 * math.pi) - math.pi)
+            self.u_applied = list(self.u_safe)
+            self.t = 0.0
+            self.steps = 0
+            self.u_cmd = None
+            self.t_cmd = -math.inf
+            self.started = not p["wait_for_command"]
+            self.done = False
+            self.in_timeout = False
+            self.colliding = False
+            self.margin = self.model.margin(self.x)
+            self.min_margin = self.margin
+            self.stats = {"collisions": 0, "collision_episodes": 0, "first_collision_t": None, "clipped": 0,
+                          "bad_commands": 0, "timeouts": 0, "timeout_episodes": 0, "commands": 0}
+            self.traj = [(0.0, *self.x, *self.u_applied, self.margin)]
+            self.wall_start = None
+            self.stamped = p["stamped"]
+            self.pub = self.create_publisher(Odometry, p["odom_topic"], 10)
+            self.pub_c = self.create_publisher(UInt64, p["collisions_topic"], 10)
+            self.create_subscription(TwistStamped if self.stamped else Twist, p["cmd_vel_topic"], self.on_cmd, 10)
+            self.timer = self.create_timer(self.dt, self.tick)
+            sysp = self.model.system.params
+            self.get_logger().info(
+                f"unicycle_plant: x0={list(self.x)} rate={p['rate']} Hz cmd_vel={p['cmd_vel_topic']} "
+                f"({'TwistStamped' if self.stamped else 'Twist'}) odom={p['odom_topic']} "
+                f"v in [{sysp['v_min']}, {sysp['v_max']}] |omega| <= {sysp['omega_max']} "
+                f"obstacles={[o.name for o in self.model.obstacles]} watchdog={list(self.u_safe)} "
+                f"wait_for_command={p['wait_for_command']} duration={p['duration']}")
+            self.publish_odom()
+
+        def on_cmd(self, msg):
+            tw = msg.twist if self.stamped else msg
+            u = [tw.linear.x, tw.angular.z]
+            if not all(math.isfinite(v) for v in u):
+                self.stats["bad_commands"] += 1
+                self.get_logger().warn(f"ignoring command (v, omega)={u}: must be finite", throttle_duration_sec=5.0)
+                return
+            self.u_cmd = u
+            self.t_cmd = time.monotonic()
+            self.stats["commands"] += 1
+            if not self.started:
+                self.started = True
+                self.get_logger().info("first command received: starting the simulation")
+
+        def publish_odom(self):
+            m = Odometry()
+            m.header.stamp = self.get_clock().now().to_msg()
+            m.header.frame_id = self.p["frame_id"]
+            m.child_frame_id = self.p["child_frame_id"]
+            pose = m.pose.pose
+            pose.position.x, pose.position.y = float(self.x[0]), float(self.x[1])
+            q = quaternion_from_yaw(self.x[2])
+            pose.orientation.x, pose.orientation.y, pose.orientation.z, pose.orientation.w = q
+            m.twist.twist.linear.x = float(self.u_applied[0])
+            m.twist.twist.angular.z = float(self.u_applied[1])
+            self.pub.publish(m)
+
+        def tick(self):
+            if self.done:
+                return
+            if not self.started:
+                self.publish_odom()
+                return
+            if self.wall_start is None:
+                self.wall_start = time.monotonic()
+            stale = self.u_cmd is None or time.monotonic() - self.t_cmd > self.p["command_timeout"]
+            if stale:
+                u = list(self.u_safe)
+                if self.u_cmd is not None:
+                    self.stats["timeouts"] += 1
+                if not self.in_timeout:
+                    self.in_timeout = True
+                    self.stats["timeout_episodes"] += 1
+                    why = "no command yet" if self.u_cmd is None else \
+                        f"last command {time.monotonic() - self.t_cmd:.2f} s old"
+                    self.get_logger().warn(f"WATCHDOG at t={self.t:.2f} s ({why}): holding the tightest circle "
+                                           f"(v, omega)={list(self.u_safe)}")
+            else:
+                if self.in_timeout:
+                    self.in_timeout = False
+                    self.get_logger().info(f"WATCHDOG end at t={self.t:.2f} s: commands again")
+                u, clipped = self.model.clip(self.u_cmd)
+                if clipped:
+                    self.stats["clipped"] += 1
+            self.u_applied = u
+            self.x = unicycle_step(self.x, u, self.dt)
+            self.t += self.dt
+            self.steps += 1
+            self.margin = self.model.margin(self.x)
+            self.min_margin = min(self.min_margin, self.margin)
+            if self.margin < 0:
+                self.stats["collisions"] += 1
+                if not self.colliding:
+                    self.colliding = True
+                    self.stats["collision_episodes"] += 1
+                    if self.stats["first_collision_t"] is None:
+                        self.stats["first_collision_t"] = round(self.t, 4)
+                    self.get_logger().warn(f"COLLISION at t={self.t:.2f} s: (x, y, theta)="
+                                           f"({self.x[0]:.3f}, {self.x[1]:.3f}, {self.x[2]:.3f}) "
+                                           f"margin={self.margin:.4f} m")
+            elif self.colliding:
+                self.colliding = False
+                self.get_logger().info(f"collision episode ends at t={self.t:.2f} s")
+            self.traj.append((self.t, *self.x, *u, self.margin))
+            self.publish_odom()
+            self.pub_c.publish(UInt64(data=self.stats["collisions"]))
+            if self.p["duration"] > 0 and self.t >= self.p["duration"] - 1e-9:
+                self.finish()
+
+        def summary(self) -> dict:
+            wall = time.monotonic() - self.wall_start if self.wall_start is not None else 0.0
+            return {"steps": self.steps, "sim_time": round(self.t, 6), "final_state": list(self.x),
+                    "min_margin": self.min_margin, **self.stats, "wall_time": round(wall, 4),
+                    "achieved_rate_hz": round(self.steps / wall, 2) if wall else 0.0}
+
+        def finish(self):
+            self.done = True
+            if self.p["log_file"]:
+                with open(self.p["log_file"], "w") as fh:
+                    fh.write("t,x,y,theta,v,omega,margin\n")
+                    for row in self.traj:
+                        fh.write(",".join(f"{v:.9g}" for v in row) + "\n")
+            print("PLANT_SUMMARY " + json.dumps(self.summary()), flush=True)
+
+        def finish_once(self):
+            if not self.done:
+                self.finish()
+
+    return run_node("unicycle_plant", UnicyclePlant, argv, on_exit=UnicyclePlant.finish_once)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

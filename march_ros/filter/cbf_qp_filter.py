@@ -56,6 +56,7 @@ brake would instead drive the gap out of 40..60 m within a few seconds).
 from __future__ import annotations
 
 import math
+import re
 import time
 from dataclasses import dataclass, field
 
@@ -71,9 +72,11 @@ __all__ = ["FilterSolution", "cbf_qp_filter", "CachedOsqpQp", "FilterConfig", "D
            "SafetyFilter", "FAULT_REASONS", "NORMAL_REASONS", "SLACK_TOL"]
 
 #: Reasons of fail-closed outcomes (the fallback control is published).
-FAULT_REASONS = ("no_grid", "bad_input", "stale_state", "state_outside_grid", "qp_infeasible", "qp_failed")
+FAULT_REASONS = ("no_grid", "bad_input", "stale_state", "stale_nominal", "state_outside_grid", "qp_infeasible",
+                 "qp_failed")
 #: Reasons of normal outcomes: the nominal control was safe ("inactive") or the QP changed it ("ok").
 NORMAL_REASONS = ("inactive", "ok")
+_NUMBER = re.compile(r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?|nan|inf")
 #: A solution must satisfy the CBF constraint with slack >= -SLACK_TOL.
 SLACK_TOL = 1e-6
 _OSQP_SETTINGS = dict(eps_abs=1e-9, eps_rel=1e-9, polishing=True, max_iter=4000, verbose=False)
@@ -364,6 +367,8 @@ class FilterConfig:
         gamma: class-K gain of the CBF constraint (1/s), >= 0.
         R_diag: diagonal of the QP cost weight (one entry > 0 per control); None = identity.
         state_timeout: a state older than this (s), or stamped more than this in the future, is stale.
+        nominal_timeout: a nominal command received more than this many seconds ago is stale: the
+            filter then filters the blind fallback command instead (reason ``stale_nominal``).
         fallback_command: blind fallback control (see module docstring); None = bounds midpoint.
         fallback_mode: "safest" (bang-bang from the grid) or "command" (always fallback_command).
         margin: CBF offset; the filter keeps ``V - margin >= 0`` (same units as the values).
@@ -376,11 +381,14 @@ class FilterConfig:
             0 = the one-step bang-bang control ``argmax_u gradV . g u``.
         lookahead_segments: constant pieces of the planner's bang-bang sequences (1..4).
         lookahead_dt: largest integration step (s) of the planner's prediction.
+        require_certified: refuse grids whose ``certified`` flag (``meta["certified"]``) is not
+            true (the ROS node always requires it; hand-made grids in tests may opt out).
     """
 
     gamma: float = 1.0
     R_diag: tuple | None = None
     state_timeout: float = 0.5
+    nominal_timeout: float = 0.1
     fallback_command: tuple | None = None
     fallback_mode: str = "safest"
     margin: float = 0.0
@@ -390,12 +398,16 @@ class FilterConfig:
     lookahead_horizon: float = 0.6
     lookahead_segments: int = 3
     lookahead_dt: float = 0.1
+    require_certified: bool = True
 
     def validate(self) -> None:
         if not (isinstance(self.gamma, (int, float)) and math.isfinite(self.gamma) and self.gamma >= 0):
             raise ValueError(f"gamma: must be a finite number >= 0, got {self.gamma!r}")
         if not (math.isfinite(self.state_timeout) and self.state_timeout > 0):
             raise ValueError(f"state_timeout: must be > 0 seconds, got {self.state_timeout!r}")
+        if not (isinstance(self.nominal_timeout, (int, float)) and math.isfinite(self.nominal_timeout)
+                and self.nominal_timeout > 0):
+            raise ValueError(f"nominal_timeout: must be > 0 seconds, got {self.nominal_timeout!r}")
         if not math.isfinite(self.margin):
             raise ValueError(f"margin: must be finite, got {self.margin!r}")
         if not (isinstance(self.lookahead_horizon, (int, float)) and math.isfinite(self.lookahead_horizon)
@@ -457,6 +469,8 @@ class Decision:
     #: message to log (set once per fault kind per episode and when an episode ends), else None
     log: str | None = None
     log_level: str = "warn"
+    #: False when ``u_safe`` is the blind fallback (no grid, no usable state: nothing could check it)
+    checked: bool = True
 
 
 class _Active:
@@ -507,6 +521,7 @@ class SafetyFilter:
         self.fallbacks = 0
         self.steps = 0
         self._episode: dict[str, int] = {}
+        self._logged: set = set()
         self._last_u: np.ndarray | None = None
         if value_grid is not None:
             self.set_grid(value_grid)
@@ -515,6 +530,16 @@ class SafetyFilter:
     @property
     def has_grid(self) -> bool:
         return self._active is not None
+
+    @property
+    def episode_open(self) -> bool:
+        """True while a fault episode lasts (faults since the last normal filtering step)."""
+        return bool(self._episode)
+
+    @property
+    def open_faults(self) -> list:
+        """The fault kinds of the open episode."""
+        return sorted(self._episode)
 
     @property
     def problem_hash(self) -> str:
@@ -557,6 +582,9 @@ class SafetyFilter:
         if cfg.system is not None and vg.system != cfg.system:
             raise ValueError(f"ValueGrid.system: grid is for system {vg.system!r}, this filter controls "
                              f"{cfg.system!r}; publish a grid refined for {cfg.system!r} or set the system parameter")
+        if cfg.require_certified and not (isinstance(vg.meta, dict) and vg.meta.get("certified") is True):
+            raise ValueError("ValueGrid.certified: the grid is not marked certified; the filter only uses "
+                             "grids whose certificate passed (refine again, or fix the refiner)")
         try:
             dyn = make_system(vg.system, vg.system_params)
         except ValueError as exc:
@@ -564,6 +592,8 @@ class SafetyFilter:
         if vg.grid.ndim != dyn.state_dim:
             raise ValueError(f"ValueGrid.shape: {vg.grid.ndim} axes, system {vg.system!r} has "
                              f"{dyn.state_dim} states")
+        if self._sys_dyn is not None:
+            _match_system(vg, dyn, self._sys_dyn)
         m = dyn.control_dim
         lo = np.asarray(vg.control_lo, dtype=float).reshape(-1)
         hi = np.asarray(vg.control_hi, dtype=float).reshape(-1)
@@ -599,27 +629,29 @@ class SafetyFilter:
         return _Active(vg, vf, dyn, lo, hi, tie, np.diag(R) if R is not None else np.eye(m), qp, planner)
 
     # ---- filtering ------------------------------------------------------
-    def filter(self, x, u_nom, state_age: float = 0.0) -> Decision:
+    def filter(self, x, u_nom, state_age: float = 0.0, nominal_age: float = 0.0) -> Decision:
         """Filter one nominal control at state ``x`` measured ``state_age`` seconds ago. Never raises.
 
         ``x=None`` means no state was received yet (stale_state), ``u_nom=None``
-        no nominal command yet (bad_input).
+        no nominal command yet (bad_input). A nominal received more than
+        ``nominal_timeout`` s ago (``nominal_age``) is never used: the blind
+        fallback command is filtered in its place (``stale_nominal``, a fault).
         """
         t0 = time.perf_counter()
         act = self._active  # one read: a concurrent swap cannot mix two grids
         self.steps += 1
         try:
-            return self._filter(act, x, u_nom, state_age, t0)
+            return self._filter(act, x, u_nom, state_age, t0, nominal_age)
         except Exception as exc:  # a bug must not crash the node nor fail open
             u = self._blind.copy()
             return self._fault(act, "qp_failed", u, math.nan, math.nan, "exception",
                                f"internal error {type(exc).__name__}: {exc}", t0,
                                np.full(u.size, math.nan), float(state_age) if _isnum(state_age) else math.nan)
 
-    def _filter(self, act, x, u_nom, state_age, t0) -> Decision:
+    def _filter(self, act, x, u_nom, state_age, t0, nominal_age=0.0) -> Decision:
         cfg = self.config
-        xa = _to_vec(x)
-        un = _to_vec(u_nom)
+        xa = _to_vec(x) if x is not None else None
+        un = _to_vec(u_nom) if u_nom is not None else None
         age = float(state_age) if _isnum(state_age) else math.nan
         un_pub = un if un is not None else np.zeros(0)
         if act is None:
@@ -657,6 +689,14 @@ class SafetyFilter:
             return self._fault(act, "state_outside_grid", u, val, math.nan, "",
                                f"state {xa.tolist()} outside the grid box {list(act.vf.grid.lo)}.."
                                f"{list(act.vf.grid.hi)}", t0, un, age)
+        n_age = float(nominal_age) if _isnum(nominal_age) else math.inf
+        stale_nominal = not abs(n_age) <= cfg.nominal_timeout
+        if stale_nominal:  # never the stale nominal: the blind fallback command, filtered
+            if cfg.fallback_mode == "command":
+                return self._fault(act, "stale_nominal", self._blind.copy(), math.nan, math.nan, "",
+                                   f"nominal command is {n_age:.3f} s old (nominal_timeout "
+                                   f"{cfg.nominal_timeout} s)", t0, un_pub, age)
+            un = np.asarray(act.tie, dtype=float).copy()
         V, dV = act.vf.value_and_gradient(xa)
         f, g = act.dyn.drift_and_input(xa)
         a = g.T @ dV
@@ -672,6 +712,9 @@ class SafetyFilter:
         if not sol.success:
             reason = "qp_infeasible" if sol.status == "infeasible" else "qp_failed"
             detail = sol.detail
+            if stale_nominal:
+                reason, detail = "stale_nominal", (f"nominal command is {n_age:.3f} s old (nominal_timeout "
+                                                   f"{cfg.nominal_timeout} s); {detail}")
             if cfg.fallback_mode == "safest":
                 u = act.bang_bang(dV, g)
                 if act.planner is not None:
@@ -679,9 +722,14 @@ class SafetyFilter:
             else:
                 u = self._blind.copy()
             return self._fault(act, reason, u, V, prep.slack(u), sol.solver_status or sol.status,
-                               detail, t0, un, age)
+                               detail, t0, un_pub if stale_nominal else un, age)
         u = sol.u
         self._last_u = u
+        if stale_nominal:
+            return self._fault(act, "stale_nominal", u, V, sol.slack, sol.solver_status or sol.status,
+                               f"nominal command is {n_age:.3f} s old (nominal_timeout {cfg.nominal_timeout} s): "
+                               f"filtering the fallback command {np.round(act.tie, 6).tolist()} instead",
+                               t0, un_pub, age)
         intervened = sol.status != "inactive" and bool((np.abs(u - un) > 1e-9 * np.maximum(1.0, np.abs(un))).any())
         if intervened:
             self.interventions += 1
@@ -690,6 +738,7 @@ class SafetyFilter:
             log = (f"recovered: normal filtering resumed after {sum(self._episode.values())} fallback(s) "
                    f"({', '.join(f'{k} x{v}' for k, v in self._episode.items())})")
             self._episode = {}
+            self._logged = set()
         return Decision(u, intervened, False, "ok" if intervened else "inactive", V, sol.slack,
                         sol.solver_status or sol.status, time.perf_counter() - t0, un, age,
                         log=log, log_level="info")
@@ -719,20 +768,60 @@ class SafetyFilter:
         self.fault_counts[reason] += 1
         self.fallbacks += 1
         log = None
-        if reason not in self._episode:
+        # logged once per episode for each kind of fault and each kind of detail (numbers aside):
+        # a NaN state and then a state of the wrong length in one episode are both logged
+        key = (reason, _NUMBER.sub("#", detail)[:300])
+        if key not in self._logged:
             log = (f"FAIL-CLOSED {reason}: {detail}; publishing fallback u={np.round(u, 6).tolist()} "
                    f"(fault #{self.fault_counts[reason]} of this kind; logged once per episode)")
-            self._episode[reason] = 0
-        self._episode[reason] += 1
+            self._logged.add(key)
+        self._episode[reason] = self._episode.get(reason, 0) + 1
         un_arr = un if un is not None else np.zeros(0)
         intervened = not (un_arr.size == u.size and bool((un_arr == u).all()))
+        # no value at the state = nothing from the grid went into u: the blind fallback
+        checked = not (isinstance(value, float) and math.isnan(value))
         return Decision(np.asarray(u, dtype=float), intervened, True, reason, value, slack, qp_status,
-                        time.perf_counter() - t0, un_arr, age, detail=detail, log=log, log_level="warn")
+                        time.perf_counter() - t0, un_arr, age, detail=detail, log=log, log_level="warn",
+                        checked=checked)
 
     def counters(self) -> dict:
         """Plain-data counters (for diagnostics)."""
         return {"steps": self.steps, "interventions": self.interventions, "fallbacks": self.fallbacks,
                 "grid_rejections": self.grid_rejections, **self.fault_counts}
+
+
+def _close(a, b) -> bool:
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    return a.shape == b.shape and bool(np.allclose(a, b, rtol=1e-9, atol=1e-12))
+
+
+def _match_system(vg: ValueGrid, dyn, ref) -> None:
+    """The grid must describe the filter's configured system ``ref``; ValueError names the field."""
+    fix = f"publish a grid refined for the configured system ({ref.name}, {ref.params}) or configure that system"
+    if set(dyn.params) != set(ref.params):
+        raise ValueError(f"ValueGrid.system_params_json: parameters {sorted(dyn.params)} differ from the "
+                         f"configured {sorted(ref.params)}; {fix}")
+    for key in sorted(ref.params):
+        if not _close(dyn.params[key], ref.params[key]):
+            raise ValueError(f"ValueGrid.system_params_json: {key} = {dyn.params[key]!r}, the filter's "
+                             f"system has {ref.params[key]!r}; {fix}")
+    for name, got, want in (("control_lo", vg.control_lo, ref.control_lo),
+                            ("control_hi", vg.control_hi, ref.control_hi)):
+        if not _close(np.atleast_1d(got), np.atleast_1d(want)):
+            raise ValueError(f"ValueGrid.{name}: {np.atleast_1d(got).tolist()}, the filter's system has "
+                             f"{np.atleast_1d(want).tolist()}; {fix}")
+    if list(vg.axis_names) != list(ref.axis_names):
+        raise ValueError(f"ValueGrid.axis_names: {list(vg.axis_names)}, the filter's system has "
+                         f"{list(ref.axis_names)}")
+    want_per = [i in tuple(ref.periodic_axes) for i in range(ref.state_dim)]
+    if list(vg.grid.periodic) != want_per:
+        raise ValueError(f"ValueGrid.periodic: {list(vg.grid.periodic)}, the filter's system has "
+                         f"{want_per} (periodic axes {list(ref.periodic_axes)})")
+    for i in ref.periodic_axes:
+        span = float(vg.grid.hi[i] - vg.grid.lo[i])
+        if not abs(span - 2.0 * math.pi) <= 1e-6:
+            raise ValueError(f"ValueGrid.lo/hi: periodic axis {i} ({ref.axis_names[i]}) spans {span!r}, "
+                             f"an angle needs [lo, lo + 2 pi)")
 
 
 def _isnum(v) -> bool:

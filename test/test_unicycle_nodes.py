@@ -156,7 +156,7 @@ def test_plant_and_nominal_over_dds_then_the_watchdog_circles(launch_node, rclpy
 
 @pytest.mark.parametrize("module, args, match", [
     ("march_ros.nodes.unicycle_plant", ["-p", "rat:=10.0"], r"unknown parameter 'rat' \(did you mean 'rate'\?\)"),
-    ("march_ros.nodes.unicycle_plant", ["-p", "rate:=fast"], r"parameter rate: must be a finite number"),
+    ("march_ros.nodes.unicycle_plant", ["-p", "rate:=fast"], r"parameter rate: must be a number"),
     ("march_ros.nodes.unicycle_plant", ["-p", "watchdog_turn:=0.5"], r"parameter watchdog_turn"),
     ("march_ros.nodes.unicycle_plant", ["-p", f"config:={REPO_ROOT / 'config' / 'cruise.yaml'}"], r"parameter config"),
     ("march_ros.nodes.unicycle_nominal", ["-p", "waypoints:=[1.0, 2.0, 3.0]"], r"parameter waypoints"),

@@ -131,49 +131,16 @@ PLANT_PARAMETERS = {
 }
 
 
-def _coerce(name: str, value, default):
-    """``value`` as the type of ``default`` (an int for a float accepted); ValueError names ``name``."""
-    if isinstance(default, bool):
-        if not isinstance(value, bool):
-            raise ValueError(f"parameter {name}: must be true or false, got {value!r}")
-        return value
-    if isinstance(default, float):
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-            raise ValueError(f"parameter {name}: must be a finite number, got {value!r}")
-        return float(value)
-    if isinstance(default, str):
-        if not isinstance(value, str):
-            raise ValueError(f"parameter {name}: must be a string, got {value!r}")
-        return value
-    if isinstance(default, list):
-        if isinstance(value, (str, bytes)) or not hasattr(value, "__iter__"):
-            raise ValueError(f"parameter {name}: must be a list like {default}, got {value!r}")
-        return [_coerce(f"{name}[{i}]", v, 0.0) for i, v in enumerate(value)]
-    return value
-
-
 def declare_checked(node, specs: dict) -> dict:
-    """Declare every parameter of ``specs`` (dynamically typed, described) and return their checked
-    values; ValueError names a wrong type or an override the node does not declare."""
-    import difflib
+    """Declare every parameter of ``specs`` (name -> (default, description)) with
+    :func:`march_ros.nodes.params.typed_param` and return their values; ValueError names a wrong type,
+    an override the node does not declare or a params file without the node's section."""
+    from march_ros.nodes.params import check_node_parameters, typed_param
 
-    from rcl_interfaces.msg import ParameterDescriptor
-
-    out = {}
-    for name, (default, desc) in specs.items():
-        value = node.declare_parameter(name, default, ParameterDescriptor(description=desc,
-                                                                          dynamic_typing=True)).value
-        out[name] = _coerce(name, value, default)
-    known = set(specs) | {"executor", "use_sim_time", "start_type_description_service",
-                          "start_parameter_event_publisher"}
-    unknown = [n for n in sorted(getattr(node, "_parameter_overrides", {}) or {})
-               if n not in known and not n.startswith("qos_overrides.")]
-    if unknown:
-        msgs = []
-        for n in unknown:
-            close = difflib.get_close_matches(n, sorted(specs), n=1)
-            msgs.append(f"unknown parameter {n!r}" + (f" (did you mean {close[0]!r}?)" if close else ""))
-        raise ValueError("; ".join(msgs))
+    out = {name: typed_param(node, name, default, desc) for name, (default, desc) in specs.items()}
+    problems = check_node_parameters(node, set(specs) | {"executor"})
+    if problems:
+        raise ValueError("; ".join(problems))
     return out
 
 

@@ -22,6 +22,16 @@ cbf_filter:
     nominal_topic: nominal_command # march_ros/Control from the (unsafe) nominal controller
     command_topic: safe_command    # filtered march_ros/Control (stamp copied from the state)
     status_topic: filter_status    # march_ros/FilterStatus per command
+    state_message: state           # state input: state (march_ros/State on state_topic) or odometry (nav_msgs/Odometry on odom_topic)
+    odom_topic: odom               # nav_msgs/Odometry of the robot (state_message odometry)
+    state_fields: [position.x, position.y, yaw]  # Odometry field per state axis: position.x|y|z, yaw, pitch, roll, linear.x .. angular.z
+    command_message: control       # nominal in / command out: control (march_ros/Control), twist or twist_stamped (geometry_msgs)
+    cmd_vel_in_topic: cmd_vel_nominal  # nominal Twist (command_message twist / twist_stamped)
+    cmd_vel_out_topic: cmd_vel     # filtered Twist (command_message twist / twist_stamped; other fields 0)
+    control_fields: [linear.x, angular.z]  # Twist field per control entry: linear.x .. angular.z
+    kernel_slice_topic: ""         # nav_msgs/OccupancyGrid of the kernel slice at the current heading (latched; "" = off)
+    kernel_slice_frame: odom       # frame_id of the kernel slice (the frame of the state's x, y)
+    kernel_slice_period: 1.0       # [s] between kernel slice messages
     diagnostics_period: 1.0        # [s] between /diagnostics messages (fault counts)
     grid_file: ""                  # optional .npz loaded at configure; a published grid replaces it
     autostart: true                # configure and activate right after start

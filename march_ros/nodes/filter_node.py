@@ -12,6 +12,21 @@ Topics (names are parameters):
     ``/diagnostics`` (diagnostic_msgs/DiagnosticArray, every
     ``diagnostics_period`` s, with the fault counters).
 
+Standard messages (for a ground robot, Nav2-style names): with
+``state_message: odometry`` the state comes from nav_msgs/Odometry on
+``odom_topic`` (``state_fields`` names the field of each state axis, e.g.
+``[position.x, position.y, yaw]``, the heading from the quaternion); with
+``command_message: twist`` (or ``twist_stamped``) the nominal arrives as
+geometry_msgs/Twist (TwistStamped) on ``cmd_vel_in_topic`` and the filtered
+command leaves on ``cmd_vel_out_topic`` (``control_fields`` names the Twist
+field of each control entry, e.g. ``[linear.x, angular.z]``; the other fields
+are 0; a TwistStamped carries the state's stamp and the odometry's
+``child_frame_id``). The defaults keep march_ros/State and Control. With
+``kernel_slice_topic`` set, the kernel slice of the grid at the current heading
+(3-D grids with one periodic axis) is published every ``kernel_slice_period`` s
+as nav_msgs/OccupancyGrid (0 = inside the kernel, 100 = outside; latched), in
+frame ``kernel_slice_frame``.
+
 Publishing trigger (``trigger``): ``nominal`` = once per nominal command (with
 the latest state) and, for a state whose nominal is missing or older than
 ``nominal_timeout``, once per state; ``state`` = once per state (with the
@@ -32,7 +47,9 @@ with an error naming the parameter and the fix; the node stays alive in
 system, system_params_json, gamma, R_diag, state_timeout, nominal_timeout, fallback_command,
 fallback_mode, margin, backend, lookahead_horizon, lookahead_segments,
 lookahead_dt, trigger, rate, value_grid_topic, state_topic, nominal_topic,
-command_topic, status_topic, diagnostics_period, grid_file, autostart, executor. Runtime changes are checked one parameter at a time and a
+command_topic, status_topic, state_message, odom_topic, state_fields, command_message,
+cmd_vel_in_topic, cmd_vel_out_topic, control_fields, kernel_slice_topic, kernel_slice_frame,
+kernel_slice_period, diagnostics_period, grid_file, autostart, executor. Runtime changes are checked one parameter at a time and a
 bad value is refused with the reason; ``gamma``, ``state_timeout`` and
 ``margin`` apply at once, the others at the next configure.
 
@@ -51,8 +68,10 @@ import time
 from march_ros.ros_env import apply_loopback_env
 from march_ros.nodes.executors import make_executor
 from march_ros.nodes.params import check_node_parameters
+from march_ros.nodes.standard_messages import (CONTROL_FIELDS, STATE_FIELDS, UNICYCLE_CONTROL_FIELDS,
+                                               UNICYCLE_STATE_FIELDS, parse_fields)
 
-__all__ = ["main", "PARAMETERS"]
+__all__ = ["main", "PARAMETERS", "parse_parameters", "check_mappings"]
 
 #: name -> (default, description). None = not set (dynamic typing).
 PARAMETERS = {
@@ -79,6 +98,22 @@ PARAMETERS = {
     "nominal_topic": ("nominal_command", "topic of the nominal (unsafe) command"),
     "command_topic": ("safe_command", "topic the filtered command is published on"),
     "status_topic": ("filter_status", "topic of the per-command FilterStatus"),
+    "state_message": ("state", "state input: 'state' (march_ros/State on state_topic) or 'odometry' "
+                               "(nav_msgs/Odometry on odom_topic, mapped by state_fields)"),
+    "odom_topic": ("odom", "nav_msgs/Odometry input topic (state_message odometry)"),
+    "state_fields": (list(UNICYCLE_STATE_FIELDS), "Odometry field of each state axis (state_message odometry): "
+                                                 + ", ".join(STATE_FIELDS)),
+    "command_message": ("control", "nominal in / filtered command out: 'control' (march_ros/Control on "
+                                   "nominal_topic / command_topic), 'twist' or 'twist_stamped' "
+                                   "(geometry_msgs on cmd_vel_in_topic / cmd_vel_out_topic)"),
+    "cmd_vel_in_topic": ("cmd_vel_nominal", "nominal Twist input topic (command_message twist*)"),
+    "cmd_vel_out_topic": ("cmd_vel", "filtered Twist output topic (command_message twist*)"),
+    "control_fields": (list(UNICYCLE_CONTROL_FIELDS), "Twist field of each control entry (command_message "
+                                                     "twist*): " + ", ".join(CONTROL_FIELDS)),
+    "kernel_slice_topic": ("", "nav_msgs/OccupancyGrid of the kernel slice at the current heading, latched "
+                               "('' = not published)"),
+    "kernel_slice_frame": ("odom", "header.frame_id of the kernel slice (the frame of the state's x, y)"),
+    "kernel_slice_period": (1.0, "seconds between kernel slice messages (> 0)"),
     "diagnostics_period": (1.0, "seconds between /diagnostics messages"),
     "grid_file": ("", "optional .npz value-grid file loaded at configure (a published grid replaces it)"),
     "autostart": (True, "configure and activate right after start"),
@@ -87,6 +122,8 @@ PARAMETERS = {
                            "a participant and thread of their own"),
 }
 TRIGGERS = ("nominal", "state", "timer")
+STATE_MESSAGES = ("state", "odometry")
+COMMAND_MESSAGES = ("control", "twist", "twist_stamped")
 
 
 def _num(name, value, lo=None, lo_open=False):
@@ -136,10 +173,18 @@ def parse_parameters(values: dict):
     s = {}
     s["trigger"] = _str("trigger", values["trigger"], TRIGGERS)
     s["rate"] = _num("rate", values["rate"], 0.0, lo_open=True)
-    for key in ("value_grid_topic", "state_topic", "nominal_topic", "command_topic", "status_topic"):
+    for key in ("value_grid_topic", "state_topic", "nominal_topic", "command_topic", "status_topic",
+                "odom_topic", "cmd_vel_in_topic", "cmd_vel_out_topic"):
         s[key] = _str(key, values[key])
         if not s[key]:
             raise ValueError(f"parameter {key}: must not be empty")
+    s["state_message"] = _str("state_message", values["state_message"], STATE_MESSAGES)
+    s["command_message"] = _str("command_message", values["command_message"], COMMAND_MESSAGES)
+    s["state_fields"] = parse_fields(values["state_fields"], "state_fields", STATE_FIELDS)
+    s["control_fields"] = parse_fields(values["control_fields"], "control_fields", CONTROL_FIELDS)
+    s["kernel_slice_topic"] = _str("kernel_slice_topic", values["kernel_slice_topic"])
+    s["kernel_slice_frame"] = _str("kernel_slice_frame", values["kernel_slice_frame"])
+    s["kernel_slice_period"] = _num("kernel_slice_period", values["kernel_slice_period"], 0.0, lo_open=True)
     s["diagnostics_period"] = _num("diagnostics_period", values["diagnostics_period"], 0.0, lo_open=True)
     s["grid_file"] = _str("grid_file", values["grid_file"])
     system = _str("system", values["system"])
@@ -172,6 +217,25 @@ def parse_parameters(values: dict):
     return cfg, s
 
 
+def check_mappings(cfg, s) -> None:
+    """The field mappings have one field per state axis / control entry of the system (ValueError names
+    the parameter); checked at configure, where the whole parameter set is known."""
+    if not cfg.system:
+        return
+    from march_ros.systems import make_system
+
+    try:
+        dyn = make_system(cfg.system, cfg.system_params)
+    except Exception:  # a bad system is reported where the filter builds it
+        return
+    if s["state_message"] == "odometry" and len(s["state_fields"]) != dyn.state_dim:
+        raise ValueError(f"parameter state_fields: system {cfg.system} has {dyn.state_dim} state axes "
+                         f"{list(dyn.axis_names)}, got {len(s['state_fields'])} fields {list(s['state_fields'])}")
+    if s["command_message"] != "control" and len(s["control_fields"]) != dyn.control_dim:
+        raise ValueError(f"parameter control_fields: system {cfg.system} has {dyn.control_dim} controls, got "
+                         f"{len(s['control_fields'])} fields {list(s['control_fields'])}")
+
+
 def _spawn_grid_receiver():
     """Start the grid receiver child first, so its start-up overlaps this process' imports."""
     import subprocess
@@ -192,7 +256,12 @@ def main(argv: list[str] | None = None) -> int:
     from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 
     from march_ros.filter import FAULT_REASONS, SafetyFilter
+    from geometry_msgs.msg import Twist, TwistStamped
+    from nav_msgs.msg import Odometry
+
     from march_ros.msg import Control, FilterStatus, State
+    from march_ros.nodes.kernel_slice import KernelSlicePublisher
+    from march_ros.nodes.standard_messages import control_to_twist, odometry_to_state, twist_to_control
     from march_ros.nodes.grid_receiver import read_handover
     from march_ros.value_grid import ValueGrid
 
@@ -274,6 +343,8 @@ def main(argv: list[str] | None = None) -> int:
             self._active = False
             self._state = None          # (x list, stamp msg, stamp seconds)
             self._nominal = None        # (list of floats, receipt time in seconds of the node clock)
+            self._child_frame = ""      # child_frame_id of the last odometry (frame of a TwistStamped out)
+            self._slice_pub = None
             self.get_logger().info("cbf_filter created (unconfigured)")
 
         # ---------------------------------------------------- parameters
@@ -311,6 +382,7 @@ def main(argv: list[str] | None = None) -> int:
                 if problems:
                     raise ValueError("; ".join(problems) + f"; known parameters: {sorted(PARAMETERS)}")
                 cfg, s = parse_parameters(self._values())
+                check_mappings(cfg, s)
                 flt = SafetyFilter(cfg)
                 if s["grid_file"]:
                     try:
@@ -332,21 +404,35 @@ def main(argv: list[str] | None = None) -> int:
             self.filter, self.settings = flt, s
             self._state = None
             self._nominal = None
-            self.pub_cmd = self.create_lifecycle_publisher(Control, s["command_topic"], 10)
+            cmd_type = {"control": Control, "twist": Twist, "twist_stamped": TwistStamped}[s["command_message"]]
+            cmd_topic = s["command_topic"] if s["command_message"] == "control" else s["cmd_vel_out_topic"]
+            self._cmd_type = cmd_type
+            self.pub_cmd = self.create_lifecycle_publisher(cmd_type, cmd_topic, 10)
             self.pub_status = self.create_lifecycle_publisher(FilterStatus, s["status_topic"], 10)
             # grids arrive on a participant and thread of their own (see GridReceiver): a large
             # grid is received, decoded and validated off the command path
             self._grid_rx.subscribe(self.resolve_topic_name(s["value_grid_topic"]), self._on_grid)
-            self._entities = [
-                self.create_subscription(State, s["state_topic"], self._on_state, 10,
-                                         callback_group=self._cmd_group),
-                self.create_subscription(Control, s["nominal_topic"], self._on_nominal, 10,
-                                         callback_group=self._cmd_group),
-            ]
+            if s["state_message"] == "odometry":
+                state_sub = self.create_subscription(Odometry, s["odom_topic"], self._on_odom, 10,
+                                                     callback_group=self._cmd_group)
+            else:
+                state_sub = self.create_subscription(State, s["state_topic"], self._on_state, 10,
+                                                     callback_group=self._cmd_group)
+            if s["command_message"] == "control":
+                nominal_sub = self.create_subscription(Control, s["nominal_topic"], self._on_nominal, 10,
+                                                       callback_group=self._cmd_group)
+            else:
+                nominal_sub = self.create_subscription(cmd_type, s["cmd_vel_in_topic"], self._on_twist, 10,
+                                                       callback_group=self._cmd_group)
+            self._entities = [state_sub, nominal_sub]
+            if s["kernel_slice_topic"]:
+                self._slice_pub = KernelSlicePublisher(self, s["kernel_slice_topic"], s["kernel_slice_frame"],
+                                                       min_heading_change=0.0)
             self.get_logger().info(
                 f"configured: system={cfg.system} gamma={cfg.gamma} state_timeout={cfg.state_timeout} "
                 f"trigger={s['trigger']} fallback={flt.blind_fallback.tolist()} mode={cfg.fallback_mode} "
-                f"backend={cfg.backend} lookahead={cfg.lookahead_horizon} s/{cfg.lookahead_segments} pieces")
+                f"backend={cfg.backend} lookahead={cfg.lookahead_horizon} s/{cfg.lookahead_segments} pieces; "
+                f"state={self._in_desc(s)} commands={self._cmd_desc(s)}")
             return super().on_configure(state)
 
         def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -357,8 +443,10 @@ def main(argv: list[str] | None = None) -> int:
             if self.settings["trigger"] == "timer":
                 self._loop_timers.append(self.create_timer(1.0 / self.settings["rate"], self._step,
                                                       callback_group=self._cmd_group))
-            self.get_logger().info("activated: filtering "
-                                   f"{self.settings['nominal_topic']} -> {self.settings['command_topic']}")
+            if self._slice_pub is not None:
+                self._loop_timers.append(self.create_timer(self.settings["kernel_slice_period"],
+                                                           self._publish_slice, callback_group=self._cmd_group))
+            self.get_logger().info(f"activated: filtering {self._cmd_desc(self.settings)}")
             return ret
 
         def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -388,6 +476,20 @@ def main(argv: list[str] | None = None) -> int:
             self.get_logger().error("error during a transition; cleaned up to unconfigured")
             return TransitionCallbackReturn.SUCCESS
 
+        @staticmethod
+        def _in_desc(s):
+            if s["state_message"] == "odometry":
+                return f"nav_msgs/Odometry on {s['odom_topic']} as {list(s['state_fields'])}"
+            return f"march_ros/State on {s['state_topic']}"
+
+        @staticmethod
+        def _cmd_desc(s):
+            if s["command_message"] == "control":
+                return f"{s['nominal_topic']} -> {s['command_topic']} (march_ros/Control)"
+            kind = "TwistStamped" if s["command_message"] == "twist_stamped" else "Twist"
+            return (f"{s['cmd_vel_in_topic']} -> {s['cmd_vel_out_topic']} (geometry_msgs/{kind} as "
+                    f"{list(s['control_fields'])})")
+
         def _destroy_timers(self):
             for t in self._loop_timers:
                 self.destroy_timer(t)
@@ -404,6 +506,9 @@ def main(argv: list[str] | None = None) -> int:
                 if pub is not None:
                     self.destroy_lifecycle_publisher(pub)
                     setattr(self, name, None)
+            if self._slice_pub is not None:
+                self.destroy_publisher(self._slice_pub.pub)
+                self._slice_pub = None
             self.filter = None
 
         # ---------------------------------------------------- callbacks
@@ -427,8 +532,21 @@ def main(argv: list[str] | None = None) -> int:
             self.get_logger().info(f"accepted ValueGrid: {summary}")
 
         def _on_state(self, msg):
-            st = msg.header.stamp
-            self._state = (list(msg.x), st, st.sec + 1e-9 * st.nanosec)
+            self._take_state(list(msg.x), msg.header.stamp)
+
+        def _on_odom(self, msg):
+            try:
+                x = odometry_to_state(msg, self.settings["state_fields"])
+            except (ValueError, AttributeError):  # e.g. a zero quaternion: a bad_input fault
+                x = [math.nan] * len(self.settings["state_fields"])
+            self._child_frame = msg.child_frame_id
+            self._take_state(x, msg.header.stamp)
+
+        def _on_twist(self, msg):
+            self._take_nominal(twist_to_control(msg, self.settings["control_fields"]))
+
+        def _take_state(self, x, st):
+            self._state = (x, st, st.sec + 1e-9 * st.nanosec)
             trigger = self.settings.get("trigger")
             if trigger == "state":
                 self._step()
@@ -441,7 +559,10 @@ def main(argv: list[str] | None = None) -> int:
                     self._step()
 
         def _on_nominal(self, msg):
-            self._nominal = (list(msg.u), self.get_clock().now().nanoseconds * 1e-9)
+            self._take_nominal(list(msg.u))
+
+        def _take_nominal(self, u):
+            self._nominal = (u, self.get_clock().now().nanoseconds * 1e-9)
             if self.settings.get("trigger") == "nominal":
                 self._step()
 
@@ -466,9 +587,16 @@ def main(argv: list[str] | None = None) -> int:
             nom = self._nominal
             u_nom, nominal_age = (None, math.inf) if nom is None else (nom[0], now_s - nom[1])
             d = flt.filter(x, u_nom, age, nominal_age)
-            cmd = Control()
-            cmd.header.stamp = stamp
-            cmd.u = [float(v) for v in d.u_safe]
+            u_out = [float(v) for v in d.u_safe]
+            if self._cmd_type is Control:
+                cmd = Control()
+                cmd.header.stamp = stamp
+                cmd.u = u_out
+            else:
+                cmd = control_to_twist(u_out, self._cmd_type(), self.settings["control_fields"])
+                if self._cmd_type is TwistStamped:
+                    cmd.header.stamp = stamp
+                    cmd.header.frame_id = self._child_frame
             # an unchecked blind fallback (no grid / no usable state) is published only when the user
             # configured fallback_command; else nothing is, and the plant's watchdog acts
             withheld = not d.checked and flt.config.fallback_command is None
@@ -484,7 +612,7 @@ def main(argv: list[str] | None = None) -> int:
             s.qp_status = d.qp_status
             s.compute_time = float(d.compute_time)
             s.u_nominal = [float(v) for v in d.u_nominal]
-            s.u_safe = [] if withheld else cmd.u
+            s.u_safe = [] if withheld else u_out
             s.interventions = flt.interventions
             s.fallbacks = flt.fallbacks
             s.fault_names = list(FAULT_REASONS) + ["grid_rejected"]
@@ -501,6 +629,22 @@ def main(argv: list[str] | None = None) -> int:
                     self.get_logger().warning(text)
                 else:
                     self.get_logger().info(text)
+
+        def _publish_slice(self):
+            """The kernel slice at the current heading (3-D grid, one periodic axis; off the hot path)."""
+            flt, st, pub = self.filter, self._state, self._slice_pub
+            act = getattr(flt, "_active", None) if flt is not None else None
+            if pub is None or act is None or st is None:
+                return
+            g = act.vg.grid
+            per = [d for d in range(g.ndim) if g.periodic[d]]
+            if g.ndim != 3 or len(per) != 1 or len(st[0]) != 3 or not math.isfinite(st[0][per[0]]):
+                return
+            plane = tuple(d for d in range(3) if d != per[0])
+            try:
+                pub.publish(act.vg, float(st[0][per[0]]), heading_axis=per[0], plane_axes=plane)
+            except ValueError as exc:
+                self.get_logger().warning(f"kernel slice not published: {exc}", throttle_duration_sec=30.0)
 
         def _publish_diagnostics(self):
             """ERROR: configure failed (the message says what to fix) or no grid; WARN: a fault in the

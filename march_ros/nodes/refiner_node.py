@@ -14,6 +14,17 @@ Interfaces (node name ``refiner``; ``~`` = ``/refiner``):
 * service ``~/refine`` (``march_ros/srv/Refine``): re-refine with overrides
   (empty / 0 fields keep the node's value; ``force`` recomputes even when the
   result is cached). Answers ``BUSY`` at once while another refinement runs.
+* topic ``~/obstacles`` (std_msgs/String, a JSON object): run-time obstacles of a
+  problem with ``nominal.type: obstacles``. ``{"add": [obstacle, ...]}``,
+  ``{"remove": [name, ...]}`` or ``{"replace": [obstacle, ...]}``, each obstacle
+  as in the problem file (``{name, circle: {center, radius}}`` or ``{name, box:
+  {lo, hi}}``). Changes are applied one after another in a worker thread. An
+  addition refines warm-started from the served grid (``V0 = min(V_current,
+  l_new)``, the march on the changed region); a removal or replacement
+  refines from the failure margin (or reloads a cached result). The served grid
+  stays published until the new one is certified; a change whose refinement
+  fails is dropped (logged) and the obstacles stay as they were. A malformed
+  message is logged with the reason and ignored.
 * action ``~/refine`` (``march_ros/action/Refine``): the same with feedback
   (at most 10 Hz, plus the first iteration) and cancel (result ``CANCELED``).
   **Busy policy:** a goal sent while a refinement runs is *rejected* (the
@@ -40,8 +51,10 @@ and can be configured again after ``ros2 param set``.
 from __future__ import annotations
 
 import copy
+import json
 import math
 import os
+import queue
 import signal
 import sys
 import threading
@@ -50,6 +63,7 @@ import traceback
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import rclpy
 from builtin_interfaces.msg import Time as TimeMsg
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
@@ -62,12 +76,14 @@ from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackRet
 from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import String
 
 from march_ros.action import Refine as RefineAction
 from march_ros.finite_differences import SCHEMES
 from march_ros.msg import ValueGrid as ValueGridMsg
 from march_ros.nodes.conversions import value_grid_to_msg
 from march_ros.nodes.params import check_node_parameters
+from march_ros.obstacles import parse_obstacles
 from march_ros.problem import NOMINAL_TYPES, RefineProblem, load_config
 from march_ros.ros_env import apply_loopback_env, source_root
 from march_ros.solvers import SOLVERS, Cancelled
@@ -236,6 +252,12 @@ class RefinerNode(LifecycleNode):
         self._action = ActionServer(self, RefineAction, "~/refine", execute_callback=self._on_execute,
                                     goal_callback=self._on_goal, cancel_callback=self._on_cancel,
                                     callback_group=self._cb)
+        self._obstacles = None                  # run-time obstacles (None = the problem file's)
+        self._obstacle_jobs: queue.Queue = queue.Queue()
+        self._obstacle_thread = threading.Thread(target=self._obstacle_worker, name="refiner-obstacles",
+                                                 daemon=True)
+        self._obstacle_thread.start()
+        self.create_subscription(String, "~/obstacles", self._on_obstacles, 10, callback_group=self._cb)
 
     def _publish_diagnostics(self) -> None:
         """ERROR while the last configure failed (with what to fix), WARN while no grid is served yet
@@ -366,11 +388,14 @@ class RefinerNode(LifecycleNode):
                 f"parameter grid_shape: must have {n} entries (one per state axis "
                 f"{list(base.dynamics.axis_names)}), got {shape}; fix it or set [] for the config file's grid")
         try:
-            return base.with_overrides(solver=p["solver"] or None, scheme=p["scheme"] or None,
-                                       grid_shape=shape, eps=p["eps"] or None,
-                                       tol=float(p["tol"]) if p["tol"] >= 0 else None)
+            problem = base.with_overrides(solver=p["solver"] or None, scheme=p["scheme"] or None,
+                                          grid_shape=shape, eps=p["eps"] or None,
+                                          tol=float(p["tol"]) if p["tol"] >= 0 else None)
         except Exception as exc:
             raise RequestError(f"parameters solver/scheme/eps/tol/grid_shape: {exc}") from None
+        if self._obstacles is not None and problem.nominal["type"] == "obstacles":
+            problem = problem.with_obstacles(self._obstacles)
+        return problem
 
     @staticmethod
     def _problem_for_request(base: RefineProblem, req) -> RefineProblem:
@@ -571,8 +596,10 @@ class RefinerNode(LifecycleNode):
         return Outcome(OK, "", vg.kernel_cells, int(m.get("hamiltonians", 0)), int(m.get("iterations", 0)),
                        float(m.get("wall_time", 0.0)), str(m.get("problem_hash", "")), path, from_cache)
 
-    def _refine(self, problem: RefineProblem, force: bool, progress, origin: str) -> Outcome:
-        """Serve ``problem`` from the cache or solve it; publish only a good result.
+    def _refine(self, problem: RefineProblem, force: bool, progress, origin: str,
+                solve_kwargs: dict | None = None) -> Outcome:
+        """Serve ``problem`` from the cache or solve it (``solve_kwargs``: a warm start, see
+        :meth:`RefineProblem.solve`); publish only a good result.
 
         The caller holds ``self._busy``."""
         log = self.get_logger()
@@ -600,7 +627,7 @@ class RefinerNode(LifecycleNode):
             return True
 
         try:
-            result = problem.solve(progress=on_iteration)
+            result = problem.solve(progress=on_iteration, **(solve_kwargs or {}))
         except Cancelled:
             st = last["stats"]
             it = (st.iteration + 1) if st is not None else 0
@@ -687,6 +714,88 @@ class RefinerNode(LifecycleNode):
             return Outcome(INVALID_REQUEST, str(exc))
         self._running = f"{origin} {problem.problem_hash()}"
         return self._refine(problem, bool(req.force), progress, origin)
+
+    # ------------------------------------------------------------ obstacles
+    def _on_obstacles(self, msg) -> None:
+        """Check the form of an obstacle change and queue it (applied by the obstacle worker)."""
+        try:
+            change = json.loads(msg.data)
+        except json.JSONDecodeError as exc:
+            self.get_logger().error(f"obstacles: ignoring a message that is not JSON ({exc}); give "
+                                    '{"add": [...]}, {"remove": [names]} or {"replace": [...]}')
+            return
+        if not isinstance(change, dict) or len(change) != 1 or next(iter(change)) not in ("add", "remove",
+                                                                                          "replace"):
+            self.get_logger().error(f"obstacles: ignoring {msg.data[:200]!r}: give exactly one of "
+                                    '{"add": [...]}, {"remove": [names]} or {"replace": [...]}')
+            return
+        self._obstacle_jobs.put(change)
+
+    def _obstacle_worker(self) -> None:
+        while True:
+            change = self._obstacle_jobs.get()
+            if change is None:
+                return
+            try:
+                self._apply_obstacles(change)
+            except Exception:  # never kill the worker
+                self.get_logger().error("obstacles: unexpected error:\n" + traceback.format_exc())
+
+    def _apply_obstacles(self, change: dict) -> None:
+        log = self.get_logger()
+        kind, items = next(iter(change.items()))
+        with self._busy:
+            self._running = f"obstacles {kind}"
+            try:
+                if not self._configured:
+                    log.error(f"obstacles {kind}: the node is not configured; change ignored")
+                    return
+                try:
+                    base = self._problem_from_parameters()
+                except RequestError as exc:
+                    log.error(f"obstacles {kind}: {exc}; change ignored")
+                    return
+                if base.nominal["type"] != "obstacles":
+                    log.error(f"obstacles {kind}: the problem's nominal.type is {base.nominal['type']!r}; "
+                              "run-time obstacles need nominal.type obstacles; change ignored")
+                    return
+                current = base.obstacles()
+                try:
+                    if kind == "remove":
+                        if not isinstance(items, list) or not all(isinstance(n, str) for n in items):
+                            raise ValueError('"remove": give a list of obstacle names')
+                        missing = sorted(set(items) - {o.name for o in current})
+                        if missing:
+                            raise ValueError(f"no obstacle named {missing}; present: {[o.name for o in current]}")
+                        new_list = [o for o in current if o.name not in set(items)]
+                    elif kind == "add":
+                        if not isinstance(items, list):
+                            raise ValueError('"add": give a list of obstacles')
+                        new_list = parse_obstacles([o.to_dict() for o in current] + items, field="obstacles")
+                    else:
+                        new_list = parse_obstacles(items, field="obstacles")
+                except ValueError as exc:
+                    log.error(f"obstacles {kind}: {exc}; change ignored")
+                    return
+                new = base.with_obstacles(new_list)
+                warm = None
+                with self._grid_lock:
+                    vg = self._grid
+                if kind == "add" and vg is not None and vg.meta.get("problem_hash") == base.problem_hash():
+                    floor = float((vg.meta.get("settings") or {}).get("band_floor", 0.0))
+                    warm = {"initial_values": np.minimum(vg.values, new.initial_values()),
+                            "warm_from": vg.values, "warm_floor": floor}
+                origin = f"obstacles {kind}" + (f" (warm-started from {base.problem_hash()})" if warm else "")
+                out = self._refine(new, force=False, progress=None, origin=origin, solve_kwargs=warm)
+                if out.code == OK:
+                    self._obstacles = new_list
+                    log.info(f"obstacles {kind}: now {[o.name for o in new_list]}; grid {out.problem_hash} "
+                             f"({'from cache' if out.from_cache else f'{out.hamiltonians} Hamiltonians'})")
+                else:
+                    log.error(f"obstacles {kind}: {CODE_NAMES[out.code]}: {out.msg}; the obstacles stay "
+                              f"{[o.name for o in current]}")
+            finally:
+                self._running = ""
 
     # ------------------------------------------------------------ service
     def _on_service(self, req, resp):

@@ -138,3 +138,58 @@ def test_filter_refuses_a_mapping_of_the_wrong_length(launch_node):
         "-p", "system:=unicycle", "-p", "command_message:=twist", "-p", "control_fields:=[linear.x, heading]"],
         name="filter_bad_field")
     flt2.wait_for_log(r"configure failed: parameter control_fields: unknown field\(s\) \['heading'\]", timeout=60)
+
+
+CRATE = {"name": "crate", "box": {"lo": [-0.2, -0.15], "hi": [0.0, 0.15]}}  # on the straight path, before the pillar
+
+
+def test_obstacle_appearing_in_the_path_is_avoided(launch_node, rclpy_node, ros_env, tmp_path):
+    """refiner (config/unicycle.yaml, 31x31x24) -> filter; once the robot moves, a box appears on its
+    straight path (~1 m ahead, ~4.5 s of driving): the refiner re-refines warm-started, the filter
+    swaps the grid in and the robot hits neither the box nor the pillar."""
+    from nav_msgs.msg import Odometry
+    from std_msgs.msg import String
+
+    from march_ros.nodes.standard_messages import odometry_to_state
+    from march_ros.problem import RefineProblem
+
+    node, executor = rclpy_node
+    params = RefineProblem.from_file(CONFIG).dynamics.params
+    refiner = launch_node("march_ros.nodes.refiner_node", ros_args=[
+        "-p", f"config_file:={CONFIG}", "-p", f"grid_shape:=[{SHAPE[0]}, {SHAPE[1]}, {SHAPE[2]}]",
+        "-p", f"output_dir:={tmp_path / 'grids'}"])
+    pf = tmp_path / "params.yaml"
+    pf.write_text(yaml.safe_dump({
+        "cbf_filter": {"ros__parameters": {
+            "system": "unicycle", "system_params_json": json.dumps(params), "state_message": "odometry",
+            "command_message": "twist", "margin": MARGIN}},
+        "unicycle_plant": {"ros__parameters": {
+            "config": CONFIG, "initial_state": [-1.2, 0.0, 0.0], "wait_for_command": True, "rate": 50.0,
+            "duration": 20.0, "extra_obstacles": json.dumps([CRATE])}}}))
+    flt = launch_node("march_ros.nodes.filter_node", ros_args=["--params-file", str(pf)])
+    first = flt.wait_for_log(r"accepted ValueGrid: .*problem_hash=(\w+)", timeout=240).group(1)
+    odom = []
+    node.create_subscription(Odometry, "odom", lambda m: odom.append(odometry_to_state(m)), 50)
+    pub = node.create_publisher(String, "/refiner/obstacles", 10)
+    plant = launch_node("march_ros.nodes.unicycle_plant", ros_args=["--params-file", str(pf)])
+    launch_node("march_ros.nodes.unicycle_nominal", ros_args=["-p", f"waypoints:={GOAL}"])
+    deadline = time.monotonic() + 120
+    while not (odom and odom[-1][0] > -1.15):   # the robot moves
+        executor.spin_once(timeout_sec=0.02)
+        assert time.monotonic() < deadline and plant.alive(), plant.log_text()[-3000:]
+    assert pub.get_subscription_count() > 0
+    pub.publish(String(data=json.dumps({"add": [CRATE]})))
+    x_added = odom[-1][0]
+    m = flt.wait_for_log(r"accepted ValueGrid: .*problem_hash=(?!" + first + r")(\w+)", timeout=60)
+    t_end = time.monotonic() + 0.5   # drain the queued odometry: an upper bound of x at the swap
+    while time.monotonic() < t_end:
+        executor.spin_once(timeout_sec=0.01)
+    x_swapped = max(s[0] for s in odom)
+    refiner.wait_for_log(r"obstacles add \(warm-started from " + first, timeout=5)
+    summary = _summary(plant, timeout=120)
+    print(f"\nobstacle appears at x={x_added:.3f}, grid {m.group(1)} in the filter at x={x_swapped:.3f}: {summary}")
+    assert x_swapped < -0.4      # swapped in while the robot was still well before the box (x >= -0.2)
+    assert summary["collisions"] == 0 and summary["min_margin"] >= 0, summary
+    assert summary["timeout_episodes"] == 0, summary
+    assert summary["final_state"][0] > 0.0   # it got past the box (x <= 0) on its way to the goal
+    assert "Traceback" not in flt.log_text() + refiner.log_text()

@@ -74,6 +74,12 @@ def test_margin_and_clip_from_the_problem_file():
     assert model.clip([0.15, -0.2]) == ([0.15, -0.2], False)
     with pytest.raises(ValueError, match="needs system.name unicycle"):
         UnicycleModel(str(REPO_ROOT / "config" / "cruise.yaml"))
+    crate = {"name": "crate", "box": {"lo": [-0.2, -0.15], "hi": [0.0, 0.15]}}
+    more = UnicycleModel(CONFIG, [crate])
+    assert [o.name for o in more.obstacles] == ["pillar", "crate"]
+    assert more.margin((-0.1, 0.0, 0.0)) == pytest.approx(-0.1) and model.margin((-0.1, 0.0, 0.0)) > 0.3
+    with pytest.raises(ValueError, match=r"extra_obstacles\[0\].box"):
+        UnicycleModel(CONFIG, [{"box": {"lo": [0, 0]}}])
 
 
 def test_goal_seeking_law_and_waypoints():

@@ -48,6 +48,7 @@ with a message naming it):
 (false), ``log_file`` (''), ``config`` ('unicycle.yaml'), ``watchdog_turn`` (+1 =
 left, -1 = right), ``odom_topic`` ('odom'), ``cmd_vel_topic`` ('cmd_vel'),
 ``stamped`` (false), ``collisions_topic`` ('collisions'), ``frame_id`` ('odom'),
+``extra_obstacles`` ('[]': a JSON list of more obstacles for the collision count),
 ``child_frame_id`` ('base_link'), ``executor`` ('single').
 """
 from __future__ import annotations
@@ -85,7 +86,7 @@ def watchdog_action(system, turn: float = 1.0) -> tuple[float, float]:
 class UnicycleModel:
     """The ROS-free part of the plant: the system and obstacles of a problem file, clipping, the margin."""
 
-    def __init__(self, config: str = "unicycle.yaml"):
+    def __init__(self, config: str = "unicycle.yaml", extra_obstacles=()):
         from march_ros.problem import RefineProblem
 
         problem = RefineProblem.from_file(RefineProblem.resolve_path(config))
@@ -94,7 +95,9 @@ class UnicycleModel:
                              "the unicycle plant needs system.name unicycle")
         self.problem = problem
         self.system = problem.dynamics
-        self.obstacles = problem.obstacles()
+        from march_ros.obstacles import parse_obstacles
+
+        self.obstacles = problem.obstacles() + parse_obstacles(list(extra_obstacles), field="extra_obstacles")
         self.u_lo = np.asarray(self.system.control_lo, dtype=float)
         self.u_hi = np.asarray(self.system.control_hi, dtype=float)
 
@@ -121,6 +124,8 @@ PLANT_PARAMETERS = {
     "wait_for_command": (False, "hold the initial state until a command arrives"),
     "log_file": ("", "CSV trajectory file t,x,y,theta,v,omega,margin written at the end ('' = none)"),
     "config": ("unicycle.yaml", "problem file with the system parameters and the obstacles"),
+    "extra_obstacles": ("[]", "more obstacles for the collision count, a JSON list in the problem file's form "
+                              "(e.g. ones a run adds to the refiner later; counted from the start)"),
     "watchdog_turn": (1.0, "turn direction of the watchdog's tightest circle (+1 = left, -1 = right)"),
     "odom_topic": ("odom", "nav_msgs/Odometry output topic"),
     "cmd_vel_topic": ("cmd_vel", "command input topic (geometry_msgs/Twist, or TwistStamped if stamped)"),
@@ -172,9 +177,13 @@ def main(argv: list[str] | None = None) -> int:
             if len(p["initial_state"]) != 3:
                 raise ValueError(f"parameter initial_state: give [x, y, theta], got {p['initial_state']}")
             try:
-                self.model = UnicycleModel(p["config"])
+                extra = json.loads(p["extra_obstacles"] or "[]")
+            except json.JSONDecodeError as exc:
+                raise ValueError(f"parameter extra_obstacles: not JSON ({exc})") from None
+            try:
+                self.model = UnicycleModel(p["config"], extra if isinstance(extra, list) else [extra])
             except (OSError, ValueError) as exc:
-                raise ValueError(f"parameter config: {exc}") from None
+                raise ValueError(f"parameter config/extra_obstacles: {exc}") from None
             self.dt = 1.0 / p["rate"]
             self.u_safe = watchdog_action(self.model.system, p["watchdog_turn"])
             x0 = p["initial_state"]

@@ -9,6 +9,10 @@ config/quadcopter_neural.yaml on the small grid, the filter runs with
 cruise ones (plot: z(t) with the 1..9 m band, phi(t) and the thrusts;
 default out/demo_quadcopter.png; exit 1 if z ever left 1 <= z <= 9).
 
+``python -m march_ros.demo --system unicycle [--duration 25] [--no-filter]`` runs the unicycle
+ground robot with standard messages and a box that appears on its path
+(:mod:`march_ros.demo_unicycle`; figure out/demo_unicycle.png; exit 1 on a collision).
+
 Starts the grid publisher, the cbf_filter, the aggressive nominal controller
 and the cruise plant as separate processes (march_ros.launcher), listens to
 ``filter_status`` to count interventions and fallbacks, prints a summary
@@ -123,9 +127,15 @@ def plot_quadcopter_demo(traj: np.ndarray, path: str, title: str, band=(1.0, 9.0
 
 
 def main(argv: list[str] | None = None) -> int:
+    raw = sys.argv[1:] if argv is None else list(argv)
+    for i, a in enumerate(raw):  # the unicycle demo has flags of its own
+        if a == "--system=unicycle" or (a == "--system" and raw[i + 1:i + 2] == ["unicycle"]):
+            from .demo_unicycle import main as unicycle_main
+
+            return unicycle_main(raw[:i] + raw[i + (1 if "=" in a else 2):])
     ap = argparse.ArgumentParser(prog="python -m march_ros.demo", description=__doc__.splitlines()[0])
-    ap.add_argument("--system", choices=("cruise", "quadcopter"), default="cruise",
-                    help="which closed loop (default cruise)")
+    ap.add_argument("--system", choices=("cruise", "quadcopter", "unicycle"), default="cruise",
+                    help="which closed loop (default cruise; unicycle: see python -m march_ros.demo_unicycle -h)")
     ap.add_argument("--duration", type=float, default=None,
                     help="simulated seconds (default 20 cruise, 10 quadcopter)")
     ap.add_argument("--rate", type=float, default=100.0, help="plant rate in Hz (default 100)")

@@ -17,6 +17,7 @@ set(msg_files
 )
 set(srv_files
   "srv/Refine.srv"
+  "srv/Obstacles.srv"
 )
 set(action_files
   "action/Refine.action"

@@ -4,7 +4,8 @@ The refiner serves config/unicycle.yaml on 31x31x24. An added box refines
 warm-started from the served grid: the next latched grid is certified, has the
 new problem hash and is negative inside the box at every heading. Removing the
 box gives back the first problem (the same hash and kernel).
-Malformed changes are logged and ignored; the node keeps serving.
+Malformed changes are logged and ignored; the node keeps serving. The
+``~/obstacles`` service answers with the outcome and the obstacle names.
 """
 from __future__ import annotations
 
@@ -59,7 +60,7 @@ def test_add_and_remove_an_obstacle_at_run_time(launch_node, rclpy_node, tmp_pat
     # malformed changes: logged, ignored
     pub.publish(String(data="not json"))
     pub.publish(String(data=json.dumps({"remove": ["nothing"]})))
-    proc.wait_for_log(r"obstacles: ignoring a message that is not JSON", timeout=20)
+    proc.wait_for_log(r"obstacles: ignoring a message: not JSON", timeout=20)
     proc.wait_for_log(r"obstacles remove: no obstacle named \['nothing'\]", timeout=20)
     # add a box: warm-started, certified, negative inside the box
     pub.publish(String(data=json.dumps({"add": [CRATE]})))
@@ -82,4 +83,30 @@ def test_add_and_remove_an_obstacle_at_run_time(launch_node, rclpy_node, tmp_pat
     assert third.problem_hash == first.problem_hash and third.certified
     assert third.kernel_cells == first.kernel_cells
     proc.wait_for_log(r"obstacles remove: now \['pillar'\]; grid " + first.problem_hash, timeout=20)
+    # the service: a malformed change and an unknown name are INVALID_REQUEST; an addition answers with
+    # the new grid once it is certified and published
+    from march_ros.srv import Obstacles
+
+    cli = node.create_client(Obstacles, "/refiner/obstacles")
+    assert cli.wait_for_service(timeout_sec=30)
+
+    def call(change):
+        fut = cli.call_async(Obstacles.Request(change_json=change))
+        deadline = time.monotonic() + 120
+        while not fut.done():
+            executor.spin_once(timeout_sec=0.05)
+            assert time.monotonic() < deadline and proc.alive(), proc.log_text()[-3000:]
+        return fut.result()
+
+    R = Obstacles.Response
+    bad = call("{\"move\": []}")
+    assert bad.error_code == R.INVALID_REQUEST and "exactly one of" in bad.error_msg
+    unknown = call(json.dumps({"remove": ["nothing"]}))
+    assert unknown.error_code == R.INVALID_REQUEST and "no obstacle named ['nothing']" in unknown.error_msg
+    assert list(unknown.obstacles) == ["pillar"]
+    added = call(json.dumps({"add": [CRATE]}))
+    assert added.error_code == R.OK and added.problem_hash == second.problem_hash, added.error_msg
+    assert list(added.obstacles) == ["pillar", "crate"] and added.kernel_cells == second.kernel_cells
+    fourth = _next_grid(executor, got, 4, proc)
+    assert fourth.problem_hash == second.problem_hash
     assert proc.alive() and "Traceback" not in proc.log_text()

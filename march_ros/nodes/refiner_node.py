@@ -25,6 +25,10 @@ Interfaces (node name ``refiner``; ``~`` = ``/refiner``):
   stays published until the new one is certified; a change whose refinement
   fails is dropped (logged) and the obstacles stay as they were. A malformed
   message is logged with the reason and ignored.
+* service ``~/obstacles`` (``march_ros/srv/Obstacles``): the same change as
+  ``change_json``, answered once it is applied (in order with the topic's), with
+  the Refine codes (``INVALID_REQUEST`` for a malformed change or an unknown
+  name), the new grid's hash and the obstacle names in force.
 * action ``~/refine`` (``march_ros/action/Refine``): the same with feedback
   (at most 10 Hz, plus the first iteration) and cancel (result ``CANCELED``).
   **Busy policy:** a goal sent while a refinement runs is *rejected* (the
@@ -87,6 +91,7 @@ from march_ros.obstacles import parse_obstacles
 from march_ros.problem import NOMINAL_TYPES, RefineProblem, load_config
 from march_ros.ros_env import apply_loopback_env, source_root
 from march_ros.solvers import SOLVERS, Cancelled
+from march_ros.srv import Obstacles as ObstaclesSrv
 from march_ros.srv import Refine as RefineSrv
 from march_ros.systems import BUILTIN_SYSTEMS
 from march_ros.value_grid import ValueGrid
@@ -258,6 +263,8 @@ class RefinerNode(LifecycleNode):
                                                  daemon=True)
         self._obstacle_thread.start()
         self.create_subscription(String, "~/obstacles", self._on_obstacles, 10, callback_group=self._cb)
+        self._obstacle_srv = self.create_service(ObstaclesSrv, "~/obstacles", self._on_obstacles_service,
+                                                 callback_group=self._cb)
 
     def _publish_diagnostics(self) -> None:
         """ERROR while the last configure failed (with what to fix), WARN while no grid is served yet
@@ -716,32 +723,71 @@ class RefinerNode(LifecycleNode):
         return self._refine(problem, bool(req.force), progress, origin)
 
     # ------------------------------------------------------------ obstacles
+    @staticmethod
+    def _parse_change(text: str) -> dict:
+        """The JSON obstacle change ``text`` checked for its form; RequestError says what is wrong."""
+        try:
+            change = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise RequestError(f"not JSON ({exc}); give "
+                               '{"add": [...]}, {"remove": [names]} or {"replace": [...]}') from None
+        if not isinstance(change, dict) or len(change) != 1 or next(iter(change)) not in ("add", "remove",
+                                                                                          "replace"):
+            raise RequestError(f"{text[:200]!r}: give exactly one of "
+                               '{"add": [...]}, {"remove": [names]} or {"replace": [...]}')
+        return change
+
     def _on_obstacles(self, msg) -> None:
         """Check the form of an obstacle change and queue it (applied by the obstacle worker)."""
         try:
-            change = json.loads(msg.data)
-        except json.JSONDecodeError as exc:
-            self.get_logger().error(f"obstacles: ignoring a message that is not JSON ({exc}); give "
-                                    '{"add": [...]}, {"remove": [names]} or {"replace": [...]}')
+            change = self._parse_change(msg.data)
+        except RequestError as exc:
+            self.get_logger().error(f"obstacles: ignoring a message: {exc}")
             return
-        if not isinstance(change, dict) or len(change) != 1 or next(iter(change)) not in ("add", "remove",
-                                                                                          "replace"):
-            self.get_logger().error(f"obstacles: ignoring {msg.data[:200]!r}: give exactly one of "
-                                    '{"add": [...]}, {"remove": [names]} or {"replace": [...]}')
-            return
-        self._obstacle_jobs.put(change)
+        self._obstacle_jobs.put((change, None))
+
+    def _on_obstacles_service(self, req, resp):
+        """``~/obstacles`` service: the same change, answered when it is applied (in queue order)."""
+        try:
+            change = self._parse_change(req.change_json)
+        except RequestError as exc:
+            self.get_logger().error(f"obstacles service: INVALID_REQUEST: {exc}")
+            out, names = Outcome(INVALID_REQUEST, str(exc)), []
+        else:
+            done = threading.Event()
+            box = {}
+            self._obstacle_jobs.put((change, (done, box)))
+            done.wait()
+            out, names = box["out"], box["names"]
+        resp.error_code, resp.error_msg = out.code, out.msg
+        resp.problem_hash, resp.output_path, resp.from_cache = out.problem_hash, out.output_path, bool(out.from_cache)
+        resp.kernel_cells, resp.hamiltonians = int(out.kernel_cells), int(out.hamiltonians)
+        resp.wall_time = float(out.wall_time)
+        resp.obstacles = list(names)
+        return resp
 
     def _obstacle_worker(self) -> None:
         while True:
-            change = self._obstacle_jobs.get()
-            if change is None:
-                return
+            change, reply = self._obstacle_jobs.get()
             try:
-                self._apply_obstacles(change)
-            except Exception:  # never kill the worker
+                out = self._apply_obstacles(change)
+            except Exception as exc:  # never kill the worker
                 self.get_logger().error("obstacles: unexpected error:\n" + traceback.format_exc())
+                out = Outcome(FAILED, f"unexpected error: {type(exc).__name__}: {exc}")
+            if reply is not None:
+                done, box = reply
+                box["out"], box["names"] = out, self._obstacle_names()
+                done.set()
 
-    def _apply_obstacles(self, change: dict) -> None:
+    def _obstacle_names(self) -> list:
+        if self._obstacles is not None:
+            return [o.name for o in self._obstacles]
+        try:
+            return [o.name for o in self._problem_from_parameters().obstacles()]
+        except Exception:
+            return []
+
+    def _apply_obstacles(self, change: dict) -> Outcome:
         log = self.get_logger()
         kind, items = next(iter(change.items()))
         with self._busy:
@@ -749,16 +795,18 @@ class RefinerNode(LifecycleNode):
             try:
                 if not self._configured:
                     log.error(f"obstacles {kind}: the node is not configured; change ignored")
-                    return
+                    return Outcome(FAILED, f"node is not configured; trigger the lifecycle transition "
+                                           f"'configure' of /{NODE_NAME} first")
                 try:
                     base = self._problem_from_parameters()
                 except RequestError as exc:
                     log.error(f"obstacles {kind}: {exc}; change ignored")
-                    return
+                    return Outcome(FAILED, str(exc))
                 if base.nominal["type"] != "obstacles":
-                    log.error(f"obstacles {kind}: the problem's nominal.type is {base.nominal['type']!r}; "
-                              "run-time obstacles need nominal.type obstacles; change ignored")
-                    return
+                    msg = (f"the problem's nominal.type is {base.nominal['type']!r}; run-time obstacles need "
+                           "nominal.type obstacles")
+                    log.error(f"obstacles {kind}: {msg}; change ignored")
+                    return Outcome(INVALID_REQUEST, msg)
                 current = base.obstacles()
                 try:
                     if kind == "remove":
@@ -776,7 +824,7 @@ class RefinerNode(LifecycleNode):
                         new_list = parse_obstacles(items, field="obstacles")
                 except ValueError as exc:
                     log.error(f"obstacles {kind}: {exc}; change ignored")
-                    return
+                    return Outcome(INVALID_REQUEST, str(exc))
                 new = base.with_obstacles(new_list)
                 warm = None
                 with self._grid_lock:
@@ -794,6 +842,7 @@ class RefinerNode(LifecycleNode):
                 else:
                     log.error(f"obstacles {kind}: {CODE_NAMES[out.code]}: {out.msg}; the obstacles stay "
                               f"{[o.name for o in current]}")
+                return out
             finally:
                 self._running = ""
 

@@ -65,7 +65,6 @@ import os
 import sys
 import time
 
-from march_ros.ros_env import apply_loopback_env
 from march_ros.nodes.executors import make_executor
 from march_ros.nodes.params import check_node_parameters
 from march_ros.nodes.standard_messages import (CONTROL_FIELDS, STATE_FIELDS, UNICYCLE_CONTROL_FIELDS,
@@ -246,7 +245,6 @@ def _spawn_grid_receiver():
 
 
 def main(argv: list[str] | None = None) -> int:
-    apply_loopback_env()
     grid_rx_proc = _spawn_grid_receiver()
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -524,7 +522,8 @@ def main(argv: list[str] | None = None) -> int:
                                         f"(problem_hash {old})")
                 return
             try:
-                summary = flt.set_grid(vg)  # counts its own rejections
+                # the receiver recomputed the certificate from the values (off this process's GIL)
+                summary = flt.set_grid(vg, verified=vg.meta.pop("receiver_certificate", None))
             except ValueError as exc:
                 self.get_logger().error(f"rejected ValueGrid message: {exc}; keeping the last good grid "
                                         f"(problem_hash {old})")

@@ -56,7 +56,9 @@ def test_filtered_loop_stays_in_the_band(x0, phase, ros_env, tmp_path, rclpy_nod
     assert len(moving) >= summary["steps"] * 0.5  # (the plant counted every command it got)
     n_int = sum(s.intervened for s in moving)
     assert n_int > 50, [s.reason for s in moving[:20]]
-    assert {s.reason for s in moving} <= {"ok", "inactive", "qp_infeasible"}, {s.reason for s in moving}
+    # (a nominal later than nominal_timeout is answered with the filtered fallback: stale_nominal)
+    assert {s.reason for s in moving} <= {"ok", "inactive", "qp_infeasible", "stale_nominal"}, \
+        {s.reason for s in moving}
     assert all(s.constraint_slack >= -1e-6 for s in moving if s.reason == "ok")
     print(f"interventions {n_int} of {len(moving)} filtered commands")
     assert summary["commands"] >= summary["steps"] * 0.9 and summary["bad_commands"] == 0

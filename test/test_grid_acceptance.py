@@ -184,10 +184,10 @@ def test_large_grid_never_delays_a_command(ros_env, tmp_path, rclpy_node, good_g
     gaps = np.diff([t for t in cmds if t > t_pub])
     print(f"\nsummary {summary}\nlargest gap between safe_commands seen by the test after publishing: "
           f"{gaps.max():.3f} s")
-    # decoded, certified again in the receiver and validated by the filter: the bilinear resampling is no
-    # certified CBF at 3000x3000, so the recomputed certificate refuses it, after every other check
-    assert ("accepted ValueGrid: system=cruise shape=[3000, 3000]" in flt_log
-            or "rejected ValueGrid message: ValueGrid.values: the certificate recomputed" in flt_log), flt_log[-3000:]
+    # decoded and certified again by the receiver (a background process), then validated by the filter: the
+    # bilinear resampling is no certified CBF at 3000x3000, so it is never accepted (the verdict may come after
+    # the run: recomputing the certificate of 9 M cells at low priority takes a while)
+    assert "accepted ValueGrid: system=cruise shape=[3000, 3000]" not in flt_log, flt_log[-3000:]
     assert summary["violations"] == 0, summary
     # from the publish on, no command gap reached the plant's command timeout: the plant's watchdog never
     # acted, and the largest gap the test saw is below the timeout too

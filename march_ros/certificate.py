@@ -88,7 +88,6 @@ def certify(grid: Grid, dynamics: ControlAffineDynamics, values: np.ndarray, sch
                        unsafe_kernel_cells=unsafe, constraint_checked=constraint is not None)
 
 
-
 def failure_side_depth(grid: Grid, values: np.ndarray, radius: int) -> float:
     """How deep the failure side must be resolved: ``radius`` cells of the boundary's slope.
 

@@ -8,7 +8,7 @@ from typing import Callable
 import numpy as np
 
 from .. import dilation
-from ..certificate import failure_side_depth
+from ..certificate import certified_region, failure_side_depth
 from ..dynamics import ControlAffineDynamics
 from ..grid import Grid
 from ..hamiltonian import DISSIPATIONS, HamiltonianEvaluator
@@ -181,10 +181,8 @@ class Solver:
         """Flat mask of the cells a certified result must hold non-leaky: ``V > -below`` (the whole
         superlevel set and the failure side down to the band floor; with ``outside_cells`` that
         side only within the tube). No upper limit: ``eps`` is never part of it."""
-        region = values > -self.below
-        if self.reach is not None:
-            region &= dilation.near_kernel_mask(self.grid, self.reach, values)
-        return region
+        shaped = values.reshape(self.grid.shape)
+        return certified_region(self.grid, shaped, self.below, self.reach).reshape(-1)
 
     def in_reach(self, cells: np.ndarray, values: np.ndarray) -> np.ndarray:
         """Those of ``cells`` within ``outside_cells`` of a kernel cell (all of them when unset)."""

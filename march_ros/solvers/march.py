@@ -73,9 +73,9 @@ class BoundaryMarch(Solver):
         if certified is not None:
             certified = self.check_mask(certified, "certified")
         prev = None if warm_from is None else self.check_values(warm_from).reshape(-1)
-        q = self._band_cells(v, certified) if prev is None else self._changed_cells(v, prev, certified)
-        kernel = int(np.count_nonzero(v >= 0))
         mark = np.zeros(self.grid.size, dtype=bool)
+        q = self._band_cells(v, certified) if prev is None else self._changed_cells(v, prev, certified, mark)
+        kernel = int(np.count_nonzero(v >= 0))
         stats: list[IterationStats] = []
         bar = self._bar()
         stop = "max_iterations"
@@ -154,13 +154,13 @@ class BoundaryMarch(Solver):
             band &= ~certified
         return np.flatnonzero(band)
 
-    def _changed_cells(self, v: np.ndarray, prev: np.ndarray, certified: np.ndarray | None) -> np.ndarray:
+    def _changed_cells(self, v: np.ndarray, prev: np.ndarray, certified: np.ndarray | None,
+                       mark: np.ndarray) -> np.ndarray:
         """Q_0 of a warm start: the cells above the floor that differ from ``prev`` and the cells whose
         stencil holds one (not in C)."""
         changed = np.flatnonzero(v != prev)
         if changed.size == 0:
             return changed
-        mark = np.zeros(self.grid.size, dtype=bool)
         near = self.band_neighbours(changed, v, np.inf, mark)
         cells = np.union1d(near, changed[self.region_mask(v)[changed]])
         if certified is not None and cells.size:
@@ -174,9 +174,10 @@ class BoundaryMarch(Solver):
         cells of the new layer are evaluated too. The march stops at a sweep that finds nothing
         to evaluate (after the first, only a deeper floor adds cells)."""
         old = self.deepen(v)
-        todo = self.region_mask(v) & (last_eval < 0)
+        region = self.region_mask(v)
+        todo = region & (last_eval < 0)
         if old is not None:
-            todo |= self.region_mask(v) & (v <= -old)
+            todo |= region & (v <= -old)
         return np.flatnonzero(todo)
 
     def _check_cells(self, v, mark, last_change, last_eval, last_check: int) -> np.ndarray:

@@ -68,6 +68,23 @@ def _wait(executor, fut, proc, timeout=60.0):
     return fut.result()
 
 
+def _query(executor, client, request, proc, timeout=60.0, resend_every=5.0):
+    """Call an idempotent service (get_state, list/get_parameters), sending the request again when no answer came
+    within ``resend_every`` s: a request sent while the server's endpoints are still matching (a server that just
+    replaced one of the same name) is dropped by DDS, and waiting on it alone would wait forever."""
+    deadline = time.monotonic() + timeout
+    while True:
+        fut = client.call_async(request)
+        resend_at = time.monotonic() + resend_every
+        while not fut.done() and time.monotonic() < min(resend_at, deadline):
+            executor.spin_once(timeout_sec=0.05)
+            assert proc.alive(), f"refiner died:\n{proc.log_text()[-4000:]}"
+        if fut.done():
+            return fut.result()
+        client.remove_pending_request(fut)
+        assert time.monotonic() < deadline, f"no answer within {timeout} s; log:\n{proc.log_text()[-4000:]}"
+
+
 def _latest_grid(node, executor, topic, proc, timeout=30.0) -> ValueGridMsg:
     """Subscribe now (a late joiner) and return the latched grid."""
     got = []
@@ -105,7 +122,7 @@ def _set_param(node, executor, proc, param: Parameter):
         assert cli.wait_for_service(timeout_sec=30)
         req = SetParameters.Request()
         req.parameters = [param.to_parameter_msg()]
-        return _wait(executor, cli.call_async(req), proc).results[0]
+        return _query(executor, cli, req, proc).results[0]  # setting a value twice is harmless
     finally:
         node.destroy_client(cli)
 
@@ -447,7 +464,7 @@ def test_bad_parameter_fails_configure_then_reconfigures(launch_node, rclpy_node
     node, executor = rclpy_node
     get_state = node.create_client(GetState, "/refiner/get_state")
     assert get_state.wait_for_service(timeout_sec=30)
-    st = _wait(executor, get_state.call_async(GetState.Request()), proc)
+    st = _query(executor, get_state, GetState.Request(), proc)
     assert st.current_state.label == "unconfigured"
     resp = _call(node, executor, proc, _request())
     assert resp.error_code == R.FAILED and "not configured" in resp.error_msg
@@ -499,14 +516,14 @@ def test_params_file_runs_node_and_documents_every_parameter(launch_node, rclpy_
     node, executor = rclpy_node
     lst = node.create_client(ListParameters, "/refiner/list_parameters")
     assert lst.wait_for_service(timeout_sec=30)
-    declared = set(_wait(executor, lst.call_async(ListParameters.Request()), proc).result.names)
+    declared = set(_query(executor, lst, ListParameters.Request(), proc).result.names)
     declared -= {"use_sim_time", "start_type_description_service"}
     assert declared == documented, (declared ^ documented)
     get = node.create_client(GetParameters, "/refiner/get_parameters")
     assert get.wait_for_service(timeout_sec=30)
     req = GetParameters.Request()
     req.names = ["tol", "eps", "refine_on_startup", "scheme"]
-    vals = _wait(executor, get.call_async(req), proc).values
+    vals = _query(executor, get, req, proc).values
     assert vals[0].double_value == doc["tol"] and vals[1].double_value == doc["eps"]
     assert vals[2].bool_value is True and vals[3].string_value == "eno2"
     msg = _latest_grid(node, executor, topic, proc)

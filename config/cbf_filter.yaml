@@ -11,6 +11,7 @@ cbf_filter:
     # fallback_command: [0.0]      # blind fallback (no grid yet / no gradient); unset = control-bound midpoint
     fallback_mode: safest          # safest = lookahead planner (one-step bang-bang if lookahead_horizon is 0, docs/filter.md); command = fallback_command
     margin: 0.0                    # CBF offset: keep V - margin >= 0
+    hold_time: 0.03                # [s] longest time one command stays applied (plant period 0.01 + up to 2 periods of loop latency); > 0 checks each command over that hold on the grid's model (docs/filter.md "Sampled data"); 0 = off
     lookahead_horizon: 0.6         # [s] fallback planner horizon (best bang-bang sequence by min(l, V(T))); 0 = one-step bang-bang
     lookahead_segments: 3          # constant pieces per planned sequence, 1..4 ((2^m + 1)^pieces sequences)
     lookahead_dt: 0.1              # [s] largest integration step of the planner's prediction

@@ -75,6 +75,8 @@ class LoopConfig:
     use_filter: bool = True             # False: nominal_command goes straight to the plant
     gamma: float = 1.0
     state_timeout: float = 0.5
+    hold_time: float | None = None      # filter's sampled-data hold (s); None = 3 plant periods (the period
+                                        # plus up to two periods of loop latency)
     fallback_command: tuple = ()        # blind fallback; () = unset: the filter publishes no unchecked
                                         # command (no grid / no state) and the plant's watchdog acts
     trigger: str = "nominal"
@@ -134,6 +136,8 @@ def node_parameters(cfg: LoopConfig, config_file: str, cache_dir: str, trajector
         "refiner": {"config_file": config_file, "output_dir": cache_dir, "publish_topic": "value_grid",
                     "autostart": True, "refine_on_startup": True},
         "cbf_filter": {"system": system, "gamma": cfg.gamma, "state_timeout": cfg.state_timeout,
+                       "hold_time": (3.0 / cfg.rate if getattr(cfg, "hold_time", None) is None
+                                     else float(cfg.hold_time)),
                        "trigger": cfg.trigger, "executor": getattr(cfg, "filter_executor", "single")},
         "nominal_controller": {"phase": cfg.nominal_phase, "period": cfg.nominal_period,
                                "executor": cfg.executor},

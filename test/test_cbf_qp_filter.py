@@ -297,6 +297,9 @@ def test_config_validation_names_the_field():
         (dict(lookahead_segments=0), "lookahead_segments"),
         (dict(lookahead_segments=2.5), "lookahead_segments"),
         (dict(lookahead_dt=0.0), "lookahead_dt"),
+        (dict(hold_time=-0.01), "hold_time"),
+        (dict(hold_time=2.0), "hold_time"),
+        (dict(hold_time=float("nan")), "hold_time"),
         (dict(system="nosuch"), "system"),
         (dict(system_params={"mass": 0.0}), "mass"),
     ]
@@ -459,3 +462,29 @@ def test_stale_nominal_filters_the_fallback_command_never_the_nominal(cruise_gri
     assert sf.filter([5.0, 46.0], [U_MAX], 0.8).checked  # stale state: safest control from the grid
     with pytest.raises(ValueError, match="nominal_timeout"):
         FilterConfig(nominal_timeout=-1.0).validate()
+
+
+def test_hold_check_on_the_kernel_edge(cruise_grid):
+    """The edge start (v, r) = (10.404677, 59.784181) with the nominal at full acceleration: the continuous
+    constraint passes it unchanged (V there is set by r_max, whose gradient does not see braking); the
+    sampled-data condition lowers it to a control whose predicted V over the hold satisfies
+    V(x(s)) >= (1 - gamma s) V(x), still satisfying the continuous constraint; a state deep inside keeps the
+    nominal unchanged."""
+    from march_ros.filter.value_function import ValueFunction
+    from march_ros.nodes.cruise_plant import cruise_step
+
+    x = np.array([10.404677, 59.784181])
+    un = np.array([U_MAX])
+    cont = SafetyFilter(FilterConfig(hold_time=0.0), cruise_grid).filter(x, un)
+    assert cont.reason == "inactive" and cont.u_safe[0] == U_MAX
+    held = SafetyFilter(FilterConfig(hold_time=0.03), cruise_grid).filter(x, un)
+    assert held.reason == "ok" and held.qp_status == "hold_check" and held.intervened
+    assert -U_MAX <= held.u_safe[0] < U_MAX and held.constraint_slack >= -SLACK_TOL
+    vf = ValueFunction(cruise_grid)
+    v0 = vf.value(x)
+    for s in (0.015, 0.03):  # the exact plant step, the published control held for s
+        assert vf.value(np.array(cruise_step(tuple(x), float(held.u_safe[0]), s, 1650.0))) >= (1 - s) * v0 - 1e-9
+    # full acceleration fails the same condition (else the check would not have acted)
+    assert vf.value(np.array(cruise_step(tuple(x), U_MAX, 0.03, 1650.0))) < (1 - 0.03) * v0
+    deep = SafetyFilter(FilterConfig(hold_time=0.03), cruise_grid).filter(np.array([0.0, 50.0]), np.array([100.0]))
+    assert deep.reason == "inactive" and deep.u_safe[0] == 100.0

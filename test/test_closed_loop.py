@@ -68,6 +68,37 @@ def test_filtered_loop_stays_in_the_band(x0, phase, ros_env, tmp_path, rclpy_nod
         assert_loopback(env, ros_env.domain_id, who=name)
 
 
+#: on the kernel's edge: full braking keeps r >= 41.39, the upper bound is 0.22 m away, and the nominal
+#: accelerates; the continuous-time constraint alone lets 4 periods of full acceleration through (the
+#: gradient sees only r_max) and the braking constraint that takes over is lost (docs/filter.md, sampled data)
+EDGE_START = (10.404677, 59.784181)
+
+
+def test_edge_start_never_leaves_the_exact_kernel(ros_env, tmp_path):
+    """Over DDS from the edge start: 0 violation steps and every plant state inside the exact kernel."""
+    import numpy as np
+
+    assert cruise_exact_kernel(Cruise(), *EDGE_START)
+    traj_file = tmp_path / "trajectory.csv"
+    cfg = LoopConfig(duration=DURATION, initial_state=EDGE_START, use_filter=True,
+                     grid_cache_dir=str(tmp_path / "grids"), trajectory_file=str(traj_file))
+    loop = ClosedLoop(cfg, log_dir=str(tmp_path / "loop"), domain_id=ros_env.domain_id)
+    try:
+        loop.start(timeout=90)
+        summary = loop.wait_done(timeout=90)
+        flt_log = loop.child("cbf_filter").log_text()
+    finally:
+        loop.stop()
+    print(f"\nedge start {EDGE_START}: {summary}")
+    assert "hold_time=0.03" in flt_log, flt_log[-2000:]  # the launcher's default: 3 plant periods
+    assert summary["steps"] == int(round(DURATION * cfg.rate)) and summary["violations"] == 0, summary
+    t, v, r, _ = np.loadtxt(traj_file, delimiter=",", skiprows=1, unpack=True)
+    assert len(t) == summary["steps"] + 1
+    inside = cruise_exact_kernel(Cruise(), v, r)
+    assert inside.all(), f"left the exact kernel at t={t[~inside][:5].tolist()} (v, r) = " \
+                         f"{np.c_[v, r][~inside][:3].tolist()}"
+
+
 def test_unfiltered_loop_violates(ros_env, tmp_path):
     cfg = LoopConfig(duration=DURATION, initial_state=(0.0, 50.0), use_filter=False,
                      grid_cache_dir=str(tmp_path / "grids"))

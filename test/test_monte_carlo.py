@@ -1,17 +1,27 @@
-"""Monte Carlo: 1000 random starts inside the refined kernel, in-process, the real SafetyFilter code.
+"""Monte Carlo: 1000 starts from the whole served kernel, in-process, the real SafetyFilter code.
 
 Plant: the exact step of march_ros/nodes/cruise_plant.py at 100 Hz; nominal:
 the aggressive law of march_ros/nodes/nominal_controller.py (imported pure
 function) with a random phase of its 35 m / 65 m target schedule per start.
 With the filter no start may leave 40 <= r <= 60; without it many must (else
 the test would not show anything).
+
+The starts are every grid node on the kernel's edge (V >= 0 next to V < 0),
+300 random states of the boundary layer 0 <= V <= 0.3 and uniform random
+states of the rest of the kernel. The sampled-data test runs them with the
+command applied one plant period late (the DDS loop's latency) and asserts that
+no trajectory leaves the exact kernel (a state outside it is lost whatever the
+controller does next); the same starts with the continuous-time constraint
+alone (hold_time 0) lose some.
 """
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from march_ros.filter.simulate import sample_kernel_starts, simulate_filtered_parallel, simulate_unfiltered
+from march_ros.filter.simulate import (kernel_edge_starts, sample_kernel_starts, simulate_filtered_parallel,
+                                      simulate_unfiltered)
+from march_ros.filter.value_function import ValueFunction
 from march_ros.problem import RefineProblem
 from march_ros.systems import cruise_exact_kernel
 
@@ -49,3 +59,36 @@ def test_monte_carlo_filter_keeps_every_start_safe(grid):
     faults = {k: v for k, v in on["reasons"].items() if k not in ("ok", "inactive", "qp_infeasible")}
     assert not faults, faults                            # only boundary round-off may be infeasible
     assert on["steps"] == N_STARTS * STEPS
+
+
+def _whole_kernel_starts(vg) -> tuple[np.ndarray, int]:
+    edge = kernel_edge_starts(vg)
+    rng = np.random.default_rng(11)
+    x = rng.uniform(vg.grid.lo, vg.grid.hi, size=(400_000, vg.grid.ndim))
+    val = ValueFunction(vg).value(x)
+    layer = x[(val >= 0.0) & (val <= 0.3)][:300]
+    inner = sample_kernel_starts(vg, N_STARTS - len(edge) - len(layer), seed=7)
+    return np.vstack([edge, layer, inner]), len(edge)
+
+
+def test_sampled_data_whole_kernel_with_its_edge(grid):
+    """hold_time 0.03 s (the node's default) and a one-period command delay: no start of the served kernel,
+    its edge nodes included, ever leaves the exact kernel; with hold_time 0 some do."""
+    vg, path, dyn = grid
+    starts, n_edge = _whole_kernel_starts(vg)
+    assert len(starts) == N_STARTS and n_edge > 50
+    assert cruise_exact_kernel(dyn, starts[:, 0], starts[:, 1]).all()  # the served kernel is inside the exact one
+    phases = np.random.default_rng(12).uniform(0.0, 8.0, N_STARTS)
+    held = simulate_filtered_parallel(path, starts, phases, STEPS, DT, {"gamma": 1.0, "hold_time": 0.03},
+                                      workers=2, delay_steps=1)
+    cont = simulate_filtered_parallel(path, starts, phases, STEPS, DT, {"gamma": 1.0, "hold_time": 0.0},
+                                      workers=2, delay_steps=1)
+    print(f"\n{N_STARTS} starts ({n_edge} edge nodes) x {STEPS} steps, command one period late: "
+          f"hold_time 0.03: left the exact kernel {held['left_kernel_starts']}, violations "
+          f"{held['violating_starts']}, min r {held['min_r'].min():.4f}, max r {held['max_r'].max():.4f}, "
+          f"decisions {held['reasons']}; hold_time 0: left {cont['left_kernel_starts']} "
+          f"(starts {np.flatnonzero(cont['left_kernel']).tolist()[:10]}), violations {cont['violating_starts']}")
+    assert held["left_kernel_starts"] == 0 and held["violating_starts"] == 0
+    assert held["min_r"].min() >= 40.0 and held["max_r"].max() <= 60.0
+    assert set(held["reasons"]) <= {"ok", "inactive", "qp_infeasible"}, held["reasons"]
+    assert cont["left_kernel_starts"] > 0   # the continuous-time constraint alone is not enough

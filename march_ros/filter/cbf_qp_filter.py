@@ -376,6 +376,10 @@ class FilterConfig:
         fallback_command: blind fallback control (see module docstring); None = bounds midpoint.
         fallback_mode: "safest" (bang-bang from the grid) or "command" (always fallback_command).
         margin: CBF offset; the filter keeps ``V - margin >= 0`` (same units as the values).
+        hold_time: the longest time (s) one published command stays applied: the plant's period plus
+            the worst loop latency (a command that arrives late is replaced a period later). > 0 turns
+            on the sampled-data condition (:meth:`SafetyFilter.hold_check`, docs/filter.md); 0 = the
+            continuous-time constraint only.
         backend: "osqp_cached" or "qpsolvers".
         system: expected system name (grids of another system are refused); None = any.
         system_params: its parameters (for the control bounds before a grid arrives).
@@ -399,6 +403,7 @@ class FilterConfig:
     fallback_command: tuple | None = None
     fallback_mode: str = "safest"
     margin: float = 0.0
+    hold_time: float = 0.0
     backend: str = "osqp_cached"
     system: str | None = "cruise"
     system_params: dict = field(default_factory=dict)
@@ -417,6 +422,10 @@ class FilterConfig:
             raise ValueError(f"nominal_timeout: must be > 0 seconds, got {self.nominal_timeout!r}")
         if not math.isfinite(self.margin):
             raise ValueError(f"margin: must be finite, got {self.margin!r}")
+        if not (isinstance(self.hold_time, (int, float)) and math.isfinite(self.hold_time)
+                and 0 <= self.hold_time <= 1.0):
+            raise ValueError(f"hold_time: must be 0 (off) or the longest time in seconds a command stays "
+                             f"applied, at most 1 s, got {self.hold_time!r}")
         if not (isinstance(self.lookahead_horizon, (int, float)) and math.isfinite(self.lookahead_horizon)
                 and self.lookahead_horizon >= 0):
             raise ValueError(f"lookahead_horizon: must be a finite number of seconds >= 0 (0 = off), "
@@ -743,6 +752,23 @@ class SafetyFilter:
                                detail, t0, un_pub if stale_nominal else un, age)
         u = sol.u
         self._last_u = u
+        if cfg.hold_time > 0:
+            u_bb = prep.best(act.tie)  # the largest constraint slack in the box: every step toward it keeps
+            u_held = self.hold_check(act, xa, u, u_bb, V)  # the continuous constraint satisfied
+            if u_held is None:  # no control on the way to the safest one keeps V over the hold
+                detail = (f"sampled-data condition: no control between the QP's {np.round(u, 6).tolist()} and the "
+                          f"safest {np.round(u_bb, 6).tolist()} keeps V - margin >= (1 - gamma s)(V(x) - margin) "
+                          f"over hold_time {cfg.hold_time:g} s")
+                if stale_nominal:
+                    detail = f"nominal command is {n_age:.3f} s old (nominal_timeout {cfg.nominal_timeout} s); " + detail
+                u_f = u_bb
+                if act.planner is not None:
+                    u_f, detail = self._plan(act, xa, u_bb, detail)
+                return self._fault(act, "stale_nominal" if stale_nominal else "qp_infeasible", u_f, V,
+                                   prep.slack(u_f), "hold_check", detail, t0, un_pub if stale_nominal else un, age)
+            if u_held is not u:
+                u = u_held
+                sol = FilterSolution(u, "held", True, prep.slack(u), "hold_check", "")
         if stale_nominal:
             return self._fault(act, "stale_nominal", u, V, sol.slack, sol.solver_status or sol.status,
                                f"nominal command is {n_age:.3f} s old (nominal_timeout {cfg.nominal_timeout} s): "
@@ -760,6 +786,48 @@ class SafetyFilter:
         return Decision(u, intervened, False, "ok" if intervened else "inactive", V, sol.slack,
                         sol.solver_status or sol.status, time.perf_counter() - t0, un, age,
                         log=log, log_level="info")
+
+    #: fractions of the way from the QP's control to the safest one tried by :meth:`hold_check`
+    HOLD_STEPS = np.linspace(0.0, 1.0, 9)
+
+    def hold_check(self, act, xa, u, u_safe, V) -> np.ndarray | None:
+        """The control nearest to ``u`` on the segment to ``u_safe`` that passes the sampled-data condition.
+
+        Held constant for ``s`` in {hold_time/2, hold_time}, predicted with the grid's model (one midpoint-rule
+        step; its Euler half step for ``s = hold_time/2``),
+        a control must keep ``V(x(s)) - margin >= (1 - gamma s)^+ (V(x) - margin) - tol``: the discrete-time
+        counterpart of the QP constraint, evaluated on the grid's values at the predicted states instead of
+        its gradient at ``x`` (so a kink of V inside the next hold, where the gradient at ``x`` does not see the
+        constraint that takes over, is caught). ``u`` itself is tried first and returned unchanged (the same
+        object) when it passes; otherwise the first of ``u + t (u_safe - u)``, ``t`` in :data:`HOLD_STEPS`,
+        that passes; None when none does.
+        """
+        cfg = self.config
+        v0 = float(V) - cfg.margin
+        floor = [max(0.0, 1.0 - cfg.gamma * 0.5 * k * cfg.hold_time) * v0 - 1e-9 * max(1.0, abs(v0)) for k in (1, 2)]
+        # the QP's control alone first (one state: the cheap scalar path), the segment only when it fails;
+        # one midpoint-rule step over the hold (exact for the cruise double integrator), its half step
+        # (explicit Euler) is the check at s = hold_time / 2
+        dyn, vf, T = act.dyn, act.vf, float(cfg.hold_time)
+        x0 = np.asarray(xa, float)
+        f, g = dyn.drift_and_input(x0)
+        xm = x0 + 0.5 * T * (f + g @ u)
+        if vf.contains(xm) and vf.value(xm) - cfg.margin >= floor[0]:
+            fm, gm = dyn.drift_and_input(xm)
+            x1 = x0 + T * (fm + gm @ u)
+            if vf.contains(x1) and vf.value(x1) - cfg.margin >= floor[1]:
+                return u
+        cands = u[None, :] + self.HOLD_STEPS[1:, None] * (np.asarray(u_safe, float) - u)[None, :]
+        X0 = np.repeat(x0.reshape(1, -1), len(cands), axis=0)
+        Xm = X0 + 0.5 * T * (f[None, :] + cands @ g.T)
+        fm, gm = dyn.drift_and_input_batch(Xm)
+        X1 = X0 + T * (fm + np.matmul(gm, cands[:, :, None])[:, :, 0])
+        ok = np.ones(len(cands), dtype=bool)
+        for k, X in enumerate((Xm, X1)):
+            vs = vf.value(np.where(np.isfinite(X), X, 0.0)) - cfg.margin
+            ok &= vf.contains_batch(X) & np.isfinite(vs) & (vs >= floor[k])
+        idx = np.flatnonzero(ok)
+        return cands[idx[0]].copy() if idx.size else None
 
     def _safest(self, act, xa):
         """(safest control at the best known state, value there) or the blind fallback."""

@@ -177,6 +177,12 @@ class ValueFunction:
                 return False
         return True
 
+    def contains_batch(self, x) -> np.ndarray:
+        """:meth:`contains` for a batch of states (k, n): (k,) booleans."""
+        xa = np.asarray(x, dtype=np.float64)
+        inside = np.isfinite(xa) & (self._periodic | ((xa >= self._lo) & (xa <= self._hi)))
+        return inside.all(axis=1)
+
     def clamp(self, x) -> np.ndarray:
         """Nearest point of the grid box (periodic coordinates wrapped into [lo, hi))."""
         xa = np.asarray(x, dtype=np.float64).reshape(-1)

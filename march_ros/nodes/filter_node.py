@@ -45,13 +45,13 @@ Parameters (all validated in on_configure; an invalid one makes configure fail
 with an error naming the parameter and the fix; the node stays alive in
 ``unconfigured`` and can be fixed with set_parameters + change_state configure):
 system, system_params_json, gamma, R_diag, state_timeout, nominal_timeout, fallback_command,
-fallback_mode, margin, backend, lookahead_horizon, lookahead_segments,
+fallback_mode, margin, hold_time, backend, lookahead_horizon, lookahead_segments,
 lookahead_dt, trigger, rate, value_grid_topic, state_topic, nominal_topic,
 command_topic, status_topic, state_message, odom_topic, state_fields, command_message,
 cmd_vel_in_topic, cmd_vel_out_topic, control_fields, kernel_slice_topic, kernel_slice_frame,
 kernel_slice_period, diagnostics_period, grid_file, autostart, executor. Runtime changes are checked one parameter at a time and a
-bad value is refused with the reason; ``gamma``, ``state_timeout`` and
-``margin`` apply at once, the others at the next configure.
+bad value is refused with the reason; ``gamma``, ``state_timeout``, ``nominal_timeout``,
+``margin`` and ``hold_time`` apply at once, the others at the next configure.
 
 Nothing that arrives on a topic can crash the node: a broken grid message is
 rejected with a logged error and the last good grid stays in use; bad states
@@ -84,6 +84,9 @@ PARAMETERS = {
     "fallback_command": (None, "blind fallback control (no grid yet / no gradient); unset = bounds midpoint"),
     "fallback_mode": ("safest", "'safest' = bang-bang argmax gradV.g u from the grid, 'command' = fallback_command"),
     "margin": (0.0, "CBF offset: keep V - margin >= 0"),
+    "hold_time": (0.03, "longest time one command stays applied (plant period + worst loop latency), seconds, "
+                        "0..1; > 0 checks every command over that hold on the grid's model (sampled-data "
+                        "condition, docs/filter.md); 0 = continuous-time constraint only"),
     "backend": ("osqp_cached", "QP path: 'osqp_cached' (one OSQP object per grid) or 'qpsolvers'"),
     "lookahead_horizon": (0.6, "seconds predicted by the fallback planner (best bang-bang sequence by "
                                "min(l, V(T))) when the QP is infeasible/failed or the state stale/outside; "
@@ -202,6 +205,7 @@ def parse_parameters(values: dict):
         fallback_command=_vec("fallback_command", values["fallback_command"]),
         fallback_mode=_str("fallback_mode", values["fallback_mode"]),
         margin=_num("margin", values["margin"]),
+        hold_time=_num("hold_time", values["hold_time"], 0.0),
         backend=_str("backend", values["backend"]),
         lookahead_horizon=_num("lookahead_horizon", values["lookahead_horizon"], 0.0),
         lookahead_segments=_int("lookahead_segments", values["lookahead_segments"]),
@@ -351,7 +355,7 @@ def main(argv: list[str] | None = None) -> int:
 
         def _on_set_parameters(self, params):
             """Check each changed parameter on its own (against the defaults of the others, so two bad
-            values can be fixed one at a time); gamma/state_timeout/margin apply at once, the rest at
+            values can be fixed one at a time); gamma/state_timeout/nominal_timeout/margin/hold_time apply at once, the rest at
             the next configure (which validates the whole set)."""
             for p in params:
                 if p.name not in PARAMETERS:
@@ -365,7 +369,7 @@ def main(argv: list[str] | None = None) -> int:
                     return SetParametersResult(successful=False, reason=str(exc))
             if self.filter is not None:
                 for p in params:
-                    if p.name in ("gamma", "state_timeout", "nominal_timeout", "margin"):
+                    if p.name in ("gamma", "state_timeout", "nominal_timeout", "margin", "hold_time"):
                         setattr(self.filter.config, p.name, float(p.value))
             return SetParametersResult(successful=True)
 
@@ -427,8 +431,8 @@ def main(argv: list[str] | None = None) -> int:
                 self._slice_pub = KernelSlicePublisher(self, s["kernel_slice_topic"], s["kernel_slice_frame"],
                                                        min_heading_change=0.0)
             self.get_logger().info(
-                f"configured: system={cfg.system} gamma={cfg.gamma} state_timeout={cfg.state_timeout} "
-                f"trigger={s['trigger']} fallback={flt.blind_fallback.tolist()} mode={cfg.fallback_mode} "
+                f"configured: system={cfg.system} gamma={cfg.gamma} margin={cfg.margin} hold_time={cfg.hold_time} "
+                f"state_timeout={cfg.state_timeout} trigger={s['trigger']} fallback={flt.blind_fallback.tolist()} mode={cfg.fallback_mode} "
                 f"backend={cfg.backend} lookahead={cfg.lookahead_horizon} s/{cfg.lookahead_segments} pieces; "
                 f"state={self._in_desc(s)} commands={self._cmd_desc(s)}")
             return super().on_configure(state)

@@ -6,7 +6,9 @@ Prints one table row per QP path:
 for three state mixes: all (random states in the refined kernel, random nominal in the force box),
 qp (only calls where the QP had to be solved: reason ok) and fallback (states outside the kernel,
 where the fallback planner runs: lookahead 0.6 s, the default), plus the fallback mix once more with
-``lookahead_horizon 0`` (one-step bang-bang, the fallback before the planner).
+``lookahead_horizon 0`` (one-step bang-bang, the fallback before the planner). Every mix runs with
+``hold_time`` (default 0.03 s, the node's default: the sampled-data check); the "all" mix runs once
+more with ``hold_time 0`` (continuous-time constraint only), side by side.
 Target: p99 <= 0.5 ms. Times are measured, never asserted.
 
     PYTHONPATH=. .venv/bin/python bench/filter_compute.py [--n 20000]
@@ -47,6 +49,7 @@ def run(backend: str, vg, X, U, **cfg) -> dict:
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--n", type=int, default=20000)
+    ap.add_argument("--hold-time", type=float, default=0.03, help="FilterConfig.hold_time of the runs (s)")
     ap.add_argument("--repeat", type=int, default=3, help="runs per backend; the lowest p50/p99 are shown "
                     "(other processes on a shared 2-core machine inflate single runs)")
     args = ap.parse_args()
@@ -57,15 +60,16 @@ def main() -> int:
     U = rng.uniform(-U_MAX, U_MAX, (args.n, 1))
     Xout = np.column_stack([rng.uniform(-20, 20, args.n // 4), rng.uniform(20, 80, args.n // 4)])
     print(f"SafetyFilter.filter on the refined cruise grid 75x75, {args.n} random kernel states + "
-          f"{len(Xout)} random box states")
+          f"{len(Xout)} random box states, hold_time {args.hold_time:g} s unless the row says otherwise")
     print(f"{'backend':<13}{'mix':<22}{'calls':>8}{'p50 [us]':>11}{'p99 [us]':>11}{'max [us]':>11}  p99<=0.5ms")
     print(f"(best of {args.repeat} runs; load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores)")
     for backend in ("osqp_cached", "qpsolvers"):
         stats: dict = {}
         for _ in range(args.repeat):
-            res = run(backend, vg, X, U)
-            res_out = run(backend, vg, Xout, U[:len(Xout)])
-            rows = [("all", res["all"]), ("qp (ok)", res.get("ok", np.zeros(0))),
+            hold = {"hold_time": args.hold_time}
+            res = run(backend, vg, X, U, **hold)
+            res_out = run(backend, vg, Xout, U[:len(Xout)], **hold)
+            rows = [("all", res["all"]), ("all, hold_time 0", run(backend, vg, X, U, hold_time=0.0)["all"]), ("qp (ok)", res.get("ok", np.zeros(0))),
                     ("inactive", res.get("inactive", np.zeros(0))),
                     ("box: fallback", np.concatenate([res_out.get(k, np.zeros(0))
                                                       for k in ("qp_infeasible", "qp_failed")]))]
@@ -78,7 +82,7 @@ def main() -> int:
                                                         min(old[3], cur[3]))
         if backend == "osqp_cached":  # the fallback mix with the one-step fallback (no planner)
             for _ in range(args.repeat):
-                res_out = run(backend, vg, Xout, U[:len(Xout)], lookahead_horizon=0.0)
+                res_out = run(backend, vg, Xout, U[:len(Xout)], lookahead_horizon=0.0, hold_time=args.hold_time)
                 t = np.concatenate([res_out.get(k, np.zeros(0)) for k in ("qp_infeasible", "qp_failed")])
                 cur = (t.size, np.percentile(t, 50) * 1e6, np.percentile(t, 99) * 1e6, t.max() * 1e6)
                 old = stats.get("box: fallback one-step")

@@ -754,7 +754,7 @@ class SafetyFilter:
         self._last_u = u
         if cfg.hold_time > 0:
             u_bb = prep.best(act.tie)  # the largest constraint slack in the box: every step toward it keeps
-            u_held = self.hold_check(act, xa, u, u_bb, V)  # the continuous constraint satisfied
+            u_held = self.hold_check(act, xa, u, u_bb, V, (f, g))  # the continuous constraint satisfied
             if u_held is None:  # no control on the way to the safest one keeps V over the hold
                 detail = (f"sampled-data condition: no control between the QP's {np.round(u, 6).tolist()} and the "
                           f"safest {np.round(u_bb, 6).tolist()} keeps V - margin >= (1 - gamma s)(V(x) - margin) "
@@ -790,7 +790,7 @@ class SafetyFilter:
     #: fractions of the way from the QP's control to the safest one tried by :meth:`hold_check`
     HOLD_STEPS = np.linspace(0.0, 1.0, 9)
 
-    def hold_check(self, act, xa, u, u_safe, V) -> np.ndarray | None:
+    def hold_check(self, act, xa, u, u_safe, V, fg=None) -> np.ndarray | None:
         """The control nearest to ``u`` on the segment to ``u_safe`` that passes the sampled-data condition.
 
         Held constant for ``s`` in {hold_time/2, hold_time}, predicted with the grid's model (one midpoint-rule
@@ -800,17 +800,18 @@ class SafetyFilter:
         its gradient at ``x`` (so a kink of V inside the next hold, where the gradient at ``x`` does not see the
         constraint that takes over, is caught). ``u`` itself is tried first and returned unchanged (the same
         object) when it passes; otherwise the first of ``u + t (u_safe - u)``, ``t`` in :data:`HOLD_STEPS`,
-        that passes; None when none does.
+        that passes; None when none does. ``fg``: ``(f(x), g(x))`` when the caller has them.
         """
         cfg = self.config
         v0 = float(V) - cfg.margin
-        floor = [max(0.0, 1.0 - cfg.gamma * 0.5 * k * cfg.hold_time) * v0 - 1e-9 * max(1.0, abs(v0)) for k in (1, 2)]
+        tol = 1e-9 * max(1.0, abs(v0))
+        floor = [max(0.0, 1.0 - cfg.gamma * 0.5 * k * cfg.hold_time) * v0 - tol for k in (1, 2)]
         # the QP's control alone first (one state: the cheap scalar path), the segment only when it fails;
         # one midpoint-rule step over the hold (exact for the cruise double integrator), its half step
         # (explicit Euler) is the check at s = hold_time / 2
         dyn, vf, T = act.dyn, act.vf, float(cfg.hold_time)
         x0 = np.asarray(xa, float)
-        f, g = dyn.drift_and_input(x0)
+        f, g = dyn.drift_and_input(x0) if fg is None else fg
         xm = x0 + 0.5 * T * (f + g @ u)
         if vf.contains(xm) and vf.value(xm) - cfg.margin >= floor[0]:
             fm, gm = dyn.drift_and_input(xm)

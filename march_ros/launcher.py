@@ -295,15 +295,55 @@ class ClosedLoop:
             if cfg.use_filter:
                 flt = self._spawn("cbf_filter", FILTER_MODULE,
                                   _args(params["cbf_filter"]) + list(cfg.extra_filter_args))
-                flt.wait_for(r"accepted ValueGrid", timeout)
-            self._spawn(self.nominal_name, self.nominal_module, _args(params[self.nominal_name])).wait_for(
-                rf"{self.nominal_name} ready", timeout)
-            self._spawn(self.plant_name, self.plant_module, _args(params[self.plant_name])).wait_for(
-                rf"{self.plant_name}: x0=", timeout)
+                self._await(flt, r"accepted ValueGrid", timeout)
+            self._await(self._spawn(self.nominal_name, self.nominal_module, _args(params[self.nominal_name])),
+                        rf"{self.nominal_name} ready", timeout)
+            self._await(self._spawn(self.plant_name, self.plant_module, _args(params[self.plant_name])),
+                        rf"{self.plant_name}: x0=", timeout)
+        except (RuntimeError, TimeoutError) as exc:
+            report = self.node_errors()
+            self.stop()
+            if report:
+                raise type(exc)(f"{exc}\n--- what the nodes said ---\n{report}") from None
+            raise
         except BaseException:
             self.stop()
             raise
         return self
+
+    def _await(self, child: ChildProcess, pattern: str, timeout: float) -> re.Match:
+        """``child.wait_for(pattern)``, but give up at once when any node of the loop exits or fails its
+        configure (a lifecycle node stays alive then: waiting for the pattern would only time out)."""
+        deadline = time.monotonic() + timeout
+        while True:
+            m = child.wait_for_or_none(pattern, 0.25)
+            if m:
+                return m
+            if not child.alive():
+                return child.wait_for(pattern, 0.0)  # raises with the exit code and the log
+            for c in self.children:
+                if not c.alive():
+                    raise RuntimeError(f"{c.name} exited ({c.popen.returncode}) while waiting for {child.name}")
+                if "configure failed" in c.log_text():
+                    raise RuntimeError(f"{c.name}: configure failed (the loop cannot start)")
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"{child.name}: no /{pattern}/ within {timeout:.0f} s:\n"
+                                   f"{child.log_text()[-3000:]}")
+
+    #: log lines that say why a node failed (rclpy ERROR/FATAL, a traceback's last line, our exit messages)
+    _ERROR_LINE = re.compile(r"^(?:\[(?:ERROR|FATAL)\].*|\w*(?:Error|Exception): .*|.*: error: .*)$", re.M)
+
+    def node_errors(self, per_node: int = 3) -> str:
+        """The failing nodes' own words: each child's last ``per_node`` error lines (rclpy ERROR/FATAL,
+        exceptions, argument errors) and its exit code if it exited; "" when no node reported anything."""
+        out = []
+        for c in self.children:
+            lines = self._ERROR_LINE.findall(c.log_text())[-per_node:]
+            code = c.popen.poll()
+            if lines or (code not in (None, 0)):
+                head = f"{c.name}" + (f" (exited with code {code})" if code is not None else " (running)")
+                out.append(head + ":" + "".join(f"\n  {ln.strip()[:400]}" for ln in lines))
+        return "\n".join(out)
 
     def _spawn(self, name: str, module: str, ros_args: list) -> ChildProcess:
         child = ChildProcess(name, module, ros_args, self.env, self.log_dir)

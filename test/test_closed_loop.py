@@ -112,3 +112,23 @@ def test_unfiltered_loop_violates(ros_env, tmp_path):
     assert summary["steps"] == int(round(DURATION * cfg.rate))
     assert summary["violations"] > 0 and summary["first_violation_t"] < 4.0
     assert summary["min_r"] < 40.0
+
+
+def test_a_failing_node_is_reported_in_its_own_words(ros_env, tmp_path):
+    """A grid shape with 3 entries for the 2-D cruise problem: the refiner's configure fails (it stays
+    alive, a lifecycle node); the launcher gives up at once instead of waiting for a grid, and its error
+    carries the refiner's own message; no node is left running."""
+    import time
+
+    cfg = LoopConfig(duration=DURATION, grid_shape=(31, 31, 31), grid_source="refiner",
+                     grid_cache_dir=str(tmp_path / "grids"))
+    loop = ClosedLoop(cfg, log_dir=str(tmp_path / "loop"), domain_id=ros_env.domain_id)
+    t0 = time.monotonic()
+    with pytest.raises(RuntimeError) as err:
+        loop.start(timeout=60)
+    waited = time.monotonic() - t0
+    text = str(err.value)
+    print(f"\n{text}\n(after {waited:.1f} s)")
+    assert "refiner: configure failed" in text and "--- what the nodes said ---" in text
+    assert "parameter grid_shape: must have 2 entries" in text
+    assert not any(c.alive() for c in loop.children)

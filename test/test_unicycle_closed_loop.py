@@ -29,6 +29,8 @@ DURATION = 14.0          # simulated s: 0.22 m/s reaches the pillar (1.5 m ahead
 X0 = "[-1.2, 0.0, 0.0]"  # heading straight at the pillar centre (0.6, 0)
 GOAL = "[1.6, 0.0]"      # behind the pillar
 MARGIN = 0.05            # CBF offset (m of V): the grid is coarse (0.147 m cells)
+#: the filter's sampled-data hold: 3 periods of the 50 Hz plant (the period plus two of latency)
+HOLD = 0.06
 
 
 @pytest.fixture(scope="module")
@@ -76,7 +78,7 @@ def test_filtered_unicycle_loop_never_collides(grid_file, launch_node, rclpy_nod
         "system": "unicycle", "system_params_json": json.dumps(params), "grid_file": path,
         "state_message": "odometry", "command_message": "twist", "cmd_vel_in_topic": "cmd_vel_nominal",
         "cmd_vel_out_topic": "cmd_vel", "kernel_slice_topic": "kernel_slice", "kernel_slice_period": 0.5,
-        "margin": MARGIN}}}))
+        "margin": MARGIN, "hold_time": HOLD}}}))
     flt = launch_node("march_ros.nodes.filter_node", ros_args=["--params-file", str(pf)])
     flt.wait_for_log(r"activated: filtering cmd_vel_nominal -> cmd_vel \(geometry_msgs/Twist", timeout=90)
     assert "state=nav_msgs/Odometry on odom" in flt.log_text()
@@ -162,7 +164,7 @@ def test_obstacle_appearing_in_the_path_is_avoided(launch_node, rclpy_node, ros_
     pf.write_text(yaml.safe_dump({
         "cbf_filter": {"ros__parameters": {
             "system": "unicycle", "system_params_json": json.dumps(params), "state_message": "odometry",
-            "command_message": "twist", "margin": MARGIN}},
+            "command_message": "twist", "margin": MARGIN, "hold_time": HOLD}},
         "unicycle_plant": {"ros__parameters": {
             "config": CONFIG, "initial_state": [-1.2, 0.0, 0.0], "wait_for_command": True, "rate": 50.0,
             "duration": 20.0, "extra_obstacles": json.dumps([CRATE])}}}))

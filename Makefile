@@ -14,7 +14,7 @@ HJ_BENCH_ARGS ?= --x64
 export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 export FASTDDS_DEFAULT_PROFILES_FILE := $(CURDIR)/config/fastdds_localhost.xml
 
-.PHONY: setup test demo bench bench-hj lint clean
+.PHONY: setup test test-fast demo bench bench-hj lint clean
 
 setup:
 	bash scripts/setup.sh
@@ -22,6 +22,10 @@ setup:
 # pytest's exit code is passed through: 5 ("no tests collected") fails too.
 test: setup
 	$(PY) -m pytest -q test --timeout=$(TEST_TIMEOUT) $(PYTEST_ARGS)
+
+# the day-to-day tier: no ROS nodes, no long runs (markers in test/conftest.py); CI runs `test`
+test-fast: setup
+	$(PY) -m pytest -q test --timeout=$(TEST_TIMEOUT) -m "not ros and not slow" $(PYTEST_ARGS)
 
 demo: setup
 	$(PY) -m march_ros.demo
@@ -37,7 +41,7 @@ bench-hj:
 	bash scripts/setup_bench.sh
 	nice -n 10 .venv-bench/bin/python bench/hj_reachability_step.py $(HJ_BENCH_ARGS)
 
-# ruff (ruff.toml) and the version check; not part of `make test` or CI
+# ruff (ruff.toml) and the version check; test/test_lint.py runs the same in `make test` and CI
 lint: setup
 	.venv/bin/ruff check .
 	$(PY) scripts/check_version.py

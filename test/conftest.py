@@ -6,6 +6,13 @@ ROS fixtures (see test/ros_harness.py):
   launch_node  function: start ``python -m <module> --ros-args ...`` node
                processes with that env; all are stopped at teardown.
   rclpy_node   function: an rclpy node (own context) in the test process.
+
+Markers (every test runs in ``make test`` and CI; the markers choose subsets):
+  ros   starts ROS nodes or talks over DDS: set on every test that uses ``launch_node`` or
+        ``rclpy_node``, asks for ``ros_env`` itself, or whose module uses the harness
+        (``ros_harness``) or the launcher.
+  slow  a module of SLOW_MODULES (large refinements, Monte Carlo runs, soundness sweeps).
+``make test-fast`` runs ``-m "not ros and not slow"`` (the day-to-day tier).
 """
 
 from __future__ import annotations
@@ -15,9 +22,44 @@ import pytest
 from ros_harness import NodeLauncher, RosTestEnv
 
 
+#: test modules with long runs that need no ROS (refinements of large grids, Monte Carlo, sweeps)
+SLOW_MODULES = {
+    "test_monte_carlo", "test_quadcopter_monte_carlo", "test_soundness_sweep", "test_neural_march",
+    "test_quadcopter_kernel", "test_threaded_kernels", "test_unicycle", "test_outside_cells",
+}
+_ROS_FIXTURES = {"launch_node", "rclpy_node", "ros_env"}
+_ROS_MODULES = {"ros_harness", "march_ros.launcher"}
+
+
 def pytest_configure(config: pytest.Config) -> None:
     # lark (used by the ROS wheels' rosidl parser) imports the deprecated sre_* modules
     config.addinivalue_line("filterwarnings", "ignore::DeprecationWarning:lark.*")
+    config.addinivalue_line("markers", "ros: starts ROS nodes or talks over DDS (see conftest.py)")
+    config.addinivalue_line("markers", "slow: long non-ROS run (conftest.SLOW_MODULES)")
+
+
+def _uses_ros(module) -> bool:
+    for value in vars(module).values():
+        name = getattr(value, "__module__", None) or getattr(value, "__name__", "")
+        if name in _ROS_MODULES:
+            return True
+    return False
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list) -> None:
+    ros_modules: dict = {}
+    for item in items:
+        mod = item.module
+        if mod.__name__ not in ros_modules:
+            ros_modules[mod.__name__] = _uses_ros(mod)
+        # the test's own arguments (ros_env is autouse: every item has it among its fixturenames)
+        info = getattr(item, "_fixtureinfo", None)
+        asked = set(info.argnames) if info is not None else set()
+        if ros_modules[mod.__name__] or _ROS_FIXTURES & asked or {"launch_node", "rclpy_node"} & set(
+                getattr(item, "fixturenames", ())):
+            item.add_marker(pytest.mark.ros)
+        if mod.__name__.rsplit(".", 1)[-1] in SLOW_MODULES:
+            item.add_marker(pytest.mark.slow)
 
 
 @pytest.fixture(scope="session", autouse=True)

@@ -32,7 +32,7 @@ sys.path.insert(0, str(ROOT))
 from march_ros.filter.simulate_quadcopter import sample_kernel_cells  # noqa: E402
 from march_ros.filter.value_function import ValueFunction, gradient_grids  # noqa: E402
 from march_ros.hamiltonian import HamiltonianEvaluator  # noqa: E402
-from march_ros.nodes.quadcopter_plant import quadcopter_step_batch  # noqa: E402
+from march_ros.plants.quadcopter import quadcopter_step_batch  # noqa: E402
 from march_ros.problem import RefineProblem  # noqa: E402
 from march_ros.systems import make_system  # noqa: E402
 from march_ros.value_grid import ValueGrid  # noqa: E402

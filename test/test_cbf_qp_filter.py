@@ -471,7 +471,7 @@ def test_hold_check_on_the_kernel_edge(cruise_grid):
     V(x(s)) >= (1 - gamma s) V(x), still satisfying the continuous constraint; a state deep inside keeps the
     nominal unchanged."""
     from march_ros.filter.value_function import ValueFunction
-    from march_ros.nodes.cruise_plant import cruise_step
+    from march_ros.plants.cruise import cruise_step
 
     x = np.array([10.404677, 59.784181])
     un = np.array([U_MAX])

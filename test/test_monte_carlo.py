@@ -1,8 +1,8 @@
 """Monte Carlo: 1000 starts from the whole served kernel, in-process, the real SafetyFilter code.
 
-Plant: the exact step of march_ros/nodes/cruise_plant.py at 100 Hz; nominal:
-the aggressive law of march_ros/nodes/nominal_controller.py (imported pure
-function) with a random phase of its 35 m / 65 m target schedule per start.
+Plant: the exact step of march_ros/plants/cruise.py (the cruise_plant node's) at 100 Hz; nominal:
+the aggressive law of march_ros/nominal_controllers/cruise.py (the nominal_controller
+node's) with a random phase of its 35 m / 65 m target schedule per start.
 With the filter no start may leave 40 <= r <= 60; without it many must (else
 the test would not show anything).
 

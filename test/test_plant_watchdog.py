@@ -6,8 +6,8 @@ import itertools
 import numpy as np
 import pytest
 
-from march_ros.nodes.cruise_plant import PLANT_DEFAULTS, brake_command, cruise_step
-from march_ros.nodes.quadcopter_plant import QUAD_DEFAULTS, level_command, quadcopter_step
+from march_ros.plants.cruise import PLANT_DEFAULTS, brake_command, cruise_step
+from march_ros.plants.quadcopter import QUAD_DEFAULTS, level_command, quadcopter_step
 from march_ros.systems import Cruise, cruise_exact_kernel
 
 

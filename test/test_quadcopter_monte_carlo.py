@@ -2,8 +2,8 @@
 
 Grid: the march of config/quadcopter_neural.yaml (neural candidate) on a
 21x17x31x17 grid (module fixture, ~30 s). Plant: the RK4 step of
-march_ros/nodes/quadcopter_plant.py at 100 Hz; nominal: the aggressive
-0 m / 10 m height law of march_ros/nodes/quadcopter_nominal.py with a random
+march_ros/plants/quadcopter.py at 100 Hz; nominal: the aggressive
+0 m / 10 m height law of march_ros/nominal_controllers/quadcopter.py with a random
 phase of its target schedule per start. Starts are drawn cell-wise: a grid
 cell whose 16 corner values are all >= MARGIN, jittered uniformly inside it.
 

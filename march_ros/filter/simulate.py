@@ -1,8 +1,8 @@
 """In-process cruise closed-loop simulation with the real SafetyFilter (no ROS).
 
 Used by the Monte Carlo test, the demo and the benchmarks. The plant step is
-the exact double-integrator step of march_ros/nodes/cruise_plant.py and the
-nominal law is the pure function of march_ros/nodes/nominal_controller.py, so
+the exact double-integrator step of march_ros/plants/cruise.py and the
+nominal law is the law of march_ros/nominal_controllers/cruise.py, so
 the in-process loop differs from the DDS loop only by transport delay.
 """
 from __future__ import annotations
@@ -62,8 +62,8 @@ def simulate_filtered(vg: ValueGrid, starts: np.ndarray, phases: np.ndarray, ste
     outside it violates later whatever the controller does, so this shows a lost start within the first
     steps instead of seconds later.
     """
-    from ..nodes.cruise_plant import cruise_step
-    from ..nodes.nominal_controller import nominal_control
+    from ..plants.cruise import cruise_step
+    from ..nominal_controllers.cruise import nominal_control
 
     from ..systems import cruise_exact_kernel, make_system
 
@@ -160,8 +160,8 @@ def simulate_filtered_parallel(grid_path: str, starts, phases, steps, dt, cfg_kw
 def simulate_unfiltered(starts: np.ndarray, phases: np.ndarray, steps: int, dt: float, mass: float = 1650.0,
                         u_max: float = 4855.95, nominal_params: dict | None = None, r_band=(40.0, 60.0)) -> dict:
     """The nominal controller straight to the plant, vectorised over all starts."""
-    from ..nodes.cruise_plant import cruise_step_batch
-    from ..nodes.nominal_controller import nominal_control_batch
+    from ..plants.cruise import cruise_step_batch
+    from ..nominal_controllers.cruise import nominal_control_batch
 
     x = np.array(starts, dtype=float)
     rmin, rmax = x[:, 1].copy(), x[:, 1].copy()

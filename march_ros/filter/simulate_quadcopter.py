@@ -1,8 +1,8 @@
 """In-process quadcopter closed loop with the real SafetyFilter (no ROS).
 
 The quadcopter counterpart of :mod:`march_ros.filter.simulate`: the plant step
-is the RK4 step of march_ros/nodes/quadcopter_plant.py and the nominal law
-the pure function of march_ros/nodes/quadcopter_nominal.py, so the in-process
+is the RK4 step of march_ros/plants/quadcopter.py and the nominal law is
+that of march_ros/nominal_controllers/quadcopter.py, so the in-process
 loop differs from the DDS loop only by transport delay. Used by
 test/test_quadcopter_monte_carlo.py.
 """
@@ -81,8 +81,8 @@ def _band(vg: ValueGrid):
 def simulate_quadcopter_unfiltered(vg: ValueGrid, starts, phases, steps: int, dt: float,
                                    nominal_params: dict | None = None) -> dict:
     """The aggressive nominal law straight to the plant, vectorised over the starts."""
-    from ..nodes.quadcopter_nominal import quadcopter_nominal_control_batch
-    from ..nodes.quadcopter_plant import quadcopter_step_batch
+    from ..nominal_controllers.quadcopter import quadcopter_nominal_control_batch
+    from ..plants.quadcopter import quadcopter_step_batch
 
     params = dict(vg.system_params or {})
     x = np.array(starts, dtype=float)
@@ -101,8 +101,8 @@ def simulate_quadcopter_unfiltered(vg: ValueGrid, starts, phases, steps: int, dt
 def simulate_quadcopter_filtered(vg: ValueGrid, starts, phases, steps: int, dt: float,
                                  config: FilterConfig | None = None, nominal_params: dict | None = None) -> dict:
     """Each start through nominal -> SafetyFilter.filter -> clamp -> RK4 plant step, ``steps`` times."""
-    from ..nodes.quadcopter_nominal import quadcopter_nominal_control
-    from ..nodes.quadcopter_plant import quadcopter_step
+    from ..nominal_controllers.quadcopter import quadcopter_nominal_control
+    from ..plants.quadcopter import quadcopter_step
 
     params = dict(vg.system_params or {})
     cfg = config or FilterConfig(system="quadcopter")

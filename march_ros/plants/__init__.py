@@ -1,0 +1,1 @@
+"""Simulated plants without ROS: exact steps and watchdog laws (the plant nodes wrap them)."""

@@ -52,8 +52,8 @@ class Listener:
         return False
 
 
-def _run_loop(tmp_path, ros_env, **cfg_kw):
-    cfg = LoopConfig(duration=DURATION, initial_state=(0.0, 50.0), use_filter=True,
+def _run_loop(tmp_path, ros_env, duration=DURATION, **cfg_kw):
+    cfg = LoopConfig(duration=duration, initial_state=(0.0, 50.0), use_filter=True,
                      command_timeout=COMMAND_TIMEOUT, grid_cache_dir=str(tmp_path / "grids"), **cfg_kw)
     return ClosedLoop(cfg, log_dir=str(tmp_path / "loop"), domain_id=ros_env.domain_id)
 
@@ -120,7 +120,9 @@ def test_kill_filter_plant_watchdog_and_restart(ros_env, tmp_path, rclpy_node):
     commands again (time measured and printed) without shared-memory transport errors."""
     node, executor = rclpy_node
     lis = Listener(node, executor)
-    loop = _run_loop(tmp_path, ros_env)
+    # 30 s of simulation: the plant must still run when the restarted filter has its grid (a new process
+    # imports rclpy and numba and its receiver recomputes the grid's certificate: seconds on a loaded machine)
+    loop = _run_loop(tmp_path, ros_env, duration=30.0)
     try:
         loop.start(timeout=90)
         assert lis.spin_until(lambda: len(lis.cmds) >= 200, 60, loop), "loop did not start"

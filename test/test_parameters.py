@@ -150,7 +150,8 @@ def test_filter_diagnostics_return_to_ok_and_every_episode_is_logged(launch_node
         st = _wait_diag(peer, name, lambda s: _lvl(s) == 0)
         assert st.message.startswith("filtering")
         log = proc.log_text()
-        assert log.count("FAIL-CLOSED stale_state") == episode
+        # (a nominal that overtakes the first state is a "no state received yet" stale_state of its own kind)
+        assert log.count("FAIL-CLOSED stale_state: state is") == episode
         assert log.count("FAIL-CLOSED bad_input: state x must have 2 finite entries, got [nan") == episode
         assert log.count("FAIL-CLOSED bad_input: state x must have 2 finite entries, got [5.0, 46.0, 1.0]") \
             == episode

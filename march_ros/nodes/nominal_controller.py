@@ -24,25 +24,28 @@ from __future__ import annotations
 import sys
 
 from ..nominal_controllers.cruise import NOMINAL_DEFAULTS, nominal_control  # the node's ROS-free part
+from march_ros.nodes.nominal_node import NominalNode
 
-__all__ = ["main"]
+__all__ = ["NominalController", "main"]
+
+
+class NominalController(NominalNode):
+    """The ``nominal_controller`` node: publishes the unsafe cruise law for each state."""
+
+    NODE_NAME = "nominal_controller"
+    DEFAULTS = NOMINAL_DEFAULTS
+    STATE_NAMES = ("v", "r")
+
+    def check(self, p):
+        if p["period"] <= 0 or p["mass"] <= 0 or p["u_max"] <= 0:
+            raise ValueError("period, mass and u_max must be > 0")
+
+    def control(self, x, t):
+        return nominal_control(x, t, self.p)
 
 
 def main(argv: list[str] | None = None) -> int:
-    from march_ros.nodes.nominal_node import NominalNode
-
-    class NominalController(NominalNode):
-        NODE_NAME = "nominal_controller"
-        DEFAULTS = NOMINAL_DEFAULTS
-        STATE_NAMES = ("v", "r")
-
-        def check(self, p):
-            if p["period"] <= 0 or p["mass"] <= 0 or p["u_max"] <= 0:
-                raise ValueError("period, mass and u_max must be > 0")
-
-        def control(self, x, t):
-            return nominal_control(x, t, self.p)
-
+    """Run the node (``ros2 run march_ros nominal_controller``); returns the exit code."""
     return NominalController.run(argv)
 
 

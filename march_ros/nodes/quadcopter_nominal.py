@@ -27,31 +27,34 @@ import math
 import sys
 
 from ..nominal_controllers.quadcopter import QUAD_NOMINAL_DEFAULTS, quadcopter_nominal_control  # the node's ROS-free part
+from march_ros.nodes.nominal_node import NominalNode
 
-__all__ = ["main"]
+__all__ = ["QuadcopterNominal", "main"]
+
+
+class QuadcopterNominal(NominalNode):
+    """The ``quadcopter_nominal`` node: publishes the unsafe height law for each state."""
+
+    NODE_NAME = "quadcopter_nominal"
+    DEFAULTS = QUAD_NOMINAL_DEFAULTS
+    STATE_NAMES = ("z", "v_z", "phi", "omega")
+
+    def check(self, p):
+        for key in ("period", "mass", "Iyy", "arm"):
+            if not (math.isfinite(p[key]) and p[key] > 0):
+                raise ValueError(f"{key}: must be > 0, got {p[key]}")
+        for key in ("kp", "kd", "kp_phi", "kd_phi", "target_low", "target_high", "phase"):
+            if not math.isfinite(p[key]):
+                raise ValueError(f"{key}: must be finite, got {p[key]}")
+        if not p["T_min"] <= p["T_max"]:
+            raise ValueError(f"T_min/T_max: need T_min <= T_max, got {p['T_min']} > {p['T_max']}")
+
+    def control(self, x, t):
+        return quadcopter_nominal_control(x, t, self.p)
 
 
 def main(argv: list[str] | None = None) -> int:
-    from march_ros.nodes.nominal_node import NominalNode
-
-    class QuadcopterNominal(NominalNode):
-        NODE_NAME = "quadcopter_nominal"
-        DEFAULTS = QUAD_NOMINAL_DEFAULTS
-        STATE_NAMES = ("z", "v_z", "phi", "omega")
-
-        def check(self, p):
-            for key in ("period", "mass", "Iyy", "arm"):
-                if not (math.isfinite(p[key]) and p[key] > 0):
-                    raise ValueError(f"{key}: must be > 0, got {p[key]}")
-            for key in ("kp", "kd", "kp_phi", "kd_phi", "target_low", "target_high", "phase"):
-                if not math.isfinite(p[key]):
-                    raise ValueError(f"{key}: must be finite, got {p[key]}")
-            if not p["T_min"] <= p["T_max"]:
-                raise ValueError(f"T_min/T_max: need T_min <= T_max, got {p['T_min']} > {p['T_max']}")
-
-        def control(self, x, t):
-            return quadcopter_nominal_control(x, t, self.p)
-
+    """Run the node (``ros2 run march_ros quadcopter_nominal``); returns the exit code."""
     return QuadcopterNominal.run(argv)
 
 

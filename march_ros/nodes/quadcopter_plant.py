@@ -38,55 +38,58 @@ import sys
 
 from ..systems.quadcopter import Quadcopter
 from ..plants.quadcopter import QUAD_DEFAULTS, level_command, quadcopter_step, hover_thrust, wrap_angle  # the node's ROS-free part
+from march_ros.nodes.simulated_plant import SimulatedPlant
 
-__all__ = ["main"]
+__all__ = ["QuadcopterPlant", "main"]
+
+
+class QuadcopterPlant(SimulatedPlant):
+    """The ``quadcopter_plant`` node: the vertical quadcopter simulated at ``rate`` Hz (module docstring)."""
+
+    NODE_NAME = "quadcopter_plant"
+    INITIAL_STATE = [5.0, 0.0, 0.0, 0.0]
+    INITIAL_STATE_DESC = "initial (z [m], v_z [m/s], phi [rad], omega [rad/s])"
+    TIMEOUT_DESC = "timeout_command if the last command is older (s)"
+    COMMAND_HINT = "2 finite entries (T1, T2)"
+    CSV_HEADER = "t,z,v_z,phi,omega,T1,T2"
+    WATCHED = ("z", 0)
+
+    def configure(self, x0):
+        self.p = {}
+        for key, default in QUAD_DEFAULTS.items():
+            self.p[key] = float(self.param(key, float(default), f"quadcopter parameter {key}"))
+        self.timeout_mode = str(self.param("timeout_command", "level",
+                                           "watchdog on command timeout: 'level' (level law), "
+                                           "'hover' (T = m g / 2 each) or 'zero'"))
+        if not (math.isfinite(self.rate) and self.rate > 0):
+            raise ValueError(f"rate: must be > 0 Hz, got {self.rate}")
+        if len(x0) != 4 or not all(math.isfinite(v) for v in x0):
+            raise ValueError(f"initial_state: need 4 finite numbers [z, v_z, phi, omega], got {x0}")
+        if self.timeout_mode not in ("level", "hover", "zero"):
+            raise ValueError(f"timeout_command: must be 'level', 'hover' or 'zero', got {self.timeout_mode!r}")
+        self.WATCHDOG_DESC = {"level": "level law", "hover": "hover thrust", "zero": "zero thrust"}[
+            self.timeout_mode]
+        if not (math.isfinite(self.timeout) and self.timeout > 0):
+            raise ValueError(f"command_timeout: must be > 0 s, got {self.timeout}")
+        Quadcopter(**self.p).validate()  # ValueError names the bad parameter
+        self.u_lo, self.u_hi = self.p["T_min"], self.p["T_max"]
+        self.u_idle = ([min(max(0.0, self.u_lo), self.u_hi)] * 2 if self.timeout_mode == "zero"
+                       else [hover_thrust(self.p)] * 2)
+        self.band = (self.p["z_min"], self.p["z_max"])
+        x0[2] = float(wrap_angle(x0[2]))
+        return x0
+
+    def watchdog(self, x):
+        if self.timeout_mode == "level":
+            return level_command(x, self.p)
+        return list(self.u_idle)
+
+    def step(self, x, u, dt):
+        return quadcopter_step(x, u, dt, self.p)
 
 
 def main(argv: list[str] | None = None) -> int:
-    from march_ros.nodes.simulated_plant import SimulatedPlant
-
-    class QuadcopterPlant(SimulatedPlant):
-        NODE_NAME = "quadcopter_plant"
-        INITIAL_STATE = [5.0, 0.0, 0.0, 0.0]
-        INITIAL_STATE_DESC = "initial (z [m], v_z [m/s], phi [rad], omega [rad/s])"
-        TIMEOUT_DESC = "timeout_command if the last command is older (s)"
-        COMMAND_HINT = "2 finite entries (T1, T2)"
-        CSV_HEADER = "t,z,v_z,phi,omega,T1,T2"
-        WATCHED = ("z", 0)
-
-        def configure(self, x0):
-            self.p = {}
-            for key, default in QUAD_DEFAULTS.items():
-                self.p[key] = float(self.param(key, float(default), f"quadcopter parameter {key}"))
-            self.timeout_mode = str(self.param("timeout_command", "level",
-                                               "watchdog on command timeout: 'level' (level law), "
-                                               "'hover' (T = m g / 2 each) or 'zero'"))
-            if not (math.isfinite(self.rate) and self.rate > 0):
-                raise ValueError(f"rate: must be > 0 Hz, got {self.rate}")
-            if len(x0) != 4 or not all(math.isfinite(v) for v in x0):
-                raise ValueError(f"initial_state: need 4 finite numbers [z, v_z, phi, omega], got {x0}")
-            if self.timeout_mode not in ("level", "hover", "zero"):
-                raise ValueError(f"timeout_command: must be 'level', 'hover' or 'zero', got {self.timeout_mode!r}")
-            self.WATCHDOG_DESC = {"level": "level law", "hover": "hover thrust", "zero": "zero thrust"}[
-                self.timeout_mode]
-            if not (math.isfinite(self.timeout) and self.timeout > 0):
-                raise ValueError(f"command_timeout: must be > 0 s, got {self.timeout}")
-            Quadcopter(**self.p).validate()  # ValueError names the bad parameter
-            self.u_lo, self.u_hi = self.p["T_min"], self.p["T_max"]
-            self.u_idle = ([min(max(0.0, self.u_lo), self.u_hi)] * 2 if self.timeout_mode == "zero"
-                           else [hover_thrust(self.p)] * 2)
-            self.band = (self.p["z_min"], self.p["z_max"])
-            x0[2] = float(wrap_angle(x0[2]))
-            return x0
-
-        def watchdog(self, x):
-            if self.timeout_mode == "level":
-                return level_command(x, self.p)
-            return list(self.u_idle)
-
-        def step(self, x, u, dt):
-            return quadcopter_step(x, u, dt, self.p)
-
+    """Run the node (``ros2 run march_ros quadcopter_plant``); returns the exit code."""
     return QuadcopterPlant.run(argv)
 
 

@@ -30,8 +30,14 @@ from __future__ import annotations
 
 import math
 import sys
+from geometry_msgs.msg import Twist, TwistStamped
+from nav_msgs.msg import Odometry
+from rclpy.node import Node
+from march_ros.nodes.executors import run_node
+from march_ros.nodes.standard_messages import control_to_twist, odometry_to_state
+from march_ros.nodes.unicycle_plant import declare_checked
 
-__all__ = ["NOMINAL_PARAMETERS", "goal_seeking_control", "WaypointFollower", "parse_waypoints", "main"]
+__all__ = ["UnicycleNominal", "NOMINAL_PARAMETERS", "goal_seeking_control", "WaypointFollower", "parse_waypoints", "main"]
 
 #: name -> (default, description) of every parameter of the node
 NOMINAL_PARAMETERS = {
@@ -88,51 +94,47 @@ class WaypointFollower:
         return goal_seeking_control(state, self.goal, self.speed, self.k, self.wmax)
 
 
+class UnicycleNominal(Node):
+    """The ``unicycle_nominal`` node: drives to its waypoints from Odometry, publishes Twist."""
+
+    def __init__(self):
+        super().__init__("unicycle_nominal")
+        p = declare_checked(self, NOMINAL_PARAMETERS)
+        for key in ("goal_tolerance", "k_heading", "max_turn_rate"):
+            if not p[key] > 0:
+                raise ValueError(f"parameter {key}: must be > 0, got {p[key]}")
+        self.law = WaypointFollower(parse_waypoints(p["waypoints"]), p["goal_tolerance"], p["speed"],
+                                    p["k_heading"], p["max_turn_rate"], p["loop"])
+        self.stamped = p["stamped"]
+        self.msg_type = TwistStamped if self.stamped else Twist
+        self.pub = self.create_publisher(self.msg_type, p["cmd_vel_topic"], 10)
+        self.create_subscription(Odometry, p["odom_topic"], self.on_odom, 10)
+        self.logged = 0
+        self.get_logger().info(f"unicycle_nominal ready: {p['odom_topic']} -> {p['cmd_vel_topic']} "
+                               f"waypoints={self.law.waypoints} speed={p['speed']}")
+
+    def on_odom(self, msg):
+        try:
+            x = odometry_to_state(msg)
+        except ValueError as exc:
+            self.get_logger().warn(f"ignoring odometry: {exc}", throttle_duration_sec=5.0)
+            return
+        if not all(math.isfinite(v) for v in x):
+            self.get_logger().warn(f"ignoring odometry: state {x} is not finite", throttle_duration_sec=5.0)
+            return
+        u = self.law.command(x)
+        if self.law.reached > self.logged:
+            self.logged = self.law.reached
+            self.get_logger().info(f"waypoint reached at ({x[0]:.3f}, {x[1]:.3f}); next {self.law.goal}")
+        out = control_to_twist(u, self.msg_type())
+        if self.stamped:
+            out.header.stamp = msg.header.stamp
+            out.header.frame_id = msg.child_frame_id
+        self.pub.publish(out)
+
+
 def main(argv: list[str] | None = None) -> int:
-    from geometry_msgs.msg import Twist, TwistStamped
-    from nav_msgs.msg import Odometry
-    from rclpy.node import Node
-
-    from march_ros.nodes.executors import run_node
-    from march_ros.nodes.standard_messages import control_to_twist, odometry_to_state
-    from march_ros.nodes.unicycle_plant import declare_checked
-
-    class UnicycleNominal(Node):
-        def __init__(self):
-            super().__init__("unicycle_nominal")
-            p = declare_checked(self, NOMINAL_PARAMETERS)
-            for key in ("goal_tolerance", "k_heading", "max_turn_rate"):
-                if not p[key] > 0:
-                    raise ValueError(f"parameter {key}: must be > 0, got {p[key]}")
-            self.law = WaypointFollower(parse_waypoints(p["waypoints"]), p["goal_tolerance"], p["speed"],
-                                        p["k_heading"], p["max_turn_rate"], p["loop"])
-            self.stamped = p["stamped"]
-            self.msg_type = TwistStamped if self.stamped else Twist
-            self.pub = self.create_publisher(self.msg_type, p["cmd_vel_topic"], 10)
-            self.create_subscription(Odometry, p["odom_topic"], self.on_odom, 10)
-            self.logged = 0
-            self.get_logger().info(f"unicycle_nominal ready: {p['odom_topic']} -> {p['cmd_vel_topic']} "
-                                   f"waypoints={self.law.waypoints} speed={p['speed']}")
-
-        def on_odom(self, msg):
-            try:
-                x = odometry_to_state(msg)
-            except ValueError as exc:
-                self.get_logger().warn(f"ignoring odometry: {exc}", throttle_duration_sec=5.0)
-                return
-            if not all(math.isfinite(v) for v in x):
-                self.get_logger().warn(f"ignoring odometry: state {x} is not finite", throttle_duration_sec=5.0)
-                return
-            u = self.law.command(x)
-            if self.law.reached > self.logged:
-                self.logged = self.law.reached
-                self.get_logger().info(f"waypoint reached at ({x[0]:.3f}, {x[1]:.3f}); next {self.law.goal}")
-            out = control_to_twist(u, self.msg_type())
-            if self.stamped:
-                out.header.stamp = msg.header.stamp
-                out.header.frame_id = msg.child_frame_id
-            self.pub.publish(out)
-
+    """Run the node (``ros2 run march_ros unicycle_nominal``); returns the exit code."""
     return run_node("unicycle_nominal", UnicycleNominal, argv)
 
 

@@ -59,8 +59,14 @@ import sys
 import time
 
 import numpy as np
+from geometry_msgs.msg import Twist, TwistStamped
+from nav_msgs.msg import Odometry
+from rclpy.node import Node
+from std_msgs.msg import UInt64
+from march_ros.nodes.executors import run_node
+from march_ros.nodes.standard_messages import quaternion_from_yaw
 
-__all__ = ["unicycle_step", "watchdog_action", "UnicycleModel", "PLANT_PARAMETERS", "main"]
+__all__ = ["UnicyclePlant", "unicycle_step", "watchdog_action", "UnicycleModel", "PLANT_PARAMETERS", "main"]
 
 
 def unicycle_step(x, u, dt: float) -> tuple[float, float, float]:
@@ -149,169 +155,165 @@ def declare_checked(node, specs: dict) -> dict:
     return out
 
 
-def main(argv: list[str] | None = None) -> int:
-    from geometry_msgs.msg import Twist, TwistStamped
-    from nav_msgs.msg import Odometry
-    from rclpy.node import Node
-    from std_msgs.msg import UInt64
+class UnicyclePlant(Node):
+    """The ``unicycle_plant`` node: the Dubins car simulated exactly, Odometry out, Twist in."""
 
-    from march_ros.nodes.executors import run_node
-    from march_ros.nodes.standard_messages import quaternion_from_yaw
+    def __init__(self):
+        super().__init__("unicycle_plant")
+        p = declare_checked(self, PLANT_PARAMETERS)
+        self.p = p
+        if not p["rate"] > 0:
+            raise ValueError(f"parameter rate: must be > 0 Hz, got {p['rate']}")
+        if not p["command_timeout"] > 0:
+            raise ValueError(f"parameter command_timeout: must be > 0 s, got {p['command_timeout']}")
+        if not p["duration"] >= 0:
+            raise ValueError(f"parameter duration: must be >= 0 s (0 = forever), got {p['duration']}")
+        if p["watchdog_turn"] not in (1.0, -1.0):
+            raise ValueError(f"parameter watchdog_turn: must be 1 (left) or -1 (right), got {p['watchdog_turn']}")
+        if len(p["initial_state"]) != 3:
+            raise ValueError(f"parameter initial_state: give [x, y, theta], got {p['initial_state']}")
+        try:
+            extra = json.loads(p["extra_obstacles"] or "[]")
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"parameter extra_obstacles: not JSON ({exc})") from None
+        try:
+            self.model = UnicycleModel(p["config"], extra if isinstance(extra, list) else [extra])
+        except (OSError, ValueError) as exc:
+            raise ValueError(f"parameter config/extra_obstacles: {exc}") from None
+        self.dt = 1.0 / p["rate"]
+        self.u_safe = watchdog_action(self.model.system, p["watchdog_turn"])
+        x0 = p["initial_state"]
+        self.x = (x0[0], x0[1], (x0[2] + math.pi) % (2 * math.pi) - math.pi)
+        self.u_applied = list(self.u_safe)
+        self.t = 0.0
+        self.steps = 0
+        self.u_cmd = None
+        self.t_cmd = -math.inf
+        self.started = not p["wait_for_command"]
+        self.done = False
+        self.in_timeout = False
+        self.colliding = False
+        self.margin = self.model.margin(self.x)
+        self.min_margin = self.margin
+        self.stats = {"collisions": 0, "collision_episodes": 0, "first_collision_t": None, "clipped": 0,
+                      "bad_commands": 0, "timeouts": 0, "timeout_episodes": 0, "commands": 0}
+        self.traj = [(0.0, *self.x, *self.u_applied, self.margin)]
+        self.wall_start = None
+        self.stamped = p["stamped"]
+        self.pub = self.create_publisher(Odometry, p["odom_topic"], 10)
+        self.pub_c = self.create_publisher(UInt64, p["collisions_topic"], 10)
+        self.create_subscription(TwistStamped if self.stamped else Twist, p["cmd_vel_topic"], self.on_cmd, 10)
+        self.timer = self.create_timer(self.dt, self.tick)
+        sysp = self.model.system.params
+        self.get_logger().info(
+            f"unicycle_plant: x0={list(self.x)} rate={p['rate']} Hz cmd_vel={p['cmd_vel_topic']} "
+            f"({'TwistStamped' if self.stamped else 'Twist'}) odom={p['odom_topic']} "
+            f"v in [{sysp['v_min']}, {sysp['v_max']}] |omega| <= {sysp['omega_max']} "
+            f"obstacles={[o.name for o in self.model.obstacles]} watchdog={list(self.u_safe)} "
+            f"wait_for_command={p['wait_for_command']} duration={p['duration']}")
+        self.publish_odom()
 
-    class UnicyclePlant(Node):
-        def __init__(self):
-            super().__init__("unicycle_plant")
-            p = declare_checked(self, PLANT_PARAMETERS)
-            self.p = p
-            if not p["rate"] > 0:
-                raise ValueError(f"parameter rate: must be > 0 Hz, got {p['rate']}")
-            if not p["command_timeout"] > 0:
-                raise ValueError(f"parameter command_timeout: must be > 0 s, got {p['command_timeout']}")
-            if not p["duration"] >= 0:
-                raise ValueError(f"parameter duration: must be >= 0 s (0 = forever), got {p['duration']}")
-            if p["watchdog_turn"] not in (1.0, -1.0):
-                raise ValueError(f"parameter watchdog_turn: must be 1 (left) or -1 (right), got {p['watchdog_turn']}")
-            if len(p["initial_state"]) != 3:
-                raise ValueError(f"parameter initial_state: give [x, y, theta], got {p['initial_state']}")
-            try:
-                extra = json.loads(p["extra_obstacles"] or "[]")
-            except json.JSONDecodeError as exc:
-                raise ValueError(f"parameter extra_obstacles: not JSON ({exc})") from None
-            try:
-                self.model = UnicycleModel(p["config"], extra if isinstance(extra, list) else [extra])
-            except (OSError, ValueError) as exc:
-                raise ValueError(f"parameter config/extra_obstacles: {exc}") from None
-            self.dt = 1.0 / p["rate"]
-            self.u_safe = watchdog_action(self.model.system, p["watchdog_turn"])
-            x0 = p["initial_state"]
-            self.x = (x0[0], x0[1], (x0[2] + math.pi) % (2 * math.pi) - math.pi)
-            self.u_applied = list(self.u_safe)
-            self.t = 0.0
-            self.steps = 0
-            self.u_cmd = None
-            self.t_cmd = -math.inf
-            self.started = not p["wait_for_command"]
-            self.done = False
-            self.in_timeout = False
+    def on_cmd(self, msg):
+        tw = msg.twist if self.stamped else msg
+        u = [tw.linear.x, tw.angular.z]
+        if not all(math.isfinite(v) for v in u):
+            self.stats["bad_commands"] += 1
+            self.get_logger().warn(f"ignoring command (v, omega)={u}: must be finite", throttle_duration_sec=5.0)
+            return
+        self.u_cmd = u
+        self.t_cmd = time.monotonic()
+        self.stats["commands"] += 1
+        if not self.started:
+            self.started = True
+            self.get_logger().info("first command received: starting the simulation")
+
+    def publish_odom(self):
+        m = Odometry()
+        m.header.stamp = self.get_clock().now().to_msg()
+        m.header.frame_id = self.p["frame_id"]
+        m.child_frame_id = self.p["child_frame_id"]
+        pose = m.pose.pose
+        pose.position.x, pose.position.y = float(self.x[0]), float(self.x[1])
+        q = quaternion_from_yaw(self.x[2])
+        pose.orientation.x, pose.orientation.y, pose.orientation.z, pose.orientation.w = q
+        m.twist.twist.linear.x = float(self.u_applied[0])
+        m.twist.twist.angular.z = float(self.u_applied[1])
+        self.pub.publish(m)
+
+    def tick(self):
+        if self.done:
+            return
+        if not self.started:
+            self.publish_odom()
+            return
+        if self.wall_start is None:
+            self.wall_start = time.monotonic()
+        stale = self.u_cmd is None or time.monotonic() - self.t_cmd > self.p["command_timeout"]
+        if stale:
+            u = list(self.u_safe)
+            if self.u_cmd is not None:
+                self.stats["timeouts"] += 1
+            if not self.in_timeout:
+                self.in_timeout = True
+                self.stats["timeout_episodes"] += 1
+                why = "no command yet" if self.u_cmd is None else \
+                    f"last command {time.monotonic() - self.t_cmd:.2f} s old"
+                self.get_logger().warn(f"WATCHDOG at t={self.t:.2f} s ({why}): holding the tightest circle "
+                                       f"(v, omega)={list(self.u_safe)}")
+        else:
+            if self.in_timeout:
+                self.in_timeout = False
+                self.get_logger().info(f"WATCHDOG end at t={self.t:.2f} s: commands again")
+            u, clipped = self.model.clip(self.u_cmd)
+            if clipped:
+                self.stats["clipped"] += 1
+        self.u_applied = u
+        self.x = unicycle_step(self.x, u, self.dt)
+        self.t += self.dt
+        self.steps += 1
+        self.margin = self.model.margin(self.x)
+        self.min_margin = min(self.min_margin, self.margin)
+        if self.margin < 0:
+            self.stats["collisions"] += 1
+            if not self.colliding:
+                self.colliding = True
+                self.stats["collision_episodes"] += 1
+                if self.stats["first_collision_t"] is None:
+                    self.stats["first_collision_t"] = round(self.t, 4)
+                self.get_logger().warn(f"COLLISION at t={self.t:.2f} s: (x, y, theta)="
+                                       f"({self.x[0]:.3f}, {self.x[1]:.3f}, {self.x[2]:.3f}) "
+                                       f"margin={self.margin:.4f} m")
+        elif self.colliding:
             self.colliding = False
-            self.margin = self.model.margin(self.x)
-            self.min_margin = self.margin
-            self.stats = {"collisions": 0, "collision_episodes": 0, "first_collision_t": None, "clipped": 0,
-                          "bad_commands": 0, "timeouts": 0, "timeout_episodes": 0, "commands": 0}
-            self.traj = [(0.0, *self.x, *self.u_applied, self.margin)]
-            self.wall_start = None
-            self.stamped = p["stamped"]
-            self.pub = self.create_publisher(Odometry, p["odom_topic"], 10)
-            self.pub_c = self.create_publisher(UInt64, p["collisions_topic"], 10)
-            self.create_subscription(TwistStamped if self.stamped else Twist, p["cmd_vel_topic"], self.on_cmd, 10)
-            self.timer = self.create_timer(self.dt, self.tick)
-            sysp = self.model.system.params
-            self.get_logger().info(
-                f"unicycle_plant: x0={list(self.x)} rate={p['rate']} Hz cmd_vel={p['cmd_vel_topic']} "
-                f"({'TwistStamped' if self.stamped else 'Twist'}) odom={p['odom_topic']} "
-                f"v in [{sysp['v_min']}, {sysp['v_max']}] |omega| <= {sysp['omega_max']} "
-                f"obstacles={[o.name for o in self.model.obstacles]} watchdog={list(self.u_safe)} "
-                f"wait_for_command={p['wait_for_command']} duration={p['duration']}")
-            self.publish_odom()
+            self.get_logger().info(f"collision episode ends at t={self.t:.2f} s")
+        self.traj.append((self.t, *self.x, *u, self.margin))
+        self.publish_odom()
+        self.pub_c.publish(UInt64(data=self.stats["collisions"]))
+        if self.p["duration"] > 0 and self.t >= self.p["duration"] - 1e-9:
+            self.finish()
 
-        def on_cmd(self, msg):
-            tw = msg.twist if self.stamped else msg
-            u = [tw.linear.x, tw.angular.z]
-            if not all(math.isfinite(v) for v in u):
-                self.stats["bad_commands"] += 1
-                self.get_logger().warn(f"ignoring command (v, omega)={u}: must be finite", throttle_duration_sec=5.0)
-                return
-            self.u_cmd = u
-            self.t_cmd = time.monotonic()
-            self.stats["commands"] += 1
-            if not self.started:
-                self.started = True
-                self.get_logger().info("first command received: starting the simulation")
+    def summary(self) -> dict:
+        wall = time.monotonic() - self.wall_start if self.wall_start is not None else 0.0
+        return {"steps": self.steps, "sim_time": round(self.t, 6), "final_state": list(self.x),
+                "min_margin": self.min_margin, **self.stats, "wall_time": round(wall, 4),
+                "achieved_rate_hz": round(self.steps / wall, 2) if wall else 0.0}
 
-        def publish_odom(self):
-            m = Odometry()
-            m.header.stamp = self.get_clock().now().to_msg()
-            m.header.frame_id = self.p["frame_id"]
-            m.child_frame_id = self.p["child_frame_id"]
-            pose = m.pose.pose
-            pose.position.x, pose.position.y = float(self.x[0]), float(self.x[1])
-            q = quaternion_from_yaw(self.x[2])
-            pose.orientation.x, pose.orientation.y, pose.orientation.z, pose.orientation.w = q
-            m.twist.twist.linear.x = float(self.u_applied[0])
-            m.twist.twist.angular.z = float(self.u_applied[1])
-            self.pub.publish(m)
+    def finish(self):
+        self.done = True
+        if self.p["log_file"]:
+            with open(self.p["log_file"], "w") as fh:
+                fh.write("t,x,y,theta,v,omega,margin\n")
+                for row in self.traj:
+                    fh.write(",".join(f"{v:.9g}" for v in row) + "\n")
+        print("PLANT_SUMMARY " + json.dumps(self.summary()), flush=True)
 
-        def tick(self):
-            if self.done:
-                return
-            if not self.started:
-                self.publish_odom()
-                return
-            if self.wall_start is None:
-                self.wall_start = time.monotonic()
-            stale = self.u_cmd is None or time.monotonic() - self.t_cmd > self.p["command_timeout"]
-            if stale:
-                u = list(self.u_safe)
-                if self.u_cmd is not None:
-                    self.stats["timeouts"] += 1
-                if not self.in_timeout:
-                    self.in_timeout = True
-                    self.stats["timeout_episodes"] += 1
-                    why = "no command yet" if self.u_cmd is None else \
-                        f"last command {time.monotonic() - self.t_cmd:.2f} s old"
-                    self.get_logger().warn(f"WATCHDOG at t={self.t:.2f} s ({why}): holding the tightest circle "
-                                           f"(v, omega)={list(self.u_safe)}")
-            else:
-                if self.in_timeout:
-                    self.in_timeout = False
-                    self.get_logger().info(f"WATCHDOG end at t={self.t:.2f} s: commands again")
-                u, clipped = self.model.clip(self.u_cmd)
-                if clipped:
-                    self.stats["clipped"] += 1
-            self.u_applied = u
-            self.x = unicycle_step(self.x, u, self.dt)
-            self.t += self.dt
-            self.steps += 1
-            self.margin = self.model.margin(self.x)
-            self.min_margin = min(self.min_margin, self.margin)
-            if self.margin < 0:
-                self.stats["collisions"] += 1
-                if not self.colliding:
-                    self.colliding = True
-                    self.stats["collision_episodes"] += 1
-                    if self.stats["first_collision_t"] is None:
-                        self.stats["first_collision_t"] = round(self.t, 4)
-                    self.get_logger().warn(f"COLLISION at t={self.t:.2f} s: (x, y, theta)="
-                                           f"({self.x[0]:.3f}, {self.x[1]:.3f}, {self.x[2]:.3f}) "
-                                           f"margin={self.margin:.4f} m")
-            elif self.colliding:
-                self.colliding = False
-                self.get_logger().info(f"collision episode ends at t={self.t:.2f} s")
-            self.traj.append((self.t, *self.x, *u, self.margin))
-            self.publish_odom()
-            self.pub_c.publish(UInt64(data=self.stats["collisions"]))
-            if self.p["duration"] > 0 and self.t >= self.p["duration"] - 1e-9:
-                self.finish()
+    def finish_once(self):
+        if not self.done:
+            self.finish()
 
-        def summary(self) -> dict:
-            wall = time.monotonic() - self.wall_start if self.wall_start is not None else 0.0
-            return {"steps": self.steps, "sim_time": round(self.t, 6), "final_state": list(self.x),
-                    "min_margin": self.min_margin, **self.stats, "wall_time": round(wall, 4),
-                    "achieved_rate_hz": round(self.steps / wall, 2) if wall else 0.0}
 
-        def finish(self):
-            self.done = True
-            if self.p["log_file"]:
-                with open(self.p["log_file"], "w") as fh:
-                    fh.write("t,x,y,theta,v,omega,margin\n")
-                    for row in self.traj:
-                        fh.write(",".join(f"{v:.9g}" for v in row) + "\n")
-            print("PLANT_SUMMARY " + json.dumps(self.summary()), flush=True)
-
-        def finish_once(self):
-            if not self.done:
-                self.finish()
-
+def main(argv: list[str] | None = None) -> int:
+    """Run the node (``ros2 run march_ros unicycle_plant``); returns the exit code."""
     return run_node("unicycle_plant", UnicyclePlant, argv, on_exit=UnicyclePlant.finish_once)
 
 

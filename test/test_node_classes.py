@@ -1,0 +1,135 @@
+"""Every node class is importable and runs in-process: built, spun with an executor, talking over topics.
+
+The nodes are built in this test process in rclpy's default context (the loopback domain of the test run),
+with their default parameters; a probe node of the same context publishes their inputs and reads their
+outputs.
+"""
+from __future__ import annotations
+
+import time
+
+import pytest
+
+rclpy = pytest.importorskip("rclpy")
+pytest.importorskip("march_ros.msg")
+
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+
+from march_ros.msg import Control, FilterStatus, State  # noqa: E402
+
+
+@pytest.fixture
+def context(ros_env):
+    rclpy.init()
+    nodes = []
+    try:
+        yield nodes
+    finally:
+        for n in nodes:
+            n.destroy_node()
+        rclpy.try_shutdown()
+
+
+def _spin(nodes, cond, timeout=20.0):
+    ex = SingleThreadedExecutor()
+    for n in nodes:
+        ex.add_node(n)
+    deadline = time.monotonic() + timeout
+    try:
+        while not cond():
+            assert time.monotonic() < deadline, "no answer"
+            ex.spin_once(timeout_sec=0.02)
+    finally:
+        ex.shutdown()
+
+
+def _probe(context):
+    node = rclpy.create_node("probe")
+    context.append(node)
+    return node
+
+
+@pytest.mark.parametrize("module,cls,n", [("cruise_plant", "CruisePlant", 2),
+                                          ("quadcopter_plant", "QuadcopterPlant", 4)])
+def test_a_plant_publishes_its_state(context, module, cls, n):
+    import importlib
+
+    node_cls = getattr(importlib.import_module(f"march_ros.nodes.{module}"), cls)
+    plant = node_cls()
+    context.append(plant)
+    probe = _probe(context)
+    got = []
+    probe.create_subscription(State, "state", got.append, 10)
+    _spin([plant, probe], lambda: got)
+    assert len(got[0].x) == n and plant.get_name() == module
+
+
+def test_the_cruise_nominal_answers_a_state_with_its_law(context):
+    from march_ros.nodes.nominal_controller import NominalController
+    from march_ros.nominal_controllers.cruise import nominal_control
+
+    nominal = NominalController()
+    context.append(nominal)
+    probe = _probe(context)
+    got = []
+    probe.create_subscription(Control, "nominal_command", got.append, 10)
+    pub = probe.create_publisher(State, "state", 10)
+    msg = State()
+    msg.header.stamp = probe.get_clock().now().to_msg()
+    msg.x = [0.0, 50.0]
+
+    def sent():
+        pub.publish(msg)
+        return bool(got)
+
+    _spin([nominal, probe], sent)
+    assert list(got[0].u) == pytest.approx([nominal_control([0.0, 50.0], 0.0)])
+
+
+def test_the_unicycle_nodes_talk_odometry_and_twist(context):
+    from geometry_msgs.msg import Twist
+    from nav_msgs.msg import Odometry
+
+    from march_ros.nodes.unicycle_nominal import UnicycleNominal
+    from march_ros.nodes.unicycle_plant import UnicyclePlant
+
+    plant, nominal = UnicyclePlant(), UnicycleNominal()
+    context.extend([plant, nominal])
+    probe = _probe(context)
+    odom, twist = [], []
+    probe.create_subscription(Odometry, "odom", odom.append, 10)
+    probe.create_subscription(Twist, "cmd_vel_nominal", twist.append, 10)
+    _spin([plant, nominal, probe], lambda: odom and twist)
+    assert odom[0].pose.pose.position.x == pytest.approx(-1.2)   # config/unicycle.yaml's start
+    assert twist[0].linear.x > 0
+
+
+def test_the_filter_node_configures_and_answers_without_a_grid(context):
+    from rclpy.lifecycle import TransitionCallbackReturn
+
+    from march_ros.nodes.filter_node import FilterNode
+
+    flt = FilterNode()
+    context.append(flt)
+    try:
+        assert flt.trigger_configure() == TransitionCallbackReturn.SUCCESS
+        assert flt.trigger_activate() == TransitionCallbackReturn.SUCCESS
+        probe = _probe(context)
+        status = []
+        probe.create_subscription(FilterStatus, "filter_status", status.append, 10)
+        pub_x = probe.create_publisher(State, "state", 10)
+        pub_u = probe.create_publisher(Control, "nominal_command", 10)
+        x, u = State(), Control()
+        x.header.stamp = probe.get_clock().now().to_msg()
+        x.x, u.u = [0.0, 50.0], [100.0]
+
+        def sent():
+            x.header.stamp = probe.get_clock().now().to_msg()
+            pub_x.publish(x)
+            pub_u.publish(u)
+            return bool(status)
+
+        _spin([flt, probe], sent)
+        assert status[0].reason == "no_grid" and status[0].fallback   # no grid: never the nominal
+    finally:
+        flt._grid_rx.close()

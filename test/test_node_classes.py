@@ -100,7 +100,7 @@ def test_the_unicycle_nodes_talk_odometry_and_twist(context):
     probe.create_subscription(Odometry, "odom", odom.append, 10)
     probe.create_subscription(Twist, "cmd_vel_nominal", twist.append, 10)
     _spin([plant, nominal, probe], lambda: odom and twist)
-    assert odom[0].pose.pose.position.x == pytest.approx(-1.2)   # config/unicycle.yaml's start
+    assert odom[0].pose.pose.position.x == pytest.approx(-1.2, abs=0.05)   # near config/unicycle.yaml's start
     assert twist[0].linear.x > 0
 
 

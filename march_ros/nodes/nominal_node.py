@@ -64,7 +64,7 @@ class NominalNode(Node):
         x = list(msg.x)
         n = len(self.STATE_NAMES)
         if len(x) != n or not all(math.isfinite(v) for v in x):
-            self.get_logger().warn(f"state.x must be {n} finite numbers ({', '.join(self.STATE_NAMES)}), "
+            self.get_logger().warning(f"state.x must be {n} finite numbers ({', '.join(self.STATE_NAMES)}), "
                                    f"got {x}", throttle_duration_sec=5.0)
             return
         t = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec

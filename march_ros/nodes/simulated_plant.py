@@ -128,7 +128,7 @@ class SimulatedPlant(Node):
         u = list(msg.u)
         if len(u) != len(self.u_idle) or not all(math.isfinite(v) for v in u):
             self.stats["bad_commands"] += 1
-            self.get_logger().warn(f"ignoring command u={u}: need {self.COMMAND_HINT}",
+            self.get_logger().warning(f"ignoring command u={u}: need {self.COMMAND_HINT}",
                                    throttle_duration_sec=5.0)
             return
         self.u_cmd = u
@@ -164,7 +164,7 @@ class SimulatedPlant(Node):
                 if not self._in_timeout:
                     self._in_timeout = True
                     self.stats["timeout_episodes"] += 1
-                    self.get_logger().warn(
+                    self.get_logger().warning(
                         f"WATCHDOG: no command for {time.monotonic() - self.t_cmd:.3f} s (command_timeout "
                         f"{self.timeout} s): holding the plant's safe action ({self.WATCHDOG_DESC})")
             u = self.watchdog(self.x)
@@ -187,7 +187,7 @@ class SimulatedPlant(Node):
                 self.stats["first_violation_t"] = round(self.t, 4)
             if not self._violating:  # every violation episode is logged
                 self._violating = True
-                self.get_logger().warn(f"VIOLATION at t={self.t:.2f} s: {name}={w:.3f} outside "
+                self.get_logger().warning(f"VIOLATION at t={self.t:.2f} s: {name}={w:.3f} outside "
                                        f"[{self.band[0]}, {self.band[1]}]")
         elif self._violating:
             self._violating = False

@@ -117,10 +117,10 @@ class UnicycleNominal(Node):
         try:
             x = odometry_to_state(msg)
         except ValueError as exc:
-            self.get_logger().warn(f"ignoring odometry: {exc}", throttle_duration_sec=5.0)
+            self.get_logger().warning(f"ignoring odometry: {exc}", throttle_duration_sec=5.0)
             return
         if not all(math.isfinite(v) for v in x):
-            self.get_logger().warn(f"ignoring odometry: state {x} is not finite", throttle_duration_sec=5.0)
+            self.get_logger().warning(f"ignoring odometry: state {x} is not finite", throttle_duration_sec=5.0)
             return
         u = self.law.command(x)
         if self.law.reached > self.logged:

@@ -218,7 +218,7 @@ class UnicyclePlant(Node):
         u = [tw.linear.x, tw.angular.z]
         if not all(math.isfinite(v) for v in u):
             self.stats["bad_commands"] += 1
-            self.get_logger().warn(f"ignoring command (v, omega)={u}: must be finite", throttle_duration_sec=5.0)
+            self.get_logger().warning(f"ignoring command (v, omega)={u}: must be finite", throttle_duration_sec=5.0)
             return
         self.u_cmd = u
         self.t_cmd = time.monotonic()
@@ -258,7 +258,7 @@ class UnicyclePlant(Node):
                 self.stats["timeout_episodes"] += 1
                 why = "no command yet" if self.u_cmd is None else \
                     f"last command {time.monotonic() - self.t_cmd:.2f} s old"
-                self.get_logger().warn(f"WATCHDOG at t={self.t:.2f} s ({why}): holding the tightest circle "
+                self.get_logger().warning(f"WATCHDOG at t={self.t:.2f} s ({why}): holding the tightest circle "
                                        f"(v, omega)={list(self.u_safe)}")
         else:
             if self.in_timeout:
@@ -280,7 +280,7 @@ class UnicyclePlant(Node):
                 self.stats["collision_episodes"] += 1
                 if self.stats["first_collision_t"] is None:
                     self.stats["first_collision_t"] = round(self.t, 4)
-                self.get_logger().warn(f"COLLISION at t={self.t:.2f} s: (x, y, theta)="
+                self.get_logger().warning(f"COLLISION at t={self.t:.2f} s: (x, y, theta)="
                                        f"({self.x[0]:.3f}, {self.x[1]:.3f}, {self.x[2]:.3f}) "
                                        f"margin={self.margin:.4f} m")
         elif self.colliding:

@@ -61,7 +61,7 @@ def resolve_dissipation(dissipation: str, scheme: str) -> str:
     The first-order scheme needs the upwind Hamiltonian (local LF erodes the quadcopter kernel to
     nothing). The higher-order schemes keep local LF: upwind gives them quadcopter kernels 4-17 %
     larger, and on the 21x17x31x17 neural-candidate grid a V that the CBF-QP filter handles worse
-    (10 of 1000 upright Monte Carlo starts leave 1 <= z <= 9, 0 with llf; see README)."""
+    (10 of 1000 upright Monte Carlo starts leave 1 <= z <= 9, 0 with llf; docs/decisions/0001-llf-vs-upwind.md)."""
     if dissipation not in DISSIPATIONS:
         raise ValueError(f"dissipation: unknown numerical Hamiltonian {dissipation!r}; "
                          f"choose one of {list(DISSIPATIONS)}")

@@ -1,12 +1,12 @@
 """Finite-horizon fallback control from the value grid (no ROS).
 
-When the one-step CBF-QP has no feasible control, the filter used to publish
-the one-step HJ optimal control ``argmax_u gradV(x) . g(x) u`` (bang-bang).
-That control is only as good as the *gradient* of the grid at the current
-cell. On a coarse grid it can be wrong where V is under-resolved (measured on
-the quadcopter, README "quadcopter safety"): inverted at 4-7 m/s climb, the
-gradient says "no thrust" (thrust points down) instead of "flip", and a viable
-state is lost within ~0.3 s.
+When the one-step CBF-QP has no feasible control, the simplest fallback is the
+one-step HJ optimal control ``argmax_u gradV(x) . g(x) u`` (bang-bang). That
+control is only as good as the *gradient* of the grid at the current cell. On
+a coarse grid it can be wrong where V is under-resolved (measured on the
+quadcopter, docs/benchmarks.md "Quadcopter safety"): inverted at 4-7 m/s
+climb, the gradient says "no thrust" (thrust points down) instead of "flip",
+and a viable state is lost within ~0.3 s.
 
 :class:`LookaheadPlanner` replaces the infinitesimal step by a finite one. The
 viability value function satisfies the dynamic programming principle
@@ -24,7 +24,7 @@ grid's own model (explicit midpoint rule, step <= ``dt``), scored by
 ``failure_margin``), and the first piece of the best sequence is applied;
 the next call plans again (receding horizon). Ties keep the one-step control.
 The planner uses only values of V at predicted states (never its gradient),
-so a gradient that is wrong at the one-cell scale no longer decides the
+so a gradient that is wrong at the one-cell scale does not decide the
 fallback; it cannot choose a first control whose predicted score is worse
 than the one-step control's best continuation in the set.
 

@@ -5,7 +5,7 @@ If ``grid_file`` names an existing .npz value-grid file it is loaded (and
 verified by its checksum); otherwise the problem in ``config`` (default
 config/cruise.yaml, resolved against the source tree or
 share/march_ros/config) is refined with :class:`~march_ros.problem.RefineProblem`
-(~0.3-0.5 s for 75 x 75 cruise) and, when ``grid_file`` is set, saved there.
+and, when ``grid_file`` is set, saved there.
 The grid is published once on ``topic`` (march_ros/ValueGrid; reliable,
 transient_local, depth 1, so late subscribers get it) and the node then spins.
 Prints ``GRID_PUBLISHED {json}`` (kernel cells, shape, problem hash).

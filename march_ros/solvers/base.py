@@ -65,7 +65,7 @@ class SolverSettings:
             (the kernel shrank away from it) is lowered to the band floor ``-below`` and frozen
             there, so values outside the tube are never above what the full band would leave
             (freezing them where they were let the cruise kernel grow past the exact one on fine
-            grids). A width trades work for accuracy (README "the tube"); None (default): no
+            grids). A width trades work for accuracy (docs/benchmarks.md "The tube"); None (default): no
             tube, only ``band_below``. All three solvers and the certificate use the same band.
     """
 

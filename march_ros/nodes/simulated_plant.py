@@ -26,7 +26,31 @@ from march_ros.msg import Control, State
 from march_ros.nodes.executors import run_node
 from march_ros.nodes.params import check_node_parameters, typed_param
 
-__all__ = ["SimulatedPlant"]
+__all__ = ["SimulatedPlant", "accept_command", "finish_run"]
+
+
+def accept_command(plant, u: list) -> None:
+    """Take a checked command ``u`` into ``plant`` (a plant node): held from now, counted, and the first one
+    starts the simulation (the plants' common command bookkeeping: ``u_cmd``, ``t_cmd``, ``stats``,
+    ``started``)."""
+    plant.u_cmd = u
+    plant.t_cmd = time.monotonic()
+    plant.stats["commands"] += 1
+    if not plant.started:
+        plant.started = True
+        plant.get_logger().info("first command received: starting the simulation")
+
+
+def finish_run(plant, log_file: str, csv_header: str) -> None:
+    """End ``plant``'s run: no more steps, the trajectory ``plant.traj`` written to ``log_file`` (if set) under
+    ``csv_header``, and the ``PLANT_SUMMARY {json}`` line the launcher waits for."""
+    plant.done = True
+    if log_file:
+        with open(log_file, "w") as fh:
+            fh.write(csv_header + "\n")
+            for row in plant.traj:
+                fh.write(",".join(f"{v:.9g}" for v in row) + "\n")
+    print("PLANT_SUMMARY " + json.dumps(plant.summary()), flush=True)
 
 
 class SimulatedPlant(Node):
@@ -131,16 +155,11 @@ class SimulatedPlant(Node):
             self.get_logger().warning(f"ignoring command u={u}: need {self.COMMAND_HINT}",
                                    throttle_duration_sec=5.0)
             return
-        self.u_cmd = u
-        self.t_cmd = time.monotonic()
         st = msg.header.stamp
         if st.sec or st.nanosec:  # state stamp copied by the filter -> loop latency
             now = self.get_clock().now().nanoseconds
             self.latency_ns.append(now - (st.sec * 1_000_000_000 + st.nanosec))
-        self.stats["commands"] += 1
-        if not self.started:
-            self.started = True
-            self.get_logger().info("first command received: starting the simulation")
+        accept_command(self, u)
 
     def publish_state(self):
         m = State()
@@ -212,13 +231,7 @@ class SimulatedPlant(Node):
                 "latency_samples": int(lat.size)}
 
     def finish(self):
-        self.done = True
-        if self.log_file:
-            with open(self.log_file, "w") as fh:
-                fh.write(self.CSV_HEADER + "\n")
-                for row in self.traj:
-                    fh.write(",".join(f"{v:.9g}" for v in row) + "\n")
-        print("PLANT_SUMMARY " + json.dumps(self.summary()), flush=True)
+        finish_run(self, self.log_file, self.CSV_HEADER)
 
     def finish_once(self):
         """Print the summary (and write the log) unless the duration already did."""

@@ -63,7 +63,9 @@ from geometry_msgs.msg import Twist, TwistStamped
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from std_msgs.msg import UInt64
+
 from march_ros.nodes.executors import run_node
+from march_ros.nodes.simulated_plant import accept_command, finish_run
 from march_ros.nodes.standard_messages import quaternion_from_yaw
 
 __all__ = ["UnicyclePlant", "unicycle_step", "watchdog_action", "UnicycleModel", "PLANT_PARAMETERS", "main"]
@@ -220,12 +222,7 @@ class UnicyclePlant(Node):
             self.stats["bad_commands"] += 1
             self.get_logger().warning(f"ignoring command (v, omega)={u}: must be finite", throttle_duration_sec=5.0)
             return
-        self.u_cmd = u
-        self.t_cmd = time.monotonic()
-        self.stats["commands"] += 1
-        if not self.started:
-            self.started = True
-            self.get_logger().info("first command received: starting the simulation")
+        accept_command(self, u)
 
     def publish_odom(self):
         m = Odometry()
@@ -299,13 +296,7 @@ class UnicyclePlant(Node):
                 "achieved_rate_hz": round(self.steps / wall, 2) if wall else 0.0}
 
     def finish(self):
-        self.done = True
-        if self.p["log_file"]:
-            with open(self.p["log_file"], "w") as fh:
-                fh.write("t,x,y,theta,v,omega,margin\n")
-                for row in self.traj:
-                    fh.write(",".join(f"{v:.9g}" for v in row) + "\n")
-        print("PLANT_SUMMARY " + json.dumps(self.summary()), flush=True)
+        finish_run(self, self.p["log_file"], "t,x,y,theta,v,omega,margin")
 
     def finish_once(self):
         if not self.done:

@@ -210,13 +210,6 @@ class ControlAffineDynamics:
             h = h + np.minimum(cj * dlo[j], cj * dhi[j])
         return h
 
-    def optimal_control(self, x: States, p: Sequence[Array]) -> Array:
-        """The bang-bang control maximising ``p . g u``; shape (control_dim, n)."""
-        _, b, _ = self._affine_terms(x, p)
-        ulo, uhi = np.atleast_1d(self.control_lo), np.atleast_1d(self.control_hi)
-        n = np.broadcast(*[np.asarray(a) for a in x]).shape
-        return np.array([np.broadcast_to(np.where(bj >= 0, uhi[j], ulo[j]), n) for j, bj in enumerate(b)])
-
     def max_speed(self, x: States) -> list:
         """Per-axis bound ``max_{u,d} |x_i'|`` at each state (the CFL rate; local Lax-Friedrichs alpha)."""
         f = self.f(x)
@@ -266,12 +259,3 @@ class ControlAffineDynamics:
                 g[:, i, j] = gij
         return f, g
 
-    def describe(self) -> dict:
-        """Plain-data description: name, axes, units, periodic axes, parameters."""
-        return {"name": self.name, "axis_names": list(self.axis_names),
-                "axis_units": list(self.axis_units), "periodic_axes": list(self.periodic_axes),
-                "control_lo": np.atleast_1d(self.control_lo).tolist(),
-                "control_hi": np.atleast_1d(self.control_hi).tolist(),
-                "disturbance_lo": np.atleast_1d(self.disturbance_lo).tolist(),
-                "disturbance_hi": np.atleast_1d(self.disturbance_hi).tolist(),
-                "params": dict(self.params)}

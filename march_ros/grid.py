@@ -114,15 +114,6 @@ class Grid:
                 return False
         return True
 
-    def wrap(self, x: np.ndarray) -> np.ndarray:
-        """Map periodic coordinates of ``x`` (..., ndim) into ``[lo, hi)``."""
-        x = np.array(x, dtype=float, copy=True)
-        for d in range(self.ndim):
-            if self.periodic[d]:
-                span = self.hi[d] - self.lo[d]
-                x[..., d] = self.lo[d] + np.mod(x[..., d] - self.lo[d], span)
-        return x
-
     def to_dict(self) -> dict:
         """Plain-data description (for hashing, JSON and files)."""
         return {"lo": list(self.lo), "hi": list(self.hi), "shape": list(self.shape),

@@ -107,15 +107,13 @@ def main() -> int:
         pass
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
     from march_ros.msg import ValueGrid as ValueGridMsg
     from march_ros.nodes.conversions import msg_to_value_grid
+    from march_ros.nodes.qos import LATCHED_QOS
 
     name = sys.argv[1] if len(sys.argv) > 1 else "cbf_filter_grid_rx"
     namespace = sys.argv[2] if len(sys.argv) > 2 else "/"
-    qos = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE,
-                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
     folder = tempfile.mkdtemp(prefix="march_ros_grid_rx_")
     out_lock = threading.Lock()
     seq = [0]
@@ -157,7 +155,7 @@ def main() -> int:
             if cmd == "SUB" and arg:
                 if state["sub"] is not None:
                     node.destroy_subscription(state["sub"])
-                state["sub"] = node.create_subscription(ValueGridMsg, arg, on_grid, qos)
+                state["sub"] = node.create_subscription(ValueGridMsg, arg, on_grid, LATCHED_QOS)
             elif cmd == "UNSUB" and state["sub"] is not None:
                 node.destroy_subscription(state["sub"])
                 state["sub"] = None

@@ -63,7 +63,6 @@ def main(argv: list[str] | None = None) -> int:
     import rclpy
     from rcl_interfaces.msg import ParameterDescriptor
     from rclpy.executors import ExternalShutdownException
-    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
     from march_ros.msg import ValueGrid as ValueGridMsg
     from march_ros.nodes.conversions import value_grid_to_msg
@@ -84,9 +83,9 @@ def main(argv: list[str] | None = None) -> int:
         node.destroy_node()
         rclpy.try_shutdown()
         return 2
-    qos = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE,
-                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
-    pub = node.create_publisher(ValueGridMsg, topic, qos)
+    from march_ros.nodes.qos import LATCHED_QOS
+
+    pub = node.create_publisher(ValueGridMsg, topic, LATCHED_QOS)
     pub.publish(value_grid_to_msg(vg, stamp=node.get_clock().now().to_msg()))
     info = {"how": how, "seconds": round(time.perf_counter() - t0, 3), "shape": list(vg.grid.shape),
             "kernel_cells": vg.kernel_cells, "problem_hash": vg.meta.get("problem_hash", ""), "topic": topic}

@@ -113,12 +113,12 @@ class KernelSlicePublisher:
     def __init__(self, node, topic: str = "kernel_slice", frame_id: str = "odom", mode: str = "interpolate",
                  min_heading_change: float | None = None):
         from nav_msgs.msg import OccupancyGrid
-        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
-        qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        from march_ros.nodes.qos import LATCHED_QOS
+
         self.node, self.frame_id, self.mode = node, frame_id, mode
         self.min_change = min_heading_change
-        self.pub = node.create_publisher(OccupancyGrid, topic, qos)
+        self.pub = node.create_publisher(OccupancyGrid, topic, LATCHED_QOS)
         self._last = None
 
     def publish(self, vg, heading: float, heading_axis: int = 2, plane_axes=(0, 1)) -> bool:

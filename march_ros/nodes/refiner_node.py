@@ -79,12 +79,12 @@ from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
 
 from march_ros.action import Refine as RefineAction
 from march_ros.finite_differences import SCHEMES
 from march_ros.msg import ValueGrid as ValueGridMsg
+from march_ros.nodes.qos import LATCHED_QOS
 from march_ros.nodes.conversions import value_grid_to_msg
 from march_ros.nodes.params import check_node_parameters
 from march_ros.obstacles import parse_obstacles
@@ -96,7 +96,7 @@ from march_ros.srv import Refine as RefineSrv
 from march_ros.systems import BUILTIN_SYSTEMS
 from march_ros.value_grid import ValueGrid
 
-__all__ = ["RefinerNode", "main", "default_config_file", "default_output_dir", "LATCHED_QOS",
+__all__ = ["RefinerNode", "main", "default_config_file", "default_output_dir",
            "MAX_GRID_CELLS"]
 
 NODE_NAME = "refiner"
@@ -104,10 +104,6 @@ NODE_NAME = "refiner"
 MAX_GRID_CELLS = 20_000_000
 #: Minimum time between two action feedback messages (10 Hz).
 FEEDBACK_PERIOD = 0.1
-#: QoS of the value-grid topic: a late subscriber still gets the last grid.
-LATCHED_QOS = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
-                         reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 OK, BUSY, INVALID_REQUEST, NO_VALID_CBF, CANCELED, FAILED = (
     RefineSrv.Response.OK, RefineSrv.Response.BUSY, RefineSrv.Response.INVALID_REQUEST,

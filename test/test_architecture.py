@@ -60,19 +60,19 @@ def _violations(graph: dict[str, set[str]]) -> list[str]:
 
 def test_every_import_goes_down_the_layers():
     graph = _imports()
-    assert len(graph) > 50 and "march_ros.filter.cbf_qp_filter" in graph  # the walk found the package
+    assert len(graph) > 50 and "march_ros.filter.safety_filter" in graph  # the walk found the package
     assert "march_ros.plants.cruise" in graph["march_ros.filter.simulate"]  # and reads function-level imports
     bad = _violations(graph)
     assert not bad, "\n".join(bad)
 
 
 def test_the_check_reports_upward_and_ros_imports():
-    graph = {"march_ros.grid": {"march_ros.filter.cbf_qp_filter", "rclpy.node", "march_ros.dynamics"},
+    graph = {"march_ros.grid": {"march_ros.filter.safety_filter", "rclpy.node", "march_ros.dynamics"},
              "march_ros.filter.simulate": {"march_ros.nodes.cruise_plant", "march_ros.plants.cruise"},
              "march_ros.plants.cruise": {"march_ros.msg"},
              "march_ros.nodes.filter_node": {"rclpy", "march_ros.filter", "march_ros.msg"}}
     assert _violations(graph) == [
-        "march_ros.grid (engine) -> march_ros.filter.cbf_qp_filter (filter)",
+        "march_ros.grid (engine) -> march_ros.filter.safety_filter (filter)",
         "march_ros.grid -> rclpy.node (ROS outside the ros/apps layers)",
         "march_ros.filter.simulate (filter) -> march_ros.nodes.cruise_plant (ros)",
         "march_ros.plants.cruise -> march_ros.msg (ROS outside the ros/apps layers)"]

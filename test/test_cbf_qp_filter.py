@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from march_ros.filter import FAULT_REASONS, FilterConfig, SafetyFilter, cbf_qp_filter
-from march_ros.filter.cbf_qp_filter import SLACK_TOL, CachedOsqpQp
+from march_ros.filter.qp import SLACK_TOL, CachedOsqpQp
 from march_ros.problem import RefineProblem
 
 U_MAX = 4855.95

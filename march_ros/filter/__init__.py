@@ -1,7 +1,8 @@
-"""CBF-QP safety filter core (no ROS imports): value-function queries and the filter logic."""
-from .cbf_qp_filter import (FAULT_REASONS, Decision, FilterConfig, FilterSolution, SafetyFilter,  # noqa: F401
-                            cbf_qp_filter)
-from .value_function import ValueFunction, gradient_grids  # noqa: F401
+"""CBF-QP safety filter core (no ROS imports): value-function queries, the QP and the filter logic."""
+from .qp import SLACK_TOL, CachedOsqpQp, FilterSolution, cbf_qp_filter
+from .safety_filter import (FAULT_REASONS, MAX_CERTIFICATE_TOL, NORMAL_REASONS, Decision, FilterConfig,
+                            SafetyFilter)
+from .value_function import ValueFunction, gradient_grids
 
-__all__ = ["ValueFunction", "gradient_grids", "cbf_qp_filter", "FilterSolution", "SafetyFilter",
-           "FilterConfig", "Decision", "FAULT_REASONS"]
+__all__ = ["ValueFunction", "gradient_grids", "cbf_qp_filter", "CachedOsqpQp", "FilterSolution", "SLACK_TOL",
+           "SafetyFilter", "FilterConfig", "Decision", "FAULT_REASONS", "NORMAL_REASONS", "MAX_CERTIFICATE_TOL"]

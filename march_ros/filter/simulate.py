@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..value_grid import ValueGrid
-from .cbf_qp_filter import FilterConfig, SafetyFilter
+from .safety_filter import FilterConfig, SafetyFilter
 
 __all__ = ["sample_kernel_starts", "kernel_edge_starts", "simulate_filtered", "simulate_unfiltered", "simulate_filtered_parallel"]
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..value_grid import ValueGrid
-from .cbf_qp_filter import FilterConfig, SafetyFilter
+from .safety_filter import FilterConfig, SafetyFilter
 from .simulate import run_split
 
 __all__ = ["sample_kernel_cells", "simulate_quadcopter_unfiltered", "simulate_quadcopter_filtered",

@@ -52,9 +52,9 @@ def write_handover(vg, base: str) -> str:
 def recertify(vg, max_tol: float | None = None) -> dict:
     """The certificate of ``vg`` recomputed from its values (its own system, rebuilt; the settings its
     message carries, the tolerance capped at ``max_tol``, default
-    :data:`march_ros.filter.cbf_qp_filter.MAX_CERTIFICATE_TOL`): ``{passed, reasons, checked_cells}``."""
+    :data:`march_ros.filter.safety_filter.MAX_CERTIFICATE_TOL`): ``{passed, reasons, checked_cells}``."""
     from march_ros.certificate import certify_value_grid
-    from march_ros.filter.cbf_qp_filter import MAX_CERTIFICATE_TOL
+    from march_ros.filter.safety_filter import MAX_CERTIFICATE_TOL
     from march_ros.systems import make_system
 
     dyn = make_system(vg.system, vg.system_params)

@@ -64,7 +64,6 @@ import sys
 import threading
 import time
 import traceback
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -89,8 +88,10 @@ from march_ros.nodes.conversions import value_grid_to_msg
 from march_ros.nodes.params import check_node_parameters
 from march_ros.obstacles import parse_obstacles
 from march_ros.problem import NOMINAL_TYPES, RefineProblem, load_config
+from march_ros.refinement_job import (BUSY, CANCELED, CODE_NAMES, FAILED, INVALID_REQUEST, NO_VALID_CBF, OK,
+                                      Outcome, RefinementJob)
 from march_ros.ros_env import source_root
-from march_ros.solvers import SOLVERS, Cancelled
+from march_ros.solvers import SOLVERS
 from march_ros.srv import Obstacles as ObstaclesSrv
 from march_ros.srv import Refine as RefineSrv
 from march_ros.systems import BUILTIN_SYSTEMS
@@ -105,11 +106,10 @@ MAX_GRID_CELLS = 20_000_000
 #: Minimum time between two action feedback messages (10 Hz).
 FEEDBACK_PERIOD = 0.1
 
-OK, BUSY, INVALID_REQUEST, NO_VALID_CBF, CANCELED, FAILED = (
-    RefineSrv.Response.OK, RefineSrv.Response.BUSY, RefineSrv.Response.INVALID_REQUEST,
-    RefineSrv.Response.NO_VALID_CBF, RefineSrv.Response.CANCELED, RefineSrv.Response.FAILED)
-CODE_NAMES = {OK: "OK", BUSY: "BUSY", INVALID_REQUEST: "INVALID_REQUEST",
-              NO_VALID_CBF: "NO_VALID_CBF", CANCELED: "CANCELED", FAILED: "FAILED"}
+_SRV_CODES = (RefineSrv.Response.OK, RefineSrv.Response.BUSY, RefineSrv.Response.INVALID_REQUEST,
+              RefineSrv.Response.NO_VALID_CBF, RefineSrv.Response.CANCELED, RefineSrv.Response.FAILED)
+if _SRV_CODES != (OK, BUSY, INVALID_REQUEST, NO_VALID_CBF, CANCELED, FAILED):  # the job's codes are the srv's
+    raise ImportError(f"march_ros/srv/Refine codes {_SRV_CODES} differ from march_ros.refinement_job's")
 
 
 def default_config_file() -> str:
@@ -133,33 +133,6 @@ def default_output_dir(user_log_dir: str | None = None) -> str:
     if user_log_dir:
         return os.path.join(user_log_dir, "march_ros", "grids")
     return os.path.join(os.path.expanduser("~"), ".march_ros", "grids")
-
-
-@dataclass
-class Outcome:
-    """What one refinement request ended with (fills a Refine response / result)."""
-
-    code: int
-    msg: str = ""
-    kernel_cells: int = 0
-    hamiltonians: int = 0
-    iterations: int = 0
-    wall_time: float = 0.0
-    problem_hash: str = ""
-    output_path: str = ""
-    from_cache: bool = False
-
-    def fill(self, out):
-        out.error_code = int(self.code)
-        out.error_msg = self.msg
-        out.kernel_cells = int(self.kernel_cells)
-        out.hamiltonians = int(self.hamiltonians)
-        out.iterations = int(self.iterations)
-        out.wall_time = float(self.wall_time)
-        out.problem_hash = self.problem_hash
-        out.output_path = self.output_path
-        out.from_cache = bool(self.from_cache)
-        return out
 
 
 class RequestError(ValueError):
@@ -237,6 +210,7 @@ class RefinerNode(LifecycleNode):
         self._busy = threading.Lock()          # held while a refinement runs
         self._running = ""                     # what is running (for BUSY messages)
         self._abort = threading.Event()        # set on cleanup/shutdown: cancels the solver
+        self._job = RefinementJob("", self.get_logger(), self._abort)  # output_dir set at configure
         self._grid: ValueGrid | None = None    # last good grid (the one being served)
         self._grid_lock = threading.Lock()
         self._pub = None
@@ -469,6 +443,7 @@ class RefinerNode(LifecycleNode):
             return TransitionCallbackReturn.FAILURE
         self._configure_error = ""
         self._output_dir = os.path.abspath(out)
+        self._job.output_dir = self._output_dir
         topic = self._param("publish_topic")
         if self._pub is None:
             try:
@@ -482,7 +457,7 @@ class RefinerNode(LifecycleNode):
         log.info(f"configured: system={problem.dynamics.name} grid={list(problem.grid.shape)} "
                  f"solver={problem.solver_name} scheme={problem.settings.scheme} hash={h} "
                  f"output_dir={self._output_dir} topic={topic}")
-        cached = self._load_cache(problem)
+        cached = self._job.load_cache(problem)
         if cached is not None:
             self._set_grid(cached)
         elif self._param("refine_on_startup"):
@@ -561,119 +536,16 @@ class RefinerNode(LifecycleNode):
             self._running = ""
             self._busy.release()
 
-    def _cache_path(self, h: str) -> str:
-        return os.path.join(self._output_dir, f"{h}.npz")
-
-    def _load_cache(self, problem: RefineProblem) -> ValueGrid | None:
-        """The cached good result of ``problem``, or None (corrupt files are logged and ignored)."""
-        h = problem.problem_hash()
-        path = self._cache_path(h)
-        if not os.path.exists(path):
-            return None
-        t0 = time.perf_counter()
-        try:
-            vg = ValueGrid.load(path)
-        except (ValueError, OSError) as exc:
-            self.get_logger().warning(f"cache file rejected, recomputing: {exc}")
-            return None
-        meta = vg.meta
-        if meta.get("problem_hash") != h or not meta.get("certified") or \
-                meta.get("stop_reason") not in ("converged", "no_leaks") or vg.grid.shape != problem.grid.shape:
-            self.get_logger().warning(
-                f"cache file rejected, recomputing: {path} is for problem {meta.get('problem_hash')!r} "
-                f"(certified={meta.get('certified')}, stop_reason={meta.get('stop_reason')!r}), "
-                f"expected a certified result of {h}")
-            return None
-        floor = float((meta.get("settings") or {}).get("band_floor", 0.0))
-        cert = problem.certify(vg.values, floor)  # the file's flag is not trusted: certified again here
-        if not cert.passed:
-            self.get_logger().warning(f"cache file rejected, recomputing: {path} does not pass the certificate "
-                                      f"({'; '.join(cert.reasons())})")
-            return None
-        self.get_logger().info(f"reloaded from cache {path} (hash {h}, kernel_cells {vg.kernel_cells}, "
-                               f"certified again: {cert.band_cells} cells, load {time.perf_counter() - t0:.3f} s)")
-        return vg
-
-    def _outcome_from_grid(self, vg: ValueGrid, path: str, from_cache: bool) -> Outcome:
-        m = vg.meta
-        return Outcome(OK, "", vg.kernel_cells, int(m.get("hamiltonians", 0)), int(m.get("iterations", 0)),
-                       float(m.get("wall_time", 0.0)), str(m.get("problem_hash", "")), path, from_cache)
-
     def _refine(self, problem: RefineProblem, force: bool, progress, origin: str,
                 solve_kwargs: dict | None = None) -> Outcome:
-        """Serve ``problem`` from the cache or solve it (``solve_kwargs``: a warm start, see
-        :meth:`RefineProblem.solve`); publish only a good result.
-
-        The caller holds ``self._busy``."""
-        log = self.get_logger()
-        h = problem.problem_hash()
+        """Serve ``problem`` with the refinement job (cache or solve, :class:`RefinementJob`) and serve its
+        grid when the outcome is OK. The caller holds ``self._busy``."""
         if not self._configured:
             return Outcome(FAILED, f"node is not configured; trigger the lifecycle transition "
-                                   f"'configure' of /{NODE_NAME} first", problem_hash=h)
-        path = self._cache_path(h)
-        if not force:
-            cached = self._load_cache(problem)
-            if cached is not None:
-                self._set_grid(cached)
-                return self._outcome_from_grid(cached, path, True)
-        log.info(f"{origin}: refinement started: hash={h} grid={list(problem.grid.shape)} "
-                 f"solver={problem.solver_name} scheme={problem.settings.scheme}")
-        t0 = time.perf_counter()
-        last = {"stats": None}
-
-        def on_iteration(stats):
-            last["stats"] = stats
-            if self._abort.is_set():
-                return False
-            if progress is not None and progress(stats) is False:
-                return False
-            return True
-
-        try:
-            result = problem.solve(progress=on_iteration, **(solve_kwargs or {}))
-        except Cancelled:
-            st = last["stats"]
-            it = (st.iteration + 1) if st is not None else 0
-            log.info(f"{origin}: refinement {h} canceled at iteration {it}")
-            return Outcome(CANCELED, f"canceled at iteration {it}", kernel_cells=st.kernel_cells if st else 0,
-                           iterations=it, wall_time=time.perf_counter() - t0, problem_hash=h)
-        except Exception as exc:
-            log.error(f"{origin}: refinement {h} failed:\n{traceback.format_exc()}")
-            return Outcome(FAILED, f"refinement failed: {type(exc).__name__}: {exc}",
-                           wall_time=time.perf_counter() - t0, problem_hash=h)
-        s = result.summary()
-        out = Outcome(OK, "", result.kernel_cells, result.hamiltonians, len(result.iterations),
-                      result.wall_time, h)
-        cert = result.certificate
-        if result.stop_reason == "empty_kernel" or result.kernel_cells == 0:
-            out.code, out.msg = NO_VALID_CBF, "no valid CBF: the viability kernel is empty"
-        elif not result.succeeded:
-            out.code = FAILED
-            out.msg = (f"refinement did not converge (stop_reason {result.stop_reason!r} after "
-                       f"{len(result.iterations)} iterations); raise solver.max_iterations")
-        elif cert is not None and not cert.passed:
-            out.code = NO_VALID_CBF
-            out.msg = (f"no valid CBF: the certificate failed ({'; '.join(cert.reasons())}); try a finer grid, "
-                       "another scheme or check certificate.tol")
-        if out.code != OK:
-            log.error(f"{origin}: {CODE_NAMES[out.code]}: {out.msg}; keeping the last good grid "
-                      f"({self._current_hash() or 'none'})")
-            return out
-        vg = problem.value_grid(result)
-        vg.meta["produced_at"] = time.time()
-        try:
-            vg.save(path)
-        except Exception as exc:
-            out.code = FAILED
-            out.msg = (f"could not write {path} ({exc}); set output_dir to a writable folder. "
-                       "The last good grid stays published")
-            log.error(f"{origin}: {out.msg}")
-            return out
-        out.output_path = path
-        log.info(f"{origin}: refinement done: hash={h} stop_reason={s['stop_reason']} "
-                 f"kernel_cells={s['kernel_cells']} iterations={s['iterations']} "
-                 f"wall_time={s['wall_time']:.3f} s certified=True -> {path}")
-        self._set_grid(vg)
+                                   f"'configure' of /{NODE_NAME} first", problem_hash=problem.problem_hash())
+        out, vg = self._job.run(problem, force, progress, origin, solve_kwargs, keeping=self._current_hash())
+        if vg is not None:
+            self._set_grid(vg)
         return out
 
     def _current_hash(self) -> str:

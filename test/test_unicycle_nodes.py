@@ -16,8 +16,9 @@ import time
 import numpy as np
 import pytest
 
-from march_ros.nodes.unicycle_nominal import WaypointFollower, goal_seeking_control, parse_waypoints
-from march_ros.nodes.unicycle_plant import UnicycleModel, unicycle_step, watchdog_action
+from march_ros.nodes.unicycle_nominal import WaypointFollower, parse_waypoints
+from march_ros.nominal_controllers.unicycle import goal_seeking_control
+from march_ros.plants.unicycle import UnicycleModel, unicycle_step, watchdog_action
 from ros_harness import REPO_ROOT, assert_loopback
 
 CONFIG = str(REPO_ROOT / "config" / "unicycle.yaml")

@@ -30,14 +30,17 @@ from __future__ import annotations
 
 import math
 import sys
+
 from geometry_msgs.msg import Twist, TwistStamped
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
+
 from march_ros.nodes.executors import run_node
 from march_ros.nodes.standard_messages import control_to_twist, odometry_to_state
 from march_ros.nodes.unicycle_plant import declare_checked
+from march_ros.nominal_controllers.unicycle import goal_seeking_control
 
-__all__ = ["UnicycleNominal", "NOMINAL_PARAMETERS", "goal_seeking_control", "WaypointFollower", "parse_waypoints", "main"]
+__all__ = ["UnicycleNominal", "NOMINAL_PARAMETERS", "WaypointFollower", "parse_waypoints", "main"]
 
 #: name -> (default, description) of every parameter of the node
 NOMINAL_PARAMETERS = {
@@ -51,14 +54,6 @@ NOMINAL_PARAMETERS = {
     "cmd_vel_topic": ("cmd_vel_nominal", "command output topic (geometry_msgs/Twist or TwistStamped)"),
     "stamped": (False, "publish geometry_msgs/TwistStamped instead of Twist"),
 }
-
-
-def goal_seeking_control(state, goal, speed: float = 0.22, k_heading: float = 1.5,
-                         max_turn_rate: float = 0.4) -> tuple[float, float]:
-    """``(v, omega)`` that turns state ``(x, y, theta)`` toward ``goal = (x_g, y_g)`` and drives on."""
-    e = math.atan2(goal[1] - state[1], goal[0] - state[0]) - state[2]
-    e = (e + math.pi) % (2.0 * math.pi) - math.pi
-    return float(speed), float(min(max(k_heading * e, -max_turn_rate), max_turn_rate))
 
 
 def parse_waypoints(flat) -> list[tuple[float, float]]:

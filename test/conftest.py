@@ -26,6 +26,7 @@ from ros_harness import NodeLauncher, RosTestEnv
 SLOW_MODULES = {
     "test_monte_carlo", "test_quadcopter_monte_carlo", "test_soundness_sweep", "test_neural_march",
     "test_quadcopter_kernel", "test_threaded_kernels", "test_unicycle", "test_outside_cells",
+    "test_unicycle_monte_carlo",
 }
 _ROS_FIXTURES = {"launch_node", "rclpy_node", "ros_env"}
 _ROS_MODULES = {"ros_harness", "march_ros.launcher"}

@@ -123,15 +123,23 @@ def run_split(worker, grid_path: str, starts, phases, steps, dt, cfg_kwargs: dic
 
     Returns each chunk's result and the summed filter decision counts (``reasons``).
     """
-    import multiprocessing as mp
-
     starts, phases = np.asarray(starts), np.asarray(phases)
     chunks = np.array_split(np.arange(len(starts)), workers)
-    jobs = [(grid_path, starts[c], phases[c], steps, dt, dict(cfg_kwargs), nominal_params) for c in chunks]
-    if workers == 1:
+    return run_jobs(worker, [(grid_path, starts[c], phases[c], steps, dt, dict(cfg_kwargs), nominal_params)
+                             for c in chunks])
+
+
+def run_jobs(worker, jobs: list) -> tuple[list[dict], dict[str, int]]:
+    """``worker(job)`` for each job, in spawned processes (one per job) unless there is one job.
+
+    Returns the results and their summed filter decision counts (each result's ``reasons``).
+    """
+    import multiprocessing as mp
+
+    if len(jobs) == 1:
         parts = [worker(jobs[0])]
     else:
-        with mp.get_context("spawn").Pool(workers) as pool:
+        with mp.get_context("spawn").Pool(len(jobs)) as pool:
             parts = pool.map(worker, jobs)
     reasons: dict[str, int] = {}
     for p in parts:

@@ -23,6 +23,7 @@ from ..nominal_controllers.unicycle import goal_seeking_control
 from ..plants.unicycle import UnicycleModel, unicycle_step
 from ..value_grid import ValueGrid
 from .safety_filter import FilterConfig, SafetyFilter
+from .simulate import run_jobs
 from .value_function import ValueFunction
 
 __all__ = ["simulate_unicycle", "simulate_unicycle_parallel"]
@@ -87,20 +88,9 @@ def simulate_unicycle_parallel(before_path: str, after_path: str, config: str, o
                                steps: int, dt: float, switch_step: int, cfg_kwargs: dict | None = None,
                                use_filter: bool = True, workers: int = 2) -> dict:
     """:func:`simulate_unicycle` split over ``workers`` spawned processes (grids loaded from files)."""
-    import multiprocessing as mp
-
     starts, goals = np.asarray(starts, float), np.asarray(goals, float)
     chunks = np.array_split(np.arange(len(starts)), workers)
-    jobs = [(before_path, after_path, config, obstacle, starts[c], goals[c], steps, dt, switch_step, cfg_kwargs,
-             use_filter) for c in chunks]
-    if workers == 1:
-        parts = [_worker(jobs[0])]
-    else:
-        with mp.get_context("spawn").Pool(workers) as pool:
-            parts = pool.map(_worker, jobs)
-    reasons: dict[str, int] = {}
-    for p in parts:
-        for k, v in p["reasons"].items():
-            reasons[k] = reasons.get(k, 0) + v
+    parts, reasons = run_jobs(_worker, [(before_path, after_path, config, obstacle, starts[c], goals[c], steps, dt,
+                                         switch_step, cfg_kwargs, use_filter) for c in chunks])
     return {key: np.concatenate([p[key] for p in parts]) for key in ("collided", "outside_at_switch", "min_margin")} \
         | {"reasons": reasons}

@@ -433,6 +433,21 @@ class SafetyFilter:
             else:
                 sol = cbf_qp_filter(un, V, dV, f, g, act.lo, act.hi, cfg.gamma, act.R, self._last_u,
                                     margin=cfg.margin)
+        if sol.success:
+            self._last_u = sol.u  # the QP's own answer warm-starts the next QP
+        if sol.success and cfg.hold_time > 0:
+            # the sampled-data condition; toward the largest constraint slack in the box every step keeps the
+            # continuous constraint satisfied. No passing control = infeasible: the same fallback as the QP's
+            u_best = prep.best(act.tie)
+            u_held = self.hold_check(act, xa, sol.u, u_best, V, (f, g))
+            if u_held is None:
+                sol = FilterSolution(u_best, "infeasible", False, prep.slack(u_best), "hold_check",
+                                     f"sampled-data condition: no control between the QP's "
+                                     f"{np.round(sol.u, 6).tolist()} and the safest {np.round(u_best, 6).tolist()} "
+                                     f"keeps V - margin >= (1 - gamma s)(V(x) - margin) over hold_time "
+                                     f"{cfg.hold_time:g} s")
+            elif u_held is not sol.u:
+                sol = FilterSolution(u_held, "held", True, prep.slack(u_held), "hold_check", "")
         if not sol.success:
             reason = "qp_infeasible" if sol.status == "infeasible" else "qp_failed"
             detail = sol.detail
@@ -448,24 +463,6 @@ class SafetyFilter:
             return self._fault(act, reason, u, V, prep.slack(u), sol.solver_status or sol.status,
                                detail, t0, un_pub if stale_nominal else un, age)
         u = sol.u
-        self._last_u = u
-        if cfg.hold_time > 0:
-            u_bb = prep.best(act.tie)  # the largest constraint slack in the box: every step toward it keeps
-            u_held = self.hold_check(act, xa, u, u_bb, V, (f, g))  # the continuous constraint satisfied
-            if u_held is None:  # no control on the way to the safest one keeps V over the hold
-                detail = (f"sampled-data condition: no control between the QP's {np.round(u, 6).tolist()} and the "
-                          f"safest {np.round(u_bb, 6).tolist()} keeps V - margin >= (1 - gamma s)(V(x) - margin) "
-                          f"over hold_time {cfg.hold_time:g} s")
-                if stale_nominal:
-                    detail = f"nominal command is {n_age:.3f} s old (nominal_timeout {cfg.nominal_timeout} s); " + detail
-                u_f = u_bb
-                if act.planner is not None:
-                    u_f, detail = self._plan(act, xa, u_bb, detail)
-                return self._fault(act, "stale_nominal" if stale_nominal else "qp_infeasible", u_f, V,
-                                   prep.slack(u_f), "hold_check", detail, t0, un_pub if stale_nominal else un, age)
-            if u_held is not u:
-                u = u_held
-                sol = FilterSolution(u, "held", True, prep.slack(u), "hold_check", "")
         if stale_nominal:
             return self._fault(act, "stale_nominal", u, V, sol.slack, sol.solver_status or sol.status,
                                f"nominal command is {n_age:.3f} s old (nominal_timeout {cfg.nominal_timeout} s): "

@@ -8,7 +8,7 @@ plant, two DDS hops plus the filter), and its achieved step rate. Prints a
 table; nothing is asserted.
 
     PYTHONPATH=. .venv/bin/python bench/closed_loop_rate.py [--seconds 4] [--rates 100 500 1000]
-                                                            [--executors single events]
+                                                            [--executors single multi]
 """
 from __future__ import annotations
 
@@ -28,8 +28,7 @@ def main() -> int:
     ap.add_argument("--seconds", type=float, default=4.0, help="wall seconds per run (approx.)")
     ap.add_argument("--rates", type=float, nargs="+", default=[100.0, 500.0, 1000.0])
     ap.add_argument("--executors", nargs="+", default=["single"],
-                    help="single and/or events (rclpy EventsExecutor; experimental: with it the filter node did "
-                         "not receive the latched grid in our runs)")
+                    help="single and/or multi (the nominal's and the plant's executor)")
     args = ap.parse_args()
     base = Path(tempfile.mkdtemp(prefix="march_ros_bench_"))
     cache = str(base / "grids")

@@ -4,7 +4,7 @@
 
 Starts the closed loop (march_ros.launcher, loopback DDS), and per cycle: kill -9 of
 ``cbf_filter``, ``--wait`` s later a new filter process with the same parameters. Printed per
-cycle: restart -> FILTER_NODE_READY (process start, imports, configure), restart -> first
+cycle: restart -> the filter's "activated" log line (process start, imports, configure), restart -> first
 ``safe_command`` seen on DDS, restart -> first command filtered with a grid and a state
 (FilterStatus reason ok/inactive/qp_infeasible), and the Fast DDS error lines in the
 restarted filter's and the plant's logs (shared-memory transport errors included). The
@@ -88,7 +88,8 @@ def main() -> int:
             loop.children.append(new)
             spin(60, lambda: len(cmds) > n0 and any(r in ("ok", "inactive", "qp_infeasible")
                                                    for _, r in status[s0:]))
-            ready = new.wait_for_or_none(r"^FILTER_NODE_READY ([0-9.]+)", 5.0)
+            # the ROS log line carries its wall-clock stamp: "[INFO] [<seconds>] [cbf_filter]: activated: ..."
+            ready = new.wait_for_or_none(r"\[([0-9]+\.[0-9]+)\] \[cbf_filter\]: activated", 5.0)
             t_ready = float(ready.group(1)) - (time.time() - time.monotonic()) if ready else float("nan")
             t_first = cmds[n0] if len(cmds) > n0 else float("nan")
             t_ok = next((t for t, r in status[s0:] if r in ("ok", "inactive", "qp_infeasible")), float("nan"))

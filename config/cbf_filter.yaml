@@ -1,39 +1,147 @@
-# Parameters of the cbf_filter lifecycle node (march_ros/nodes/filter_node.py).
+# Parameters of the `cbf_filter` node, generated from its parameter schema by
+# scripts/generate_parameter_docs.py: edit the schema, not this file.
 # Use: ros2 run march_ros filter_node --ros-args --params-file config/cbf_filter.yaml
+# Every value is the node's default. A bad value makes configure fail with a log naming the
+# parameter and the fix (the node stays up, unconfigured); a bad `ros2 param set` is refused with
+# the reason. The filter's behaviour on faults is in docs/faults.md.
 cbf_filter:
   ros__parameters:
-    system: cruise                 # system the filter protects; grids of another system are refused
-    system_params_json: "{}"       # that system's parameters as JSON (control bounds before any grid arrives)
-    gamma: 1.0                     # [1/s] class-K gain: gradV.(f + g u) >= -gamma (V - margin), >= 0
-    # R_diag: [1.0]                # QP cost weight diagonal, one entry > 0 per control; unset = identity
-    state_timeout: 0.5             # [s] a state older than this is stale -> fallback (fail-closed)
-    nominal_timeout: 0.1           # [s] a nominal received longer ago is stale -> the fallback command, filtered (never the stale nominal)
-    # fallback_command: [0.0]      # blind fallback (no grid yet / no gradient); unset = control-bound midpoint
-    fallback_mode: safest          # safest = lookahead planner (one-step bang-bang if lookahead_horizon is 0, docs/filter.md); command = fallback_command
-    margin: 0.0                    # CBF offset: keep V - margin >= 0
-    hold_time: 0.03                # [s] longest time one command stays applied (plant period 0.01 + up to 2 periods of loop latency); > 0 checks each command over that hold on the grid's model (docs/filter.md "Sampled data"); 0 = off
-    lookahead_horizon: 0.6         # [s] fallback planner horizon (best bang-bang sequence by min(l, V(T))); 0 = one-step bang-bang
-    lookahead_segments: 3          # constant pieces per planned sequence, 1..4 ((2^m + 1)^pieces sequences)
-    lookahead_dt: 0.1              # [s] largest integration step of the planner's prediction
-    backend: osqp_cached           # QP path: osqp_cached (one warm-started OSQP object per grid) or qpsolvers
-    trigger: nominal               # publish on each 'nominal' command, each 'state', or on a 'timer'
-    rate: 100.0                    # [Hz] publishing rate when trigger is 'timer'
-    value_grid_topic: value_grid   # refined value grid (reliable, transient_local, depth 1)
-    state_topic: state             # march_ros/State of the plant
-    nominal_topic: nominal_command # march_ros/Control from the (unsafe) nominal controller
-    command_topic: safe_command    # filtered march_ros/Control (stamp copied from the state)
-    status_topic: filter_status    # march_ros/FilterStatus per command
-    state_message: state           # state input: state (march_ros/State on state_topic) or odometry (nav_msgs/Odometry on odom_topic)
-    odom_topic: odom               # nav_msgs/Odometry of the robot (state_message odometry)
-    state_fields: [position.x, position.y, yaw]  # Odometry field per state axis: position.x|y|z, yaw, pitch, roll, linear.x .. angular.z
-    command_message: control       # nominal in / command out: control (march_ros/Control), twist or twist_stamped (geometry_msgs)
-    cmd_vel_in_topic: cmd_vel_nominal  # nominal Twist (command_message twist / twist_stamped)
-    cmd_vel_out_topic: cmd_vel     # filtered Twist (command_message twist / twist_stamped; other fields 0)
-    control_fields: [linear.x, angular.z]  # Twist field per control entry: linear.x .. angular.z
-    kernel_slice_topic: ""         # nav_msgs/OccupancyGrid of the kernel slice at the current heading (latched; "" = off)
-    kernel_slice_frame: odom       # frame_id of the kernel slice (the frame of the state's x, y)
-    kernel_slice_period: 1.0       # [s] between kernel slice messages
-    diagnostics_period: 1.0        # [s] between /diagnostics messages (fault counts)
-    grid_file: ""                  # optional .npz loaded at configure; a published grid replaces it
-    autostart: true                # configure and activate right after start
-    executor: single               # command path: single, multi or events (experimental, docs/filter.md); grids arrive through their own receiver process
+    # System the filter protects; a grid of another system is refused. Allowed: not empty.
+    # Applies at configure.
+    system: cruise
+
+    # Parameters of that system as a JSON object (they give the control bounds before any grid
+    # arrives). Applies at configure.
+    system_params_json: "{}"
+
+    # Class-K gain of the CBF constraint gradV.(f + g u) >= -gamma (V - margin). Unit: 1/s.
+    # Allowed: >= 0. Applies at once.
+    gamma: 1.0
+
+    # Diagonal of the QP cost weight, one entry per control; unset = identity. Allowed: > 0.
+    # Applies at configure.
+    # R_diag: [1.0]    # unset by default
+
+    # A state older than this is stale: the fallback is published (fail-closed). Unit: s.
+    # Allowed: > 0. Applies at once.
+    state_timeout: 0.5
+
+    # A nominal command received longer ago than this is stale: the fallback command is
+    # filtered in its place (the stale nominal is never published). Unit: s. Allowed: > 0.
+    # Applies at once.
+    nominal_timeout: 0.1
+
+    # Blind fallback control (no grid yet, no gradient); unset = the midpoint of the control
+    # bounds. Applies at configure.
+    # fallback_command: [0.0]    # unset by default
+
+    # safest = the lookahead planner of docs/filter.md (one-step bang-bang if
+    # lookahead_horizon is 0); command = fallback_command. Allowed: one of safest, command.
+    # Applies at configure.
+    fallback_mode: safest
+
+    # CBF offset: keep V - margin >= 0. Unit: value units. Applies at once.
+    margin: 0.0
+
+    # Longest time one command stays applied (plant period plus the worst loop latency). Above
+    # 0, every command is checked over that hold on the grid's model (the sampled-data
+    # condition of docs/filter.md); 0 = the continuous-time constraint only. Unit: s. Allowed:
+    # >= 0, <= 1. Applies at once.
+    hold_time: 0.03
+
+    # Horizon of the fallback planner (the best bang-bang sequence by min(l, V(T))), used when
+    # the QP is infeasible or failed or the state is stale or outside; 0 = one-step bang-bang
+    # argmax gradV.g u. Unit: s. Allowed: >= 0. Applies at configure.
+    lookahead_horizon: 0.6
+
+    # Constant pieces of each planned bang-bang sequence. Allowed: >= 1, <= 4. Applies at
+    # configure.
+    lookahead_segments: 3
+
+    # Largest integration step of the planner's prediction. Unit: s. Allowed: > 0. Applies at
+    # configure.
+    lookahead_dt: 0.1
+
+    # Publish on each nominal command, on each state, or on a timer at rate. Allowed: one of
+    # nominal, state, timer. Applies at configure.
+    trigger: nominal
+
+    # Publishing rate when trigger is timer. Unit: Hz. Allowed: > 0. Applies at configure.
+    rate: 100.0
+
+    # Topic of the refined value grid (reliable, transient_local, depth 1). Allowed: not
+    # empty. Applies at configure.
+    value_grid_topic: value_grid
+
+    # march_ros/State input (state_message state). Allowed: not empty. Applies at configure.
+    state_topic: state
+
+    # march_ros/Control nominal input (command_message control). Allowed: not empty. Applies
+    # at configure.
+    nominal_topic: nominal_command
+
+    # Filtered march_ros/Control output, stamp copied from the state (command_message
+    # control). Allowed: not empty. Applies at configure.
+    command_topic: safe_command
+
+    # march_ros/FilterStatus, one per command. Allowed: not empty. Applies at configure.
+    status_topic: filter_status
+
+    # State input: state (march_ros/State on state_topic) or odometry (nav_msgs/Odometry on
+    # odom_topic, mapped by state_fields). Allowed: one of state, odometry. Applies at
+    # configure.
+    state_message: state
+
+    # nav_msgs/Odometry input (state_message odometry). Allowed: not empty. Applies at
+    # configure.
+    odom_topic: odom
+
+    # Odometry field of each state axis (state_message odometry): position.x, position.y,
+    # position.z, yaw, pitch, roll, linear.x, linear.y, linear.z, angular.x, angular.y,
+    # angular.z. Applies at configure.
+    state_fields: [position.x, position.y, yaw]
+
+    # Nominal in and command out: control (march_ros/Control on nominal_topic and
+    # command_topic), twist or twist_stamped (geometry_msgs on cmd_vel_in_topic and
+    # cmd_vel_out_topic). Allowed: one of control, twist, twist_stamped. Applies at configure.
+    command_message: control
+
+    # Nominal Twist input (command_message twist, twist_stamped). Allowed: not empty. Applies
+    # at configure.
+    cmd_vel_in_topic: cmd_vel_nominal
+
+    # Filtered Twist output; fields not in control_fields are 0 (command_message twist,
+    # twist_stamped). Allowed: not empty. Applies at configure.
+    cmd_vel_out_topic: cmd_vel
+
+    # Twist field of each control entry (command_message twist, twist_stamped): linear.x,
+    # linear.y, linear.z, angular.x, angular.y, angular.z. Applies at configure.
+    control_fields: [linear.x, angular.z]
+
+    # nav_msgs/OccupancyGrid of the kernel slice at the current heading (latched); empty = not
+    # published. Applies at configure.
+    kernel_slice_topic: ""
+
+    # header.frame_id of the kernel slice (the frame of the state's x, y). Applies at
+    # configure.
+    kernel_slice_frame: odom
+
+    # Time between kernel slice messages. Unit: s. Allowed: > 0. Applies at configure.
+    kernel_slice_period: 1.0
+
+    # Time between /diagnostics messages (fault counts). Unit: s. Allowed: > 0. Applies at
+    # configure.
+    diagnostics_period: 1.0
+
+    # Optional .npz value-grid file loaded at configure; a published grid replaces it. Applies
+    # at configure.
+    grid_file: ""
+
+    # main() configures and activates the node itself; false = wait for a lifecycle manager.
+    # Applies at start. Read-only.
+    autostart: true
+
+    # rclpy executor that spins the node: single (SingleThreadedExecutor) or multi
+    # (MultiThreadedExecutor, 3 threads). Allowed: one of single, multi. Applies at start.
+    # Read-only.
+    executor: single

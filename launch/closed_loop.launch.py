@@ -8,7 +8,7 @@ ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST (DDS stays on loopback) and the
 package's loopback Fast DDS profile.
 
 Arguments: use_filter (true), duration (20.0), rate (100.0), v0 (0.0), r0 (50.0),
-gamma (1.0), grid_source (auto | refiner | grid_server), cache_dir (/tmp/march_ros_grids).
+gamma (1.0), grid_source (refiner | grid_server), cache_dir (/tmp/march_ros_grids).
 
 Unlike the Python launcher this does not wait for the filter to accept the grid
 before starting the plant; the plant holds its initial state until the first
@@ -40,7 +40,7 @@ def _setup(context):
     from march_ros.launcher import (GRID_SERVER_MODULE, REFINER_MODULE, LoopConfig, grid_publisher_module,
                                     node_parameters)
     from march_ros.ros_env import find_fastdds_profile
-    from march_ros.nodes.grid_server import resolve_config
+    from march_ros.config_files import resolve_config
 
     arg = lambda n: context.launch_configurations[n]  # noqa: E731
     cfg = LoopConfig(duration=float(arg("duration")), rate=float(arg("rate")),
@@ -55,7 +55,7 @@ def _setup(context):
         env["FASTDDS_DEFAULT_PROFILES_FILE"] = str(profile)
     full_env = dict(os.environ, **env)
     full_env.pop("ROS_STATIC_PEERS", None)
-    module = grid_publisher_module(full_env, cfg.grid_source)
+    module = grid_publisher_module(cfg.grid_source)
     gp = "refiner" if module == REFINER_MODULE else "grid_server"
     procs = [(gp, module, params[gp])]
     if cfg.use_filter:
@@ -76,7 +76,7 @@ def generate_launch_description():
         DeclareLaunchArgument("v0", default_value="0.0"),
         DeclareLaunchArgument("r0", default_value="50.0"),
         DeclareLaunchArgument("gamma", default_value="1.0"),
-        DeclareLaunchArgument("grid_source", default_value="auto"),
+        DeclareLaunchArgument("grid_source", default_value="refiner"),
         DeclareLaunchArgument("cache_dir", default_value="/tmp/march_ros_grids"),
         OpaqueFunction(function=_setup),
     ])

@@ -9,24 +9,18 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 
 import numpy as np
 
+from .config_files import find_config
+
 __all__ = ["main"]
 
-_HERE = os.path.dirname(os.path.abspath(__file__))
-
-
 def default_config(system: str) -> str | None:
-    """The shipped YAML for a built-in system (source tree or share/march_ros/config)."""
-    for base in (os.path.join(_HERE, "..", "config"),
-                 os.path.join(sys.prefix, "share", "march_ros", "config")):
-        path = os.path.normpath(os.path.join(base, f"{system}.yaml"))
-        if os.path.exists(path):
-            return path
-    return None
+    """The shipped YAML for a built-in system (:func:`march_ros.config_files.find_config`)."""
+    found = find_config(f"{system}.yaml")
+    return str(found) if found is not None else None
 
 
 def _ints(text: str) -> list[int]:

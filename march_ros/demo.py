@@ -50,7 +50,7 @@ def _load_grid(cache_dir: str):
             return ValueGrid.load(f)
         except (OSError, ValueError):
             continue
-    from .nodes.grid_server import resolve_config
+    from .config_files import resolve_config
 
     problem = RefineProblem.from_file(resolve_config("config/cruise.yaml"))
     return problem.value_grid(problem.solve())

@@ -96,7 +96,7 @@ def main(argv: list[str] | None = None) -> int:
         ap.error("need --duration > 0 and every --grid-shape entry >= 5")
     root = source_root() or Path.cwd()
     from .launcher import ChildProcess
-    from .nodes.grid_server import resolve_config
+    from .config_files import resolve_config
     from .problem import RefineProblem
 
     config = resolve_config("config/unicycle.yaml")

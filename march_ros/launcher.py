@@ -2,9 +2,10 @@
 
 Processes (each ``python -m <module> --ros-args ...``, own process group, log file):
 
-1. grid publisher: the lifecycle refiner node ``march_ros.nodes.refiner_node``
-   when that module exists and imports, else ``march_ros.nodes.grid_server``;
-   both publish the refined cruise grid latched on ``value_grid``;
+1. grid publisher (``grid_source``): the lifecycle refiner node
+   ``march_ros.nodes.refiner_node`` (default) or the small
+   ``march_ros.nodes.grid_server``; both publish the refined grid latched on
+   ``value_grid``;
 2. ``march_ros.nodes.filter_node`` (``cbf_filter``): nominal_command + state -> safe_command;
 3. ``march_ros.nodes.nominal_controller``: state -> nominal_command (aggressive, unsafe);
 4. ``march_ros.nodes.cruise_plant``: safe_command -> state (or nominal_command
@@ -30,7 +31,6 @@ No rclpy in this module.
 """
 from __future__ import annotations
 
-import importlib.util
 import json
 import os
 import re
@@ -82,14 +82,14 @@ class LoopConfig:
     trigger: str = "nominal"
     command_timeout: float = 0.2
     config_file: str = "config/cruise.yaml"
-    grid_source: str = "auto"           # auto | refiner | grid_server
+    grid_source: str = "refiner"        # refiner | grid_server
     grid_cache_dir: str = ""            # where grids are cached ('' = <log_dir>/grids)
     nominal_phase: float = 0.0
     nominal_period: float = 4.0
     extra_filter_args: tuple = ()       # more "-p name:=value" for the filter
     trajectory_file: str = ""           # plant CSV ('' = <log_dir>/trajectory.csv)
-    executor: str = "single"            # single | events (nominal, plant)
-    filter_executor: str = "single"     # single | multi | events (grids always arrive off the command path)
+    executor: str = "single"            # single | multi (nominal, plant)
+    filter_executor: str = "single"     # single | multi (grids always arrive off the command path)
     system: str = "cruise"              # cruise | quadcopter (which nominal/plant nodes, filter system)
     grid_shape: tuple = ()              # grid override for the grid publisher (() = the config's)
 
@@ -111,6 +111,7 @@ class LoopConfig:
                              f"{list(self.initial_state)}")
         if self.grid_shape and (not all(int(v) == v and v >= 2 for v in self.grid_shape)):
             raise ValueError(f"grid_shape: need integers >= 2, got {list(self.grid_shape)}")
+        grid_publisher_module(self.grid_source)
 
 
 def _p(name, value) -> list:
@@ -164,22 +165,14 @@ def _args(params: dict) -> list:
     return out
 
 
-def grid_publisher_module(env: dict, choice: str = "auto") -> str:
-    """The refiner node if its file exists and its module imports (checked in a child), else grid_server."""
-    if choice == "grid_server":
-        return GRID_SERVER_MODULE
-    spec = importlib.util.find_spec(REFINER_MODULE)
-    ok = spec is not None and spec.origin is not None and os.path.isfile(spec.origin)
-    if ok:
-        try:
-            r = subprocess.run([sys.executable, "-c", f"import {REFINER_MODULE}"], env=env, timeout=60,
-                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL)
-            ok = r.returncode == 0
-        except (OSError, subprocess.SubprocessError):
-            ok = False
-    if choice == "refiner" and not ok:
-        raise RuntimeError(f"grid_source=refiner but {REFINER_MODULE} does not import")
-    return REFINER_MODULE if ok else GRID_SERVER_MODULE
+GRID_SOURCES = {"refiner": REFINER_MODULE, "grid_server": GRID_SERVER_MODULE}
+
+
+def grid_publisher_module(choice: str = "refiner") -> str:
+    """The module of the grid publisher ``choice`` (``refiner`` or ``grid_server``); ValueError names the field."""
+    if choice not in GRID_SOURCES:
+        raise ValueError(f"LoopConfig.grid_source: must be one of {sorted(GRID_SOURCES)}, got {choice!r}")
+    return GRID_SOURCES[choice]
 
 
 class ChildProcess:
@@ -276,7 +269,7 @@ class ClosedLoop:
         cfg = self.cfg
         # shipped configs resolve from the source tree or the installed package (share/march_ros),
         # so the loop starts from any directory; a missing file is named with where it was looked for
-        from .nodes.grid_server import resolve_config
+        from .config_files import resolve_config
 
         try:
             config_file = resolve_config(cfg.config_file)
@@ -288,7 +281,7 @@ class ClosedLoop:
         self.trajectory_file = traj
         params = node_parameters(cfg, config_file, cache, traj)
         try:
-            self.grid_module = grid_publisher_module(self.env, cfg.grid_source)
+            self.grid_module = grid_publisher_module(cfg.grid_source)
             gp = "refiner" if self.grid_module == REFINER_MODULE else "grid_server"
             self._spawn(gp, self.grid_module, _args(params[gp]))
             flt = None

@@ -291,18 +291,15 @@ class RefineProblem:
 
     @staticmethod
     def resolve_path(path: str) -> str:
-        """A relative nominal path is looked up as given, then next to the shipped configs."""
+        """A relative nominal path is looked up as given, then among the shipped configs."""
         import os
-        import sys
+
+        from .config_files import find_config
 
         if os.path.exists(path) or os.path.isabs(path):
             return path
-        here = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "config")
-        for base in (here, os.path.join(sys.prefix, "share", "march_ros", "config")):
-            cand = os.path.normpath(os.path.join(base, path))
-            if os.path.exists(cand):
-                return cand
-        return path
+        found = find_config(path)
+        return str(found) if found is not None else path
 
     def problem_hash(self) -> str:
         """sha256 of everything that determines the result (file sources by checksum)."""

@@ -8,18 +8,20 @@ shared-memory transports. Each run also gets its own ``ROS_DOMAIN_ID`` (so
 parallel runs don't cross-talk) and a ``ROS_LOG_DIR`` in a temp dir (so logs
 don't pile up in ``~/.ros/log``).
 
-Use :func:`loopback_env` to build the environment of a child process and
-:func:`apply_loopback_env` at the top of every node's ``main()``, before
-``rclpy.init()``. This module does not import rclpy.
+The product nodes never call this module: they take the ROS environment they
+are given. The test harness, the launcher, the demos and the benchmarks use
+:func:`loopback_env` for the environment of their child processes and
+:func:`apply_loopback_env` for their own process. This module does not import
+rclpy.
 """
 
 from __future__ import annotations
 
 import os
-import sys
-import sysconfig
 import tempfile
 from pathlib import Path
+
+from .config_files import find_config, source_root
 
 __all__ = [
     "DISCOVERY_RANGE",
@@ -36,50 +38,9 @@ DISCOVERY_RANGE = "LOCALHOST"
 #: File name of the loopback-only Fast DDS profile (in config/ resp. share/march_ros/config/).
 PROFILE_NAME = "fastdds_localhost.xml"
 
-_PACKAGE = "march_ros"
-_PACKAGE_DIR = Path(__file__).resolve().parent
-
-
-def source_root() -> Path | None:
-    """Return the repository root if this module runs from the source tree, else None.
-
-    The source tree is recognised by ``package.xml`` and ``config/`` next to
-    the ``march_ros/`` package directory (an installed copy in site-packages
-    has neither).
-    """
-    root = _PACKAGE_DIR.parent
-    if (root / "package.xml").is_file() and (root / "config" / PROFILE_NAME).is_file():
-        return root
-    return None
-
-
 def find_fastdds_profile() -> Path | None:
-    """Locate ``fastdds_localhost.xml``.
-
-    Search order: the source tree's ``config/``; ``share/march_ros/config/`` of
-    every prefix in ``AMENT_PREFIX_PATH``; ``share/march_ros/config/`` of the
-    running interpreter's prefix (the venv the package is installed into) and
-    of the prefix derived from this file's install location.
-    """
-    candidates: list[Path] = []
-    root = source_root()
-    if root is not None:
-        candidates.append(root / "config" / PROFILE_NAME)
-    for prefix in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep):
-        if prefix:
-            candidates.append(Path(prefix) / "share" / _PACKAGE / "config" / PROFILE_NAME)
-    candidates.append(Path(sys.prefix) / "share" / _PACKAGE / "config" / PROFILE_NAME)
-    # <prefix>/lib/pythonX.Y/site-packages/march_ros/ros_env.py -> <prefix>
-    try:
-        purelib = Path(sysconfig.get_paths()["purelib"]).resolve()
-        if _PACKAGE_DIR.parent == purelib:
-            candidates.append(_PACKAGE_DIR.parents[3] / "share" / _PACKAGE / "config" / PROFILE_NAME)
-    except (KeyError, IndexError):
-        pass
-    for c in candidates:
-        if c.is_file():
-            return c.resolve()
-    return None
+    """Locate ``fastdds_localhost.xml`` among the shipped files (:func:`march_ros.config_files.find_config`)."""
+    return find_config(PROFILE_NAME)
 
 
 def default_domain_id(pid: int | None = None) -> int:

@@ -270,7 +270,8 @@ def test_bad_grid_is_rejected_and_the_old_one_kept(cruise_grid):
         with pytest.raises(ValueError, match=msg):
             sf.set_grid(vg)
         assert sf.problem_hash == good_hash
-        np.testing.assert_array_equal(sf.filter([5.0, 46.0], [U_MAX], 0.0).u_safe, before)
+        # the same grid answers (to the warm-started OSQP's rounding: each solve starts from the last one)
+        np.testing.assert_allclose(sf.filter([5.0, 46.0], [U_MAX], 0.0).u_safe, before, rtol=1e-9)
     assert sf.grid_rejections == len(bad)
     new = variant()
     new.values = cruise_grid.values - 0.5  # a smaller kernel, valid

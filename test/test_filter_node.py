@@ -290,7 +290,7 @@ def test_bad_parameters_fail_configure_and_node_stays_alive(launch_node, rclpy_n
     # a wrong-typed value also fails configure cleanly (not a crash)
     proc2 = launch_node(FILTER, ros_args=_filter_args(prefix + "b", "-p", "gamma:=fast",
                                                         "-r", "__node:=cbf_filter_bad2"), name="cbf_filter_bad2")
-    proc2.wait_for_log(r"configure failed: parameter gamma: must be a finite number, got 'fast'", timeout=60)
+    proc2.wait_for_log(r"configure failed: parameter gamma: must be a number, got 'fast'", timeout=60)
     time.sleep(0.5)
     assert proc2.alive() and "Traceback" not in proc2.log_text()
 

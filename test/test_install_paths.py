@@ -8,20 +8,33 @@ import sys
 import numpy as np
 
 from march_ros.grid import Grid
-from march_ros.nodes import grid_server
+from march_ros import config_files
 from march_ros.value_grid import ValueGrid, remove_stale_temps
 
 
 def test_shipped_config_resolves_outside_the_repository(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
-    assert os.path.isfile(grid_server.resolve_config("config/cruise.yaml"))
+    assert os.path.isfile(config_files.resolve_config("config/cruise.yaml"))
+    assert config_files.resolve_config("cruise.yaml") == config_files.resolve_config("config/cruise.yaml")
     # as an installed package (no source tree): share/march_ros of the interpreter's prefix
-    import march_ros.ros_env as ros_env
-
-    monkeypatch.setattr(ros_env, "source_root", lambda: None)
+    monkeypatch.setattr(config_files, "source_root", lambda: None)
     monkeypatch.setenv("AMENT_PREFIX_PATH", "")
-    path = grid_server.resolve_config("config/quadcopter.yaml")
+    path = config_files.resolve_config("config/quadcopter.yaml")
     assert path.startswith(os.path.realpath(sys.prefix)) and path.endswith("share/march_ros/config/quadcopter.yaml")
+    # every finder goes through config_files: the refiner's default, the CLI's, the DDS profile
+    from march_ros.cli import default_config
+    from march_ros.nodes.refiner_node import default_config_file
+    from march_ros.ros_env import find_fastdds_profile
+
+    assert default_config("quadcopter") == path
+    assert default_config_file().startswith(os.path.realpath(sys.prefix))
+    assert str(find_fastdds_profile()).startswith(os.path.realpath(sys.prefix))
+    try:
+        config_files.resolve_config("config/nowhere.yaml")
+    except FileNotFoundError as exc:
+        assert "nowhere.yaml" in str(exc) and "share/march_ros/config" in str(exc)
+    else:
+        raise AssertionError("a missing file must raise")
 
 
 def test_save_removes_temps_of_dead_writers(tmp_path):

@@ -133,3 +133,66 @@ def test_the_filter_node_configures_and_answers_without_a_grid(context):
         assert status[0].reason == "no_grid" and status[0].fallback   # no grid: never the nominal
     finally:
         flt._grid_rx.close()
+
+
+_RCLPY_OWN = {"use_sim_time", "start_type_description_service", "start_parameter_event_publisher"}
+
+
+@pytest.mark.parametrize("exe", ["refiner_node", "filter_node", "cruise_plant", "quadcopter_plant",
+                                 "nominal_controller", "quadcopter_nominal", "unicycle_plant", "unicycle_nominal"])
+def test_every_node_declares_exactly_its_schema(context, exe):
+    """The parameters a node declares are its schema's (the one source of the params files and docs)."""
+    from march_ros.nodes.parameter_docs import node_schemas
+    from march_ros.nodes.filter_node import FilterNode
+    from march_ros.nodes.refiner_node import RefinerNode
+    from march_ros.nodes.cruise_plant import CruisePlant
+    from march_ros.nodes.nominal_controller import NominalController
+    from march_ros.nodes.quadcopter_nominal import QuadcopterNominal
+    from march_ros.nodes.quadcopter_plant import QuadcopterPlant
+    from march_ros.nodes.unicycle_nominal import UnicycleNominal
+    from march_ros.nodes.unicycle_plant import UnicyclePlant
+
+    classes = {"refiner_node": RefinerNode, "filter_node": FilterNode, "cruise_plant": CruisePlant,
+               "quadcopter_plant": QuadcopterPlant, "nominal_controller": NominalController,
+               "quadcopter_nominal": QuadcopterNominal, "unicycle_plant": UnicyclePlant,
+               "unicycle_nominal": UnicycleNominal}
+    schema = dict(node_schemas())[exe]
+    node = classes[exe]()
+    context.append(node)
+    try:
+        declared = set(node._parameters) - _RCLPY_OWN
+        assert node.get_name() == schema.node_name
+        assert declared == set(schema.names), declared ^ set(schema.names)
+        for p in schema:
+            if p.default is not None:
+                assert node.get_parameter(p.name).value == p.default, p.name
+    finally:
+        if exe == "filter_node":
+            node._grid_rx.close()
+        if exe == "refiner_node":
+            node.stop()
+
+
+def test_the_refiner_node_refines_and_publishes_a_certified_grid(context, tmp_path):
+    """In-process: configure starts the refinement in its worker; the certified grid arrives latched."""
+    from rclpy.lifecycle import TransitionCallbackReturn
+    from rclpy.parameter import Parameter
+
+    from march_ros.msg import ValueGrid
+    from march_ros.nodes.qos import LATCHED_QOS
+    from march_ros.nodes.refiner_node import RefinerNode
+
+    refiner = RefinerNode(parameter_overrides=[Parameter("output_dir", value=str(tmp_path)),
+                                               Parameter("grid_shape", value=[31, 31])])
+    context.append(refiner)
+    try:
+        assert refiner.trigger_configure() == TransitionCallbackReturn.SUCCESS
+        assert refiner.trigger_activate() == TransitionCallbackReturn.SUCCESS
+        probe = _probe(context)
+        got = []
+        probe.create_subscription(ValueGrid, "value_grid", got.append, LATCHED_QOS)
+        _spin([refiner, probe], lambda: got, timeout=120.0)
+        assert list(got[0].shape) == [31, 31] and got[0].certified and got[0].system == "cruise"
+        assert list(tmp_path.glob("*.npz")), "the result file is written before it is published"
+    finally:
+        refiner.stop()

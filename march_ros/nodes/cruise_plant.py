@@ -37,10 +37,10 @@ from the state stamp carried by each received command to its receipt) and writes
 """
 from __future__ import annotations
 
-import math
 import sys
 
 from ..plants.cruise import PLANT_DEFAULTS, cruise_step, brake_command  # the node's ROS-free part
+from march_ros.nodes.parameter_schema import Parameter
 from march_ros.nodes.simulated_plant import SimulatedPlant
 
 __all__ = ["CruisePlant", "main"]
@@ -51,33 +51,29 @@ class CruisePlant(SimulatedPlant):
 
     NODE_NAME = "cruise_plant"
     INITIAL_STATE = [0.0, 50.0]
-    INITIAL_STATE_DESC = "initial (v [m/s], r [m])"
-    TIMEOUT_DESC = "watchdog (timeout_action) if the last command is older (s), > 0"
+    INITIAL_STATE_DESC = "Initial (v [m/s], r [m])"
+    TIMEOUT_DESC = "The watchdog (timeout_action) acts when the last command is older than this"
     COMMAND_HINT = "1 finite entry"
     CSV_HEADER = "t,v,r,u"
     WATCHED = ("r", 1)
+    MODEL_PARAMETERS = (
+        Parameter("mass", PLANT_DEFAULTS["mass"], "Vehicle mass", unit="kg", exclusive_minimum=0.0),
+        Parameter("u_max", PLANT_DEFAULTS["u_max"], "Force bound |u| <= u_max", unit="N", exclusive_minimum=0.0),
+        Parameter("r_min", PLANT_DEFAULTS["r_min"], "Lower gap of the safe band (counted as violations below)",
+                  unit="m"),
+        Parameter("r_max", PLANT_DEFAULTS["r_max"], "Upper gap of the safe band", unit="m"),
+        Parameter("timeout_action", "brake", "Watchdog on a command timeout: brake (toward zero closing speed) "
+                  "or zero (coast)", choices=("brake", "zero")),
+        Parameter("brake_fraction", 1.0, "Watchdog brake force as a fraction of u_max", exclusive_minimum=0.0,
+                  maximum=1.0),
+    )
 
     def configure(self, x0):
-        self.mass = float(self.param("mass", PLANT_DEFAULTS["mass"], "vehicle mass (kg)"))
-        self.u_max = float(self.param("u_max", PLANT_DEFAULTS["u_max"], "force bound |u| <= u_max (N)"))
-        self.r_min = float(self.param("r_min", PLANT_DEFAULTS["r_min"], "safe band lower gap (m)"))
-        self.r_max = float(self.param("r_max", PLANT_DEFAULTS["r_max"], "safe band upper gap (m)"))
-        for name, val in (("rate", self.rate), ("mass", self.mass), ("u_max", self.u_max)):
-            if not val > 0:
-                raise ValueError(f"parameter {name}: must be > 0, got {val}")
+        p = self.params
+        self.mass, self.u_max, self.r_min, self.r_max = p["mass"], p["u_max"], p["r_min"], p["r_max"]
         if not self.r_min < self.r_max:
             raise ValueError(f"parameter r_min/r_max: need r_min < r_max, got {self.r_min} >= {self.r_max}")
-        if len(x0) != 2 or not all(math.isfinite(v) for v in x0):
-            raise ValueError(f"parameter initial_state: need [v, r], 2 finite numbers, got {x0}")
-        self.timeout_action = str(self.param(
-            "timeout_action", "brake", "watchdog on command timeout: 'brake' (toward zero closing speed) "
-            "or 'zero' (coast)"))
-        self.brake_fraction = float(self.param(
-            "brake_fraction", 1.0, "watchdog brake force as a fraction of u_max, in (0, 1]"))
-        if self.timeout_action not in ("brake", "zero"):
-            raise ValueError(f"timeout_action: must be 'brake' or 'zero', got {self.timeout_action!r}")
-        if not 0.0 < self.brake_fraction <= 1.0:
-            raise ValueError(f"brake_fraction: must be in (0, 1], got {self.brake_fraction}")
+        self.timeout_action, self.brake_fraction = p["timeout_action"], p["brake_fraction"]
         self.WATCHDOG_DESC = (f"brake toward v = 0 with up to {self.brake_fraction * self.u_max:.6g} N"
                               if self.timeout_action == "brake" else "u = 0")
         self.u_idle, self.u_lo, self.u_hi = [0.0], -self.u_max, self.u_max

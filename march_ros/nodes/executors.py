@@ -6,23 +6,14 @@ __all__ = ["make_executor"]
 
 def make_executor(kind: str, node):
     """'single' = SingleThreadedExecutor, 'multi' = MultiThreadedExecutor (3 threads: callbacks of
-    different callback groups run concurrently), 'events' = rclpy.experimental.EventsExecutor
-    (experimental)."""
+    different callback groups run concurrently); anything else is refused by the node's parameter schema
+    (:data:`march_ros.nodes.parameter_schema.EXECUTOR`) and falls back to 'single' with a warning here."""
     from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
 
     if kind == "multi":
         return MultiThreadedExecutor(num_threads=3)
-    if kind == "events":
-        node.get_logger().warning(
-            "executor 'events' (rclpy.experimental.EventsExecutor) is experimental: with the PyPI Kilted "
-            "wheels of this project it delivered no timer or subscription callbacks in our runs")
-        try:
-            from rclpy.experimental import EventsExecutor
-            return EventsExecutor()
-        except Exception as exc:  # pragma: no cover
-            node.get_logger().warning(f"EventsExecutor unavailable ({exc}); using SingleThreadedExecutor")
-    elif kind != "single":
-        node.get_logger().warning(f"parameter executor: unknown {kind!r}; using 'single'")
+    if kind != "single":
+        node.get_logger().warning(f"parameter executor: unknown {kind!r} (single or multi); using 'single'")
     return SingleThreadedExecutor()
 
 
@@ -49,7 +40,8 @@ def run_node(name: str, factory, argv=None, on_exit=None) -> int:
               file=sys.stderr, flush=True)
         rclpy.try_shutdown()
         return 2
-    executor = make_executor(node.declare_parameter("executor", "single").value, node)
+    executor = make_executor(node.get_parameter("executor").value if node.has_parameter("executor")
+                             else node.declare_parameter("executor", "single").value, node)
     executor.add_node(node)
     try:
         executor.spin()

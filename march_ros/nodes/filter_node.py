@@ -41,16 +41,12 @@ FilterStatus.reason is one of ``inactive`` (nominal passed unchanged), ``ok``
 ``stale_nominal``, ``state_outside_grid``, ``qp_infeasible``, ``qp_failed``;
 ``state_age`` is -1 when no state was received.
 
-Parameters (all validated in on_configure; an invalid one makes configure fail
-with an error naming the parameter and the fix; the node stays alive in
-``unconfigured`` and can be fixed with set_parameters + change_state configure):
-system, system_params_json, gamma, R_diag, state_timeout, nominal_timeout, fallback_command,
-fallback_mode, margin, hold_time, backend, lookahead_horizon, lookahead_segments,
-lookahead_dt, trigger, rate, value_grid_topic, state_topic, nominal_topic,
-command_topic, status_topic, state_message, odom_topic, state_fields, command_message,
-cmd_vel_in_topic, cmd_vel_out_topic, control_fields, kernel_slice_topic, kernel_slice_frame,
-kernel_slice_period, diagnostics_period, grid_file, autostart, executor. Runtime changes are checked one parameter at a time and a
-bad value is refused with the reason; ``gamma``, ``state_timeout``, ``nominal_timeout``,
+Parameters: :data:`SCHEMA` (documented in config/cbf_filter.yaml and docs/nodes.md,
+both written from it). All are validated in on_configure; an invalid one makes
+configure fail with an error naming the parameter and the fix, and the node
+stays alive in ``unconfigured`` (fix it with set_parameters + change_state
+configure). Runtime changes are checked one parameter at a time and a bad value
+is refused with the reason; ``gamma``, ``state_timeout``, ``nominal_timeout``,
 ``margin`` and ``hold_time`` apply at once, the others at the next configure.
 
 Nothing that arrives on a topic can crash the node: a broken grid message is
@@ -63,13 +59,12 @@ import json
 import math
 import os
 import sys
-import time
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Twist, TwistStamped
 from nav_msgs.msg import Odometry
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.executors import ExternalShutdownException
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
@@ -79,153 +74,144 @@ from march_ros.msg import Control, FilterStatus, State
 from march_ros.nodes.executors import make_executor
 from march_ros.nodes.grid_receiver import read_handover
 from march_ros.nodes.kernel_slice import KernelSlicePublisher
+from march_ros.nodes.parameter_schema import EXECUTOR, Parameter, ParameterSchema
 from march_ros.nodes.params import check_node_parameters
 from march_ros.nodes.standard_messages import (CONTROL_FIELDS, STATE_FIELDS, UNICYCLE_CONTROL_FIELDS,
                                                UNICYCLE_STATE_FIELDS, control_to_twist, odometry_to_state,
                                                parse_fields, twist_to_control)
 from march_ros.value_grid import ValueGrid
 
-__all__ = ["FilterNode", "GridReceiver", "main", "PARAMETERS", "parse_parameters", "check_mappings"]
+__all__ = ["FilterNode", "GridReceiver", "main", "SCHEMA", "parse_parameters", "check_mappings"]
 
-#: name -> (default, description). None = not set (dynamic typing).
-PARAMETERS = {
-    "system": ("cruise", "system the filter protects (grids of another system are refused)"),
-    "system_params_json": ("{}", "parameters of that system as a JSON object (control bounds before a grid)"),
-    "gamma": (1.0, "class-K gain of the CBF constraint gradV.(f+gu) >= -gamma (V - margin), 1/s, >= 0"),
-    "R_diag": (None, "diagonal of the QP cost weight, one entry > 0 per control; unset = identity"),
-    "state_timeout": (0.5, "a state older than this many seconds is stale -> fallback"),
-    "nominal_timeout": (0.1, "a nominal command received more than this many seconds ago is stale -> the "
-                             "fallback command, filtered (never the stale nominal); > 0"),
-    "fallback_command": (None, "blind fallback control (no grid yet / no gradient); unset = bounds midpoint"),
-    "fallback_mode": ("safest", "'safest' = bang-bang argmax gradV.g u from the grid, 'command' = fallback_command"),
-    "margin": (0.0, "CBF offset: keep V - margin >= 0"),
-    "hold_time": (0.03, "longest time one command stays applied (plant period + worst loop latency), seconds, "
-                        "0..1; > 0 checks every command over that hold on the grid's model (sampled-data "
-                        "condition, docs/filter.md); 0 = continuous-time constraint only"),
-    "backend": ("osqp_cached", "QP path: 'osqp_cached' (one OSQP object per grid) or 'qpsolvers'"),
-    "lookahead_horizon": (0.6, "seconds predicted by the fallback planner (best bang-bang sequence by "
-                               "min(l, V(T))) when the QP is infeasible/failed or the state stale/outside; "
-                               "0 = one-step bang-bang argmax gradV.g u"),
-    "lookahead_segments": (3, "constant pieces of the fallback planner's bang-bang sequences, 1..4"),
-    "lookahead_dt": (0.1, "largest integration step of the fallback planner's prediction, seconds, > 0"),
-    "trigger": ("nominal", "publish on each 'nominal' command, each 'state', or on a 'timer' at rate Hz"),
-    "rate": (100.0, "publishing rate in Hz when trigger is 'timer'"),
-    "value_grid_topic": ("value_grid", "topic of the refined value grid (latched)"),
-    "state_topic": ("state", "topic of the measured state"),
-    "nominal_topic": ("nominal_command", "topic of the nominal (unsafe) command"),
-    "command_topic": ("safe_command", "topic the filtered command is published on"),
-    "status_topic": ("filter_status", "topic of the per-command FilterStatus"),
-    "state_message": ("state", "state input: 'state' (march_ros/State on state_topic) or 'odometry' "
-                               "(nav_msgs/Odometry on odom_topic, mapped by state_fields)"),
-    "odom_topic": ("odom", "nav_msgs/Odometry input topic (state_message odometry)"),
-    "state_fields": (list(UNICYCLE_STATE_FIELDS), "Odometry field of each state axis (state_message odometry): "
-                                                 + ", ".join(STATE_FIELDS)),
-    "command_message": ("control", "nominal in / filtered command out: 'control' (march_ros/Control on "
-                                   "nominal_topic / command_topic), 'twist' or 'twist_stamped' "
-                                   "(geometry_msgs on cmd_vel_in_topic / cmd_vel_out_topic)"),
-    "cmd_vel_in_topic": ("cmd_vel_nominal", "nominal Twist input topic (command_message twist*)"),
-    "cmd_vel_out_topic": ("cmd_vel", "filtered Twist output topic (command_message twist*)"),
-    "control_fields": (list(UNICYCLE_CONTROL_FIELDS), "Twist field of each control entry (command_message "
-                                                     "twist*): " + ", ".join(CONTROL_FIELDS)),
-    "kernel_slice_topic": ("", "nav_msgs/OccupancyGrid of the kernel slice at the current heading, latched "
-                               "('' = not published)"),
-    "kernel_slice_frame": ("odom", "header.frame_id of the kernel slice (the frame of the state's x, y)"),
-    "kernel_slice_period": (1.0, "seconds between kernel slice messages (> 0)"),
-    "diagnostics_period": (1.0, "seconds between /diagnostics messages"),
-    "grid_file": ("", "optional .npz value-grid file loaded at configure (a published grid replaces it)"),
-    "autostart": (True, "configure and activate right after start"),
-    "executor": ("single", "'single' (SingleThreadedExecutor), 'multi' (MultiThreadedExecutor) or 'events' "
-                           "(rclpy.experimental.EventsExecutor) for the command path; grids always arrive on "
-                           "a participant and thread of their own"),
-}
 TRIGGERS = ("nominal", "state", "timer")
 STATE_MESSAGES = ("state", "odometry")
 COMMAND_MESSAGES = ("control", "twist", "twist_stamped")
 
 
-def _num(name, value, lo=None, lo_open=False):
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise ValueError(f"parameter {name}: must be a finite number, got {value!r}")
-    value = float(value)
-    if lo is not None and (value <= lo if lo_open else value < lo):
-        raise ValueError(f"parameter {name}: must be {'>' if lo_open else '>='} {lo}, got {value}")
-    return value
-
-
-def _int(name, value):
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
-            or float(value) != int(value):
-        raise ValueError(f"parameter {name}: must be an integer, got {value!r}")
-    return int(value)
-
-
-def _str(name, value, choices=None):
-    if not isinstance(value, str):
-        raise ValueError(f"parameter {name}: must be a string, got {value!r}")
-    if choices is not None and value not in choices:
-        raise ValueError(f"parameter {name}: must be one of {list(choices)}, got {value!r}")
-    return value
-
-
-def _vec(name, value):
-    if value is None:
-        return None
-    if isinstance(value, (int, float)) and not isinstance(value, bool):
-        value = [value]
+def _json_object(text: str) -> None:
     try:
-        out = tuple(float(v) for v in value)
-    except (TypeError, ValueError):
-        raise ValueError(f"parameter {name}: must be a list of numbers, e.g. [0.0], got {value!r}") from None
-    if not out:
-        return None
-    if not all(math.isfinite(v) for v in out):
-        raise ValueError(f"parameter {name}: entries must be finite, got {list(out)}")
-    return out
+        params = json.loads(text or "{}")
+    except json.JSONDecodeError as exc:
+        raise ValueError(f'not valid JSON ({exc}); give an object like {{"mass": 1650.0}}') from None
+    if not isinstance(params, dict):
+        raise ValueError('must be a JSON object like {"mass": 1650.0}')
+
+
+def _fields(known):
+    def check(value):
+        try:
+            parse_fields(value, "x", known)
+        except ValueError as exc:
+            raise ValueError(str(exc).split("parameter x: ", 1)[-1]) from None
+    return check
+
+
+_TOPIC = dict(nonempty=True, applies="at configure")
+#: the parameters of the ``cbf_filter`` node, in the order of config/cbf_filter.yaml
+SCHEMA = ParameterSchema("cbf_filter", [
+    Parameter("system", "cruise", "System the filter protects; a grid of another system is refused",
+              nonempty=True, applies="at configure"),
+    Parameter("system_params_json", "{}", "Parameters of that system as a JSON object (they give the control "
+              "bounds before any grid arrives)", check=_json_object, applies="at configure"),
+    Parameter("gamma", 1.0, "Class-K gain of the CBF constraint gradV.(f + g u) >= -gamma (V - margin)",
+              unit="1/s", minimum=0.0, applies="at once"),
+    Parameter("R_diag", None, "Diagonal of the QP cost weight, one entry per control; unset = identity",
+              kind="float_list", exclusive_minimum=0.0, example=[1.0], applies="at configure"),
+    Parameter("state_timeout", 0.5, "A state older than this is stale: the fallback is published (fail-closed)",
+              unit="s", exclusive_minimum=0.0, applies="at once"),
+    Parameter("nominal_timeout", 0.1, "A nominal command received longer ago than this is stale: the fallback "
+              "command is filtered in its place (the stale nominal is never published)", unit="s",
+              exclusive_minimum=0.0, applies="at once"),
+    Parameter("fallback_command", None, "Blind fallback control (no grid yet, no gradient); unset = the "
+              "midpoint of the control bounds", kind="float_list", example=[0.0], applies="at configure"),
+    Parameter("fallback_mode", "safest", "safest = the lookahead planner of docs/filter.md (one-step bang-bang "
+              "if lookahead_horizon is 0); command = fallback_command", choices=("safest", "command"),
+              applies="at configure"),
+    Parameter("margin", 0.0, "CBF offset: keep V - margin >= 0", unit="value units", applies="at once"),
+    Parameter("hold_time", 0.03, "Longest time one command stays applied (plant period plus the worst loop "
+              "latency). Above 0, every command is checked over that hold on the grid's model (the sampled-data "
+              "condition of docs/filter.md); 0 = the continuous-time constraint only", unit="s", minimum=0.0,
+              maximum=1.0, applies="at once"),
+    Parameter("lookahead_horizon", 0.6, "Horizon of the fallback planner (the best bang-bang sequence by "
+              "min(l, V(T))), used when the QP is infeasible or failed or the state is stale or outside; "
+              "0 = one-step bang-bang argmax gradV.g u", unit="s", minimum=0.0, applies="at configure"),
+    Parameter("lookahead_segments", 3, "Constant pieces of each planned bang-bang sequence", minimum=1,
+              maximum=4, applies="at configure"),
+    Parameter("lookahead_dt", 0.1, "Largest integration step of the planner's prediction", unit="s",
+              exclusive_minimum=0.0, applies="at configure"),
+    Parameter("trigger", "nominal", "Publish on each nominal command, on each state, or on a timer at rate",
+              choices=TRIGGERS, applies="at configure"),
+    Parameter("rate", 100.0, "Publishing rate when trigger is timer", unit="Hz", exclusive_minimum=0.0,
+              applies="at configure"),
+    Parameter("value_grid_topic", "value_grid", "Topic of the refined value grid (reliable, transient_local, "
+              "depth 1)", **_TOPIC),
+    Parameter("state_topic", "state", "march_ros/State input (state_message state)", **_TOPIC),
+    Parameter("nominal_topic", "nominal_command", "march_ros/Control nominal input (command_message control)",
+              **_TOPIC),
+    Parameter("command_topic", "safe_command", "Filtered march_ros/Control output, stamp copied from the state "
+              "(command_message control)", **_TOPIC),
+    Parameter("status_topic", "filter_status", "march_ros/FilterStatus, one per command", **_TOPIC),
+    Parameter("state_message", "state", "State input: state (march_ros/State on state_topic) or odometry "
+              "(nav_msgs/Odometry on odom_topic, mapped by state_fields)", choices=STATE_MESSAGES,
+              applies="at configure"),
+    Parameter("odom_topic", "odom", "nav_msgs/Odometry input (state_message odometry)", **_TOPIC),
+    Parameter("state_fields", list(UNICYCLE_STATE_FIELDS), "Odometry field of each state axis (state_message "
+              "odometry): " + ", ".join(STATE_FIELDS), check=_fields(STATE_FIELDS), applies="at configure"),
+    Parameter("command_message", "control", "Nominal in and command out: control (march_ros/Control on "
+              "nominal_topic and command_topic), twist or twist_stamped (geometry_msgs on cmd_vel_in_topic and "
+              "cmd_vel_out_topic)", choices=COMMAND_MESSAGES, applies="at configure"),
+    Parameter("cmd_vel_in_topic", "cmd_vel_nominal", "Nominal Twist input (command_message twist, "
+              "twist_stamped)", **_TOPIC),
+    Parameter("cmd_vel_out_topic", "cmd_vel", "Filtered Twist output; fields not in control_fields are 0 "
+              "(command_message twist, twist_stamped)", **_TOPIC),
+    Parameter("control_fields", list(UNICYCLE_CONTROL_FIELDS), "Twist field of each control entry "
+              "(command_message twist, twist_stamped): " + ", ".join(CONTROL_FIELDS),
+              check=_fields(CONTROL_FIELDS), applies="at configure"),
+    Parameter("kernel_slice_topic", "", "nav_msgs/OccupancyGrid of the kernel slice at the current heading "
+              "(latched); empty = not published", applies="at configure"),
+    Parameter("kernel_slice_frame", "odom", "header.frame_id of the kernel slice (the frame of the state's x, y)",
+              applies="at configure"),
+    Parameter("kernel_slice_period", 1.0, "Time between kernel slice messages", unit="s",
+              exclusive_minimum=0.0, applies="at configure"),
+    Parameter("diagnostics_period", 1.0, "Time between /diagnostics messages (fault counts)", unit="s",
+              exclusive_minimum=0.0, applies="at configure"),
+    Parameter("grid_file", "", "Optional .npz value-grid file loaded at configure; a published grid replaces it",
+              applies="at configure"),
+    Parameter("autostart", True, "main() configures and activates the node itself; false = wait for a "
+              "lifecycle manager", read_only=True, applies="at start"),
+    EXECUTOR,
+], params_file="config/cbf_filter.yaml", notes="""
+    Use: ros2 run march_ros filter_node --ros-args --params-file config/cbf_filter.yaml
+
+    Every value is the node's default. A bad value makes configure fail with a log naming the parameter
+    and the fix (the node stays up, unconfigured); a bad `ros2 param set` is refused with the reason.
+    The filter's behaviour on faults is in docs/faults.md.
+""")
 
 
 def parse_parameters(values: dict):
     """Validate raw parameter values -> (FilterConfig, node settings dict). ValueError names the parameter."""
-
-    s = {}
-    s["trigger"] = _str("trigger", values["trigger"], TRIGGERS)
-    s["rate"] = _num("rate", values["rate"], 0.0, lo_open=True)
-    for key in ("value_grid_topic", "state_topic", "nominal_topic", "command_topic", "status_topic",
-                "odom_topic", "cmd_vel_in_topic", "cmd_vel_out_topic"):
-        s[key] = _str(key, values[key])
-        if not s[key]:
-            raise ValueError(f"parameter {key}: must not be empty")
-    s["state_message"] = _str("state_message", values["state_message"], STATE_MESSAGES)
-    s["command_message"] = _str("command_message", values["command_message"], COMMAND_MESSAGES)
-    s["state_fields"] = parse_fields(values["state_fields"], "state_fields", STATE_FIELDS)
-    s["control_fields"] = parse_fields(values["control_fields"], "control_fields", CONTROL_FIELDS)
-    s["kernel_slice_topic"] = _str("kernel_slice_topic", values["kernel_slice_topic"])
-    s["kernel_slice_frame"] = _str("kernel_slice_frame", values["kernel_slice_frame"])
-    s["kernel_slice_period"] = _num("kernel_slice_period", values["kernel_slice_period"], 0.0, lo_open=True)
-    s["diagnostics_period"] = _num("diagnostics_period", values["diagnostics_period"], 0.0, lo_open=True)
-    s["grid_file"] = _str("grid_file", values["grid_file"])
-    system = _str("system", values["system"])
-    try:
-        params = json.loads(_str("system_params_json", values["system_params_json"]) or "{}")
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"parameter system_params_json: not valid JSON ({exc}); "
-                         'give an object like {"mass": 1650.0}') from None
-    if not isinstance(params, dict):
-        raise ValueError("parameter system_params_json: must be a JSON object like {\"mass\": 1650.0}")
+    v = SCHEMA.validate(values)
+    s = {key: v[key] for key in (
+        "trigger", "rate", "value_grid_topic", "state_topic", "nominal_topic", "command_topic", "status_topic",
+        "odom_topic", "cmd_vel_in_topic", "cmd_vel_out_topic", "state_message", "command_message",
+        "kernel_slice_topic", "kernel_slice_frame", "kernel_slice_period", "diagnostics_period", "grid_file")}
+    s["state_fields"] = parse_fields(v["state_fields"], "state_fields", STATE_FIELDS)
+    s["control_fields"] = parse_fields(v["control_fields"], "control_fields", CONTROL_FIELDS)
     cfg = FilterConfig(
-        gamma=_num("gamma", values["gamma"], 0.0),
-        R_diag=_vec("R_diag", values["R_diag"]),
-        state_timeout=_num("state_timeout", values["state_timeout"], 0.0, lo_open=True),
-        nominal_timeout=_num("nominal_timeout", values["nominal_timeout"], 0.0, lo_open=True),
-        fallback_command=_vec("fallback_command", values["fallback_command"]),
-        fallback_mode=_str("fallback_mode", values["fallback_mode"]),
-        margin=_num("margin", values["margin"]),
-        hold_time=_num("hold_time", values["hold_time"], 0.0),
-        backend=_str("backend", values["backend"]),
-        lookahead_horizon=_num("lookahead_horizon", values["lookahead_horizon"], 0.0),
-        lookahead_segments=_int("lookahead_segments", values["lookahead_segments"]),
-        lookahead_dt=_num("lookahead_dt", values["lookahead_dt"], 0.0, lo_open=True),
-        system=system or None,
-        system_params=params,
+        gamma=v["gamma"],
+        R_diag=tuple(v["R_diag"]) if v["R_diag"] is not None else None,
+        state_timeout=v["state_timeout"],
+        nominal_timeout=v["nominal_timeout"],
+        fallback_command=tuple(v["fallback_command"]) if v["fallback_command"] is not None else None,
+        fallback_mode=v["fallback_mode"],
+        margin=v["margin"],
+        hold_time=v["hold_time"],
+        lookahead_horizon=v["lookahead_horizon"],
+        lookahead_segments=v["lookahead_segments"],
+        lookahead_dt=v["lookahead_dt"],
+        system=v["system"],
+        system_params=json.loads(v["system_params_json"] or "{}"),
     )
     try:
         cfg.validate()
@@ -322,15 +308,14 @@ class FilterNode(LifecycleNode):
     def __init__(self, grid_receiver_proc=None):
         """``grid_receiver_proc``: a started grid receiver child (:func:`_spawn_grid_receiver`); None starts one."""
         super().__init__("cbf_filter")
-        for name, (default, desc) in PARAMETERS.items():
-            self.declare_parameter(name, default, ParameterDescriptor(description=desc, dynamic_typing=True))
+        SCHEMA.declare(self)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self._cmd_group = MutuallyExclusiveCallbackGroup()    # states, nominals, timers
         # /diagnostics from construction on, with a plain publisher: a failed configure is visible
         self._configure_error = ""
         self._diag_faults = 0       # fault total at the last /diagnostics message
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self._diag_timer = self.create_timer(PARAMETERS["diagnostics_period"][0], self._publish_diagnostics,
+        self._diag_timer = self.create_timer(SCHEMA["diagnostics_period"].default, self._publish_diagnostics,
                                              callback_group=self._cmd_group)
         self._grid_rx = GridReceiver(grid_receiver_proc if grid_receiver_proc is not None
                                      else _spawn_grid_receiver(), self.get_logger())
@@ -347,16 +332,16 @@ class FilterNode(LifecycleNode):
 
     # ---------------------------------------------------- parameters
     def _values(self) -> dict:
-        return {name: self.get_parameter(name).value for name in PARAMETERS}
+        return {name: self.get_parameter(name).value for name in SCHEMA.names}
 
     def _on_set_parameters(self, params):
         """Check each changed parameter on its own (against the defaults of the others, so two bad
         values can be fixed one at a time); gamma/state_timeout/nominal_timeout/margin/hold_time apply at once, the rest at
         the next configure (which validates the whole set)."""
         for p in params:
-            if p.name not in PARAMETERS:
+            if p.name not in SCHEMA:
                 continue
-            values = {k: d for k, (d, _) in PARAMETERS.items()}
+            values = SCHEMA.defaults()
             values[p.name] = p.value
             try:
                 parse_parameters(values)
@@ -376,9 +361,9 @@ class FilterNode(LifecycleNode):
         the lifecycle publishers. Any invalid parameter: log the error, return FAILURE (stays
         unconfigured, alive)."""
         try:
-            problems = check_node_parameters(self, PARAMETERS)
+            problems = check_node_parameters(self, SCHEMA.names)
             if problems:
-                raise ValueError("; ".join(problems) + f"; known parameters: {sorted(PARAMETERS)}")
+                raise ValueError("; ".join(problems) + f"; known parameters: {sorted(SCHEMA.names)}")
             cfg, s = parse_parameters(self._values())
             check_mappings(cfg, s)
             flt = SafetyFilter(cfg)
@@ -429,7 +414,7 @@ class FilterNode(LifecycleNode):
         self.get_logger().info(
             f"configured: system={cfg.system} gamma={cfg.gamma} margin={cfg.margin} hold_time={cfg.hold_time} "
             f"state_timeout={cfg.state_timeout} trigger={s['trigger']} fallback={flt.blind_fallback.tolist()} mode={cfg.fallback_mode} "
-            f"backend={cfg.backend} lookahead={cfg.lookahead_horizon} s/{cfg.lookahead_segments} pieces; "
+            f"lookahead={cfg.lookahead_horizon} s/{cfg.lookahead_segments} pieces; "
             f"state={self._in_desc(s)} commands={self._cmd_desc(s)}")
         return super().on_configure(state)
 
@@ -699,7 +684,6 @@ def main(argv: list[str] | None = None) -> int:
                                     "parameter and call /cbf_filter/change_state configure")
     executor = make_executor(node.get_parameter("executor").value, node)
     executor.add_node(node)
-    print(f"FILTER_NODE_READY {time.time():.3f}", flush=True)
     try:
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):

@@ -17,29 +17,28 @@ import json
 import os
 import sys
 import time
-from pathlib import Path
 
-__all__ = ["main", "resolve_config", "load_or_compute"]
+from march_ros.config_files import resolve_config
+
+from march_ros.nodes.parameter_schema import Parameter, ParameterSchema
+
+__all__ = ["main", "SCHEMA", "resolve_config", "load_or_compute"]
+
+def _grid_shape(shape: list) -> None:
+    if shape != [0] and not all(v >= 2 for v in shape):
+        raise ValueError(f"every entry must be >= 2 (or [0] for the config's grid), got {shape}")
 
 
-def resolve_config(path: str) -> str:
-    """Absolute path of a problem file: as given, else relative to the repo / share/march_ros."""
-    p = Path(path)
-    if p.is_file():
-        return str(p.resolve())
-    from march_ros.ros_env import source_root
-
-    roots = []
-    root = source_root()
-    if root is not None:
-        roots.append(root)
-    roots += [Path(pref) / "share" / "march_ros" for pref in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep)
-              if pref]
-    roots.append(Path(sys.prefix) / "share" / "march_ros")
-    for r in roots:
-        if (r / p).is_file():
-            return str((r / p).resolve())
-    raise FileNotFoundError(f"config: {path!r} not found (looked in . and {[str(r) for r in roots]})")
+#: the parameters of the ``grid_server`` node
+SCHEMA = ParameterSchema("grid_server", [
+    Parameter("config", "config/cruise.yaml", "Problem YAML (a shipped name such as config/cruise.yaml is found "
+              "in the source tree or share/march_ros/config)", nonempty=True),
+    Parameter("grid_file", "", "A .npz value-grid file to load if it exists, else to save the computed grid to; "
+              "empty = compute, do not save"),
+    Parameter("topic", "value_grid", "Latched march_ros/ValueGrid topic", nonempty=True),
+    Parameter("grid_shape", [0], "Override of the problem's grid shape, one entry per axis; [0] = the config's",
+              check=_grid_shape),
+])
 
 
 def load_or_compute(config: str, grid_file: str = "", grid_shape=None):
@@ -61,20 +60,24 @@ def load_or_compute(config: str, grid_file: str = "", grid_shape=None):
 
 def main(argv: list[str] | None = None) -> int:
     import rclpy
-    from rcl_interfaces.msg import ParameterDescriptor
     from rclpy.executors import ExternalShutdownException
+
+    from march_ros.nodes.params import declare_checked
 
     from march_ros.msg import ValueGrid as ValueGridMsg
     from march_ros.nodes.conversions import value_grid_to_msg
 
     rclpy.init(args=sys.argv if argv is None else argv)
     node = rclpy.create_node("grid_server")
-    desc = ParameterDescriptor
-    config = node.declare_parameter("config", "config/cruise.yaml", desc(description="problem YAML")).value
-    grid_file = node.declare_parameter("grid_file", "", desc(description=".npz to load, or to save to")).value
-    topic = node.declare_parameter("topic", "value_grid", desc(description="latched ValueGrid topic")).value
-    shape = node.declare_parameter("grid_shape", [0], desc(description="override grid shape ([0] = config)")).value
-    shape = [int(s) for s in shape] if shape and all(int(s) > 0 for s in shape) else None
+    try:
+        p = declare_checked(node, SCHEMA)
+    except ValueError as exc:
+        node.get_logger().error(f"grid_server: bad parameter: {exc}")
+        node.destroy_node()
+        rclpy.try_shutdown()
+        return 2
+    config, grid_file, topic = p["config"], p["grid_file"], p["topic"]
+    shape = None if p["grid_shape"] == [0] else p["grid_shape"]
     t0 = time.perf_counter()
     try:
         vg, how = load_or_compute(config, grid_file, shape)

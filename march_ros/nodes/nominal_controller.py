@@ -35,10 +35,8 @@ class NominalController(NominalNode):
     NODE_NAME = "nominal_controller"
     DEFAULTS = NOMINAL_DEFAULTS
     STATE_NAMES = ("v", "r")
-
-    def check(self, p):
-        if p["period"] <= 0 or p["mass"] <= 0 or p["u_max"] <= 0:
-            raise ValueError("period, mass and u_max must be > 0")
+    LAW = "march_ros.nominal_controllers.cruise"
+    POSITIVE = ("period", "mass", "u_max")
 
     def control(self, x, t):
         return nominal_control(x, t, self.p)

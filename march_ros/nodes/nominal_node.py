@@ -20,7 +20,8 @@ from rclpy.node import Node
 
 from march_ros.msg import Control, State
 from march_ros.nodes.executors import run_node
-from march_ros.nodes.params import check_node_parameters, typed_param
+from march_ros.nodes.parameter_schema import EXECUTOR, Parameter, ParameterSchema
+from march_ros.nodes.params import declare_checked
 
 __all__ = ["NominalNode"]
 
@@ -34,18 +35,30 @@ class NominalNode(Node):
     DEFAULTS: dict = {}
     #: names of the state entries, for the warning about a malformed state
     STATE_NAMES: tuple = ()
+    #: where the law is documented (its ROS-free module)
+    LAW: str = ""
+    #: law parameters that must be > 0
+    POSITIVE: tuple = ()
+
+    @classmethod
+    def schema(cls) -> ParameterSchema:
+        """The node's parameters: the law's (:attr:`DEFAULTS`, floats), the two topics, the executor."""
+        return ParameterSchema(cls.NODE_NAME, [
+            *(Parameter(key, float(default), f"Nominal law parameter {key} ({cls.LAW})",
+                        exclusive_minimum=0.0 if key in cls.POSITIVE else None)
+              for key, default in cls.DEFAULTS.items()),
+            Parameter("state_topic", "state", "march_ros/State input", nonempty=True),
+            Parameter("command_topic", "nominal_command", "march_ros/Control output (the unsafe nominal)",
+                      nonempty=True),
+            EXECUTOR,
+        ])
 
     def __init__(self):
         super().__init__(self.NODE_NAME)
-        self.p = {}
-        for key, default in self.DEFAULTS.items():
-            self.p[key] = typed_param(self, key, float(default), f"nominal law parameter {key}")
+        values = declare_checked(self, self.schema())
+        self.p = {key: values[key] for key in self.DEFAULTS}
         self.check(self.p)
-        state_topic = typed_param(self, "state_topic", "state", "state topic")
-        cmd_topic = typed_param(self, "command_topic", "nominal_command", "nominal command topic")
-        problems = check_node_parameters(self, set(self.DEFAULTS) | {"state_topic", "command_topic", "executor"})
-        if problems:
-            raise ValueError("; ".join(problems))
+        state_topic, cmd_topic = values["state_topic"], values["command_topic"]
         self.t0 = None
         self.x_first = None
         self.pub = self.create_publisher(Control, cmd_topic, 10)
@@ -53,8 +66,8 @@ class NominalNode(Node):
         self.get_logger().info(f"{self.NODE_NAME} ready: {state_topic} -> {cmd_topic}, {self.p}")
 
     def check(self, p: dict) -> None:
-        """Raise ValueError (naming the parameter) if the law's parameters ``p`` are invalid."""
-        raise NotImplementedError
+        """Raise ValueError (naming the parameters) if the law's parameters ``p`` do not fit together (each one
+        on its own is checked by the schema)."""
 
     def control(self, x: list, t: float):
         """The command (a number or a sequence) at state ``x`` and law time ``t`` (the ROS-free law)."""

@@ -21,7 +21,7 @@ import math
 import sys
 
 __all__ = ["typed_param", "unknown_parameters", "params_file_problems", "check_node_parameters",
-           "coerce"]
+           "declare_checked", "coerce"]
 
 #: parameters rclpy itself may receive; never reported as unknown
 _RCLPY_OWN = {"use_sim_time", "start_type_description_service", "start_parameter_event_publisher"}
@@ -129,3 +129,14 @@ def params_file_problems(node, argv=None) -> list[str]:
 def check_node_parameters(node, known, argv=None) -> list[str]:
     """All parameter-name problems of ``node`` (unknown overrides, params files without its section)."""
     return unknown_parameters(node, known) + params_file_problems(node, argv)
+
+
+def declare_checked(node, schema, argv=None) -> dict:
+    """Declare ``schema`` (a :class:`~march_ros.nodes.parameter_schema.ParameterSchema`) on ``node`` and return
+    the validated values; ValueError names a bad value, an override the node does not declare or a params file
+    without the node's section."""
+    values = schema.validate(schema.declare(node))
+    problems = check_node_parameters(node, schema.names, argv)
+    if problems:
+        raise ValueError("; ".join(problems))
+    return values

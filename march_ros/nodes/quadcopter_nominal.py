@@ -23,7 +23,6 @@ march_ros/nominal_controllers/quadcopter.py (no ROS), with a vectorised
 """
 from __future__ import annotations
 
-import math
 import sys
 
 from ..nominal_controllers.quadcopter import QUAD_NOMINAL_DEFAULTS, quadcopter_nominal_control  # the node's ROS-free part
@@ -38,16 +37,12 @@ class QuadcopterNominal(NominalNode):
     NODE_NAME = "quadcopter_nominal"
     DEFAULTS = QUAD_NOMINAL_DEFAULTS
     STATE_NAMES = ("z", "v_z", "phi", "omega")
+    LAW = "march_ros.nominal_controllers.quadcopter"
+    POSITIVE = ("period", "mass", "Iyy", "arm")
 
     def check(self, p):
-        for key in ("period", "mass", "Iyy", "arm"):
-            if not (math.isfinite(p[key]) and p[key] > 0):
-                raise ValueError(f"{key}: must be > 0, got {p[key]}")
-        for key in ("kp", "kd", "kp_phi", "kd_phi", "target_low", "target_high", "phase"):
-            if not math.isfinite(p[key]):
-                raise ValueError(f"{key}: must be finite, got {p[key]}")
         if not p["T_min"] <= p["T_max"]:
-            raise ValueError(f"T_min/T_max: need T_min <= T_max, got {p['T_min']} > {p['T_max']}")
+            raise ValueError(f"parameter T_min/T_max: need T_min <= T_max, got {p['T_min']} > {p['T_max']}")
 
     def control(self, x, t):
         return quadcopter_nominal_control(x, t, self.p)

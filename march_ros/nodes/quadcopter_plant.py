@@ -32,12 +32,12 @@ The violation count is published on ``violations`` (std_msgs/UInt64).
 """
 from __future__ import annotations
 
-import math
 import sys
 
 
 from ..systems.quadcopter import Quadcopter
 from ..plants.quadcopter import QUAD_DEFAULTS, level_command, quadcopter_step, hover_thrust, wrap_angle  # the node's ROS-free part
+from march_ros.nodes.parameter_schema import Parameter
 from march_ros.nodes.simulated_plant import SimulatedPlant
 
 __all__ = ["QuadcopterPlant", "main"]
@@ -48,29 +48,23 @@ class QuadcopterPlant(SimulatedPlant):
 
     NODE_NAME = "quadcopter_plant"
     INITIAL_STATE = [5.0, 0.0, 0.0, 0.0]
-    INITIAL_STATE_DESC = "initial (z [m], v_z [m/s], phi [rad], omega [rad/s])"
-    TIMEOUT_DESC = "timeout_command if the last command is older (s)"
+    INITIAL_STATE_DESC = "Initial (z [m], v_z [m/s], phi [rad], omega [rad/s])"
+    TIMEOUT_DESC = "The watchdog (timeout_command) acts when the last command is older than this"
     COMMAND_HINT = "2 finite entries (T1, T2)"
     CSV_HEADER = "t,z,v_z,phi,omega,T1,T2"
     WATCHED = ("z", 0)
+    MODEL_PARAMETERS = (
+        *(Parameter(key, float(default), f"Quadcopter parameter {key} (march_ros.systems.quadcopter)")
+          for key, default in QUAD_DEFAULTS.items()),
+        Parameter("timeout_command", "level", "Watchdog on a command timeout: level (the level law), hover "
+                  "(T = m g / 2 each) or zero", choices=("level", "hover", "zero")),
+    )
 
     def configure(self, x0):
-        self.p = {}
-        for key, default in QUAD_DEFAULTS.items():
-            self.p[key] = float(self.param(key, float(default), f"quadcopter parameter {key}"))
-        self.timeout_mode = str(self.param("timeout_command", "level",
-                                           "watchdog on command timeout: 'level' (level law), "
-                                           "'hover' (T = m g / 2 each) or 'zero'"))
-        if not (math.isfinite(self.rate) and self.rate > 0):
-            raise ValueError(f"rate: must be > 0 Hz, got {self.rate}")
-        if len(x0) != 4 or not all(math.isfinite(v) for v in x0):
-            raise ValueError(f"initial_state: need 4 finite numbers [z, v_z, phi, omega], got {x0}")
-        if self.timeout_mode not in ("level", "hover", "zero"):
-            raise ValueError(f"timeout_command: must be 'level', 'hover' or 'zero', got {self.timeout_mode!r}")
+        self.p = {key: self.params[key] for key in QUAD_DEFAULTS}
+        self.timeout_mode = self.params["timeout_command"]
         self.WATCHDOG_DESC = {"level": "level law", "hover": "hover thrust", "zero": "zero thrust"}[
             self.timeout_mode]
-        if not (math.isfinite(self.timeout) and self.timeout > 0):
-            raise ValueError(f"command_timeout: must be > 0 s, got {self.timeout}")
         Quadcopter(**self.p).validate()  # ValueError names the bad parameter
         self.u_lo, self.u_hi = self.p["T_min"], self.p["T_max"]
         self.u_idle = ([min(max(0.0, self.u_lo), self.u_hi)] * 2 if self.timeout_mode == "zero"

@@ -64,19 +64,16 @@ import sys
 import threading
 import time
 import traceback
-from pathlib import Path
 
 import numpy as np
 import rclpy
 from builtin_interfaces.msg import Time as TimeMsg
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParametersResult
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import ReentrantCallbackGroup
-from rclpy.exceptions import InvalidParameterTypeException
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
-from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import String
 
@@ -85,19 +82,20 @@ from march_ros.finite_differences import SCHEMES
 from march_ros.msg import ValueGrid as ValueGridMsg
 from march_ros.nodes.qos import LATCHED_QOS
 from march_ros.nodes.conversions import value_grid_to_msg
+from march_ros.nodes.parameter_schema import Parameter, ParameterSchema
 from march_ros.nodes.params import check_node_parameters
 from march_ros.obstacles import parse_obstacles
 from march_ros.problem import NOMINAL_TYPES, RefineProblem, load_config
 from march_ros.refinement_job import (BUSY, CANCELED, CODE_NAMES, FAILED, INVALID_REQUEST, NO_VALID_CBF, OK,
                                       Outcome, RefinementJob)
-from march_ros.ros_env import source_root
+from march_ros.config_files import find_config
 from march_ros.solvers import SOLVERS
 from march_ros.srv import Obstacles as ObstaclesSrv
 from march_ros.srv import Refine as RefineSrv
 from march_ros.systems import BUILTIN_SYSTEMS
 from march_ros.value_grid import ValueGrid
 
-__all__ = ["RefinerNode", "main", "default_config_file", "default_output_dir",
+__all__ = ["RefinerNode", "main", "SCHEMA", "default_config_file", "default_output_dir",
            "MAX_GRID_CELLS"]
 
 NODE_NAME = "refiner"
@@ -113,19 +111,9 @@ if _SRV_CODES != (OK, BUSY, INVALID_REQUEST, NO_VALID_CBF, CANCELED, FAILED):  #
 
 
 def default_config_file() -> str:
-    """The package's ``config/cruise.yaml``: source tree first, then ``share/march_ros``."""
-    candidates = []
-    root = source_root()
-    if root is not None:
-        candidates.append(root / "config" / "cruise.yaml")
-    for prefix in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep):
-        if prefix:
-            candidates.append(Path(prefix) / "share" / "march_ros" / "config" / "cruise.yaml")
-    candidates.append(Path(sys.prefix) / "share" / "march_ros" / "config" / "cruise.yaml")
-    for c in candidates:
-        if c.is_file():
-            return str(c.resolve())
-    return str(candidates[0]) if candidates else "config/cruise.yaml"
+    """The package's ``config/cruise.yaml`` (:func:`march_ros.config_files.find_config`)."""
+    found = find_config("cruise.yaml")
+    return str(found) if found is not None else "config/cruise.yaml"
 
 
 def default_output_dir(user_log_dir: str | None = None) -> str:
@@ -139,62 +127,81 @@ class RequestError(ValueError):
     """A request (or parameter) that cannot be served; the message names the field."""
 
 
-def _is_number(v) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool)
+def _problem_file(path: str) -> None:
+    if not path:
+        raise ValueError("give the path of a problem YAML (e.g. config/cruise.yaml)")
+    if not os.path.isfile(path):
+        raise ValueError(f"file {path!r} not found; give the path of a problem YAML (e.g. config/cruise.yaml)")
+
+
+def _system(name: str) -> None:
+    if name and name not in BUILTIN_SYSTEMS and ":" not in name:
+        raise ValueError(f"unknown system {name!r}; use one of {sorted(BUILTIN_SYSTEMS)}, 'module:Class', "
+                         "or '' for the config file's system")
+
+
+def _grid_size(shape: list) -> None:
+    if shape and math.prod(shape) > MAX_GRID_CELLS:
+        raise ValueError(f"{shape} has {math.prod(shape)} nodes, more than {MAX_GRID_CELLS}; use a coarser grid")
+
+
+def _one_of(what: str, choices) -> callable:
+    def check(value: str) -> None:
+        if value and value not in choices:
+            raise ValueError(f"unknown {what} {value!r}; choose one of {sorted(choices)} or '' for the config "
+                             "file's value")
+    return check
+
+
+_PROBLEM = "at the next refinement (configure, service or action)"
+#: the parameters of the ``refiner`` node, in the order of config/refiner.yaml
+SCHEMA = ParameterSchema(NODE_NAME, [
+    Parameter("config_file", None, "Problem YAML with system, grid, nominal and solver sections (see "
+              "docs/problem-files.md). Unset = the package's config/cruise.yaml (source tree, else "
+              "share/march_ros/config). A relative path is relative to the node's working directory",
+              kind="str", example="/abs/path/to/config/quadcopter.yaml", check=_problem_file, applies=_PROBLEM),
+    Parameter("system", "", "Override system.name: cruise, quadcopter, unicycle, ... or 'package.module:Class'; "
+              "empty = the config file's system. Another system drops the file's system parameters and "
+              "needs a grid with that system's number of axes", check=_system, applies=_PROBLEM),
+    Parameter("grid_shape", None, "Override grid.shape: grid nodes per state axis, one entry per axis; unset or "
+              f"[] = the config file's grid; at most {MAX_GRID_CELLS:,d} nodes in all", kind="int_list",
+              minimum=2, example=[75, 75], check=_grid_size, applies=_PROBLEM),
+    Parameter("nominal_type", "", "Override nominal.type: " + ", ".join(NOMINAL_TYPES) + "; empty = the config "
+              "file's", check=_one_of("nominal_type", NOMINAL_TYPES), applies=_PROBLEM),
+    Parameter("scheme", "", "Override solver.scheme: " + ", ".join(sorted(SCHEMES)) + "; empty = the config "
+              "file's", check=_one_of("scheme", SCHEMES), applies=_PROBLEM),
+    Parameter("solver", "", "Override solver.name: " + ", ".join(sorted(SOLVERS)) + "; empty = the config "
+              "file's", check=_one_of("solver", SOLVERS), applies=_PROBLEM),
+    Parameter("eps", 0.0, "Override solver.eps, the inner width of the march's starting band -band_below < V "
+              "< eps (a performance setting, e.g. 10.5 for cruise); 0 = the config file's", unit="value units",
+              minimum=0.0, applies=_PROBLEM),
+    Parameter("tol", -1.0, "Override solver.tol: a cell leaks when its numerical Hamiltonian is below -tol "
+              "(e.g. 1.0e-3); negative = the config file's", applies=_PROBLEM),
+    Parameter("output_dir", "", "Folder of the result files <problem_hash>.npz (written atomically with a "
+              "checksum), also the cache looked up at configure and on every request; empty = "
+              "$ROS_LOG_DIR/march_ros/grids if ROS_LOG_DIR is set, else ~/.march_ros/grids",
+              applies="at configure"),
+    Parameter("refine_on_startup", True, "At configure, when no valid cached result exists, refine in a worker "
+              "thread (configure returns at once; the grid is published when it is certified and the node is "
+              "active)", applies="at configure"),
+    Parameter("publish_topic", "value_grid", "Topic of the latched march_ros/msg/ValueGrid (reliable, "
+              "transient_local, depth 1); a relative name resolves in the node's namespace", nonempty=True,
+              read_only=True, applies="at start"),
+    Parameter("autostart", True, "main() configures and activates the node itself; false = stay unconfigured "
+              "and wait for a lifecycle manager (/refiner/change_state)", read_only=True, applies="at start"),
+], params_file="config/refiner.yaml", notes="""
+    Use: python -m march_ros.nodes.refiner_node --ros-args --params-file config/refiner.yaml
+
+    Or: ros2 launch march_ros refiner.launch.py params_file:=<this file>
+
+    Every value is the node's default. A bad value makes configure fail with a log naming the parameter
+    and the fix (the node stays up, unconfigured); a bad `ros2 param set` is refused with the reason.
+""")
 
 
 def check_parameter(name: str, value) -> str | None:
     """Per-parameter check; returns the reason (naming the parameter and the fix) or None."""
-    if name == "config_file":
-        if not isinstance(value, str) or not value:
-            return "parameter config_file: give the path of a problem YAML (e.g. config/cruise.yaml)"
-        if not os.path.isfile(value):
-            return (f"parameter config_file: file {value!r} not found; give the path of a problem "
-                    "YAML (e.g. config/cruise.yaml)")
-    elif name == "system":
-        if value and value not in BUILTIN_SYSTEMS and ":" not in value:
-            return (f"parameter system: unknown system {value!r}; use one of {sorted(BUILTIN_SYSTEMS)}, "
-                    "'module:Class', or '' for the config file's system")
-    elif name == "grid_shape":
-        if value is None:
-            return None
-        if isinstance(value, (str, bytes)) or not hasattr(value, "__iter__"):
-            return f"parameter grid_shape: give an integer array like [75, 75] (or []), got {value!r}"
-        vals = list(value)
-        if any(isinstance(v, bool) or not isinstance(v, int) or v < 2 for v in vals):
-            return f"parameter grid_shape: every entry must be an integer >= 2, like [75, 75], got {vals}"
-        if vals and math.prod(vals) > MAX_GRID_CELLS:
-            return (f"parameter grid_shape: {vals} has {math.prod(vals)} nodes, more than "
-                    f"{MAX_GRID_CELLS}; use a coarser grid")
-    elif name == "nominal_type":
-        if value and value not in NOMINAL_TYPES:
-            return (f"parameter nominal_type: unknown {value!r}; choose one of {list(NOMINAL_TYPES)} "
-                    "or '' for the config file's value")
-    elif name == "scheme":
-        if value and value not in SCHEMES:
-            return (f"parameter scheme: unknown scheme {value!r}; choose one of {sorted(SCHEMES)} "
-                    "or '' for the config file's value")
-    elif name == "solver":
-        if value and value not in SOLVERS:
-            return (f"parameter solver: unknown solver {value!r}; choose one of {sorted(SOLVERS)} "
-                    "or '' for the config file's value")
-    elif name == "eps":
-        if not _is_number(value) or not math.isfinite(value) or value < 0:
-            return (f"parameter eps: the band half-width must be a number > 0 (or 0 for the config "
-                    f"file's value), got {value!r}")
-    elif name == "tol":
-        if not _is_number(value) or not math.isfinite(value):
-            return (f"parameter tol: must be a number >= 0 (or < 0 for the config file's value), "
-                    f"got {value!r}")
-    elif name in ("output_dir", "publish_topic"):
-        if not isinstance(value, str):
-            return f"parameter {name}: must be a string, got {value!r}"
-        if name == "publish_topic" and not value:
-            return "parameter publish_topic: must not be empty (default 'value_grid')"
-    elif name in ("refine_on_startup", "autostart"):
-        if not isinstance(value, bool):
-            return f"parameter {name}: must be true or false, got {value!r}"
-    return None
+    return SCHEMA.check(name, value)
 
 
 class RefinerNode(LifecycleNode):
@@ -205,7 +212,7 @@ class RefinerNode(LifecycleNode):
         they answer FAILED "not configured" until the node is configured)."""
         super().__init__(NODE_NAME, **kwargs)
         self._user_log_dir = user_log_dir
-        self._declare_parameters()
+        SCHEMA.declare(self)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self._busy = threading.Lock()          # held while a refinement runs
         self._running = ""                     # what is running (for BUSY messages)
@@ -259,56 +266,6 @@ class RefinerNode(LifecycleNode):
             pass
 
     # ------------------------------------------------------------ parameters
-    def declare_parameter(self, name, value=None, descriptor=None, ignore_override=False):
-        """Declare like rclpy, but a launch value of the wrong type does not kill the node:
-        the parameter is re-declared dynamically typed with that value, and configure
-        then fails with a message naming the parameter and the expected type."""
-        try:
-            return super().declare_parameter(name, value, descriptor, ignore_override)
-        except InvalidParameterTypeException as exc:
-            self.__dict__.setdefault("_type_errors", {})[name] = str(exc).split(":")[0]
-            d = ParameterDescriptor(description=descriptor.description, read_only=descriptor.read_only,
-                                    dynamic_typing=True)
-            return super().declare_parameter(name, None, d, ignore_override)
-
-    def _declare_parameters(self) -> None:
-        self.__dict__.setdefault("_type_errors", {})
-
-        def desc(text, read_only=False, dynamic=False, ptype=None):
-            d = ParameterDescriptor(description=text, read_only=read_only, dynamic_typing=dynamic)
-            if ptype is not None:
-                d.type = ptype
-            return d
-
-        self.declare_parameter("config_file", default_config_file(), desc(
-            "Problem YAML (system/grid/nominal/solver sections), e.g. config/cruise.yaml"))
-        self.declare_parameter("system", "", desc(
-            "Override system.name (cruise, quadcopter, module:Class); '' = config file"))
-        self.declare_parameter("grid_shape", Parameter.Type.INTEGER_ARRAY, desc(
-            "Override grid.shape: nodes per state axis, e.g. [75, 75]; unset/[] = config file",
-            ptype=ParameterType.PARAMETER_INTEGER_ARRAY))
-        self.declare_parameter("nominal_type", "", desc(
-            f"Override nominal.type ({', '.join(NOMINAL_TYPES)}); '' = config file"))
-        self.declare_parameter("scheme", "", desc(
-            f"Override solver.scheme ({', '.join(sorted(SCHEMES))}); '' = config file"))
-        self.declare_parameter("solver", "", desc(
-            f"Override solver.name ({', '.join(sorted(SOLVERS))}); '' = config file"))
-        self.declare_parameter("eps", 0.0, desc(
-            "Override solver.eps (the march's starting band, > 0, state-value units; performance only); "
-            "0 = config file", dynamic=True))
-        self.declare_parameter("tol", -1.0, desc(
-            "Override solver.tol (a cell leaks when H_num < -tol, >= 0); < 0 = config file", dynamic=True))
-        self.declare_parameter("output_dir", "", desc(
-            "Folder of the result files <problem_hash>.npz (also the cache); '' = "
-            "$ROS_LOG_DIR/march_ros/grids or ~/.march_ros/grids. Applied at configure"))
-        self.declare_parameter("refine_on_startup", True, desc(
-            "At configure, refine (in a worker thread) when no cached result exists"))
-        self.declare_parameter("publish_topic", "value_grid", desc(
-            "Topic of the latched march_ros/msg/ValueGrid", read_only=True))
-        self.declare_parameter("autostart", True, desc(
-            "main() configures and activates the node itself (false: wait for a lifecycle manager)",
-            read_only=True))
-
     def _param(self, name: str):
         try:
             value = self.get_parameter(name).value
@@ -318,10 +275,7 @@ class RefinerNode(LifecycleNode):
 
     def _on_set_parameters(self, params: list) -> SetParametersResult:
         for p in params:
-            value = p.value
-            if p.name == "grid_shape" and p.type_ == Parameter.Type.INTEGER_ARRAY:
-                value = [int(v) for v in value]
-            reason = check_parameter(p.name, value)
+            reason = check_parameter(p.name, p.value)
             if reason:
                 self.get_logger().warning(f"rejected: {reason}")
                 return SetParametersResult(successful=False, reason=reason)
@@ -329,16 +283,13 @@ class RefinerNode(LifecycleNode):
 
     def _problem_from_parameters(self) -> RefineProblem:
         """Build the node's base problem; RequestError names the parameter and the fix."""
-        names = ("config_file", "system", "grid_shape", "nominal_type", "scheme", "solver", "eps", "tol")
-        p = {n: self._param(n) for n in names}
-        for n in names + ("output_dir", "refine_on_startup", "publish_topic"):
-            reason = check_parameter(n, p[n] if n in p else self._param(n))
-            if reason:
-                if n in self._type_errors:
-                    reason += f" ({self._type_errors[n]})"
-                raise RequestError(reason)
-        if p["grid_shape"] is not None:
-            p["grid_shape"] = [int(v) for v in p["grid_shape"]]
+        raw = {n: self._param(n) for n in SCHEMA.names}
+        if raw["config_file"] is None:
+            raw["config_file"] = default_config_file()
+        try:
+            p = SCHEMA.validate(raw)
+        except ValueError as exc:
+            raise RequestError(str(exc)) from None
         path = p["config_file"]
         try:
             cfg = load_config(path)

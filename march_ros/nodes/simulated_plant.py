@@ -24,7 +24,8 @@ from std_msgs.msg import UInt64
 
 from march_ros.msg import Control, State
 from march_ros.nodes.executors import run_node
-from march_ros.nodes.params import check_node_parameters, typed_param
+from march_ros.nodes.parameter_schema import EXECUTOR, Parameter, ParameterSchema
+from march_ros.nodes.params import declare_checked
 
 __all__ = ["SimulatedPlant", "accept_command", "finish_run"]
 
@@ -53,6 +54,11 @@ def finish_run(plant, log_file: str, csv_header: str) -> None:
     print("PLANT_SUMMARY " + json.dumps(plant.summary()), flush=True)
 
 
+def _length(x: list, n: int) -> None:
+    if len(x) != n:
+        raise ValueError(f"needs {n} entries, got {len(x)}: {x}")
+
+
 class SimulatedPlant(Node):
     """A plant node; subclasses set the class attributes and implement configure and step."""
 
@@ -71,27 +77,36 @@ class SimulatedPlant(Node):
     CSV_HEADER: str = ""
     #: name and index of the coordinate kept in ``self.band`` (summary ``min_<name>``/``max_<name>``)
     WATCHED: tuple = ("", 0)
+    #: the model's own parameters (after the common ones of :meth:`schema`)
+    MODEL_PARAMETERS: tuple = ()
+
+    @classmethod
+    def schema(cls) -> ParameterSchema:
+        """The node's parameters: the plants' common ones, then :attr:`MODEL_PARAMETERS`, then the executor."""
+        n = len(cls.INITIAL_STATE)
+        return ParameterSchema(cls.NODE_NAME, [
+            Parameter("rate", 100.0, "Integration and publishing rate; dt = 1/rate of simulated time", unit="Hz",
+                      exclusive_minimum=0.0),
+            Parameter("initial_state", list(cls.INITIAL_STATE), cls.INITIAL_STATE_DESC,
+                      check=lambda x: _length(x, n)),
+            Parameter("command_timeout", 0.2, cls.TIMEOUT_DESC, unit="s", exclusive_minimum=0.0),
+            Parameter("duration", 0.0, "Simulated time to run; 0 = forever", unit="s", minimum=0.0),
+            Parameter("wait_for_command", False, "Hold the initial state until a command arrives"),
+            Parameter("log_file", "", "CSV trajectory file written at the end; empty = none"),
+            Parameter("command_topic", "safe_command", "march_ros/Control input (remap to nominal_command to run "
+                      "without the filter)", nonempty=True),
+            Parameter("state_topic", "state", "march_ros/State output", nonempty=True),
+            *cls.MODEL_PARAMETERS,
+            EXECUTOR,
+        ])
 
     def __init__(self):
         super().__init__(self.NODE_NAME)
-        self.rate = float(self.param("rate", 100.0, "integration and publishing rate (Hz); dt = 1/rate"))
-        x0 = [float(v) for v in self.param("initial_state", self.INITIAL_STATE, self.INITIAL_STATE_DESC)]
-        self.timeout = float(self.param("command_timeout", 0.2, self.TIMEOUT_DESC))
-        self.duration = float(self.param("duration", 0.0, "simulated seconds to run (0 = forever)"))
-        self.wait = bool(self.param("wait_for_command", False, "hold the initial state until a command arrives"))
-        self.log_file = str(self.param("log_file", "", "CSV trajectory file written at the end ('' = none)"))
-        cmd_topic = self.param("command_topic", "safe_command", "command topic (remap to run without filter)")
-        state_topic = self.param("state_topic", "state", "state topic")
-        x0 = self.configure(x0)
-        if not self.rate > 0:
-            raise ValueError(f"parameter rate: must be > 0 Hz, got {self.rate}")
-        if not self.timeout > 0:
-            raise ValueError(f"parameter command_timeout: must be > 0 s (the watchdog's delay), got {self.timeout}")
-        if not self.duration >= 0:
-            raise ValueError(f"parameter duration: must be >= 0 s (0 = forever), got {self.duration}")
-        problems = check_node_parameters(self, self._declared | {"executor"})
-        if problems:
-            raise ValueError("; ".join(problems))
+        self.params = p = declare_checked(self, self.schema())
+        self.rate, self.timeout, self.duration = p["rate"], p["command_timeout"], p["duration"]
+        self.wait, self.log_file = p["wait_for_command"], p["log_file"]
+        cmd_topic, state_topic = p["command_topic"], p["state_topic"]
+        x0 = self.configure(list(p["initial_state"]))
         self.dt = 1.0 / self.rate
         self.x = tuple(x0)
         self.t = 0.0
@@ -118,7 +133,7 @@ class SimulatedPlant(Node):
 
     # ------------------------------------------------------------ the model (subclass)
     def configure(self, x0: list) -> list:
-        """Declare and check the model's parameters (ValueError names a bad one); return x0.
+        """Check the model's parameters ``self.params`` together (ValueError names a bad one); return x0.
 
         Must set ``self.u_idle`` (a control of the right length, the watchdog's
         default; its length is the control dimension), ``self.u_lo`` /
@@ -142,12 +157,6 @@ class SimulatedPlant(Node):
         return w < self.band[0] or w > self.band[1]
 
     # ------------------------------------------------------------ ROS side
-    def param(self, name: str, default, desc: str):
-        """Declare parameter ``name`` (dynamically typed) and return its value converted to the type of
-        ``default`` (an int for a float is accepted; a wrong type raises ValueError naming it)."""
-        self.__dict__.setdefault("_declared", set()).add(name)
-        return typed_param(self, name, default, desc)
-
     def on_cmd(self, msg):
         u = list(msg.u)
         if len(u) != len(self.u_idle) or not all(math.isfinite(v) for v in u):

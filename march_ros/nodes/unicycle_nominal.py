@@ -37,23 +37,33 @@ from rclpy.node import Node
 
 from march_ros.nodes.executors import run_node
 from march_ros.nodes.standard_messages import control_to_twist, odometry_to_state
-from march_ros.nodes.unicycle_plant import declare_checked
+from march_ros.nodes.parameter_schema import EXECUTOR, Parameter, ParameterSchema
+from march_ros.nodes.params import declare_checked
 from march_ros.nominal_controllers.unicycle import goal_seeking_control
 
-__all__ = ["UnicycleNominal", "NOMINAL_PARAMETERS", "WaypointFollower", "parse_waypoints", "main"]
+__all__ = ["UnicycleNominal", "SCHEMA", "WaypointFollower", "parse_waypoints", "main"]
 
-#: name -> (default, description) of every parameter of the node
-NOMINAL_PARAMETERS = {
-    "waypoints": ([1.6, 0.0], "goals [x1, y1, x2, y2, ...] (m), driven to in order"),
-    "goal_tolerance": (0.15, "a waypoint is reached within this distance (m, > 0)"),
-    "speed": (0.22, "forward speed command (m/s)"),
-    "k_heading": (1.5, "turn-rate gain on the bearing error (1/s, > 0)"),
-    "max_turn_rate": (0.4, "turn-rate command bound (rad/s, > 0)"),
-    "loop": (False, "after the last waypoint start again at the first"),
-    "odom_topic": ("odom", "nav_msgs/Odometry input topic"),
-    "cmd_vel_topic": ("cmd_vel_nominal", "command output topic (geometry_msgs/Twist or TwistStamped)"),
-    "stamped": (False, "publish geometry_msgs/TwistStamped instead of Twist"),
-}
+def _waypoints(flat: list) -> None:
+    if not flat or len(flat) % 2:
+        raise ValueError(f"give [x1, y1, x2, y2, ...] (an even, non-zero count), got {flat}")
+
+
+#: the parameters of the ``unicycle_nominal`` node
+SCHEMA = ParameterSchema("unicycle_nominal", [
+    Parameter("waypoints", [1.6, 0.0], "Goals [x1, y1, x2, y2, ...], driven to in order", unit="m",
+              check=_waypoints),
+    Parameter("goal_tolerance", 0.15, "A waypoint is reached within this distance", unit="m",
+              exclusive_minimum=0.0),
+    Parameter("speed", 0.22, "Forward speed command", unit="m/s"),
+    Parameter("k_heading", 1.5, "Turn-rate gain on the bearing error", unit="1/s", exclusive_minimum=0.0),
+    Parameter("max_turn_rate", 0.4, "Turn-rate command bound", unit="rad/s", exclusive_minimum=0.0),
+    Parameter("loop", False, "After the last waypoint start again at the first"),
+    Parameter("odom_topic", "odom", "nav_msgs/Odometry input", nonempty=True),
+    Parameter("cmd_vel_topic", "cmd_vel_nominal", "Command output (geometry_msgs/Twist or TwistStamped)",
+              nonempty=True),
+    Parameter("stamped", False, "Publish geometry_msgs/TwistStamped instead of Twist"),
+    EXECUTOR,
+])
 
 
 def parse_waypoints(flat) -> list[tuple[float, float]]:
@@ -94,10 +104,7 @@ class UnicycleNominal(Node):
 
     def __init__(self):
         super().__init__("unicycle_nominal")
-        p = declare_checked(self, NOMINAL_PARAMETERS)
-        for key in ("goal_tolerance", "k_heading", "max_turn_rate"):
-            if not p[key] > 0:
-                raise ValueError(f"parameter {key}: must be > 0, got {p[key]}")
+        p = declare_checked(self, SCHEMA)
         self.law = WaypointFollower(parse_waypoints(p["waypoints"]), p["goal_tolerance"], p["speed"],
                                     p["k_heading"], p["max_turn_rate"], p["loop"])
         self.stamped = p["stamped"]

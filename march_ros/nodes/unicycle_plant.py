@@ -64,45 +64,55 @@ from rclpy.node import Node
 from std_msgs.msg import UInt64
 
 from march_ros.nodes.executors import run_node
+from march_ros.nodes.parameter_schema import EXECUTOR, Parameter, ParameterSchema
+from march_ros.nodes.params import declare_checked
 from march_ros.nodes.simulated_plant import accept_command, finish_run
 from march_ros.nodes.standard_messages import quaternion_from_yaw
 from march_ros.plants.unicycle import UnicycleModel, unicycle_step, watchdog_action
 
-__all__ = ["UnicyclePlant", "PLANT_PARAMETERS", "main"]
+__all__ = ["UnicyclePlant", "SCHEMA", "main"]
 
 
-#: name -> (default, description) of every parameter of the node
-PLANT_PARAMETERS = {
-    "rate": (50.0, "integration and publishing rate (Hz); dt = 1/rate of simulated time"),
-    "initial_state": ([-1.2, 0.0, 0.0], "initial (x [m], y [m], theta [rad])"),
-    "command_timeout": (0.5, "watchdog: the safe action is held if the last command is older (s, > 0)"),
-    "duration": (0.0, "simulated seconds to run (0 = forever)"),
-    "wait_for_command": (False, "hold the initial state until a command arrives"),
-    "log_file": ("", "CSV trajectory file t,x,y,theta,v,omega,margin written at the end ('' = none)"),
-    "config": ("unicycle.yaml", "problem file with the system parameters and the obstacles"),
-    "extra_obstacles": ("[]", "more obstacles for the collision count, a JSON list in the problem file's form "
-                              "(e.g. ones a run adds to the refiner later; counted from the start)"),
-    "watchdog_turn": (1.0, "turn direction of the watchdog's tightest circle (+1 = left, -1 = right)"),
-    "odom_topic": ("odom", "nav_msgs/Odometry output topic"),
-    "cmd_vel_topic": ("cmd_vel", "command input topic (geometry_msgs/Twist, or TwistStamped if stamped)"),
-    "stamped": (False, "commands are geometry_msgs/TwistStamped instead of Twist"),
-    "collisions_topic": ("collisions", "std_msgs/UInt64 count of steps with failure margin < 0"),
-    "frame_id": ("odom", "header.frame_id of the odometry (the world frame)"),
-    "child_frame_id": ("base_link", "child_frame_id of the odometry (the robot frame)"),
-}
+def _extra_obstacles(text: str) -> None:
+    try:
+        json.loads(text or "[]")
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"not JSON ({exc}); give a list like [{{\"name\": \"crate\", \"box\": ...}}]") from None
 
 
-def declare_checked(node, specs: dict) -> dict:
-    """Declare every parameter of ``specs`` (name -> (default, description)) with
-    :func:`march_ros.nodes.params.typed_param` and return their values; ValueError names a wrong type,
-    an override the node does not declare or a params file without the node's section."""
-    from march_ros.nodes.params import check_node_parameters, typed_param
+#: the parameters of the ``unicycle_plant`` node
+SCHEMA = ParameterSchema("unicycle_plant", [
+    Parameter("rate", 50.0, "Integration and publishing rate; dt = 1/rate of simulated time", unit="Hz",
+              exclusive_minimum=0.0),
+    Parameter("initial_state", [-1.2, 0.0, 0.0], "Initial (x [m], y [m], theta [rad])",
+              check=lambda x: _length(x, 3)),
+    Parameter("command_timeout", 0.5, "Watchdog: the safe action is held if the last command is older",
+              unit="s", exclusive_minimum=0.0),
+    Parameter("duration", 0.0, "Simulated time to run; 0 = forever", unit="s", minimum=0.0),
+    Parameter("wait_for_command", False, "Hold the initial state until a command arrives"),
+    Parameter("log_file", "", "CSV trajectory file t,x,y,theta,v,omega,margin written at the end; empty = none"),
+    Parameter("config", "unicycle.yaml", "Problem file with the system parameters and the obstacles",
+              nonempty=True),
+    Parameter("extra_obstacles", "[]", "More obstacles for the collision count, a JSON list in the problem "
+              "file's form (e.g. ones a run adds to the refiner later; counted from the start)",
+              check=_extra_obstacles),
+    Parameter("watchdog_turn", 1.0, "Turn direction of the watchdog's tightest circle: 1 = left, -1 = right",
+              choices=(1.0, -1.0)),
+    Parameter("odom_topic", "odom", "nav_msgs/Odometry output", nonempty=True),
+    Parameter("cmd_vel_topic", "cmd_vel", "Command input (geometry_msgs/Twist, or TwistStamped if stamped)",
+              nonempty=True),
+    Parameter("stamped", False, "Commands are geometry_msgs/TwistStamped instead of Twist"),
+    Parameter("collisions_topic", "collisions", "std_msgs/UInt64 count of steps with failure margin < 0",
+              nonempty=True),
+    Parameter("frame_id", "odom", "header.frame_id of the odometry (the world frame)"),
+    Parameter("child_frame_id", "base_link", "child_frame_id of the odometry (the robot frame)"),
+    EXECUTOR,
+])
 
-    out = {name: typed_param(node, name, default, desc) for name, (default, desc) in specs.items()}
-    problems = check_node_parameters(node, set(specs) | {"executor"})
-    if problems:
-        raise ValueError("; ".join(problems))
-    return out
+
+def _length(x: list, n: int) -> None:
+    if len(x) != n:
+        raise ValueError(f"needs {n} entries, got {len(x)}: {x}")
 
 
 class UnicyclePlant(Node):
@@ -110,22 +120,9 @@ class UnicyclePlant(Node):
 
     def __init__(self):
         super().__init__("unicycle_plant")
-        p = declare_checked(self, PLANT_PARAMETERS)
+        p = declare_checked(self, SCHEMA)
         self.p = p
-        if not p["rate"] > 0:
-            raise ValueError(f"parameter rate: must be > 0 Hz, got {p['rate']}")
-        if not p["command_timeout"] > 0:
-            raise ValueError(f"parameter command_timeout: must be > 0 s, got {p['command_timeout']}")
-        if not p["duration"] >= 0:
-            raise ValueError(f"parameter duration: must be >= 0 s (0 = forever), got {p['duration']}")
-        if p["watchdog_turn"] not in (1.0, -1.0):
-            raise ValueError(f"parameter watchdog_turn: must be 1 (left) or -1 (right), got {p['watchdog_turn']}")
-        if len(p["initial_state"]) != 3:
-            raise ValueError(f"parameter initial_state: give [x, y, theta], got {p['initial_state']}")
-        try:
-            extra = json.loads(p["extra_obstacles"] or "[]")
-        except json.JSONDecodeError as exc:
-            raise ValueError(f"parameter extra_obstacles: not JSON ({exc})") from None
+        extra = json.loads(p["extra_obstacles"] or "[]")
         try:
             self.model = UnicycleModel(p["config"], extra if isinstance(extra, list) else [extra])
         except (OSError, ValueError) as exc:

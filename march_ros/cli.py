@@ -4,6 +4,7 @@
     march verify R.npz
     march compare A.npz B.npz
     march plot R.npz [--against G.npz] --out fig.png
+    march oracle --config config/quadcopter.yaml --net config/neural/quadcopter_ncbf.npz --eps 1.0 --depth 1
 """
 from __future__ import annotations
 
@@ -137,7 +138,7 @@ def _oracle_mask(problem, depth: int):
     """Algorithm 1 step 2 for an MLP nominal: the certified cells C of the march's band."""
     if problem.nominal["type"] != "mlp":
         raise ValueError("--oracle: needs nominal.type mlp (the oracle bounds the network over each cell)")
-    from .neural.oracle import certify_for_problem
+    from .neural import certify_for_problem
 
     mask, stats = certify_for_problem(problem, problem.resolve_path(problem.nominal["path"]),
                                       values=problem.initial_values(), depth=depth)
@@ -176,6 +177,27 @@ def cmd_refine(args) -> int:
         print(f"march refine: not certified, {args.out} not written (--keep-uncertified writes it, flagged "
               "certified: false)", file=sys.stderr)
     return 0 if ok else 3
+
+
+def cmd_oracle(args) -> int:
+    """Certify the band ``|V_0| < eps`` of a config's grid for an MLP candidate; print JSON stats."""
+    import time
+
+    from .neural import MLP, certify_band, mlp_initial_values
+    from .problem import RefineProblem
+
+    prob = RefineProblem.from_file(args.config)
+    t0 = time.perf_counter()
+    v0 = mlp_initial_values(prob.grid, args.net)
+    t_init = time.perf_counter() - t0
+    C, stats = certify_band(MLP.load(args.net), prob.dynamics, prob.grid, v0, args.eps, gamma=args.gamma,
+                            depth=args.depth, splits=args.splits, backend=args.backend)
+    stats.update({"grid_shape": list(prob.grid.shape), "initial_values_seconds": t_init,
+                  "v0_nonneg_fraction": float(np.mean(v0 >= 0))})
+    if args.out:
+        np.save(args.out, C)
+    print(json.dumps(stats, indent=1))
+    return 0
 
 
 def _load(path):
@@ -281,6 +303,16 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--json", action="store_true", help="print a JSON summary")
     r.add_argument("--progress", action="store_true", help="show a progress bar even when not on a terminal")
     r.set_defaults(func=cmd_refine)
+    o = sub.add_parser("oracle", help="certify the band cells of an MLP candidate on a config's grid (JSON stats)")
+    o.add_argument("--config", default="config/quadcopter.yaml", help="problem YAML whose grid and system are used")
+    o.add_argument("--net", default="config/neural/quadcopter_ncbf.npz", help="the MLP .npz")
+    o.add_argument("--eps", type=float, default=1.0, help="band |V_0| < eps")
+    o.add_argument("--gamma", type=float, default=None, help="default: the network's training gamma")
+    o.add_argument("--depth", type=int, default=1, help="branch-and-bound levels")
+    o.add_argument("--splits", type=int, default=1, help="sub-boxes per axis of every cell before bounding")
+    o.add_argument("--backend", default="auto", help="auto | numba | numpy")
+    o.add_argument("--out", default=None, help="save the certified mask (.npy)")
+    o.set_defaults(func=cmd_oracle)
     v = sub.add_parser("verify", help="recompute the certificate of R.npz")
     v.add_argument("file")
     v.add_argument("--scheme")

@@ -1,12 +1,13 @@
-"""Certification oracle (march_ros.neural.oracle): interval bounds and certificates checked by sampling."""
+"""Certification of band cells (march_ros.neural: intervals, bound_propagation, condition_bound,
+band_certification): interval bounds and certificates checked by sampling."""
 import numpy as np
 import pytest
 
 from march_ros.grid import Grid
 from march_ros.neural.leakiness import barrier_condition
 from march_ros.neural.mlp import MLP
-from march_ros.neural.oracle import (certify_band, cell_condition_lower_bound, ibp_value_gradient,
-                                     interval_cos, interval_sin)
+from march_ros.neural import (certify_band, cell_condition_lower_bound, ibp_value_gradient, interval_cos,
+                              interval_sin)
 from march_ros.systems.cruise import Cruise
 from march_ros.systems.quadcopter import Quadcopter
 
@@ -176,8 +177,8 @@ def test_bad_input_errors():
 
 @pytest.mark.parametrize("hidden", [(7,), (12, 9), (9, 6, 4)])
 def test_numba_kernel_matches_numpy_reference(hidden):
-    from march_ros.neural import _oracle_kernel
-    if not _oracle_kernel.available():
+    from march_ros.neural import condition_bound_numba
+    if not condition_bound_numba.available():
         pytest.skip("numba not installed")
     mlp = random_mlp(len(hidden) + 10, hidden, 1.0)
     dyn = Quadcopter()
@@ -192,8 +193,8 @@ def test_numba_kernel_matches_numpy_reference(hidden):
 
 
 def test_backends_certify_the_same_cells(band_sample):
-    from march_ros.neural import _oracle_kernel
-    if not _oracle_kernel.available():
+    from march_ros.neural import condition_bound_numba
+    if not condition_bound_numba.available():
         pytest.skip("numba not installed")
     grid, mlp, band = band_sample
     v = np.zeros(grid.shape)

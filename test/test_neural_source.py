@@ -138,13 +138,13 @@ def test_oracle_command_line(tmp_path, capsys):
 
     import yaml
 
-    from march_ros.neural.oracle import main
+    from march_ros.cli import main
     with open("config/quadcopter.yaml") as fh:
         cfg = yaml.safe_load(fh)
     cfg["grid"]["shape"] = [9, 7, 11, 7]
     p = tmp_path / "q.yaml"
     p.write_text(yaml.safe_dump(cfg))
-    assert main(["--config", str(p), "--net", NET, "--eps", "1.0", "--depth", "0",
+    assert main(["oracle", "--config", str(p), "--net", NET, "--eps", "1.0", "--depth", "0",
                  "--out", str(tmp_path / "c.npy")]) == 0
     stats = json.loads(capsys.readouterr().out)
     C = np.load(tmp_path / "c.npy")
@@ -155,7 +155,7 @@ def test_oracle_command_line(tmp_path, capsys):
 def test_certify_for_problem_uses_the_march_band():
     import yaml
 
-    from march_ros.neural.oracle import certify_for_problem
+    from march_ros.neural import certify_for_problem
     from march_ros.problem import RefineProblem
     with open("config/quadcopter.yaml") as fh:
         cfg = yaml.safe_load(fh)

@@ -1,8 +1,9 @@
-"""Compiled (numba) per-box version of ``oracle.cell_condition_lower_bound``.
+"""The numba version of ``condition_bound.cell_condition_lower_bound``: the same bound, box by box.
 
-The same enclosures as the numpy reference in ``oracle.py``, box by box in
-scalar code (no large temporaries): exact first layer, forward-mode intervals
-of the activations, their state Jacobians and Hessians (10 distinct entries),
+The same enclosures as the numpy reference (``bound_propagation``,
+``quadcopter_intervals``, ``condition_bound``), box by box in scalar code (no
+large temporaries): exact first layer, forward-mode intervals of the
+activations, their state Jacobians and Hessians (10 distinct entries),
 backward interval gradient, mean-value / second-order forms, the quadcopter's
 interval dynamics and the 9 fixed-control candidates. ``test_neural_oracle``
 checks it against the numpy reference and by sampling.
@@ -13,6 +14,8 @@ import math
 
 import numpy as np
 
+from .intervals import TANH_SECOND_ARGMAX, TANH_SECOND_MAX
+
 try:
     import numba as nb
 except ImportError:  # pragma: no cover - numba is a dependency
@@ -21,13 +24,12 @@ except ImportError:  # pragma: no cover - numba is a dependency
 __all__ = ["available", "pack", "bounds"]
 
 TWO_PI = 2.0 * math.pi
-_TPP_ARG = float(np.arctanh(1.0 / np.sqrt(3.0)))
-_TPP_MAX = 4.0 / (3.0 * np.sqrt(3.0))
 _PA, _PB = np.triu_indices(4)
 _NP = 10
 
 
 def available() -> bool:
+    """Whether numba is installed (else only the numpy reference runs)."""
     return nb is not None
 
 
@@ -109,10 +111,10 @@ if nb is not None:
     def _tpp(zl, zu):
         a, b = _tpp1(zl), _tpp1(zu)
         lo, hi = min(a, b), max(a, b)
-        if zl <= -_TPP_ARG and zu >= -_TPP_ARG:
-            hi = _TPP_MAX
-        if zl <= _TPP_ARG and zu >= _TPP_ARG:
-            lo = -_TPP_MAX
+        if zl <= -TANH_SECOND_ARGMAX and zu >= -TANH_SECOND_ARGMAX:
+            hi = TANH_SECOND_MAX
+        if zl <= TANH_SECOND_ARGMAX and zu >= TANH_SECOND_ARGMAX:
+            lo = -TANH_SECOND_MAX
         return lo, hi
 
     @_jit

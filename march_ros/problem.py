@@ -18,15 +18,15 @@ from .certificate import certify
 from .dynamics import ControlAffineDynamics
 from .dynamics_check import call_user, check_dynamics, first_bad_state, system_label
 from .grid import Grid, signed_distance
+from .neural.source import mlp_values_on_grid
 from .obstacles import obstacle_margin, parse_obstacles
 from .result import RefineResult
 from .solvers import SOLVERS, SolverSettings, make_solver
 from .systems import make_system, system_spec
 from .value_grid import ValueGrid
 
-__all__ = ["RefineProblem", "load_config", "NOMINAL_TYPES"]
+__all__ = ["RefineProblem", "load_config", "NOMINAL_SOURCES", "NOMINAL_TYPES"]
 
-NOMINAL_TYPES = ("failure_margin", "boxes", "grid_file", "mlp", "obstacles")
 _SETTING_NAMES = {f.name for f in fields(SolverSettings)}
 #: the keys each section of a problem file accepts (anything else is refused, naming these)
 SECTIONS = ("system", "grid", "nominal", "solver", "certificate", "description")
@@ -83,6 +83,74 @@ def _number_list(value, name: str, n: int | None = None, integer: bool = False) 
             raise ValueError(f"{name}: must be whole numbers, got {value!r}")
         return [int(a) for a in arr]
     return [float(a) for a in arr]
+
+
+def _failure_margin_values(problem: "RefineProblem") -> np.ndarray:
+    """``nominal.type: failure_margin``: the system's own ``failure_margin``."""
+    return problem._failure_margin(problem.grid.mesh(), "nominal.type failure_margin")
+
+
+def _boxes_values(problem: "RefineProblem") -> np.ndarray:
+    """``nominal.type: boxes``: signed distance to the union of the failure boxes."""
+    boxes = problem.nominal.get("boxes")
+    if not isinstance(boxes, list) or not boxes:
+        raise ValueError("nominal.boxes: give a list of failure boxes {lo: [...], hi: [...]}")
+    x = problem.grid.mesh()
+    failure = np.zeros(problem.grid.shape, dtype=bool)
+    n = problem.grid.ndim
+    for i, b in enumerate(boxes):
+        if not isinstance(b, dict):
+            raise ValueError(f"nominal.boxes[{i}]: give {{lo: [...], hi: [...]}}, got {b!r}")
+        _known_keys(f"nominal.boxes[{i}]", b, BOX_KEYS)
+        lo = _number_list(b.get("lo"), f"nominal.boxes[{i}].lo", n)
+        hi = _number_list(b.get("hi"), f"nominal.boxes[{i}].hi", n)
+        inside = np.ones(problem.grid.shape, dtype=bool)
+        for d in range(n):
+            inside &= (x[d] >= lo[d]) & (x[d] <= hi[d])
+        failure |= inside
+    return signed_distance(problem.grid, ~failure)
+
+
+def _grid_file_values(problem: "RefineProblem") -> np.ndarray:
+    """``nominal.type: grid_file``: the values of a saved value grid of the same shape."""
+    path = problem.nominal.get("path")
+    if not path:
+        raise ValueError("nominal.path: give the .npz value-grid file for nominal.type grid_file")
+    vg = ValueGrid.load(path)
+    if vg.grid.shape != problem.grid.shape:
+        raise ValueError(f"nominal.path: {path} has shape {vg.grid.shape}, grid.shape is "
+                         f"{problem.grid.shape}; make them match")
+    problem._check_finite(vg.values, f"nominal.path ({path}, nominal.type grid_file)")
+    return vg.values.copy()
+
+
+def _mlp_values(problem: "RefineProblem") -> np.ndarray:
+    """``nominal.type: mlp`` (thesis 5.2.1): L = {h < 0} (joined with the system's own failure set, so a
+    network that is positive somewhere in the failure set cannot put those cells in the kernel), values
+    re-initialised to the signed distance to L."""
+    path = problem.nominal.get("path")
+    if not path:
+        raise ValueError("nominal.path: give the MLP .npz for nominal.type mlp")
+    h = mlp_values_on_grid(problem.grid, problem.resolve_path(path))
+    problem._check_finite(h, f"nominal.path ({path}, nominal.type mlp): the network output")
+    inside = h >= 0
+    if getattr(problem.dynamics, "failure_margin", None) is not None:
+        inside &= problem._failure_margin(problem.grid.mesh(), "nominal.type mlp") >= 0
+    if inside.all() or not inside.any():
+        raise ValueError(f"nominal.path: {path}: h >= 0 on {'every' if inside.all() else 'no'} safe grid cell, "
+                         "so there is no boundary; check the network and grid.lo/hi")
+    return signed_distance(problem.grid, inside)
+
+
+def _obstacles_values(problem: "RefineProblem") -> np.ndarray:
+    """``nominal.type: obstacles``: the failure margin cut by the obstacles (:meth:`RefineProblem.obstacle_values`)."""
+    return problem.obstacle_values(parse_obstacles(problem.nominal.get("obstacles")))
+
+
+#: nominal.type -> the loader of V_0 = l(x) on the problem's grid (:meth:`RefineProblem.initial_values`)
+NOMINAL_SOURCES = {"failure_margin": _failure_margin_values, "boxes": _boxes_values,
+                   "grid_file": _grid_file_values, "mlp": _mlp_values, "obstacles": _obstacles_values}
+NOMINAL_TYPES = tuple(NOMINAL_SOURCES)
 
 
 class RefineProblem:
@@ -185,40 +253,7 @@ class RefineProblem:
 
         ValueError names the source when its values are not finite or have the wrong
         shape, and the system when its ``failure_margin`` raises."""
-        kind = self.nominal["type"]
-        x = self.grid.mesh()
-        if kind == "failure_margin":
-            return self._failure_margin(x, "nominal.type failure_margin")
-        if kind == "boxes":
-            boxes = self.nominal.get("boxes")
-            if not isinstance(boxes, list) or not boxes:
-                raise ValueError("nominal.boxes: give a list of failure boxes {lo: [...], hi: [...]}")
-            failure = np.zeros(self.grid.shape, dtype=bool)
-            n = self.grid.ndim
-            for i, b in enumerate(boxes):
-                if not isinstance(b, dict):
-                    raise ValueError(f"nominal.boxes[{i}]: give {{lo: [...], hi: [...]}}, got {b!r}")
-                _known_keys(f"nominal.boxes[{i}]", b, BOX_KEYS)
-                lo = _number_list(b.get("lo"), f"nominal.boxes[{i}].lo", n)
-                hi = _number_list(b.get("hi"), f"nominal.boxes[{i}].hi", n)
-                inside = np.ones(self.grid.shape, dtype=bool)
-                for d in range(n):
-                    inside &= (x[d] >= lo[d]) & (x[d] <= hi[d])
-                failure |= inside
-            return signed_distance(self.grid, ~failure)
-        if kind == "mlp":
-            return self._mlp_initial_values()
-        if kind == "obstacles":
-            return self.obstacle_values(parse_obstacles(self.nominal.get("obstacles")))
-        path = self.nominal.get("path")
-        if not path:
-            raise ValueError("nominal.path: give the .npz value-grid file for nominal.type grid_file")
-        vg = ValueGrid.load(path)
-        if vg.grid.shape != self.grid.shape:
-            raise ValueError(f"nominal.path: {path} has shape {vg.grid.shape}, grid.shape is "
-                             f"{self.grid.shape}; make them match")
-        self._check_finite(vg.values, f"nominal.path ({path}, nominal.type grid_file)")
-        return vg.values.copy()
+        return NOMINAL_SOURCES[self.nominal["type"]](self)
 
     def plane_axes(self) -> tuple[int, int]:
         """The two position axes the obstacles live in (``nominal.axes``, default the first two)."""
@@ -269,25 +304,6 @@ class RefineProblem:
                              f"of the grid's shape {self.grid.shape}") from None
         self._check_finite(values, f"{source} (system '{label}')")
         return np.array(values, dtype=np.float64)
-
-    def _mlp_initial_values(self) -> np.ndarray:
-        """Thesis 5.2.1: L = {h < 0} (joined with the system's own failure set, so a network that
-        is positive somewhere in the failure set cannot put those cells in the kernel), values
-        re-initialised to the signed distance to L."""
-        from .neural.source import mlp_values_on_grid
-
-        path = self.nominal.get("path")
-        if not path:
-            raise ValueError("nominal.path: give the MLP .npz for nominal.type mlp")
-        h = mlp_values_on_grid(self.grid, self.resolve_path(path))
-        self._check_finite(h, f"nominal.path ({path}, nominal.type mlp): the network output")
-        inside = h >= 0
-        if getattr(self.dynamics, "failure_margin", None) is not None:
-            inside &= self._failure_margin(self.grid.mesh(), "nominal.type mlp") >= 0
-        if inside.all() or not inside.any():
-            raise ValueError(f"nominal.path: {path}: h >= 0 on {'every' if inside.all() else 'no'} safe grid cell, "
-                             "so there is no boundary; check the network and grid.lo/hi")
-        return signed_distance(self.grid, inside)
 
     @staticmethod
     def resolve_path(path: str) -> str:

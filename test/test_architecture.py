@@ -2,7 +2,8 @@
 
 engine (no ROS) <- models (plants, nominal controllers) <- filter <- ros (nodes) <- apps (CLI, launcher,
 demo). A module may import its own layer and the layers below it; rclpy and the generated interfaces
-(march_ros.msg/srv/action) only from ros and apps. Imports inside functions count too.
+(march_ros.msg/srv/action) only from ros and apps. Imports inside functions count too. No import cycles:
+neither between modules nor between the subpackages (march_ros.neural, march_ros.solvers, ...) taken whole.
 """
 from __future__ import annotations
 
@@ -76,3 +77,58 @@ def test_the_check_reports_upward_and_ros_imports():
         "march_ros.grid -> rclpy.node (ROS outside the ros/apps layers)",
         "march_ros.filter.simulate (filter) -> march_ros.nodes.cruise_plant (ros)",
         "march_ros.plants.cruise -> march_ros.msg (ROS outside the ros/apps layers)"]
+
+
+def _cycle(edges: dict[str, set[str]]) -> list[str]:
+    """One import cycle of ``edges`` as a path ``[a, b, ..., a]``, or [] when there is none."""
+    state, path = {}, []
+
+    def visit(node):
+        state[node] = "open"
+        path.append(node)
+        for nxt in sorted(edges.get(node, ())):
+            if state.get(nxt) == "open":
+                return path[path.index(nxt):] + [nxt]
+            if nxt not in state and (found := visit(nxt)):
+                return found
+        path.pop()
+        state[node] = "done"
+        return []
+
+    for node in sorted(edges):
+        if node not in state and (found := visit(node)):
+            return found
+    return []
+
+
+def _unit_edges(graph: dict[str, set[str]], whole_subpackages: bool) -> dict[str, set[str]]:
+    """The imports between modules of march_ros, or (``whole_subpackages``) between its top-level modules and
+    subpackages, each subpackage one node."""
+    subpackages = {m for m in graph if m.count(".") == 1 and (PKG / m.split(".")[1]).is_dir()}
+
+    def unit(name):
+        head = ".".join(name.split(".")[:2])
+        return head if whole_subpackages and head in subpackages else name
+
+    edges: dict[str, set[str]] = {}
+    for mod, names in graph.items():
+        for name in names:
+            if name in graph and unit(name) != unit(mod) and name != "march_ros":
+                edges.setdefault(unit(mod), set()).add(unit(name))
+    return edges
+
+
+def test_no_import_cycles():
+    graph = _imports()
+    assert "march_ros.neural.source" in graph["march_ros.problem"]  # the walk sees the edge a cycle would need
+    for whole in (False, True):
+        cycle = _cycle(_unit_edges(graph, whole))
+        assert not cycle, " -> ".join(cycle)
+
+
+def test_the_cycle_check_finds_cycles_through_subpackages():
+    graph = {"march_ros.problem": {"march_ros.neural.source"}, "march_ros.neural.source": {"march_ros.grid"},
+             "march_ros.neural.cli": {"march_ros.problem"}, "march_ros.neural": set(), "march_ros.grid": set()}
+    assert _cycle(_unit_edges(graph, whole_subpackages=False)) == []
+    assert _cycle(_unit_edges(graph, whole_subpackages=True)) == [
+        "march_ros.neural", "march_ros.problem", "march_ros.neural"]

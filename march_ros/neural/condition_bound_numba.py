@@ -118,6 +118,27 @@ if nb is not None:
         return lo, hi
 
     @_jit
+    def _row_interval(W, l, k, nin, xl, xu, c):
+        """Interval of ``sum_j W[l, k, j] x[j, c]`` for ``x`` in ``[xl, xu]`` (centre and radius)."""
+        cc = 0.0
+        rr = 0.0
+        for j in range(nin):
+            w = W[l, k, j]
+            cc += w * 0.5 * (xl[j, c] + xu[j, c])
+            rr += abs(w) * 0.5 * (xu[j, c] - xl[j, c])
+        return cc - rr, cc + rr
+
+    @_jit
+    def _add_velocity_terms(tl, tu, g_lo, g_hi, pos, vel, k):
+        """``[tl, tu] + [grad h]_pos + k [grad h]_vel``: the terms of d c / d vel from ``pos' = vel`` and the
+        linear drag ``vel' = k vel + ...``."""
+        tl += g_lo[pos]
+        tu += g_hi[pos]
+        tl += min(g_lo[vel] * k, g_hi[vel] * k)
+        tu += max(g_lo[vel] * k, g_hi[vel] * k)
+        return tl, tu
+
+    @_jit
     def _forward(xc, A, const, amp, theta, w0, b0, off, sc, W, B, sizes):
         """h and grad h at one point (the MLP in state coordinates)."""
         L = W.shape[0]
@@ -180,16 +201,12 @@ if nb is not None:
             co, ro = 0.5 * (lo[i, 3] + hi[i, 3]), 0.5 * (hi[i, 3] - lo[i, 3])
             plo, phi_ = lo[i, 2], hi[i, 2]
             n0 = sizes[0]
-            zl = np.empty(hmax)
-            zu = np.empty(hmax)
-            jl = np.zeros((hmax, 4))
-            ju = np.zeros((hmax, 4))
-            hl = np.zeros((hmax, _NP))
-            hu = np.zeros((hmax, _NP))
-            pre_l = np.zeros((nh, hmax))
-            pre_u = np.zeros((nh, hmax))
-            j0l = np.zeros((hmax, 4))
-            j0u = np.zeros((hmax, 4))
+            # intervals as (lower, upper) arrays: pre-activations z, their Jacobians j and Hessian pairs h
+            zl, zu = np.empty(hmax), np.empty(hmax)
+            jl, ju = np.zeros((hmax, 4)), np.zeros((hmax, 4))
+            hl, hu = np.zeros((hmax, _NP)), np.zeros((hmax, _NP))
+            pre_l, pre_u = np.zeros((nh, hmax)), np.zeros((nh, hmax))
+            j0l, j0u = np.zeros((hmax, 4)), np.zeros((hmax, 4))
             for k in range(n0):
                 zc = A[k, 0] * cz + A[k, 1] * cv + A[k, 2] * co + const[k]
                 zr = abs(A[k, 0]) * rz + abs(A[k, 1]) * rv + abs(A[k, 2]) * ro
@@ -215,12 +232,10 @@ if nb is not None:
             nin = n0
             # --- hidden layers and the output, forward mode
             for l in range(L):
-                al = np.empty(nin)
-                au = np.empty(nin)
-                jal = np.empty((nin, 4))
-                jau = np.empty((nin, 4))
-                hal = np.empty((nin, _NP))
-                hau = np.empty((nin, _NP))
+                # the activations' intervals, with their Jacobians and Hessian pairs
+                al, au = np.empty(nin), np.empty(nin)
+                jal, jau = np.empty((nin, 4)), np.empty((nin, 4))
+                hal, hau = np.empty((nin, _NP)), np.empty((nin, _NP))
                 for k in range(nin):
                     tl, tu = _tp(zl[k], zu[k])
                     ql, qu = _tpp(zl[k], zu[k])
@@ -253,23 +268,9 @@ if nb is not None:
                     zl[k] = zc - zr
                     zu[k] = zc + zr
                     for c in range(4):
-                        cc = 0.0
-                        rr = 0.0
-                        for j in range(nin):
-                            w = W[l, k, j]
-                            cc += w * 0.5 * (jal[j, c] + jau[j, c])
-                            rr += abs(w) * 0.5 * (jau[j, c] - jal[j, c])
-                        jl[k, c] = cc - rr
-                        ju[k, c] = cc + rr
+                        jl[k, c], ju[k, c] = _row_interval(W, l, k, nin, jal, jau, c)
                     for p in range(_NP):
-                        cc = 0.0
-                        rr = 0.0
-                        for j in range(nin):
-                            w = W[l, k, j]
-                            cc += w * 0.5 * (hal[j, p] + hau[j, p])
-                            rr += abs(w) * 0.5 * (hau[j, p] - hal[j, p])
-                        hl[k, p] = cc - rr
-                        hu[k, p] = cc + rr
+                        hl[k, p], hu[k, p] = _row_interval(W, l, k, nin, hal, hau, p)
                     if l + 1 < nh:
                         pre_l[l + 1, k] = zl[k]
                         pre_u[l + 1, k] = zu[k]
@@ -407,10 +408,7 @@ if nb is not None:
                             tl += xl
                             tu += xu
                         if ax == 1:
-                            tl += g_lo[0]
-                            tu += g_hi[0]
-                            tl += min(g_lo[1] * k1, g_hi[1] * k1)
-                            tu += max(g_lo[1] * k1, g_hi[1] * k1)
+                            tl, tu = _add_velocity_terms(tl, tu, g_lo, g_hi, 0, 1, k1)
                         elif ax == 2:
                             e = -s_ / m
                             sl2, su2 = min(snl * e, snh * e), max(snl * e, snh * e)
@@ -418,10 +416,7 @@ if nb is not None:
                             tl += xl
                             tu += xu
                         elif ax == 3:
-                            tl += g_lo[2]
-                            tu += g_hi[2]
-                            tl += min(g_lo[3] * k2, g_hi[3] * k2)
-                            tu += max(g_lo[3] * k2, g_hi[3] * k2)
+                            tl, tu = _add_velocity_terms(tl, tu, g_lo, g_hi, 2, 3, k2)
                         spread += max(abs(tl), abs(tu)) * rad[ax]
                     centred = cc - spread - 1e-9 * (1.0 + cmag + spread)
                     val = max(direct, centred)

@@ -42,28 +42,27 @@ def _contains_angle(lo, hi, c):
     return c + TWO_PI * k <= hi
 
 
-def interval_sin(lo, hi):
-    """Tight interval of ``sin`` over ``[lo, hi]``."""
+def _wave_interval(wave, lo, hi, crest, trough):
+    """Interval of ``wave`` (sin or cos) over ``[lo, hi]``: its end values, widened to 1 where a crest
+    ``crest + 2 pi k`` lies inside and to -1 where a trough does."""
     lo = np.asarray(lo, dtype=np.float64)
     hi = np.asarray(hi, dtype=np.float64)
-    sl, sh = np.sin(lo), np.sin(hi)
-    out_lo, out_hi = np.minimum(sl, sh), np.maximum(sl, sh)
+    a, b = wave(lo), wave(hi)
+    out_lo, out_hi = np.minimum(a, b), np.maximum(a, b)
     full = (hi - lo) >= TWO_PI
-    out_hi = np.where(full | _contains_angle(lo, hi, 0.5 * np.pi), 1.0, out_hi)
-    out_lo = np.where(full | _contains_angle(lo, hi, -0.5 * np.pi), -1.0, out_lo)
+    out_hi = np.where(full | _contains_angle(lo, hi, crest), 1.0, out_hi)
+    out_lo = np.where(full | _contains_angle(lo, hi, trough), -1.0, out_lo)
     return out_lo, out_hi
+
+
+def interval_sin(lo, hi):
+    """Tight interval of ``sin`` over ``[lo, hi]``."""
+    return _wave_interval(np.sin, lo, hi, 0.5 * np.pi, -0.5 * np.pi)
 
 
 def interval_cos(lo, hi):
     """Tight interval of ``cos`` over ``[lo, hi]``."""
-    lo = np.asarray(lo, dtype=np.float64)
-    hi = np.asarray(hi, dtype=np.float64)
-    cl, ch = np.cos(lo), np.cos(hi)
-    out_lo, out_hi = np.minimum(cl, ch), np.maximum(cl, ch)
-    full = (hi - lo) >= TWO_PI
-    out_hi = np.where(full | _contains_angle(lo, hi, 0.0), 1.0, out_hi)
-    out_lo = np.where(full | _contains_angle(lo, hi, np.pi), -1.0, out_lo)
-    return out_lo, out_hi
+    return _wave_interval(np.cos, lo, hi, 0.0, np.pi)
 
 
 def sinusoid_interval(amp, shift, lo, hi):

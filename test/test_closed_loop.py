@@ -1,6 +1,6 @@
 """The closed loop as real processes over loopback DDS (march_ros.launcher).
 
-grid publisher (refiner node, or grid_server) + cbf_filter + nominal_controller
+grid publisher (the refiner node) + cbf_filter + nominal_controller
 + cruise_plant. From starts inside the exact kernel the filtered loop never
 leaves 40 <= r <= 60 while the nominal law pushes against the band; the same
 loop with the nominal command wired straight to the plant violates it.

@@ -138,12 +138,13 @@ def test_the_filter_node_configures_and_answers_without_a_grid(context):
 _RCLPY_OWN = {"use_sim_time", "start_type_description_service", "start_parameter_event_publisher"}
 
 
-@pytest.mark.parametrize("exe", ["refiner_node", "filter_node", "cruise_plant", "quadcopter_plant",
+@pytest.mark.parametrize("exe", ["refiner_node", "filter_node", "grid_server", "cruise_plant", "quadcopter_plant",
                                  "nominal_controller", "quadcopter_nominal", "unicycle_plant", "unicycle_nominal"])
 def test_every_node_declares_exactly_its_schema(context, exe):
     """The parameters a node declares are its schema's (the one source of the params files and docs)."""
     from march_ros.nodes.parameter_docs import node_schemas
     from march_ros.nodes.filter_node import FilterNode
+    from march_ros.nodes.grid_server import GridServer
     from march_ros.nodes.refiner_node import RefinerNode
     from march_ros.nodes.cruise_plant import CruisePlant
     from march_ros.nodes.nominal_controller import NominalController
@@ -152,7 +153,8 @@ def test_every_node_declares_exactly_its_schema(context, exe):
     from march_ros.nodes.unicycle_nominal import UnicycleNominal
     from march_ros.nodes.unicycle_plant import UnicyclePlant
 
-    classes = {"refiner_node": RefinerNode, "filter_node": FilterNode, "cruise_plant": CruisePlant,
+    classes = {"refiner_node": RefinerNode, "filter_node": FilterNode, "grid_server": GridServer,
+               "cruise_plant": CruisePlant,
                "quadcopter_plant": QuadcopterPlant, "nominal_controller": NominalController,
                "quadcopter_nominal": QuadcopterNominal, "unicycle_plant": UnicyclePlant,
                "unicycle_nominal": UnicycleNominal}

@@ -48,8 +48,7 @@ def test_filtered_quadcopter_loop_stays_in_the_band(ros_env, tmp_path):
     assert summary["commands"] >= summary["steps"] * 0.9 and summary["bad_commands"] == 0
     assert "accepted ValueGrid" in flt_log and "system=quadcopter" in flt_log and "Traceback" not in flt_log
     assert all(code == 0 for code in codes.values()), codes
-    assert set(envs) == {"refiner", "cbf_filter", "quadcopter_nominal", "quadcopter_plant"} or \
-        set(envs) == {"grid_server", "cbf_filter", "quadcopter_nominal", "quadcopter_plant"}, set(envs)
+    assert set(envs) == {"refiner", "cbf_filter", "quadcopter_nominal", "quadcopter_plant"}, set(envs)
     for name, env in envs.items():
         assert_loopback(env, ros_env.domain_id, who=name)
 

@@ -1,7 +1,7 @@
-"""The executor choice shared by the nodes (rclpy imported only when called)."""
+"""How every node process runs: the executor choice and the one run/shutdown path (rclpy imported when called)."""
 from __future__ import annotations
 
-__all__ = ["make_executor"]
+__all__ = ["make_executor", "run_node"]
 
 
 def make_executor(kind: str, node):
@@ -17,43 +17,85 @@ def make_executor(kind: str, node):
     return SingleThreadedExecutor()
 
 
-def run_node(name: str, factory, argv=None, on_exit=None) -> int:
-    """rclpy.init, build the node (a bad parameter exits 2 with a clear message), spin, clean up.
+def run_node(name: str, factory, argv=None, on_exit=None, executor_factory=None) -> int:
+    """The one run and shutdown path of every node process; returns the exit code.
 
-    ``on_exit(node)`` runs once after spinning ends (Ctrl-C, shutdown); returns the exit code.
+    1. ``rclpy.init`` without rclpy's signal handlers; SIGINT and SIGTERM raise KeyboardInterrupt in the
+       main thread, so the shutdown below runs while the context is still valid.
+    2. ``factory()`` builds the node. A ValueError (a bad parameter) exits 2 with the message and no
+       traceback; any other exception exits 2 naming the node.
+    3. A lifecycle node whose ``autostart`` parameter is true is configured and activated (a failed
+       configure is logged; the node stays up, unconfigured, for a lifecycle manager).
+    4. The node spins on ``executor_factory()`` (default: the executor its ``executor`` parameter names,
+       :func:`make_executor`) until a signal or an external shutdown.
+    5. ``on_exit(node)`` (once), the executor's shutdown, ``destroy_node``, ``rclpy.try_shutdown``.
     """
+    import signal
     import sys
 
     import rclpy
     from rclpy.executors import ExternalShutdownException
+    from rclpy.signals import SignalHandlerOptions
 
     try:
-        rclpy.init(args=sys.argv if argv is None else argv)
+        rclpy.init(args=sys.argv if argv is None else argv, signal_handler_options=SignalHandlerOptions.NO)
     except Exception as exc:  # e.g. "-p x:=[1.0, a]": rcl cannot parse the override
         print(f"{name}: bad parameter: {str(exc).split(', at /')[0]}; fix it with -p <name>:=<value> "
               "(see the module docstring)", file=sys.stderr, flush=True)
         return 2
+
+    def _interrupt(signum, frame):
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGINT, _interrupt)
+    signal.signal(signal.SIGTERM, _interrupt)
     try:
         node = factory()
-    except Exception as exc:  # bad parameter (value or type): clear message, no traceback
+    except ValueError as exc:  # bad parameter (value or type): clear message, no traceback
         print(f"{name}: bad parameter: {exc}; fix it with -p <name>:=<value> (see the module docstring)",
               file=sys.stderr, flush=True)
         rclpy.try_shutdown()
         return 2
-    executor = make_executor(node.get_parameter("executor").value if node.has_parameter("executor")
-                             else node.declare_parameter("executor", "single").value, node)
+    except (Exception, KeyboardInterrupt) as exc:
+        print(f"{name}: cannot start: {type(exc).__name__}: {exc}", file=sys.stderr, flush=True)
+        rclpy.try_shutdown()
+        return 2
+    if executor_factory is None:
+        kind = node.get_parameter("executor").value if node.has_parameter("executor") else "single"
+        executor = make_executor(kind, node)
+    else:
+        executor = executor_factory()
     executor.add_node(node)
     try:
-        executor.spin()
+        _autostart(node)
+        while rclpy.ok():
+            executor.spin_once(timeout_sec=0.2)  # returns regularly, so a signal is seen at once
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception:
         if rclpy.ok():
             raise
-        # SIGINT shut the context down while a message was being taken: that is a shutdown too
+        # the context was shut down while a message was being taken: that is a shutdown too
     finally:
-        if on_exit is not None:
-            on_exit(node)
-        node.destroy_node()
-        rclpy.try_shutdown()
+        try:
+            if on_exit is not None:
+                on_exit(node)
+        finally:
+            executor.shutdown()
+            node.destroy_node()
+            rclpy.try_shutdown()
     return 0
+
+
+def _autostart(node) -> None:
+    """Configure and activate a lifecycle node whose ``autostart`` parameter is true."""
+    from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
+
+    if not isinstance(node, LifecycleNode) or not node.has_parameter("autostart") \
+            or node.get_parameter("autostart").value is not True:
+        return
+    if node.trigger_configure() == TransitionCallbackReturn.SUCCESS:
+        node.trigger_activate()
+    else:
+        node.get_logger().error(f"autostart: configure failed (see above); staying unconfigured. Fix the parameter "
+                                f"and call {node.get_fully_qualified_name()}/change_state configure")

@@ -60,18 +60,16 @@ import math
 import os
 import sys
 
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Twist, TwistStamped
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
-from rclpy.executors import ExternalShutdownException
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 
 from march_ros.filter import FAULT_REASONS, FilterConfig, SafetyFilter
 from march_ros.msg import Control, FilterStatus, State
-from march_ros.nodes.executors import make_executor
+from march_ros.nodes.executors import run_node
 from march_ros.nodes.grid_receiver import read_handover
 from march_ros.nodes.kernel_slice import KernelSlicePublisher
 from march_ros.nodes.parameter_schema import EXECUTOR, Parameter, ParameterSchema
@@ -674,29 +672,12 @@ class FilterNode(LifecycleNode):
 def main(argv: list[str] | None = None) -> int:
     """Run the ``cbf_filter`` node (``ros2 run march_ros filter_node``); returns the exit code."""
     grid_rx_proc = _spawn_grid_receiver()  # first: its start-up overlaps rclpy.init
-    rclpy.init(args=sys.argv if argv is None else argv)
-    node = FilterNode(grid_rx_proc)
-    if node.get_parameter("autostart").value is True:
-        if node.trigger_configure() == TransitionCallbackReturn.SUCCESS:
-            node.trigger_activate()
-        else:
-            node.get_logger().error("autostart: configure failed (see above); staying unconfigured. Fix the "
-                                    "parameter and call /cbf_filter/change_state configure")
-    executor = make_executor(node.get_parameter("executor").value, node)
-    executor.add_node(node)
     try:
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
+        return run_node("cbf_filter", lambda: FilterNode(grid_rx_proc), argv,
+                        on_exit=lambda node: node._grid_rx.close())
     finally:
-        try:
-            executor.shutdown()
-        except Exception:
-            pass
-        node._grid_rx.close()
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+        if grid_rx_proc.poll() is None:  # the node was never built (bad argument): stop the child too
+            grid_rx_proc.kill()
 
 
 if __name__ == "__main__":

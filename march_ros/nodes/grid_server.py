@@ -8,21 +8,27 @@ share/march_ros/config) is refined with :class:`~march_ros.problem.RefineProblem
 and, when ``grid_file`` is set, saved there.
 The grid is published once on ``topic`` (march_ros/ValueGrid; reliable,
 transient_local, depth 1, so late subscribers get it) and the node then spins.
-Prints ``GRID_PUBLISHED {json}`` (kernel cells, shape, problem hash).
-A failure to load/compute is logged with the reason and the process exits 2.
+Logs ``published value grid: {...}`` (how, seconds, shape, kernel cells, problem hash).
+A failure to load/compute is reported with the reason and the process exits 2.
 """
 from __future__ import annotations
 
-import json
 import os
 import sys
 import time
 
+from rclpy.node import Node
+
 from march_ros.config_files import resolve_config
-
+from march_ros.msg import ValueGrid as ValueGridMsg
+from march_ros.nodes.conversions import value_grid_to_msg
+from march_ros.nodes.executors import run_node
 from march_ros.nodes.parameter_schema import Parameter, ParameterSchema
+from march_ros.nodes.params import declare_checked
+from march_ros.nodes.qos import LATCHED_QOS
 
-__all__ = ["main", "SCHEMA", "resolve_config", "load_or_compute"]
+__all__ = ["GridServer", "main", "SCHEMA", "load_or_compute"]
+
 
 def _grid_shape(shape: list) -> None:
     if shape != [0] and not all(v >= 2 for v in shape):
@@ -58,50 +64,29 @@ def load_or_compute(config: str, grid_file: str = "", grid_shape=None):
     return vg, "computed"
 
 
+class GridServer(Node):
+    """The ``grid_server`` node: provides one grid (loaded or computed) and publishes it latched."""
+
+    def __init__(self):
+        super().__init__("grid_server")
+        p = declare_checked(self, SCHEMA)
+        shape = None if p["grid_shape"] == [0] else p["grid_shape"]
+        t0 = time.perf_counter()
+        try:
+            vg, how = load_or_compute(p["config"], p["grid_file"], shape)
+        except (OSError, ValueError) as exc:
+            raise RuntimeError(f"cannot provide a grid: {exc}") from None
+        self.pub = self.create_publisher(ValueGridMsg, p["topic"], LATCHED_QOS)
+        self.pub.publish(value_grid_to_msg(vg, stamp=self.get_clock().now().to_msg()))
+        info = {"how": how, "seconds": round(time.perf_counter() - t0, 3), "shape": list(vg.grid.shape),
+                "kernel_cells": vg.kernel_cells, "problem_hash": vg.meta.get("problem_hash", ""),
+                "topic": p["topic"]}
+        self.get_logger().info(f"published value grid: {info}")
+
+
 def main(argv: list[str] | None = None) -> int:
-    import rclpy
-    from rclpy.executors import ExternalShutdownException
-
-    from march_ros.nodes.params import declare_checked
-
-    from march_ros.msg import ValueGrid as ValueGridMsg
-    from march_ros.nodes.conversions import value_grid_to_msg
-
-    rclpy.init(args=sys.argv if argv is None else argv)
-    node = rclpy.create_node("grid_server")
-    try:
-        p = declare_checked(node, SCHEMA)
-    except ValueError as exc:
-        node.get_logger().error(f"grid_server: bad parameter: {exc}")
-        node.destroy_node()
-        rclpy.try_shutdown()
-        return 2
-    config, grid_file, topic = p["config"], p["grid_file"], p["topic"]
-    shape = None if p["grid_shape"] == [0] else p["grid_shape"]
-    t0 = time.perf_counter()
-    try:
-        vg, how = load_or_compute(config, grid_file, shape)
-    except (OSError, ValueError) as exc:
-        node.get_logger().error(f"grid_server: cannot provide a grid: {exc}")
-        node.destroy_node()
-        rclpy.try_shutdown()
-        return 2
-    from march_ros.nodes.qos import LATCHED_QOS
-
-    pub = node.create_publisher(ValueGridMsg, topic, LATCHED_QOS)
-    pub.publish(value_grid_to_msg(vg, stamp=node.get_clock().now().to_msg()))
-    info = {"how": how, "seconds": round(time.perf_counter() - t0, 3), "shape": list(vg.grid.shape),
-            "kernel_cells": vg.kernel_cells, "problem_hash": vg.meta.get("problem_hash", ""), "topic": topic}
-    node.get_logger().info(f"published value grid: {info}")
-    print("GRID_PUBLISHED " + json.dumps(info), flush=True)
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    """Run the node (``ros2 run march_ros grid_server``); returns the exit code."""
+    return run_node("grid_server", GridServer, argv)
 
 
 if __name__ == "__main__":

@@ -59,22 +59,19 @@ import json
 import math
 import os
 import queue
-import signal
 import sys
 import threading
 import time
 import traceback
 
 import numpy as np
-import rclpy
 from builtin_interfaces.msg import Time as TimeMsg
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import ReentrantCallbackGroup
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.executors import MultiThreadedExecutor
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
-from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import String
 
 from march_ros.action import Refine as RefineAction
@@ -82,6 +79,7 @@ from march_ros.finite_differences import SCHEMES
 from march_ros.msg import ValueGrid as ValueGridMsg
 from march_ros.nodes.qos import LATCHED_QOS
 from march_ros.nodes.conversions import value_grid_to_msg
+from march_ros.nodes.executors import run_node
 from march_ros.nodes.parameter_schema import Parameter, ParameterSchema
 from march_ros.nodes.params import check_node_parameters
 from march_ros.obstacles import parse_obstacles
@@ -740,36 +738,12 @@ class RefinerNode(LifecycleNode):
 
 
 def main(args: list[str] | None = None) -> int:
-    """Run the ``refiner`` node (loopback-only DDS) until SIGINT."""
+    """Run the ``refiner`` node until SIGINT/SIGTERM (the running solver is canceled first); returns the exit
+    code."""
     user_log_dir = os.environ.get("ROS_LOG_DIR") or None
-    # Our own SIGINT/SIGTERM handling: stop the solver while the context is still valid.
-    rclpy.init(args=sys.argv if args is None else args, signal_handler_options=SignalHandlerOptions.NO)
-
-    def _interrupt(signum, frame):
-        raise KeyboardInterrupt
-
-    signal.signal(signal.SIGINT, _interrupt)
-    signal.signal(signal.SIGTERM, _interrupt)
-    node = RefinerNode(user_log_dir=user_log_dir)
-    executor = MultiThreadedExecutor(num_threads=4)
-    executor.add_node(node)
-    if node.get_parameter("autostart").value:
-        if node.trigger_configure() == TransitionCallbackReturn.SUCCESS:
-            node.trigger_activate()
-        else:
-            node.get_logger().error("autostart: configure failed; fix the parameter and trigger "
-                                    f"'configure' of /{NODE_NAME} again")
-    try:
-        while rclpy.ok():
-            executor.spin_once(timeout_sec=0.2)  # returns regularly so SIGINT is seen
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.stop()
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node(NODE_NAME, lambda: RefinerNode(user_log_dir=user_log_dir), args,
+                    on_exit=lambda node: node.stop(),
+                    executor_factory=lambda: MultiThreadedExecutor(num_threads=4))
 
 
 if __name__ == "__main__":

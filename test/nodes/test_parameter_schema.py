@@ -10,7 +10,7 @@ import yaml
 
 from march_ros.nodes.parameter_schema import Parameter, ParameterSchema
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def test_numbers_are_converted_and_limits_name_the_parameter():

@@ -10,7 +10,7 @@ from __future__ import annotations
 import ast
 from pathlib import Path
 
-PKG = Path(__file__).resolve().parent.parent / "march_ros"
+PKG = Path(__file__).resolve().parents[2] / "march_ros"
 ORDER = ["engine", "models", "filter", "ros", "apps"]
 TOP_LEVEL = {"plants": "models", "nominal_controllers": "models", "filter": "filter", "nodes": "ros",
              "ros_env": "ros", "cli": "apps", "launcher": "apps", "demo": "apps", "demo_unicycle": "apps",

@@ -41,7 +41,7 @@ bench-hj:
 	bash scripts/setup_bench.sh
 	nice -n 10 .venv-bench/bin/python bench/hj_reachability_step.py $(HJ_BENCH_ARGS)
 
-# ruff (ruff.toml) and the version check; test/test_lint.py runs the same in `make test` and CI
+# ruff (ruff.toml) and the version check; test/project/test_lint.py runs the same in `make test` and CI
 lint: setup
 	.venv/bin/ruff check .
 	$(PY) scripts/check_version.py

@@ -1,7 +1,7 @@
 """Quadcopter Monte Carlo from the WHOLE refined kernel (issue acceptance: >= 1000 starts, 0 violations).
 
 Refines config/quadcopter_neural.yaml on --grid (default 21x17x31x17, the grid
-of test/test_quadcopter_monte_carlo.py, ~30 s) or loads --grid-file, draws
+of test/filter/test_quadcopter_monte_carlo.py, ~30 s) or loads --grid-file, draws
 --n starts cell-wise from the whole kernel (a grid cell whose 16 corner values
 are all >= --margin, jittered uniformly inside it; inverted and spinning states
 included) and, from the same starts and nominal phases, runs 2.5 s at 100 Hz:
@@ -13,7 +13,7 @@ included) and, from the same starts and nominal phases, runs 2.5 s at 100 Hz:
 A violation is z leaving [1, 9] at any step. Prints violations, min/max z,
 decision counts and the filter's compute time per decision kind. Counts are
 measured, never asserted (the asserted version with fewer starts is
-test/test_quadcopter_monte_carlo.py). About 2-5 min per 1000 starts and mode on
+test/filter/test_quadcopter_monte_carlo.py). About 2-5 min per 1000 starts and mode on
 2 workers.
 
     PYTHONPATH=. .venv/bin/python bench/quadcopter_monte_carlo.py [--n 1000] [--seed 11] [--grid 21,17,31,17]

@@ -4,7 +4,7 @@ The quadcopter counterpart of :mod:`march_ros.filter.simulate`: the plant step
 is the RK4 step of march_ros/plants/quadcopter.py and the nominal law is
 that of march_ros/nominal_controllers/quadcopter.py, so the in-process
 loop differs from the DDS loop only by transport delay. Used by
-test/test_quadcopter_monte_carlo.py.
+test/filter/test_quadcopter_monte_carlo.py.
 """
 from __future__ import annotations
 

@@ -1,7 +1,7 @@
 """The parameter files and the parameter tables of docs/nodes.md, written from the nodes' schemas.
 
 ``python scripts/generate_parameter_docs.py`` writes them; ``--check`` (run by
-``test/test_parameter_schema.py``) fails when a file differs from what the
+``test/nodes/test_parameter_schema.py``) fails when a file differs from what the
 schemas give. Importing this module imports every node module (and so rclpy).
 """
 from __future__ import annotations

@@ -15,7 +15,7 @@ Every node lists its parameters as :class:`Parameter` entries of one
 * :meth:`ParameterSchema.markdown` writes the node's table in docs/nodes.md.
 
 ``scripts/generate_parameter_docs.py`` regenerates the files and the tables;
-``test/test_parameter_schema.py`` fails when they are out of date. Checks that
+``test/nodes/test_parameter_schema.py`` fails when they are out of date. Checks that
 involve several parameters (e.g. a field mapping against the system's axes)
 stay with the node. Nothing here imports rclpy; :meth:`ParameterSchema.declare`
 imports ``rcl_interfaces`` when it is called.

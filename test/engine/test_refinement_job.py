@@ -1,6 +1,6 @@
 """RefinementJob without ROS: cache policy, outcomes, cancel, and what is (never) served.
 
-The refiner node wraps this job; its DDS tests (test_refiner_node.py) check the same rules end to end.
+The refiner node wraps this job; its DDS tests (test/nodes/test_refiner_node.py) check the same rules end to end.
 """
 from __future__ import annotations
 

@@ -104,7 +104,7 @@ def _filter_args(prefix, *extra):
             "-p", f"status_topic:={prefix}/status", "-p", f"fallback_command:=[{BLIND}]",
             "-p", "state_timeout:=0.5", "-p", "diagnostics_period:=0.3",
             # this peer sends nominals sporadically (not at a loop rate): a long nominal timeout keeps
-            # them fresh between exchanges (stale nominals: test_fail_closed.py)
+            # them fresh between exchanges (stale nominals: test/apps/test_fail_closed.py)
             "-p", "nominal_timeout:=5.0", *extra]
 
 

@@ -18,8 +18,11 @@ largest slack over the box is ``a . c + sum |a_j s_j| + b``; if that is below
 If ``u_nom`` is inside the box and already satisfies the constraint it *is*
 the QP optimum and is returned unchanged (``status="inactive"``, no solver
 call). Every solver answer is verified: inside the bounds (after clipping
-round-off of at most 1e-9 of the half-width) and slack >= -1e-6, else the
-solution is reported as failed.
+round-off of at most 1e-9 of the half-width) and slack >= -1e-6. An answer that
+fails (OSQP at its iteration limit, an inaccurate or out-of-bounds answer) is
+replaced, for a diagonal R, by the exact minimiser of :func:`exact_diagonal_qp`
+(``solver_status`` ``"exact (OSQP: ...)"``); only otherwise is the solution
+reported as failed.
 
 Two solver paths, same maths: :func:`cbf_qp_filter` calls
 ``qpsolvers.solve_problem(..., solver="osqp")`` (a fresh OSQP setup per call,
@@ -37,7 +40,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-__all__ = ["FilterSolution", "cbf_qp_filter", "CachedOsqpQp", "SLACK_TOL"]
+__all__ = ["FilterSolution", "cbf_qp_filter", "CachedOsqpQp", "exact_diagonal_qp", "SLACK_TOL"]
 
 #: A solution must satisfy the CBF constraint with slack >= -SLACK_TOL.
 SLACK_TOL = 1e-6
@@ -178,6 +181,56 @@ def _prepare(u_nom, V, gradV, f, g, u_lo, u_hi, gamma, R):
     return u_nom, _Prepared(a, b, _Box(lo, hi)), R
 
 
+def exact_diagonal_qp(u_nom: np.ndarray, prep: _Prepared, r: np.ndarray) -> np.ndarray | None:
+    """The CBF-QP's exact minimiser for a diagonal weight ``r`` (m,), or None if no control in the box
+    reaches slack >= -SLACK_TOL.
+
+    KKT: ``u(lam) = clip(u_nom + lam a / (2 r), lo, hi)`` with ``lam >= 0``; the slack
+    ``phi(lam) = a . u(lam) + b`` is continuous, piecewise linear and nondecreasing, with at most two
+    breakpoints per control. The smallest ``lam`` with ``phi(lam) >= 0`` is found on the sorted
+    breakpoints and interpolated on its linear piece: no iterations, no tolerance.
+    """
+    d = prep.a / (2.0 * r)
+    moving = d != 0.0
+    lam = [0.0]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for bound in (prep.lo, prep.hi):
+            t = (bound - u_nom) / d
+            lam.extend(float(v) for v in t[moving & (t > 0.0) & np.isfinite(t)])
+    lam = np.unique(lam)
+
+    def phi(x: float) -> float:
+        return prep.slack(np.clip(u_nom + x * d, prep.lo, prep.hi))
+
+    values = [phi(x) for x in lam]
+    if values[0] >= 0.0:
+        return np.clip(u_nom, prep.lo, prep.hi)
+    k = next((i for i, v in enumerate(values) if v >= 0.0), None)
+    if k is None:  # past the last breakpoint every moving control sits on its bound: the box maximiser
+        u = np.clip(u_nom + (lam[-1] + 1.0) * d, prep.lo, prep.hi)
+        return u if prep.slack(u) >= -SLACK_TOL else None
+    x = lam[k - 1] + (lam[k] - lam[k - 1]) * (-values[k - 1]) / (values[k] - values[k - 1])
+    right = lam[k]
+    step = max(float(np.spacing(x)), 1e-15 * (right - lam[k - 1]))
+    while phi(x) < 0.0 and x < right:  # rounding left the root a hair short: step toward the feasible end
+        x = min(x + step, right)
+        step *= 2.0
+    return np.clip(u_nom + x * d, prep.lo, prep.hi)
+
+
+def _exact_fallback(u_nom, prep: _Prepared, R: np.ndarray, failed: FilterSolution) -> FilterSolution:
+    """``failed`` (an OSQP answer that did not verify) replaced by the exact minimiser when R is diagonal."""
+    if np.count_nonzero(R - np.diag(np.diag(R))) or prep.degenerate:
+        return failed
+    u = exact_diagonal_qp(u_nom, prep, np.diag(R).astype(np.float64))
+    if u is None:
+        return failed
+    sl = prep.slack(u)
+    if not sl >= -SLACK_TOL:
+        return failed
+    return FilterSolution(u, "solved", True, sl, f"exact (OSQP: {failed.solver_status or failed.detail})")
+
+
 def _precheck(u_nom, prep: _Prepared) -> FilterSolution | None:
     """Exact shortcut answers: nominal feasible, or QP infeasible. None = solve."""
     if (u_nom >= prep.lo).all() and (u_nom <= prep.hi).all():
@@ -248,8 +301,10 @@ def cbf_qp_filter(u_nom, V, gradV, f, g, u_lo, u_hi, gamma, R=None, warm_start=N
     status = str(getattr(info, "status", "found" if sol.found else "not found"))
     if not sol.found:
         kind = "infeasible" if "infeasible" in status else "failed"
-        return FilterSolution(None, kind, False, math.nan, status, f"OSQP: {status}")
-    return prep.finish(sol.x, status)
+        out = FilterSolution(None, kind, False, math.nan, status, f"OSQP: {status}")
+    else:
+        out = prep.finish(sol.x, status)
+    return out if out.success else _exact_fallback(u_nom, prep, R, out)
 
 
 class CachedOsqpQp:
@@ -307,10 +362,13 @@ class CachedOsqpQp:
                 self._prob.warm_start(x=w0)
             res = self._prob.solve(raise_error=False)
         except Exception as exc:
-            return FilterSolution(None, "failed", False, math.nan, "exception", f"osqp: {exc}")
+            return _exact_fallback(u_nom, prep, self.R, FilterSolution(None, "failed", False, math.nan,
+                                                                       "exception", f"osqp: {exc}"))
         status = str(res.info.status)
         if status not in ("solved", "solved inaccurate"):
             kind = "infeasible" if "infeasible" in status else "failed"
-            return FilterSolution(None, kind, False, math.nan, status, f"OSQP: {status}")
+            return _exact_fallback(u_nom, prep, self.R,
+                                   FilterSolution(None, kind, False, math.nan, status, f"OSQP: {status}"))
         self._last_w = np.array(res.x, dtype=np.float64)
-        return prep.finish(res.x, status)
+        out = prep.finish(res.x, status)
+        return out if out.success else _exact_fallback(u_nom, prep, self.R, out)

@@ -191,28 +191,41 @@ def test_each_fault_publishes_the_fallback_with_its_reason(cruise_grid):
     assert d.constraint_slack < -SLACK_TOL and d.qp_status == "infeasible"
 
 
-def test_solver_failure_and_unverified_solution_are_qp_failed(cruise_grid):
+def test_a_failed_osqp_answer_is_replaced_by_the_exact_one(cruise_grid):
+    """A real OSQP failure (one iteration) and answers OSQP calls solved that violate the constraint (loose
+    tolerances): the filter publishes the exact minimiser (reason ok, qp_status 'exact (OSQP: ...)'), the same
+    control a converged OSQP gives."""
+    ref = SafetyFilter(FilterConfig(), cruise_grid).filter([5.0, 46.0], [U_MAX], 0.0)
+    assert ref.reason == "ok" and ref.qp_status == "solved"
     sf = SafetyFilter(FilterConfig(), cruise_grid)
     sf._active.qp._prob.update_settings(max_iter=1, polishing=False)  # a real OSQP failure
     d = sf.filter([5.0, 46.0], [U_MAX], 0.0)
-    assert d.reason == "qp_failed" and d.fallback and list(d.u_safe) == [-U_MAX]
-    assert "maximum iterations" in d.qp_status
-    # loose tolerances: OSQP reports "solved" but the answer violates the CBF constraint;
-    # the verification must catch every such answer
+    assert d.reason == "ok" and not d.fallback and d.qp_status.startswith("exact (OSQP: maximum iterations")
+    np.testing.assert_allclose(d.u_safe, ref.u_safe, rtol=1e-6)
     sf = SafetyFilter(FilterConfig(), cruise_grid)
     sf._active.qp._prob.update_settings(eps_abs=0.3, eps_rel=0.3, polishing=False, max_iter=2)
-    caught = 0
+    exact = 0
     for v in np.linspace(2.0, 8.0, 13):
         r = 40.0 + v * v / (2 * 2.943) + 1.5
         d = sf.filter([v, r], [U_MAX], 0.0)
-        if d.reason == "qp_failed":
-            caught += 1
-            assert list(d.u_safe) == [-U_MAX]
-        else:
-            assert d.reason in ("ok", "qp_infeasible")
-            if d.reason == "ok":
-                assert d.constraint_slack >= -SLACK_TOL
-    assert caught > 0
+        assert d.reason in ("ok", "qp_infeasible"), d
+        if d.reason == "ok":
+            assert d.constraint_slack >= -SLACK_TOL
+            exact += d.qp_status.startswith("exact")
+    assert exact > 0
+
+
+def test_solver_failure_without_an_exact_answer_is_qp_failed(cruise_grid, monkeypatch):
+    """When neither OSQP nor the exact path gives a verified control, the decision is qp_failed and the
+    fallback is published (never the unverified answer)."""
+    import march_ros.filter.qp as qp
+
+    monkeypatch.setattr(qp, "_exact_fallback", lambda u_nom, prep, R, failed: failed)
+    sf = SafetyFilter(FilterConfig(), cruise_grid)
+    sf._active.qp._prob.update_settings(max_iter=1, polishing=False)
+    d = sf.filter([5.0, 46.0], [U_MAX], 0.0)
+    assert d.reason == "qp_failed" and d.fallback and list(d.u_safe) == [-U_MAX]
+    assert "maximum iterations" in d.qp_status
 
 
 def test_fault_logged_once_per_episode(cruise_grid):
@@ -489,3 +502,61 @@ def test_hold_check_on_the_kernel_edge(cruise_grid):
     assert vf.value(np.array(cruise_step(tuple(x), U_MAX, 0.03, 1650.0))) < (1 - 0.03) * v0
     deep = SafetyFilter(FilterConfig(hold_time=0.03), cruise_grid).filter(np.array([0.0, 50.0]), np.array([100.0]))
     assert deep.reason == "inactive" and deep.u_safe[0] == 100.0
+
+
+def _random_qp(rng, m):
+    lo = rng.uniform(-3.0, 0.0, m)
+    hi = lo + rng.uniform(0.1, 4.0, m)
+    a = rng.normal(size=m) * rng.choice([1e-3, 1.0, 1e3], size=m)
+    a[rng.random(m) < 0.15] = 0.0
+    u_nom = rng.uniform(lo - 1.0, hi + 1.0)
+    best = np.where(a > 0, hi, lo)
+    b = -float(a @ best) + rng.uniform(0.0, 1.0) * float(np.abs(a) @ (hi - lo))   # feasible: max slack >= 0
+    r = rng.uniform(0.1, 10.0, m)
+    return u_nom, a, b, lo, hi, r
+
+
+def test_exact_diagonal_qp_matches_an_independent_solver():
+    """The closed-form minimiser (breakpoints of the KKT path) against scipy's SLSQP from many starts, on random
+    QPs with diagonal weights, nominal commands inside and outside the box, and zero coefficients."""
+    from scipy.optimize import minimize
+
+    from march_ros.filter.qp import _Box, _Prepared, exact_diagonal_qp
+
+    rng = np.random.default_rng(7)
+    for trial in range(300):
+        m = int(rng.integers(1, 4))
+        u_nom, a, b, lo, hi, r = _random_qp(rng, m)
+        prep = _Prepared(a, b, _Box(lo, hi))
+        u = exact_diagonal_qp(u_nom, prep, r)
+        assert u is not None, trial
+        assert np.all(u >= lo) and np.all(u <= hi) and prep.slack(u) >= -1e-9 * max(1.0, np.abs(a).sum()), trial
+        cost = float(r @ (u - u_nom) ** 2)
+        ref = math.inf
+        for x0 in (np.clip(u_nom, lo, hi), np.where(a > 0, hi, lo), 0.5 * (lo + hi)):
+            res = minimize(lambda x: float(r @ (x - u_nom) ** 2), x0, method="SLSQP", bounds=list(zip(lo, hi)),
+                           constraints=[{"type": "ineq", "fun": lambda x: float(a @ x + b)}],
+                           options={"ftol": 1e-14, "maxiter": 500})
+            if res.success and float(a @ res.x + b) >= -1e-9 * max(1.0, np.abs(a).sum()):
+                ref = min(ref, float(res.fun))
+        assert cost <= ref * (1 + 1e-6) + 1e-9, (trial, cost, ref)
+
+
+def test_an_osqp_failure_is_replaced_by_the_exact_minimiser(monkeypatch):
+    """OSQP stopped after one iteration (its 'maximum iterations reached'): both QP paths return the exact
+    minimiser, marked as such, instead of a failure."""
+    import march_ros.filter.qp as qp
+
+    rng = np.random.default_rng(3)
+    u_nom, a, b, lo, hi, r = _random_qp(rng, 2)
+    while qp._precheck(u_nom, qp._Prepared(a, b, qp._Box(lo, hi))) is not None:   # a QP that needs the solver
+        u_nom, a, b, lo, hi, r = _random_qp(rng, 2)
+    gradV, g, f = np.array([1.0]), a[None, :], np.array([b])           # a . u + b with V = 0, gamma = 0
+    converged = CachedOsqpQp(lo, hi, r).filter(u_nom, 0.0, gradV, f, g, 0.0)
+    assert converged.success and converged.solver_status == "solved"
+    monkeypatch.setitem(qp._OSQP_SETTINGS, "max_iter", 1)
+    monkeypatch.setitem(qp._OSQP_SETTINGS, "polishing", False)
+    for sol in (CachedOsqpQp(lo, hi, r).filter(u_nom, 0.0, gradV, f, g, 0.0),
+                cbf_qp_filter(u_nom, 0.0, gradV, f, g, lo, hi, 0.0, R=r)):
+        assert sol.success and sol.status == "solved" and sol.solver_status.startswith("exact (OSQP:"), sol
+        np.testing.assert_allclose(sol.u, converged.u, rtol=1e-6, atol=1e-7 * float(np.max(hi - lo)))

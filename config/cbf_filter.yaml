@@ -6,8 +6,8 @@
 # the reason. The filter's behaviour on faults is in docs/faults.md.
 cbf_filter:
   ros__parameters:
-    # System the filter protects; a grid of another system is refused. Allowed: not empty.
-    # Applies at configure.
+    # System the filter protects; a grid of another system is refused; empty = the system of
+    # the first grid received. Applies at configure.
     system: cruise
 
     # Parameters of that system as a JSON object (they give the control bounds before any grid

@@ -15,7 +15,9 @@ string reason
 float64 value
 # Slack of the CBF constraint at u_safe: dh/dx (f + g u) + alpha(h) (>= 0 satisfied).
 float64 constraint_slack
-# Status string reported by the QP solver, e.g. "solved", "infeasible".
+# How the control was found: the QP solver's status (e.g. "solved", "infeasible"),
+# "exact (OSQP: <its status>)" when OSQP's answer did not verify and the exact minimiser
+# was used, or "hold_check" when the sampled-data check moved the control.
 string qp_status
 # Time spent in the filter step, in seconds.
 float64 compute_time

@@ -188,7 +188,9 @@ def exact_diagonal_qp(u_nom: np.ndarray, prep: _Prepared, r: np.ndarray) -> np.n
     KKT: ``u(lam) = clip(u_nom + lam a / (2 r), lo, hi)`` with ``lam >= 0``; the slack
     ``phi(lam) = a . u(lam) + b`` is continuous, piecewise linear and nondecreasing, with at most two
     breakpoints per control. The smallest ``lam`` with ``phi(lam) >= 0`` is found on the sorted
-    breakpoints and interpolated on its linear piece: no iterations, no tolerance.
+    breakpoints and interpolated on its linear piece; if rounding leaves the interpolated point a hair
+    short of ``phi >= 0``, it steps toward the feasible end of that piece. Past the last breakpoint every
+    control with ``a_j != 0`` sits on the bound that maximises the slack.
     """
     d = prep.a / (2.0 * r)
     moving = d != 0.0
@@ -206,8 +208,8 @@ def exact_diagonal_qp(u_nom: np.ndarray, prep: _Prepared, r: np.ndarray) -> np.n
     if values[0] >= 0.0:
         return np.clip(u_nom, prep.lo, prep.hi)
     k = next((i for i, v in enumerate(values) if v >= 0.0), None)
-    if k is None:  # past the last breakpoint every moving control sits on its bound: the box maximiser
-        u = np.clip(u_nom + (lam[-1] + 1.0) * d, prep.lo, prep.hi)
+    if k is None:  # past the last breakpoint: the box maximiser (zero coefficients keep clip(u_nom))
+        u = np.where(d > 0, prep.hi, np.where(d < 0, prep.lo, np.clip(u_nom, prep.lo, prep.hi)))
         return u if prep.slack(u) >= -SLACK_TOL else None
     x = lam[k - 1] + (lam[k] - lam[k - 1]) * (-values[k - 1]) / (values[k] - values[k - 1])
     right = lam[k]
@@ -295,8 +297,9 @@ def cbf_qp_filter(u_nom, V, gradV, f, g, u_lo, u_hi, gamma, R=None, warm_start=N
                                 lb=prep.wlo, ub=prep.whi)
     try:
         sol = qpsolvers.solve_problem(problem, solver="osqp", initvals=init, **_OSQP_SETTINGS)
-    except Exception as exc:  # solver crash -> failed, never propagate
-        return FilterSolution(None, "failed", False, math.nan, "exception", f"qpsolvers: {exc}")
+    except Exception as exc:  # solver crash -> the exact path, else failed; never propagate
+        return _exact_fallback(u_nom, prep, R, FilterSolution(None, "failed", False, math.nan, "exception",
+                                                              f"qpsolvers: {exc}"))
     info = sol.extras.get("info") if isinstance(sol.extras, dict) else None
     status = str(getattr(info, "status", "found" if sol.found else "not found"))
     if not sol.found:

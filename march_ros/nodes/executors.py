@@ -20,10 +20,11 @@ def make_executor(kind: str, node):
 def run_node(name: str, factory, argv=None, on_exit=None, executor_factory=None) -> int:
     """The one run and shutdown path of every node process; returns the exit code.
 
-    1. ``rclpy.init`` without rclpy's signal handlers; SIGINT and SIGTERM raise KeyboardInterrupt in the
-       main thread, so the shutdown below runs while the context is still valid.
+    1. ``rclpy.init`` without rclpy's signal handlers; the first SIGINT or SIGTERM raises KeyboardInterrupt
+       in the main thread, so the shutdown below runs while the context is still valid; later signals
+       (``ros2 launch`` forwards Ctrl-C and then sends SIGTERM) are ignored.
     2. ``factory()`` builds the node. A ValueError (a bad parameter) exits 2 with the message and no
-       traceback; any other exception exits 2 naming the node.
+       traceback; any other exception exits 2 naming the node; a signal while it builds exits 0.
     3. A lifecycle node whose ``autostart`` parameter is true is configured and activated (a failed
        configure is logged; the node stays up, unconfigured, for a lifecycle manager).
     4. The node spins on ``executor_factory()`` (default: the executor its ``executor`` parameter names,
@@ -44,8 +45,12 @@ def run_node(name: str, factory, argv=None, on_exit=None, executor_factory=None)
               "(see the module docstring)", file=sys.stderr, flush=True)
         return 2
 
+    stopping = []
+
     def _interrupt(signum, frame):
-        raise KeyboardInterrupt
+        if not stopping:  # the first signal ends the spin; later ones (launch forwards them) are ignored
+            stopping.append(signum)
+            raise KeyboardInterrupt
 
     signal.signal(signal.SIGINT, _interrupt)
     signal.signal(signal.SIGTERM, _interrupt)
@@ -56,7 +61,11 @@ def run_node(name: str, factory, argv=None, on_exit=None, executor_factory=None)
               file=sys.stderr, flush=True)
         rclpy.try_shutdown()
         return 2
-    except (Exception, KeyboardInterrupt) as exc:
+    except KeyboardInterrupt:  # stopped while it was starting: a clean stop
+        print(f"{name}: stopped while starting", file=sys.stderr, flush=True)
+        rclpy.try_shutdown()
+        return 0
+    except Exception as exc:
         print(f"{name}: cannot start: {type(exc).__name__}: {exc}", file=sys.stderr, flush=True)
         rclpy.try_shutdown()
         return 2
@@ -77,13 +86,19 @@ def run_node(name: str, factory, argv=None, on_exit=None, executor_factory=None)
             raise
         # the context was shut down while a message was being taken: that is a shutdown too
     finally:
-        try:
-            if on_exit is not None:
-                on_exit(node)
-        finally:
-            executor.shutdown()
-            node.destroy_node()
-            rclpy.try_shutdown()
+        stopping.append("cleanup")  # from here on signals are ignored: the shutdown below runs to its end
+        for step in ((lambda: on_exit(node)) if on_exit is not None else None, executor.shutdown,
+                     node.destroy_node, rclpy.try_shutdown):
+            if step is None:
+                continue
+            try:
+                step()
+            except KeyboardInterrupt:  # a signal that arrived before the flag above
+                pass
+        # the process is exiting: a late signal must not kill the interpreter's own finalisation (it
+        # restores the default handlers of Python-level ones, not of ignored signals)
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
     return 0
 
 

@@ -107,8 +107,8 @@ def _fields(known):
 _TOPIC = dict(nonempty=True, applies="at configure")
 #: the parameters of the ``cbf_filter`` node, in the order of config/cbf_filter.yaml
 SCHEMA = ParameterSchema("cbf_filter", [
-    Parameter("system", "cruise", "System the filter protects; a grid of another system is refused",
-              nonempty=True, applies="at configure"),
+    Parameter("system", "cruise", "System the filter protects; a grid of another system is refused; empty = "
+              "the system of the first grid received", applies="at configure"),
     Parameter("system_params_json", "{}", "Parameters of that system as a JSON object (they give the control "
               "bounds before any grid arrives)", check=_json_object, applies="at configure"),
     Parameter("gamma", 1.0, "Class-K gain of the CBF constraint gradV.(f + g u) >= -gamma (V - margin)",
@@ -184,7 +184,8 @@ SCHEMA = ParameterSchema("cbf_filter", [
     Every value is the node's default. A bad value makes configure fail with a log naming the parameter
     and the fix (the node stays up, unconfigured); a bad `ros2 param set` is refused with the reason.
     The filter's behaviour on faults is in docs/faults.md.
-""")
+""", retired={"backend": "the filter always solves its QP with one cached OSQP object per grid (and the exact "
+                        "minimiser when an OSQP answer does not verify); delete the line"})
 
 
 def parse_parameters(values: dict):
@@ -208,7 +209,7 @@ def parse_parameters(values: dict):
         lookahead_horizon=v["lookahead_horizon"],
         lookahead_segments=v["lookahead_segments"],
         lookahead_dt=v["lookahead_dt"],
-        system=v["system"],
+        system=v["system"] or None,
         system_params=json.loads(v["system_params_json"] or "{}"),
     )
     try:
@@ -303,9 +304,10 @@ class GridReceiver:
 class FilterNode(LifecycleNode):
     """The ``cbf_filter`` lifecycle node (see module docstring)."""
 
-    def __init__(self, grid_receiver_proc=None):
-        """``grid_receiver_proc``: a started grid receiver child (:func:`_spawn_grid_receiver`); None starts one."""
-        super().__init__("cbf_filter")
+    def __init__(self, grid_receiver_proc=None, **kwargs):
+        """``grid_receiver_proc``: a started grid receiver child (:func:`_spawn_grid_receiver`); None starts one.
+        ``kwargs`` go to rclpy's LifecycleNode (e.g. ``parameter_overrides``)."""
+        super().__init__("cbf_filter", **kwargs)
         SCHEMA.declare(self)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self._cmd_group = MutuallyExclusiveCallbackGroup()    # states, nominals, timers
@@ -333,19 +335,32 @@ class FilterNode(LifecycleNode):
         return {name: self.get_parameter(name).value for name in SCHEMA.names}
 
     def _on_set_parameters(self, params):
-        """Check each changed parameter on its own (against the defaults of the others, so two bad
-        values can be fixed one at a time); gamma/state_timeout/nominal_timeout/margin/hold_time apply at once, the rest at
-        the next configure (which validates the whole set)."""
-        for p in params:
-            if p.name not in SCHEMA:
-                continue
-            values = SCHEMA.defaults()
-            values[p.name] = p.value
+        """Refuse a change that is bad on its own (the schema's check) or that breaks a parameter set that was
+        valid before it (e.g. an R_diag of the wrong length for the configured system); a set that was already
+        invalid can be fixed one parameter at a time. gamma/state_timeout/nominal_timeout/margin/hold_time apply
+        at once, the rest at the next configure (which validates the whole set)."""
+        ours = [p for p in params if p.name in SCHEMA]
+        for p in ours:
+            reason = SCHEMA.check(p.name, p.value)
+            if reason:
+                self.get_logger().error(f"refused parameter change: {reason}")
+                return SetParametersResult(successful=False, reason=reason)
+        if ours:
+            current = self._values()
+            changed = dict(current, **{p.name: p.value for p in ours})
             try:
-                parse_parameters(values)
+                cfg, s = parse_parameters(changed)
+                check_mappings(cfg, s)
             except ValueError as exc:
-                self.get_logger().error(f"refused parameter change: {exc}")
-                return SetParametersResult(successful=False, reason=str(exc))
+                try:
+                    cfg0, s0 = parse_parameters(current)
+                    check_mappings(cfg0, s0)
+                    valid_before = True
+                except ValueError:
+                    valid_before = False
+                if valid_before:
+                    self.get_logger().error(f"refused parameter change: {exc}")
+                    return SetParametersResult(successful=False, reason=str(exc))
         if self.filter is not None:
             for p in params:
                 if p.name in ("gamma", "state_timeout", "nominal_timeout", "margin", "hold_time"):
@@ -359,9 +374,11 @@ class FilterNode(LifecycleNode):
         the lifecycle publishers. Any invalid parameter: log the error, return FAILURE (stays
         unconfigured, alive)."""
         try:
-            problems = check_node_parameters(self, SCHEMA.names)
+            problems = check_node_parameters(self, SCHEMA.names + list(SCHEMA.retired))
             if problems:
                 raise ValueError("; ".join(problems) + f"; known parameters: {sorted(SCHEMA.names)}")
+            for warning in SCHEMA.retired_overrides(self):
+                self.get_logger().warning(warning)
             cfg, s = parse_parameters(self._values())
             check_mappings(cfg, s)
             flt = SafetyFilter(cfg)

@@ -30,11 +30,6 @@ from march_ros.nodes.qos import LATCHED_QOS
 __all__ = ["GridServer", "main", "SCHEMA", "load_or_compute"]
 
 
-def _grid_shape(shape: list) -> None:
-    if shape != [0] and not all(v >= 2 for v in shape):
-        raise ValueError(f"every entry must be >= 2 (or [0] for the config's grid), got {shape}")
-
-
 #: the parameters of the ``grid_server`` node
 SCHEMA = ParameterSchema("grid_server", [
     Parameter("config", "config/cruise.yaml", "Problem YAML (a shipped name such as config/cruise.yaml is found "
@@ -42,9 +37,9 @@ SCHEMA = ParameterSchema("grid_server", [
     Parameter("grid_file", "", "A .npz value-grid file to load if it exists, else to save the computed grid to; "
               "empty = compute, do not save"),
     Parameter("topic", "value_grid", "Latched march_ros/ValueGrid topic", nonempty=True),
-    Parameter("grid_shape", [0], "Override of the problem's grid shape, one entry per axis; [0] = the config's",
-              check=_grid_shape),
-])
+    Parameter("grid_shape", [0], "Override of the problem's grid shape, one entry per axis; [0] (or any entry "
+              "<= 0) = the config's grid"),
+], applies="at start")
 
 
 def load_or_compute(config: str, grid_file: str = "", grid_shape=None):
@@ -70,7 +65,7 @@ class GridServer(Node):
     def __init__(self):
         super().__init__("grid_server")
         p = declare_checked(self, SCHEMA)
-        shape = None if p["grid_shape"] == [0] else p["grid_shape"]
+        shape = p["grid_shape"] if p["grid_shape"] and all(v > 0 for v in p["grid_shape"]) else None
         t0 = time.perf_counter()
         try:
             vg, how = load_or_compute(p["config"], p["grid_file"], shape)

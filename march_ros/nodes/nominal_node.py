@@ -51,7 +51,7 @@ class NominalNode(Node):
             Parameter("command_topic", "nominal_command", "march_ros/Control output (the unsafe nominal)",
                       nonempty=True),
             EXECUTOR,
-        ])
+        ], applies="at start")
 
     def __init__(self):
         super().__init__(self.NODE_NAME)

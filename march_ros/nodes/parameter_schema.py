@@ -25,7 +25,7 @@ from __future__ import annotations
 import difflib
 import math
 import textwrap
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, Callable, Iterable
 
 __all__ = ["Parameter", "ParameterSchema", "KINDS", "EXECUTOR"]
@@ -191,7 +191,8 @@ def _yaml_value(v) -> str:
     return str(v)
 
 
-#: the executor of the node's process (declared by every node through :func:`march_ros.nodes.executors.run_node`)
+#: the executor of the node's process (in the schema of every node whose executor is a choice; read by
+#: :func:`march_ros.nodes.executors.run_node`)
 EXECUTOR = Parameter(
     "executor", "single", "rclpy executor that spins the node: single (SingleThreadedExecutor) or multi "
     "(MultiThreadedExecutor, 3 threads)", choices=("single", "multi"), read_only=True,
@@ -202,9 +203,13 @@ class ParameterSchema:
     """The parameters of one node, in the order they are documented."""
 
     def __init__(self, node_name: str, parameters: Iterable[Parameter], summary: str = "",
-                 params_file: str = "", notes: str = ""):
+                 params_file: str = "", notes: str = "", applies: str = "", retired: dict | None = None):
+        """``applies``: when a change takes effect for every parameter that does not say it itself (e.g.
+        "at start" for a node that reads its parameters once). ``retired``: name -> what to do instead, for
+        parameters the node no longer has; an override of one is a warning, not an error."""
         self.node_name = node_name
-        self.parameters = list(parameters)
+        self.parameters = [p if p.applies or not applies else replace(p, applies=applies) for p in parameters]
+        self.retired = dict(retired or {})
         self.summary = summary
         self.params_file_path = params_file
         self.notes = notes
@@ -226,6 +231,12 @@ class ParameterSchema:
     @property
     def names(self) -> list[str]:
         return [p.name for p in self.parameters]
+
+    def retired_overrides(self, node) -> list[str]:
+        """Warnings for the overrides ``node`` received of retired parameters (they are ignored)."""
+        overrides = getattr(node, "_parameter_overrides", {}) or {}
+        return [f"parameter {name!r} is no longer used and is ignored: {self.retired[name]}"
+                for name in sorted(overrides) if name in self.retired]
 
     def defaults(self) -> dict:
         """name -> default (None = unset)."""

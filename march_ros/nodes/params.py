@@ -136,7 +136,22 @@ def declare_checked(node, schema, argv=None) -> dict:
     the validated values; ValueError names a bad value, an override the node does not declare or a params file
     without the node's section."""
     values = schema.validate(schema.declare(node))
-    problems = check_node_parameters(node, schema.names, argv)
+    problems = check_node_parameters(node, schema.names + list(schema.retired), argv)
     if problems:
         raise ValueError("; ".join(problems))
+    for warning in schema.retired_overrides(node):
+        node.get_logger().warning(warning)
+    if schema.parameters and all(p.applies == "at start" for p in schema):
+        node.add_on_set_parameters_callback(lambda params: _refuse_at_start(node, params))
     return values
+
+
+def _refuse_at_start(node, params):
+    """A node that reads its parameters once refuses runtime changes (instead of accepting and ignoring them)."""
+    from rcl_interfaces.msg import SetParametersResult
+
+    names = [p.name for p in params]
+    reason = (f"parameters {names} apply at start only: restart {node.get_name()} with -p <name>:=<value> "
+              "(or a params file)")
+    node.get_logger().warning(f"refused parameter change: {reason}")
+    return SetParametersResult(successful=False, reason=reason)

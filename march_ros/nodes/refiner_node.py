@@ -468,6 +468,9 @@ class RefinerNode(LifecycleNode):
         w = self._worker
         if w is not None and w.is_alive() and w is not threading.current_thread():
             w.join(timeout)
+            if w.is_alive():
+                self.get_logger().warning(f"the refinement did not stop within {timeout:g} s of the cancel (the "
+                                          "solver checks it once per iteration); exiting without it")
         self._worker = None
 
     def stop(self) -> None:

@@ -98,7 +98,7 @@ class SimulatedPlant(Node):
             Parameter("state_topic", "state", "march_ros/State output", nonempty=True),
             *cls.MODEL_PARAMETERS,
             EXECUTOR,
-        ])
+        ], applies="at start")
 
     def __init__(self):
         super().__init__(self.NODE_NAME)

@@ -63,7 +63,7 @@ SCHEMA = ParameterSchema("unicycle_nominal", [
               nonempty=True),
     Parameter("stamped", False, "Publish geometry_msgs/TwistStamped instead of Twist"),
     EXECUTOR,
-])
+], applies="at start")
 
 
 def parse_waypoints(flat) -> list[tuple[float, float]]:

@@ -107,7 +107,7 @@ SCHEMA = ParameterSchema("unicycle_plant", [
     Parameter("frame_id", "odom", "header.frame_id of the odometry (the world frame)"),
     Parameter("child_frame_id", "base_link", "child_frame_id of the odometry (the robot frame)"),
     EXECUTOR,
-])
+], applies="at start")
 
 
 def _length(x: list, n: int) -> None:

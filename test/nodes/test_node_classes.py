@@ -198,3 +198,32 @@ def test_the_refiner_node_refines_and_publishes_a_certified_grid(context, tmp_pa
         assert list(tmp_path.glob("*.npz")), "the result file is written before it is published"
     finally:
         refiner.stop()
+
+
+def test_runtime_parameter_changes_are_refused_or_checked_against_the_current_set(context):
+    """A plant reads its parameters once: every change is refused (not accepted and ignored). The filter checks
+    a change against its current parameters: an R_diag of the configured unicycle's length is accepted, one of
+    another length refused; a retired parameter (backend) in the overrides is a warning, configure succeeds."""
+    from rclpy.lifecycle import TransitionCallbackReturn
+    from rclpy.parameter import Parameter
+
+    from march_ros.nodes.cruise_plant import CruisePlant
+    from march_ros.nodes.filter_node import FilterNode
+
+    plant = CruisePlant()
+    context.append(plant)
+    res = plant.set_parameters([Parameter("rate", value=50.0)])[0]
+    assert not res.successful and "apply at start only" in res.reason and plant.rate == 100.0
+
+    flt = FilterNode(parameter_overrides=[Parameter("system", value="unicycle"),
+                                          Parameter("backend", value="osqp_cached")])
+    context.append(flt)
+    try:
+        assert flt.trigger_configure() == TransitionCallbackReturn.SUCCESS
+        assert flt.set_parameters([Parameter("R_diag", value=[1.0, 2.0])])[0].successful
+        res = flt.set_parameters([Parameter("R_diag", value=[1.0])])[0]
+        assert not res.successful and "R" in res.reason, res.reason
+        res = flt.set_parameters([Parameter("gamma", value=-1.0)])[0]
+        assert not res.successful and res.reason == "parameter gamma: must be >= 0, got -1"
+    finally:
+        flt._grid_rx.close()

@@ -550,3 +550,34 @@ def test_thin_eps_request_publishes_a_sound_grid(launch_node, rclpy_node, tmp_pa
     exact = cruise_exact_kernel(want.dynamics, *want.grid.mesh())
     assert beyond_one_cell(kernel, exact, (False, False)) == 0
     assert abs(int(kernel.sum()) - int(exact.sum())) <= 0.02 * exact.sum()
+
+
+def test_a_second_signal_during_shutdown_is_ignored(launch_node, tmp_path):
+    """Ctrl-C under ros2 launch reaches the node twice (the terminal and launch), then SIGTERM follows: the
+    first signal cancels the running solve, the later ones do not interrupt the shutdown (exit 0, no
+    traceback)."""
+    import signal
+
+    proc = _start(launch_node, tmp_path / "grids", _topic(), "grid_shape:=[401,401]")
+    proc.wait_for_log(r"startup: refinement started", timeout=60)
+    time.sleep(0.3)
+    proc.popen.send_signal(signal.SIGINT)
+    time.sleep(0.25)
+    proc.popen.send_signal(signal.SIGINT)
+    time.sleep(0.25)
+    proc.popen.send_signal(signal.SIGTERM)
+    assert proc.popen.wait(timeout=30) == 0, proc.log_text()[-3000:]
+    assert "Traceback" not in proc.log_text(), proc.log_text()[-3000:]
+
+
+def test_a_signal_while_a_node_starts_is_a_clean_stop(launch_node, tmp_path):
+    """grid_server computes its grid while it is built: SIGTERM then exits 0 with 'stopped while starting'."""
+    import signal
+
+    proc = launch_node("march_ros.nodes.grid_server", ros_args=["-p", "grid_shape:=[801, 801]",
+                                                                "-p", f"topic:={_topic()}"], name="grid_server")
+    time.sleep(4.0)   # imports and rclpy.init done; the 801x801 refinement runs inside the constructor
+    assert proc.alive()
+    proc.popen.send_signal(signal.SIGTERM)
+    assert proc.popen.wait(timeout=30) == 0, proc.log_text()[-3000:]
+    assert "stopped while starting" in proc.log_text() and "Traceback" not in proc.log_text()

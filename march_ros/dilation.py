@@ -8,7 +8,8 @@ the fused "dilate, then keep cells with ``lo < V < hi``" in one pass.
 
 A compiled (numba) kernel does the marking and the collection; the result is
 sorted and unique. The serial build (small sets) lists cells as it marks them and
-sorts the list: its cost is in the number of cells alone. The threaded build
+sorts the list, or scans the marked span when that is shorter than the sort: its cost is in the
+number of cells alone. The threaded build
 (large sets) scans the marked span block by block instead (a byte per cell of the
 span, shared by the threads). An all-False scratch array of grid size is passed
 in and left all-False again. A set that covers a large part of the grid (at
@@ -91,15 +92,30 @@ def _dilate_py(cells, shape, strides, periodic, radius, mark, values, lo, hi, us
 
     ``mark`` is the uint8 view of the all-False scratch: bit 2 flags input cells, bit 1 output.
     Each cell is listed when it is first marked and the list is sorted, so the cost is in the
-    number of cells (no scan of the marked span, which a periodic axis stretches over the grid)."""
+    number of cells; when the marked span is short (at most ``_SCAN_PER_SORTED * n (1 + log2 n)``
+    bytes for ``n`` listed cells) it is scanned in order instead, which gives the same list without
+    the sort (a periodic axis can stretch the span over the grid: then the list is sorted)."""
     for t in range(cells.size):
         mark[cells[t]] = 2
     found = np.empty(cells.size * (2 * radius * shape.size + 1), dtype=np.int64)
     count = 0
+    first = mark.size
+    last = -1
     for t in range(cells.size):
-        count = _mark_cross(cells[t], shape, strides, periodic, radius, mark, found, count)[2]
-    found = np.sort(found[:count])
+        lo_c, hi_c, count = _mark_cross(cells[t], shape, strides, periodic, radius, mark, found, count)
+        first = min(first, lo_c)
+        last = max(last, hi_c)
     kept = 0
+    if count > 0 and last - first + 1 <= _SCAN_PER_SORTED * count * (1 + np.log2(count)):
+        # the marked span is short: collecting it in order is cheaper than sorting the list
+        for cc in range(first, last + 1):
+            if mark[cc]:
+                mark[cc] = 0
+                if _keep(values, cc, lo, hi, use_band):
+                    found[kept] = cc
+                    kept += 1
+        return found[:kept].copy()
+    found = np.sort(found[:count])
     for t in range(count):
         cc = found[t]
         mark[cc] = 0
@@ -110,6 +126,11 @@ def _dilate_py(cells, shape, strides, periodic, radius, mark, values, lo, hi, us
         mark[cells[t]] = 0
     return found[:kept].copy()
 
+
+#: the serial build scans the marked span instead of sorting the listed cells when the span is at most
+#: this many bytes per ``n log2 n`` of the ``n`` listed cells (measured: a byte of scan costs about a
+#: tenth of a sort step; both give the same sorted list)
+_SCAN_PER_SORTED = 4
 
 #: block of the mark scanned by one thread in the threaded build
 _SCAN_BLOCK = 1 << 16

@@ -6,7 +6,11 @@ grid-sized arrays and computes a cell's ``f(x)``, ``g(x)``, ``k(x)`` the first
 time it is asked for. The compiled Hamiltonian kernel then reads them by flat
 cell index. The work is still in the cells asked for (each at most once); the
 memory is ``grid.size * n * (1 + m + d)`` floats, so the table is only used
-when that fits in ``max_bytes`` (see :meth:`fits`).
+when that fits in ``max_bytes`` (see :meth:`fits`). A grid of at most
+``FILL_ALL_CELLS`` cells is filled whole at the first miss: one call of the
+system's ``f``, ``g``, ``k`` instead of one per iteration (a warm-started march on
+101x101x64 spent 0.3 s in about 300 small fills). The values are the same either
+way: the systems' ``f``, ``g``, ``k`` are elementwise in the states.
 """
 from __future__ import annotations
 
@@ -22,21 +26,25 @@ except ImportError:  # pragma: no cover
 
 __all__ = ["DynamicsTable", "dynamics_arrays", "DEFAULT_MAX_BYTES"]
 
+#: grids of at most this many cells are filled whole at the first miss
+FILL_ALL_CELLS = 1 << 21
+
 #: largest table the evaluator builds by default (1 GiB: the 75x41x75x41 quadcopter needs 0.91 GB)
 DEFAULT_MAX_BYTES = 1 << 30
 
 
-def dynamics_arrays(dynamics: ControlAffineDynamics, x, m: int):
-    """``f (n, M)``, ``g (n, m, M)``, ``k (n, d, M)`` at coordinates ``x`` (scalars broadcast)."""
+def dynamics_arrays(dynamics: ControlAffineDynamics, x, m: int, out=None):
+    """``f (n, M)``, ``g (n, m, M)``, ``k (n, d, M)`` at coordinates ``x`` (scalars broadcast);
+    ``out``: the three arrays to write them into (else new ones)."""
     n, nu, nd = dynamics.state_dim, dynamics.control_dim, dynamics.disturbance_dim
-    f = np.empty((n, m))
+    f = np.empty((n, m)) if out is None else out[0]
     for i, fi in enumerate(dynamics.f(x)):
         f[i] = fi
-    g = np.empty((n, nu, m))
+    g = np.empty((n, nu, m)) if out is None else out[1]
     for i, row in enumerate(dynamics.g(x)):
         for j, gij in enumerate(row):
             g[i, j] = gij
-    k = np.empty((n, nd, m))
+    k = np.empty((n, nd, m)) if out is None else out[2]
     for i, row in enumerate(dynamics.k(x)):
         for j, kij in enumerate(row):
             k[i, j] = kij
@@ -92,6 +100,12 @@ class DynamicsTable:
         else:  # pragma: no cover
             new = cells[~self.known[cells]]
         if new.size == 0:
+            return
+        if self.computed == 0 and self.known.size <= FILL_ALL_CELLS:  # the whole table, written in place
+            every = np.arange(self.known.size, dtype=np.int64)
+            dynamics_arrays(self.dynamics, list(coordinates(every)), every.size, out=(self.f, self.g, self.k))
+            self.known[:] = True
+            self.computed = int(self.known.size)
             return
         f, g, k = dynamics_arrays(self.dynamics, list(coordinates(new)), new.size)
         self.f[:, new] = f

@@ -40,6 +40,34 @@ def test_dilate_matches_brute_force(shape, periodic, radius):
     np.testing.assert_array_equal(dilate(grid, radius, corners), brute_force(shape, periodic, radius, corners))
 
 
+@pytest.mark.parametrize("spread", ["scattered", "compact"])
+@pytest.mark.parametrize("periodic", [(False, False, False), (True, False, True)])
+def test_serial_dilation_scans_or_sorts_to_the_same_list(spread, periodic):
+    """A few cells far apart (a long marked span: the listed cells are sorted) and a compact blob
+    (a short span: it is scanned in order) give the brute-force list either way."""
+    from march_ros import dilation
+
+    shape = (60, 50, 40)
+    grid = Grid(lo=[0.0] * 3, hi=[1.0] * 3, shape=shape, periodic=periodic)
+    rng = np.random.default_rng(7)
+    if spread == "scattered":
+        cells = np.unique(rng.integers(0, grid.size, size=6))
+        assert cells[-1] - cells[0] > dilation._SCAN_PER_SORTED * 6 * 7 * 4  # the sort branch
+    else:
+        blob = np.stack(np.meshgrid(np.arange(20, 24), np.arange(10, 15), np.arange(0, 40), indexing="ij"), -1)
+        cells = np.ravel_multi_index(blob.reshape(-1, 3).T, shape)
+        cells = np.unique(cells[rng.random(cells.size) < 0.5])
+    mark = np.zeros(grid.size, dtype=bool)
+    for radius in (1, 3):
+        np.testing.assert_array_equal(dilate(grid, radius, cells, mark), brute_force(shape, periodic, radius, cells))
+        assert not mark.any()
+        values = rng.uniform(-1, 1, size=grid.size)
+        full = brute_force(shape, periodic, radius, cells)
+        np.testing.assert_array_equal(dilate_in_band(grid, radius, cells, values, -0.5, 0.5, mark),
+                                      full[(values[full] > -0.5) & (values[full] < 0.5)])
+        assert not mark.any()
+
+
 def test_dilate_in_band_keeps_only_band_cells():
     grid = Grid(lo=[0.0, 0.0], hi=[1.0, 1.0], shape=(20, 30), periodic=(False, True))
     rng = np.random.default_rng(0)

@@ -1,5 +1,6 @@
 """DynamicsTable: the cached f, g, k give the same Hamiltonians, each cell computed once."""
 import numpy as np
+import pytest
 
 from march_ros.dynamics_table import DynamicsTable
 from march_ros.grid import Grid
@@ -10,7 +11,13 @@ GRID = Grid(lo=[0.0, -8.0, -np.pi, -10.0], hi=[10.0, 8.0, np.pi, 10.0], shape=(1
             periodic=(False, False, True, False))
 
 
-def test_table_gives_the_same_hamiltonians_and_computes_each_cell_once():
+@pytest.mark.parametrize("fill_all", [False, True])
+def test_table_gives_the_same_hamiltonians_and_computes_each_cell_once(fill_all, monkeypatch):
+    """Filled cell by cell (a grid over FILL_ALL_CELLS) or whole at the first miss: the same
+    Hamiltonians as the dynamics computed at every call, each cell's dynamics computed once."""
+    from march_ros import dynamics_table
+
+    monkeypatch.setattr(dynamics_table, "FILL_ALL_CELLS", GRID.size if fill_all else GRID.size - 1)
     rng = np.random.default_rng(3)
     values = rng.normal(size=GRID.size)
     with_table = HamiltonianEvaluator(GRID, Quadcopter(), "weno5")
@@ -23,7 +30,7 @@ def test_table_gives_the_same_hamiltonians_and_computes_each_cell_once():
         b = without.evaluate(values, cells)
         np.testing.assert_array_equal(a.hamiltonian, b.hamiltonian)
         np.testing.assert_array_equal(a.cfl_rate, b.cfl_rate)
-    assert with_table.table.computed == np.union1d(a_cells, b_cells).size
+    assert with_table.table.computed == (GRID.size if fill_all else np.union1d(a_cells, b_cells).size)
 
 
 def test_table_is_not_made_when_over_the_limit():

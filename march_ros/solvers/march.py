@@ -162,9 +162,12 @@ class BoundaryMarch(Solver):
         if changed.size == 0:
             return changed
         near = self.band_neighbours(changed, v, np.inf, mark)
-        cells = np.union1d(near, changed[self.region_mask(v)[changed]])
-        if certified is not None and cells.size:
-            cells = cells[~certified.reshape(-1)[cells]]
+        mark[near] = True  # the union, sorted, in the grid's size (no sort of the two lists)
+        mark[changed[self.region_mask(v)[changed]]] = True
+        if certified is not None:
+            mark &= ~certified.reshape(-1)
+        cells = np.flatnonzero(mark)
+        mark[cells] = False
         return cells
 
     def _sweep(self, v: np.ndarray, last_eval: np.ndarray):

@@ -31,6 +31,8 @@ solver:
   time_step: local
   halo: 1
   tol: 1.0e-3
+  value_cap: 0.5               # start from min(l, 0.5): same kernel; only values below 0.5 are resolved (the
+                               # filter's QP binds below about 0.36 with gamma 1), see docs/numerics.md
   boundary: linear
   dissipation: auto
   max_iterations: 20000

@@ -114,10 +114,25 @@ def _problem(args):
     if args.outside_cells is not None:  # written into the config: 'none' must be able to clear it
         cfg["solver"] = dict(cfg.get("solver") or {},
                              outside_cells=None if args.outside_cells == "none" else args.outside_cells)
+    if args.value_cap is not None:  # written into the config: 'none' must be able to clear it
+        cfg["solver"] = dict(cfg.get("solver") or {}, value_cap=None if args.value_cap == "none" else args.value_cap)
     if args.warm_start:
         cfg["nominal"] = {"type": "grid_file", "path": args.warm_start}
     return RefineProblem.from_dict(cfg).with_overrides(solver=args.solver, scheme=args.scheme,
                                                        grid_shape=args.grid, eps=args.eps, **extra)
+
+
+def _value_cap(text: str):
+    """``--value-cap``: a number > 0, or ``none``."""
+    if text == "none":
+        return text
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number > 0 or none, got {text!r}") from None
+    if not (value > 0 and value < float("inf")):
+        raise argparse.ArgumentTypeError(f"must be a number > 0 or none, got {text!r}")
+    return value
 
 
 def _outside_cells(text: str):
@@ -271,6 +286,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--outside-cells", type=_outside_cells, metavar="CELLS|none",
                    help="failure side of the band: only cells within CELLS of the kernel; cells the tube leaves "
                         "are lowered to the band floor (none: no tube)")
+    r.add_argument("--value-cap", type=_value_cap, metavar="C|none",
+                   help="start from min(V_0, C): only values below C are resolved (same kernel; none: no cap)")
     r.add_argument("--warm-start", metavar="FILE", help="start from the values of a .npz (nominal.type grid_file)")
     r.add_argument("--oracle", type=_count(0), metavar="DEPTH",
                    help="MLP nominal only: certify band cells by interval bounds (split depth) and take them out of Q_0")

@@ -313,8 +313,11 @@ class RefineProblem:
             with open(self.resolve_path(nominal["path"]), "rb") as fh:
                 nominal["file_sha256"] = _h.sha256(fh.read()).hexdigest()
             nominal.pop("path")
+        settings = self.settings.to_dict()
+        if settings.get("value_cap") is None:  # the hashes of problems without a cap stay as they were
+            settings.pop("value_cap", None)
         desc = {"system": system_spec(self.dynamics), "params": self.dynamics.params, "grid": self.grid.to_dict(),
-                "nominal": nominal, "solver": self.solver_name, "settings": self.settings.to_dict(),
+                "nominal": nominal, "solver": self.solver_name, "settings": settings,
                 "certificate": [self.certificate_eps, self.certificate_below, self.certificate_tol]}
         if self.disturbance is not None:  # only then: the hashes of problems without one stay as they were
             desc["disturbance"] = {k: np.atleast_1d(np.asarray(getattr(self.dynamics, f"disturbance_{k}"),

@@ -67,6 +67,12 @@ class SolverSettings:
             (freezing them where they were let the cruise kernel grow past the exact one on fine
             grids). A width trades work for accuracy (docs/benchmarks.md "The tube"); None (default): no
             tube, only ``band_below``. All three solvers and the certificate use the same band.
+        value_cap: start from ``min(V_0, value_cap)`` (> 0; None, the default: no cap). The viability
+            kernel of ``min(l, c)`` is that of ``l`` (``inf_t min(l(x(t)), c) = min(V(x), c)``), and
+            a flat plateau has ``H_num = 0`` (never leaky), so the solvers only resolve values below
+            the cap: cells far inside the kernel do not have to converge to their own steady state
+            before the certificate (unchanged: the whole superlevel set) passes. A performance
+            setting; the filter sees a zero gradient above the cap (docs/numerics.md).
     """
 
     scheme: str = "weno5"
@@ -82,6 +88,7 @@ class SolverSettings:
     time_step: str = "uniform"
     halo: int | None = None
     outside_cells: int | None = None
+    value_cap: float | None = None
 
     @property
     def below(self) -> float:
@@ -117,6 +124,11 @@ class SolverSettings:
         if oc is not None and not (isinstance(oc, int) and not isinstance(oc, bool) and oc >= 1):
             raise ValueError(f"outside_cells: must be an integer >= 1 (cells from the kernel) or null for no tube, "
                              f"got {oc!r}")
+        cap = self.value_cap
+        if cap is not None and not (isinstance(cap, (int, float)) and not isinstance(cap, bool)
+                                    and np.isfinite(cap) and cap > 0):
+            raise ValueError(f"value_cap: must be a number > 0 (values above it start at it) or null for no cap, "
+                             f"got {cap!r}")
         if self.halo is not None and not (isinstance(self.halo, int) and not isinstance(self.halo, bool)
                                           and self.halo >= 1):
             raise ValueError(f"halo: must be an integer >= 1 (cells) or null for the stencil radius, "
@@ -152,10 +164,13 @@ class Solver:
         self.below = self.settings.below  # the band floor in use (see start())
 
     def start(self, values: np.ndarray) -> np.ndarray:
-        """Check the initial values; set the band floor ``-below`` of this run: ``band_below`` (or
-        ``eps``), but never shallower than :func:`~march_ros.certificate.failure_side_depth` of the
-        initial values (a thinner failure side lets kernels hold non-viable cells)."""
+        """Check the initial values (capped at ``value_cap`` when set); set the band floor ``-below``
+        of this run: ``band_below`` (or ``eps``), but never shallower than
+        :func:`~march_ros.certificate.failure_side_depth` of the initial values (a thinner failure
+        side lets kernels hold non-viable cells)."""
         v = self.check_values(values)
+        if self.settings.value_cap is not None:
+            np.minimum(v, float(self.settings.value_cap), out=v)
         self.below = max(self.settings.below, failure_side_depth(self.grid, v, self.evaluator.radius))
         return v.reshape(-1)
 

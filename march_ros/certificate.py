@@ -22,7 +22,7 @@ from .hamiltonian import HamiltonianEvaluator
 from .result import Certificate
 
 __all__ = ["certify", "certified_region", "failure_side_depth", "certificate_settings", "certify_value_grid",
-           "constraint_margin"]
+           "constraint_margin", "IncrementalCertifier", "certifier_key"]
 
 
 def certified_region(grid: Grid, values: np.ndarray, below: float, outside_cells: int | None = None) -> np.ndarray:
@@ -54,6 +54,16 @@ def certify(grid: Grid, dynamics: ControlAffineDynamics, values: np.ndarray, sch
     saying so). It shares no state with the solver that made ``values``: every cell of the region
     is evaluated afresh, with the given scheme, dissipation and tolerance.
     """
+    v, flat, cells, excluded, nonfinite_values, below = _region(grid, values, eps, below, outside_cells, exclude)
+    ev = HamiltonianEvaluator(grid, dynamics, scheme, boundary, dissipation=dissipation)
+    ham = ev.evaluate(flat, cells).hamiltonian if cells.size else np.zeros(0)
+    return _assemble(grid, v, flat, cells, ham, ev.radius, scheme, eps, tol, below, outside_cells, excluded,
+                     nonfinite_values, constraint)
+
+
+def _region(grid: Grid, values, eps, below, outside_cells, exclude):
+    """The values (shaped and flat), the sorted flat cells of the certified region (``exclude``
+    removed), how many were excluded, how many values are not finite, and ``below``."""
     v = np.asarray(values, dtype=np.float64)
     if v.shape != grid.shape:
         raise ValueError(f"values: shape {v.shape} does not match grid shape {grid.shape}")
@@ -66,10 +76,15 @@ def certify(grid: Grid, dynamics: ControlAffineDynamics, values: np.ndarray, sch
         excluded = int(ex.sum())
         region &= ~ex
     cells = np.flatnonzero(region.reshape(-1))
-    ev = HamiltonianEvaluator(grid, dynamics, scheme, boundary, dissipation=dissipation)
     flat = np.ascontiguousarray(v).reshape(-1)
-    ham = ev.evaluate(flat, cells).hamiltonian if cells.size else np.zeros(0)
-    needed = failure_side_depth(grid, np.where(np.isfinite(v), v, 0.0), ev.radius)
+    return v, flat, cells, excluded, nonfinite_values, below
+
+
+def _assemble(grid: Grid, v, flat, cells, ham, radius: int, scheme, eps, tol, below, outside_cells, excluded,
+              nonfinite_values, constraint) -> Certificate:
+    """The certificate from the Hamiltonians ``ham`` of the region's ``cells`` (shared by
+    :func:`certify` and :class:`IncrementalCertifier`, so both count alike)."""
+    needed = failure_side_depth(grid, np.where(np.isfinite(v), v, 0.0), radius)
     unsafe = 0
     if constraint is not None:
         lc = np.broadcast_to(np.asarray(constraint, dtype=np.float64), v.shape)
@@ -86,6 +101,127 @@ def certify(grid: Grid, dynamics: ControlAffineDynamics, values: np.ndarray, sch
                        nonfinite_cells=int(np.count_nonzero(bad)) + nonfinite_values,
                        kernel_cells=int(np.count_nonzero(v >= 0)), depth_needed=float(needed),
                        unsafe_kernel_cells=unsafe, constraint_checked=constraint is not None)
+
+
+def certifier_key(grid: Grid, dynamics: ControlAffineDynamics, scheme: str, boundary: str, dissipation: str) -> str:
+    """Everything a cell's numerical Hamiltonian depends on besides its stencil values: the grid, the
+    system (how it is rebuilt, its parameters, control and disturbance boxes), the scheme, the
+    boundary extrapolation and the numerical Hamiltonian."""
+    import json
+
+    from .hamiltonian import resolve_dissipation
+    from .systems import system_spec
+
+    def box(a):
+        return np.atleast_1d(np.asarray(a, dtype=float)).tolist()
+
+    return json.dumps({"grid": grid.to_dict(), "system": system_spec(dynamics), "params": dynamics.params,
+                       "control": [box(dynamics.control_lo), box(dynamics.control_hi)],
+                       "disturbance": [box(dynamics.disturbance_lo), box(dynamics.disturbance_hi)],
+                       "scheme": scheme, "boundary": boundary, "dissipation": resolve_dissipation(dissipation, scheme)},
+                      sort_keys=True, default=str)
+
+
+class IncrementalCertifier:
+    """:func:`certify` of a sequence of value grids, re-evaluating only what can have changed.
+
+    A cell's numerical Hamiltonian is a function of the values in its stencil cross (radius ``r``
+    of the scheme; past a non-periodic edge the ghost values come from the edge cell and its
+    neighbour, both in the cross) and of its own state, through the system, the scheme, the
+    boundary rule and the dissipation (:func:`certifier_key`, fixed per instance). This object keeps
+    the Hamiltonians it computed and the values they were computed from. For the next grid it
+    compares the values bit for bit, and evaluates afresh every cell of the new certified region
+    whose cross holds a changed value, that has no stored Hamiltonian, or whose stored one came from
+    the other compiled build than :func:`certify` would use for this region (the serial and threaded
+    builds differ by ulps; within one build a cell's result does not depend on the other cells of
+    the call). The region, the failure-side depth, the constraint and every count are computed on
+    the whole grid by the same code as :func:`certify`, so the certificate is field for field the
+    one :func:`certify` returns (``test/test_incremental_certificate.py`` checks this, planted
+    defects included). Only Hamiltonians this object computed itself are reused: it takes no
+    claim about which cells changed from anyone.
+
+    Reuse needs the inputs of a cell's evaluation to be those :func:`certify` gives it: the
+    compiled backend and a dynamics table filled whole by one call at the first evaluation, as
+    :func:`certify`'s own table is (grids of at most
+    :data:`~march_ros.dynamics_table.FILL_ALL_CELLS` cells). Otherwise (:attr:`incremental` is
+    False) every call is a full :func:`certify`.
+    """
+
+    def __init__(self, grid: Grid, dynamics: ControlAffineDynamics, scheme: str = "weno5", boundary: str = "linear",
+                 dissipation: str = "auto"):
+        self.grid = grid
+        self.dynamics = dynamics
+        self.scheme = scheme
+        self.boundary = boundary
+        self.dissipation = dissipation
+        self.key = certifier_key(grid, dynamics, scheme, boundary, dissipation)
+        self.evaluator = HamiltonianEvaluator(grid, dynamics, scheme, boundary, dissipation=dissipation)
+        self._values: np.ndarray | None = None  # the values the stored Hamiltonians were computed from
+        self._ham = np.zeros(grid.size)
+        self._build = np.zeros(grid.size, dtype=np.uint8)  # 0: none stored; else the build (_build_id)
+        #: cells evaluated by the last call, and how many of the region's Hamiltonians were reused
+        self.evaluated = 0
+        self.reused = 0
+        #: the region's cells and their Hamiltonians in the last call (what certify computes)
+        self.cells = np.zeros(0, dtype=np.int64)
+        self.hamiltonians = np.zeros(0)
+
+    def matches(self, grid: Grid, dynamics: ControlAffineDynamics, scheme: str, boundary: str,
+                dissipation: str) -> bool:
+        """Whether this certifier computes Hamiltonians as ``certify`` with these arguments would."""
+        return certifier_key(grid, dynamics, scheme, boundary, dissipation) == self.key
+
+    @property
+    def incremental(self) -> bool:
+        """Whether Hamiltonians are reused: the compiled backend with a dynamics table filled whole
+        at the first evaluation (as :func:`certify`'s own table is: the same ``f``, ``g``, ``k``
+        call on the same cells gives the same numbers)."""
+        from .dynamics_table import FILL_ALL_CELLS
+
+        ev = self.evaluator
+        return ev.backend == "numba" and self.grid.size <= FILL_ALL_CELLS and ev.table is not None
+
+    @staticmethod
+    def _build_id(n: int) -> int:
+        """The build :func:`certify` runs for a region of ``n`` cells: 1 serial, 2 threaded."""
+        from .fused_derivatives import threaded_build
+
+        return 2 if threaded_build(n) else 1
+
+    def certify(self, values: np.ndarray, eps: float = 1.0, tol: float = 1e-3, exclude: np.ndarray | None = None,
+                below: float | None = None, outside_cells: int | None = None,
+                constraint: np.ndarray | None = None) -> Certificate:
+        """:func:`certify` of ``values`` with this instance's grid, system, scheme, boundary and dissipation."""
+        from .dilation import dilate
+
+        v, flat, cells, excluded, nonfinite_values, below = _region(self.grid, values, eps, below, outside_cells,
+                                                                    exclude)
+        ev = self.evaluator
+        if not self.incremental:  # certify's own evaluation, every time
+            self._values = None
+            c = certify(self.grid, self.dynamics, v, self.scheme, eps, tol, self.boundary, exclude, below,
+                        self.dissipation, outside_cells, constraint)
+            self.evaluated, self.reused = int(c.band_cells), 0
+            self.cells, self.hamiltonians = np.zeros(0, dtype=np.int64), np.zeros(0)
+            return c
+        build = self._build_id(cells.size)
+        if self._values is not None:
+            changed = np.flatnonzero(flat.view(np.int64) != self._values.view(np.int64))  # bit for bit (NaN, -0.0)
+            if changed.size:
+                self._build[dilate(self.grid, ev.radius, changed)] = 0  # their stored values are stale
+        else:
+            self._build[:] = 0
+        fresh = cells[self._build[cells] != build]
+        if fresh.size:
+            # the build certify would run on the whole region, whatever the number of fresh cells
+            self._ham[fresh] = ev.evaluate(flat, fresh, threaded=build == 2).hamiltonian
+            self._build[fresh] = build
+        self._values = flat.copy()
+        self.evaluated, self.reused = int(fresh.size), int(cells.size - fresh.size)
+        ham = self._ham[cells]
+        self.cells, self.hamiltonians = cells, ham
+        return _assemble(self.grid, v, flat, cells, ham, ev.radius, self.scheme, eps, tol, below, outside_cells,
+                         excluded, nonfinite_values, constraint)
 
 
 def failure_side_depth(grid: Grid, values: np.ndarray, radius: int) -> float:
@@ -153,15 +289,23 @@ def constraint_margin(grid: Grid, dynamics: ControlAffineDynamics, meta: dict | 
     return out
 
 
-def certify_value_grid(vg, dynamics: ControlAffineDynamics, max_tol: float | None = None, **overrides):
+def certify_value_grid(vg, dynamics: ControlAffineDynamics, max_tol: float | None = None,
+                       certifier: IncrementalCertifier | None = None, **overrides):
     """Recompute the certificate of a :class:`~march_ros.value_grid.ValueGrid` from its values alone,
     with :func:`certificate_settings` (``overrides`` replace the file's) and the constraint of
     :func:`constraint_margin`. ``max_tol`` caps the tolerance the file asks for (a consumer's own
-    limit). Returns ``(Certificate, settings)``."""
+    limit). ``certifier``: an :class:`IncrementalCertifier` the consumer keeps (the same certificate,
+    re-evaluating only the cells whose stencil changed since the last grid it certified); used only
+    when it :meth:`~IncrementalCertifier.matches` the grid, system and settings. Returns
+    ``(Certificate, settings)``."""
     s = certificate_settings(vg.meta, **overrides)
     if max_tol is not None and s["tol"] > max_tol:
         s["tol"] = float(max_tol)
-    c = certify(vg.grid, dynamics, vg.values, s["scheme"], s["eps"], s["tol"], s["boundary"], below=s["below"],
-                dissipation=s["dissipation"], outside_cells=s["outside_cells"],
-                constraint=constraint_margin(vg.grid, dynamics, vg.meta))
+    constraint = constraint_margin(vg.grid, dynamics, vg.meta)
+    if certifier is not None and certifier.matches(vg.grid, dynamics, s["scheme"], s["boundary"], s["dissipation"]):
+        c = certifier.certify(vg.values, s["eps"], s["tol"], below=s["below"], outside_cells=s["outside_cells"],
+                              constraint=constraint)
+    else:
+        c = certify(vg.grid, dynamics, vg.values, s["scheme"], s["eps"], s["tol"], s["boundary"], below=s["below"],
+                    dissipation=s["dissipation"], outside_cells=s["outside_cells"], constraint=constraint)
     return c, s

@@ -519,16 +519,25 @@ def fused_coordinates(cells, grid) -> np.ndarray:
     return x
 
 
+def threaded_build(m: int) -> bool:
+    """Whether a call on ``m`` cells runs the threaded build (else the serial one). The two builds
+    agree to a few ulps, not bitwise (``fastmath``); each computes a cell's values from its stencil
+    and dynamics alone, whatever the other cells of the call (``test/test_incremental_certificate.py``)."""
+    return m >= PARALLEL_MIN_CELLS
+
+
 def fused_hamiltonian(values, cells, grid, scheme_name, radius, boundary, f, g, ulo, uhi, k, dlo, dhi,
-                      dissipation="upwind", table: bool = False):
+                      dissipation="upwind", table: bool = False, threaded: bool | None = None):
     """Numerical Hamiltonian and CFL rate at cells, from per-cell ``f (n,M)``, ``g (n,m,M)``, ``k (n,d,M)``
-    or, with ``table``, from grid-wide ``f (n,N)``, ``g (n,m,N)``, ``k (n,d,N)`` read at the cells."""
+    or, with ``table``, from grid-wide ``f (n,N)``, ``g (n,m,N)``, ``k (n,d,N)`` read at the cells.
+    ``threaded``: which build runs (None: :func:`threaded_build` of the number of cells)."""
     m = cells.size
     dyn_index = cells if table else np.arange(m, dtype=np.int64)
     ham = np.empty(m)
     rate = np.empty(m)
     shape, strides, periodic, h = _grid_args(grid)
-    kernel = _hamiltonian_parallel if m >= PARALLEL_MIN_CELLS else _hamiltonian_serial
+    use_threads = threaded_build(m) if threaded is None else bool(threaded)
+    kernel = _hamiltonian_parallel if use_threads else _hamiltonian_serial
     kernel(values, cells, shape, strides, periodic, h, SCHEME_IDS[scheme_name], radius, BOUNDARY_IDS[boundary],
            f, g, ulo, uhi, k, dlo, dhi, ham, rate, DISSIPATION_IDS[dissipation], dyn_index)
     return ham, rate

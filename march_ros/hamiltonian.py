@@ -247,6 +247,14 @@ class HamiltonianEvaluator:
             self._table = DynamicsTable(self.grid, self.dynamics)
         return self._table
 
+    def adopt_table(self, other: "HamiltonianEvaluator") -> None:
+        """Share ``other``'s dynamics table (the caller checks that grid and system are the same,
+        e.g. by :func:`~march_ros.certificate.certifier_key`): a table only gains cells, and a cell's
+        entries are those this evaluator would compute, so a solve that follows another on the same
+        grid and system does not fill its own."""
+        if self.backend == "numba" and self._table is None and other.backend == "numba" and other.table is not None:
+            self._table = other.table
+
     @property
     def radius(self) -> int:
         """Stencil radius along each axis, in cells."""
@@ -313,9 +321,10 @@ class HamiltonianEvaluator:
         return pm, pp
 
     # ---- Hamiltonians ---------------------------------------------------
-    def _evaluate_chunk(self, values: np.ndarray, cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _evaluate_chunk(self, values: np.ndarray, cells: np.ndarray,
+                        threaded: bool | None = None) -> tuple[np.ndarray, np.ndarray]:
         if self.backend == "numba":
-            return self._evaluate_fused(values, cells)
+            return self._evaluate_fused(values, cells, threaded)
         index = self.grid.unravel(cells)
         x = self.grid.coordinates(cells, index)
         pm, pp = self.derivatives(values, cells, index)
@@ -336,7 +345,8 @@ class HamiltonianEvaluator:
                                  pbar, jump)
         return ham, rate
 
-    def _evaluate_fused(self, values: np.ndarray, cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _evaluate_fused(self, values: np.ndarray, cells: np.ndarray,
+                        threaded: bool | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Compiled path: f/g/k (from the table, or computed for these cells), then one fused loop."""
         dyn = self.dynamics
         table = self.table
@@ -349,15 +359,20 @@ class HamiltonianEvaluator:
             values, cells, self.grid, self.scheme.name, self.scheme.radius, self.boundary, f, g,
             np.atleast_1d(np.asarray(dyn.control_lo, dtype=float)), np.atleast_1d(np.asarray(dyn.control_hi, dtype=float)),
             k, np.atleast_1d(np.asarray(dyn.disturbance_lo, dtype=float)),
-            np.atleast_1d(np.asarray(dyn.disturbance_hi, dtype=float)), self.dissipation, table is not None)
+            np.atleast_1d(np.asarray(dyn.disturbance_hi, dtype=float)), self.dissipation, table is not None,
+            threaded)
 
-    def evaluate(self, values: np.ndarray, cells: np.ndarray) -> Evaluation:
-        """Numerical Hamiltonian and CFL rate at flat ``cells`` of the flat ``values``."""
+    def evaluate(self, values: np.ndarray, cells: np.ndarray, threaded: bool | None = None) -> Evaluation:
+        """Numerical Hamiltonian and CFL rate at flat ``cells`` of the flat ``values``.
+
+        ``threaded`` (compiled path with the table, or at most ``CHUNK`` cells): run the threaded
+        (True) or the serial (False) build; None: by the number of cells
+        (:func:`~march_ros.fused_derivatives.threaded_build`)."""
         values = values.reshape(-1)
         cells = np.asarray(cells, dtype=np.int64).reshape(-1)
         if cells.size <= CHUNK or (self.backend == "numba" and self.table is not None):
             # the compiled path with the table makes no per-cell temporaries: one call, no copies
-            h, r = self._evaluate_chunk(values, cells)
+            h, r = self._evaluate_chunk(values, cells, threaded)
             return Evaluation(h, r)
         ham = np.empty(cells.size)
         rate = np.empty(cells.size)

@@ -14,7 +14,7 @@ from dataclasses import fields
 import numpy as np
 import yaml
 
-from .certificate import certify
+from .certificate import IncrementalCertifier, certify
 from .dynamics import ControlAffineDynamics
 from .dynamics_check import call_user, check_dynamics, first_bad_state, system_label
 from .grid import Grid, signed_distance
@@ -181,10 +181,21 @@ class RefineProblem:
 
     # ---- inputs ---------------------------------------------------------
     def initial_values(self) -> np.ndarray:
-        """V_0 = l(x) from the nominal CBF source, on the grid.
+        """V_0 = l(x) from the nominal CBF source, on the grid (a new array each call; the margins of
+        ``failure_margin``, ``boxes`` and ``obstacles`` are computed once per problem and copied).
 
         ValueError names the source when its values are not finite or have the wrong
         shape, and the system when its ``failure_margin`` raises."""
+        if self.nominal["type"] in ("failure_margin", "boxes", "obstacles"):
+            cached = self.__dict__.get("_analytic_l")
+            if cached is None:
+                cached = self._initial_values()
+                cached.setflags(write=False)
+                self._analytic_l = cached
+            return cached.copy()
+        return self._initial_values()
+
+    def _initial_values(self) -> np.ndarray:
         kind = self.nominal["type"]
         x = self.grid.mesh()
         if kind == "failure_margin":
@@ -326,29 +337,52 @@ class RefineProblem:
 
     # ---- solving --------------------------------------------------------
     def solve(self, progress=None, show_progress: bool = False, certified=None, initial_values=None,
-              warm_from=None, warm_floor: float | None = None) -> RefineResult:
+              warm_from=None, warm_floor: float | None = None,
+              certifier: IncrementalCertifier | None = None) -> RefineResult:
         """Check the dynamics on the grid, run the configured solver from :meth:`initial_values`
         (or ``initial_values``) and attach the certificate. ``warm_from``/``warm_floor`` (march
         only): a certified grid the start differs from in a few cells, see
-        :meth:`~march_ros.solvers.march.BoundaryMarch.run`."""
+        :meth:`~march_ros.solvers.march.BoundaryMarch.run`. ``certifier``: see :meth:`certify`."""
         check_dynamics(self.dynamics, self.grid)
         solver = make_solver(self.solver_name, self.grid, self.dynamics, self.settings,
                              progress=progress, show_progress=show_progress)
+        if self.certifier_matches(certifier) and certifier.incremental:  # same grid and system: its dynamics table
+            solver.evaluator.adopt_table(certifier.evaluator)
         v0 = self.initial_values() if initial_values is None else initial_values
         if self.solver_name == "march":
             result = solver.run(v0, certified, warm_from=warm_from, warm_floor=warm_floor)
         else:
             result = solver.run(v0)
-        result.certificate = self.certify(result.values, result.settings.get("band_floor", 0.0))
+        result.certificate = self.certify(result.values, result.settings.get("band_floor", 0.0), certifier=certifier)
         return result
 
-    def certify(self, values, band_floor: float = 0.0, exclude=None):
+    def certifier(self) -> IncrementalCertifier:
+        """An :class:`~march_ros.certificate.IncrementalCertifier` for this problem's grid, system,
+        scheme, boundary and dissipation (pass it to :meth:`certify` / :meth:`solve` again and again)."""
+        s = self.settings
+        return IncrementalCertifier(self.grid, self.dynamics, s.scheme, s.boundary, s.dissipation)
+
+    def certifier_matches(self, certifier) -> bool:
+        """Whether ``certifier`` computes this problem's Hamiltonians (same grid, system, scheme, ...)."""
+        s = self.settings
+        return certifier is not None and certifier.matches(self.grid, self.dynamics, s.scheme, s.boundary,
+                                                           s.dissipation)
+
+    def certify(self, values, band_floor: float = 0.0, exclude=None, certifier: IncrementalCertifier | None = None):
         """The certificate of ``values`` with this problem's scheme, dissipation, tolerance and tube,
         over the whole superlevel set and the failure side down to ``max(certificate.below, band_floor)``,
-        and with the kernel inside the constraint set (:meth:`constraint_margin`)."""
+        and with the kernel inside the constraint set (:meth:`constraint_margin`).
+
+        ``certifier`` (from :meth:`certifier`, possibly of another problem on the same grid and system,
+        e.g. before an obstacle appeared): the same certificate, field for field, re-evaluating only the
+        cells whose stencil changed since the last grid it certified; ignored when it does not
+        :meth:`match <certifier_matches>` this problem."""
+        below = max(self.certificate_below, float(band_floor))
+        if self.certifier_matches(certifier):
+            return certifier.certify(values, self.certificate_eps, self.certificate_tol, exclude=exclude, below=below,
+                                     outside_cells=self.settings.outside_cells, constraint=self.constraint_margin())
         return certify(self.grid, self.dynamics, values, self.settings.scheme, self.certificate_eps,
-                       self.certificate_tol, self.settings.boundary, exclude=exclude,
-                       below=max(self.certificate_below, float(band_floor)),
+                       self.certificate_tol, self.settings.boundary, exclude=exclude, below=below,
                        dissipation=self.settings.dissipation, outside_cells=self.settings.outside_cells,
                        constraint=self.constraint_margin())
 
@@ -363,9 +397,11 @@ class RefineProblem:
 
     def value_grid(self, result: RefineResult) -> ValueGrid:
         """Package a result with this problem's hash for saving / publishing (with the obstacles of an
-        ``obstacles`` nominal, so a consumer's certificate checks the kernel against them too)."""
+        ``obstacles`` nominal, so a consumer's certificate checks the kernel against them too, and the
+        run's settings with its band floor, which a warm start from this grid needs)."""
         extra = {"problem_hash": self.problem_hash(),
-                 "certified": bool(result.certificate and result.certificate.passed)}
+                 "certified": bool(result.certificate and result.certificate.passed),
+                 "settings": dict(result.settings)}
         if self.nominal["type"] == "obstacles":
             i, j = self.plane_axes()
             extra["obstacles"] = [o.to_dict() for o in self.obstacles()]

@@ -75,6 +75,17 @@ class RefinementJob:
         self.output_dir = output_dir
         self.log = logger if logger is not None else logging.getLogger("march_ros.refinement_job")
         self.abort = abort if abort is not None else threading.Event()
+        #: the certifier of the last grid certified here (an IncrementalCertifier: the next grid on the same
+        #: grid and system, e.g. after an obstacle appeared, re-evaluates only the cells whose stencil changed)
+        self.certifier = None
+
+    def _certifier_for(self, problem: RefineProblem):
+        """The kept certifier when it fits ``problem``, else a new one (kept only when it can reuse work)."""
+        if problem.certifier_matches(self.certifier):
+            return self.certifier
+        cert = problem.certifier()
+        self.certifier = cert if cert.incremental else None
+        return cert
 
     def cache_path(self, problem_hash: str) -> str:
         """The result file of the problem with hash ``problem_hash``."""
@@ -104,7 +115,8 @@ class RefinementJob:
         # claiming less is no loophole: the certificate fails a failure side thinner than its values need
         floor = max(float((meta.get("settings") or {}).get("band_floor") or 0.0),
                     float((meta.get("certificate") or {}).get("below") or 0.0))
-        cert = problem.certify(vg.values, floor)  # the file's flag is not trusted: certified again here
+        # the file's flag is not trusted: certified again here
+        cert = problem.certify(vg.values, floor, certifier=self._certifier_for(problem))
         if not cert.passed:
             self.log.warning(f"cache file rejected, recomputing: {path} does not pass the certificate "
                              f"({'; '.join(cert.reasons())})")
@@ -149,7 +161,8 @@ class RefinementJob:
             return True
 
         try:
-            result = problem.solve(progress=on_iteration, **(solve_kwargs or {}))
+            result = problem.solve(progress=on_iteration, certifier=self._certifier_for(problem),
+                                   **(solve_kwargs or {}))
         except Cancelled:
             st = last["stats"]
             it = (st.iteration + 1) if st is not None else 0

@@ -49,18 +49,35 @@ def write_handover(vg, base: str) -> str:
     return base
 
 
-def recertify(vg, max_tol: float | None = None) -> dict:
+def recertify(vg, max_tol: float | None = None, keep: dict | None = None) -> dict:
     """The certificate of ``vg`` recomputed from its values (its own system, rebuilt; the settings its
     message carries, the tolerance capped at ``max_tol``, default
-    :data:`march_ros.filter.safety_filter.MAX_CERTIFICATE_TOL`): ``{passed, reasons, checked_cells}``."""
-    from march_ros.certificate import certify_value_grid
+    :data:`march_ros.filter.safety_filter.MAX_CERTIFICATE_TOL`): ``{passed, reasons, checked_cells,
+    evaluated}``.
+
+    ``keep``: a dict this process keeps between grids. It holds the
+    :class:`~march_ros.certificate.IncrementalCertifier` of the last grid certified here; the next grid
+    on the same grid and system with the same scheme, boundary and dissipation re-evaluates only the
+    cells whose stencil holds a value that differs, bit for bit, from that grid's (found here, from
+    the values: nothing the sender says about what changed is used). The certificate is the full one,
+    field for field (``evaluated`` says how many Hamiltonians that took)."""
+    from march_ros.certificate import IncrementalCertifier, certificate_settings, certify_value_grid
     from march_ros.filter.safety_filter import MAX_CERTIFICATE_TOL
     from march_ros.systems import make_system
 
     dyn = make_system(vg.system, vg.system_params)
-    c, s = certify_value_grid(vg, dyn, max_tol=MAX_CERTIFICATE_TOL if max_tol is None else max_tol)
+    certifier = None
+    if keep is not None:
+        s = certificate_settings(vg.meta)
+        certifier = keep.get("certifier")
+        if certifier is None or not certifier.matches(vg.grid, dyn, s["scheme"], s["boundary"], s["dissipation"]):
+            certifier = IncrementalCertifier(vg.grid, dyn, s["scheme"], s["boundary"], s["dissipation"])
+            keep["certifier"] = certifier if certifier.incremental else None
+    c, s = certify_value_grid(vg, dyn, max_tol=MAX_CERTIFICATE_TOL if max_tol is None else max_tol,
+                              certifier=certifier)
     return {"passed": bool(c.passed), "reasons": c.reasons(), "checked_cells": int(c.band_cells),
-            "tol": float(s["tol"])}
+            "tol": float(s["tol"]),
+            "evaluated": int(certifier.evaluated) if certifier is not None else int(c.band_cells)}
 
 
 def read_handover(base: str):
@@ -129,6 +146,7 @@ def main() -> int:
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     state = {"sub": None}
+    kept: dict = {}  # the certifier of the last grid certified here (reused for the next one)
 
     def on_grid(msg):
         try:
@@ -137,7 +155,7 @@ def main() -> int:
             emit(f"ERROR {exc}")
             return
         try:  # the certificate, recomputed from the values here, off the filter's process and GIL
-            vg.meta["receiver_certificate"] = recertify(vg)
+            vg.meta["receiver_certificate"] = recertify(vg, keep=kept)
         except Exception as exc:  # a failed verdict; the filter's own checks name the field first
             vg.meta["receiver_certificate"] = {
                 "passed": False, "reasons": [f"it cannot be recomputed ({type(exc).__name__}: {exc})"]}

@@ -523,11 +523,15 @@ class FilterNode(LifecycleNode):
             return
         try:
             # the receiver recomputed the certificate from the values (off this process's GIL)
-            summary = flt.set_grid(vg, verified=vg.meta.pop("receiver_certificate", None))
+            verdict = vg.meta.pop("receiver_certificate", None)
+            summary = flt.set_grid(vg, verified=verdict)
         except ValueError as exc:
             self.get_logger().error(f"rejected ValueGrid message: {exc}; keeping the last good grid "
                                     f"(problem_hash {old})")
             return
+        if isinstance(verdict, dict) and "evaluated" in verdict:
+            summary += (f" (certificate recomputed: {verdict['evaluated']} of {verdict.get('checked_cells')} "
+                        "cells evaluated, the rest unchanged since the last grid certified)")
         self.get_logger().info(f"accepted ValueGrid: {summary}")
 
     def _on_state(self, msg):

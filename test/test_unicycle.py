@@ -98,3 +98,36 @@ def test_warm_start_after_an_obstacle_matches_a_march_from_l(refined):
     assert warm.hamiltonians < cold.hamiltonians and warm.hamiltonians * 10 < glob.hamiltonians
     # the warm start's first active set is only the cells near the new obstacle
     assert warm.iterations[0].active_cells < 0.5 * cold.iterations[0].active_cells
+
+
+def test_the_full_grid_after_a_box_is_viable_by_simulation():
+    """config/unicycle.yaml at its own 101x101x64 (value cap 0.5): the grid warm-started after the box,
+    certified incrementally by the refiner's certifier, against the extremal-maneuver reference."""
+    from scipy import ndimage
+
+    problem = RefineProblem.from_file(CONFIG)
+    assert list(problem.grid.shape) == [101, 101, 64] and problem.settings.value_cap == 0.5
+    cert = problem.certifier()
+    r0 = problem.solve(certifier=cert)
+    new = problem.with_obstacles(problem.obstacles() + parse_obstacles([NEW_BOX]))
+    r1 = new.solve(initial_values=np.minimum(r0.values, new.initial_values()), warm_from=r0.values,
+                   warm_floor=r0.settings["band_floor"], certifier=cert)
+    assert r0.certificate.passed and r1.certificate.passed and r1.stop_reason == "no_leaks"
+    assert 0 < cert.evaluated < r1.certificate.band_cells // 2  # incremental
+    assert r1.certificate == new.certify(r1.values, r1.settings["band_floor"])  # the full one
+    axes = new.grid.axes
+    rng = np.random.default_rng(3)
+    cells = np.argwhere(r1.kernel)
+    pick = cells[rng.choice(len(cells), 500, replace=False)]
+    states = np.stack([axes[d][pick[:, d]] for d in range(3)], axis=1)
+    ok = viable_by_maneuver(new.dynamics, new.obstacles(), states)
+    h = np.array([axes[d][1] - axes[d][0] for d in range(3)])
+    for i in np.flatnonzero(~ok):
+        near = states[i] + np.array([s * h for s in np.vstack([np.eye(3), -np.eye(3)])])
+        ok[i] = viable_by_maneuver(new.dynamics, new.obstacles(), near).any()
+    assert ok.all(), f"{int((~ok).sum())} of 500 kernel states have no safe maneuver"
+    far = ~ndimage.binary_dilation(r1.kernel, iterations=2) & (new.initial_values() > 0)
+    out = np.argwhere(far)
+    pick = out[rng.choice(len(out), 500, replace=False)]
+    states = np.stack([axes[d][pick[:, d]] for d in range(3)], axis=1)
+    assert viable_by_maneuver(new.dynamics, new.obstacles(), states).mean() < 0.05

@@ -117,30 +117,25 @@ def _problem(args):
                                                        grid_shape=args.grid, eps=args.eps, **extra)
 
 
-def _value_cap(text: str):
-    """``--value-cap``: a number > 0, or ``none``."""
-    if text == "none":
-        return text
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a number > 0 or none, got {text!r}") from None
-    if not (value > 0 and value < float("inf")):
-        raise argparse.ArgumentTypeError(f"must be a number > 0 or none, got {text!r}")
-    return value
+def _number_or_none(kind, ok, what: str):
+    """An argparse type: ``none``, or ``kind(text)`` for which ``ok`` holds (the message says ``what``)."""
+    def parse(text: str):
+        if text == "none":
+            return text
+        try:
+            value = kind(text)
+        except ValueError:
+            value = None
+        if value is None or not ok(value):
+            raise argparse.ArgumentTypeError(f"must be {what} or none, got {text!r}")
+        return value
+    return parse
 
 
-def _outside_cells(text: str):
-    """``--outside-cells``: a whole number of cells >= 1, or ``none``."""
-    if text == "none":
-        return text
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a number of cells or none, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be a number of cells >= 1 or none, got {text!r}")
-    return value
+#: ``--value-cap``: a number > 0, or ``none``
+_value_cap = _number_or_none(float, lambda v: 0 < v < float("inf"), "a number > 0")
+#: ``--outside-cells``: a whole number of cells >= 1, or ``none``
+_outside_cells = _number_or_none(int, lambda v: v >= 1, "a number of cells >= 1")
 
 
 def _oracle_mask(problem, depth: int):

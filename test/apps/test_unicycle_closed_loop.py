@@ -18,12 +18,12 @@ import time
 import pytest
 import yaml
 
-from ros_harness import REPO_ROOT, assert_loopback
+from ros_harness import assert_loopback
+from unicycle_loop import CONFIG, filter_parameters, start_refiner
 
 pytest.importorskip("rclpy")
 pytest.importorskip("nav_msgs.msg")
 
-CONFIG = str(REPO_ROOT / "config" / "unicycle.yaml")
 SHAPE = [31, 31, 24]
 DURATION = 14.0          # simulated s: 0.22 m/s reaches the pillar (1.5 m ahead) after about 7 s
 X0 = "[-1.2, 0.0, 0.0]"  # heading straight at the pillar centre (0.6, 0)
@@ -153,18 +153,12 @@ def test_obstacle_appearing_in_the_path_is_avoided(launch_node, rclpy_node, ros_
     from std_msgs.msg import String
 
     from march_ros.nodes.standard_messages import odometry_to_state
-    from march_ros.problem import RefineProblem
 
     node, executor = rclpy_node
-    params = RefineProblem.from_file(CONFIG).dynamics.params
-    refiner = launch_node("march_ros.nodes.refiner_node", ros_args=[
-        "-p", f"config_file:={CONFIG}", "-p", f"grid_shape:=[{SHAPE[0]}, {SHAPE[1]}, {SHAPE[2]}]",
-        "-p", f"output_dir:={tmp_path / 'grids'}"])
+    refiner = start_refiner(launch_node, SHAPE, tmp_path / "grids")
     pf = tmp_path / "params.yaml"
     pf.write_text(yaml.safe_dump({
-        "cbf_filter": {"ros__parameters": {
-            "system": "unicycle", "system_params_json": json.dumps(params), "state_message": "odometry",
-            "command_message": "twist", "margin": MARGIN, "hold_time": HOLD}},
+        "cbf_filter": {"ros__parameters": filter_parameters(MARGIN, HOLD)},
         "unicycle_plant": {"ros__parameters": {
             "config": CONFIG, "initial_state": [-1.2, 0.0, 0.0], "wait_for_command": True, "rate": 50.0,
             "duration": 20.0, "extra_obstacles": json.dumps([CRATE])}}}))

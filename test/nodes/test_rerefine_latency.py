@@ -19,30 +19,23 @@ import time
 import pytest
 import yaml
 
-from ros_harness import REPO_ROOT
+from unicycle_loop import filter_parameters, start_refiner
 
 pytest.importorskip("rclpy")
 
 from std_msgs.msg import String  # noqa: E402
 
-CONFIG = str(REPO_ROOT / "config" / "unicycle.yaml")
 SHAPE = [101, 101, 64]
 CRATE = {"name": "crate", "box": {"lo": [-1.0, -0.6], "hi": [-0.6, 0.2]}}
 STAMP = r"\[INFO\] \[(\d+\.\d+)\] \[[^\]]*\]: "
 
 
 def test_obstacle_to_the_filter_over_dds(launch_node, rclpy_node, tmp_path):
-    from march_ros.problem import RefineProblem
 
     node, executor = rclpy_node
-    params = RefineProblem.from_file(CONFIG).dynamics.params
-    refiner = launch_node("march_ros.nodes.refiner_node", ros_args=[
-        "-p", f"config_file:={CONFIG}", "-p", f"grid_shape:=[{SHAPE[0]}, {SHAPE[1]}, {SHAPE[2]}]",
-        "-p", f"output_dir:={tmp_path / 'grids'}"])
+    refiner = start_refiner(launch_node, SHAPE, tmp_path / "grids")
     pf = tmp_path / "params.yaml"
-    pf.write_text(yaml.safe_dump({"cbf_filter": {"ros__parameters": {
-        "system": "unicycle", "system_params_json": json.dumps(params), "state_message": "odometry",
-        "command_message": "twist", "margin": 0.05, "hold_time": 0.06}}}))
+    pf.write_text(yaml.safe_dump({"cbf_filter": {"ros__parameters": filter_parameters(0.05, 0.06)}}))
     flt = launch_node("march_ros.nodes.filter_node", ros_args=["--params-file", str(pf)])
     first = flt.wait_for_log(r"accepted ValueGrid: .*problem_hash=(\w+)", timeout=300).group(1)
     pub = node.create_publisher(String, "/refiner/obstacles", 10)

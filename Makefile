@@ -7,14 +7,17 @@ PY := .venv/bin/python
 TEST_TIMEOUT ?= 300
 PYTEST_ARGS ?=
 BENCH_ARGS ?=
-# bench/hj_reachability_step.py options (see its --help); add --kernel-run for the
-# first-order kernel run on quadcopter 31x25x41x25 (about 4 more minutes)
+# bench/hj_reachability_step.py options (see its --help): --threads 1,2 (default, one
+# process each), --rounds N; add --kernel-run for the first-order kernel run on
+# quadcopter 31x25x41x25 (about 4 more minutes)
 HJ_BENCH_ARGS ?= --x64
+# bench/hj_stable_kernel.py options (see its --help)
+HJ_STABLE_ARGS ?= --start both
 
 export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 export FASTDDS_DEFAULT_PROFILES_FILE := $(CURDIR)/config/fastdds_localhost.xml
 
-.PHONY: setup test test-fast demo bench bench-hj lint clean
+.PHONY: setup test test-fast demo bench bench-hj bench-hj-stable lint clean
 
 setup:
 	bash scripts/setup.sh
@@ -40,6 +43,12 @@ bench: setup
 bench-hj:
 	bash scripts/setup_bench.sh
 	nice -n 10 .venv-bench/bin/python bench/hj_reachability_step.py $(HJ_BENCH_ARGS)
+
+# hj_reachability vs our march and global from the same V_0 to a stable kernel (quadcopter
+# 31x25x41x25 from l and from the neural CBF; tens of minutes). Same venv as bench-hj.
+bench-hj-stable:
+	bash scripts/setup_bench.sh
+	nice -n 10 .venv-bench/bin/python bench/hj_stable_kernel.py $(HJ_STABLE_ARGS)
 
 # ruff (ruff.toml) and the version check; test/test_lint.py runs the same in `make test` and CI
 lint: setup

@@ -1,26 +1,40 @@
-"""hj_reachability (JAX) vs our engine: time per full-grid time step, same grid, same run.
+"""hj_reachability (JAX) vs our engine: time per full-grid time step, same grid, one process.
 
     make bench-hj                                   # separate .venv-bench (requirements-bench.txt), then this
-    .venv-bench/bin/python bench/hj_reachability_step.py [--quick] [--x64] [--kernel-run] [--json F]
+    .venv-bench/bin/python bench/hj_reachability_step.py [--quick] [--x64] [--threads 1,2] [--rounds 5] [--json F]
 
 For cruise 75x75 and 201x201 and quadcopter 31x25x41x25 (config/cruise.yaml,
 config/quadcopter.yaml: same lo/hi/shape/periodic axes, same parameters, linear
-extrapolation past non-periodic edges, CFL 0.75), two settings:
+extrapolation past non-periodic edges, CFL 0.75), three settings at equal order:
 
 * ``very_high``: hj_reachability WENO5 + TVD-RK3 vs our ``weno5`` + RK3;
+* ``weno5_rk1``: hj WENO5 + TVD-RK1 (a custom ``hj.SolverSettings``) vs our ``weno5`` + RK1,
+  the setting of config/quadcopter*.yaml;
 * ``low``: hj_reachability first order + TVD-RK1 vs our ``first`` + RK1.
 
-hj side: one ``hj.step`` call over a short horizon of N CFL steps (jit compiled
-and run once before timing, ``block_until_ready``), per-step time = call time / N.
-Our side: N iterations of our global solver (every cell, every RK stage, the
-solver's own bookkeeping), after warm-up iterations on the same grid; per-step
-time = median iteration wall time. Per-Hamiltonian time = step time / (cells x
-RK stages) for both. The hj dynamics classes below are the control-affine
-equivalents of march_ros/systems/cruise.py and quadcopter.py; by default their
-``partial_max_magnitudes`` is our per-cell alpha (``max_u |x_i'|``) and the
-Hamiltonian is clamped with ``min(0, H)``, so both engines compute the same
-update: the script prints max |V_hj - V_ours| after one step as a check.
-hj runs in its default float32 (and float64 with ``--x64``); ours is float64.
+Each thread setting (``--threads``, default ``1,2``) runs in its own process (this script
+re-invokes itself with ``--child N``): the process is pinned to N CPUs
+(``sched_setaffinity``), ``NUMBA_NUM_THREADS=N``, and for N = 1
+``XLA_FLAGS=--xla_cpu_multi_thread_eigen=false``. Inside a process, every round times
+both engines on the same grid, one after the other, in an order that rotates from round to
+round: our global solver for N+1 iterations (per-step time = mean wall time of iterations 2
+to N+1: every cell, every RK stage, the solver's own bookkeeping; the first iteration fills
+the dynamics table and is dropped), and one ``hj.step`` call over exactly N CFL steps per
+hj dtype (jit compiled and run once before the rounds, ``block_until_ready``; per-step
+time = call time / N). Reported per hj dtype: the median over rounds of the per-round
+ratio ours/hj, and the ratio of the minima over rounds (bench/bench_stats.py). hj runs in
+float32 (its default) and, with ``--x64``, also in float64; our engine is float64 only, so
+the float32 rows compare hj float32 with our float64. Per-Hamiltonian time = step time /
+(cells x RK stages) for both.
+
+The hj dynamics classes below are the control-affine equivalents of
+march_ros/systems/cruise.py and quadcopter.py; by default their
+``partial_max_magnitudes`` is our per-cell alpha (``max_u |x_i'|``) and the Hamiltonian is
+clamped with ``min(0, H)``, so both engines compute the same update: the script prints
+max |V_hj - V_ours| after one step as a check. Our solver runs with uniform steps and
+``llf``, the update hj_reachability makes.
+
+bench/hj_stable_kernel.py runs both engines to a stable kernel (end to end).
 
 ``--kernel-run``: hj_reachability's ``low`` setting run to a stable kernel from
 ``l`` on quadcopter 31x25x41x25 (viability: ``value_postprocessor`` =
@@ -33,11 +47,14 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import subprocess
 import sys
+import tempfile
 import time
 
 ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..")
 sys.path.insert(0, ROOT)
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 try:
     import jax
@@ -52,11 +69,13 @@ except ImportError as exc:  # a benchmark extra, not a dependency
 
 import numpy as np  # noqa: E402
 
+from bench_stats import ratio_summary  # noqa: E402
 from march_ros.problem import RefineProblem  # noqa: E402
 from march_ros.solvers.global_solver import GlobalReachability  # noqa: E402
 
-SETTINGS = {  # hj accuracy -> (our scheme, our rk order, RK stages)
+SETTINGS = {  # setting -> (our scheme, our rk order, RK stages)
     "very_high": ("weno5", 3, 3),
+    "weno5_rk1": ("weno5", 1, 1),
     "low": ("first", 1, 1),
 }
 
@@ -144,54 +163,98 @@ def hj_dt(dyn, grid, cfl: float) -> float:
     return float(cfl / jnp.max(jnp.sum(alpha / jnp.array(grid.spacings), -1)))
 
 
+
+
 def hj_settings(accuracy: str, cfl: float, clamp: bool = True, value_postprocessor=None):
+    """hj.SolverSettings of a setting of :data:`SETTINGS` (``weno5_rk1``: WENO5 + TVD-RK1, built by
+    hand; the others: ``with_accuracy``)."""
     kw = {"CFL_number": cfl}
     if clamp:
         kw["hamiltonian_postprocessor"] = hj.solver.backwards_reachable_tube  # V += dt min(0, H_num)
     if value_postprocessor is not None:
         kw["value_postprocessor"] = value_postprocessor
+    if accuracy == "weno5_rk1":
+        return hj.SolverSettings(upwind_scheme=hj.finite_differences.upwind_first.WENO5,
+                                 time_integrator=hj.time_integration.first_order_total_variation_diminishing_runge_kutta,
+                                 **kw)
     return hj.SolverSettings.with_accuracy(accuracy, **kw)
 
 
-def time_hj(problem, accuracy, nsteps, repeats, v0_np, march_alpha=True):
-    """Per-step seconds of hj.step over nsteps CFL steps (median of repeats), compile seconds,
-    dt, and the values after one full step (for the equivalence check)."""
-    grid = hj_grid(problem)
-    dyn = HJ_SYSTEMS[problem.dynamics.name](problem.dynamics.params, march_alpha)
-    settings = hj_settings(accuracy, problem.settings.cfl)
-    v0 = jnp.asarray(v0_np, dtype=jnp.result_type(float))
-    dt = hj_dt(dyn, grid, problem.settings.cfl)
-    target = -(nsteps - 0.5) * dt  # exactly nsteps sub-steps (the last one half long)
-    t = time.perf_counter()
-    hj.step(settings, dyn, grid, 0.0, v0, target, progress_bar=False).block_until_ready()
-    compile_s = time.perf_counter() - t
-    hj.step(settings, dyn, grid, 0.0, v0, target, progress_bar=False).block_until_ready()  # warm
-    runs = []
-    for _ in range(repeats):
+def hj_settings_for(scheme: str, rk: int, cfl: float, clamp: bool = True, value_postprocessor=None):
+    """hj.SolverSettings with our scheme name and RK order (bench/hj_stable_kernel.py)."""
+    up = {"first": hj.finite_differences.upwind_first.first_order, "eno2": hj.finite_differences.upwind_first.ENO2,
+          "weno3": hj.finite_differences.upwind_first.WENO3, "weno5": hj.finite_differences.upwind_first.WENO5}
+    ti = {1: hj.time_integration.first_order_total_variation_diminishing_runge_kutta,
+          2: hj.time_integration.second_order_total_variation_diminishing_runge_kutta,
+          3: hj.time_integration.third_order_total_variation_diminishing_runge_kutta}
+    kw = {"CFL_number": cfl}
+    if clamp:
+        kw["hamiltonian_postprocessor"] = hj.solver.backwards_reachable_tube
+    if value_postprocessor is not None:
+        kw["value_postprocessor"] = value_postprocessor
+    return hj.SolverSettings(upwind_scheme=up[scheme], time_integrator=ti[rk], **kw)
+
+
+def set_x64(on: bool) -> None:
+    jax.config.update("jax_enable_x64", bool(on))
+
+
+class HJStepper:
+    """hj.step over exactly ``nsteps`` CFL steps from v0 in one dtype (compiled and warmed up here)."""
+
+    def __init__(self, problem, accuracy, nsteps, v0_np, x64: bool):
+        self.x64 = x64
+        set_x64(x64)
+        self.grid = hj_grid(problem)
+        self.dyn = HJ_SYSTEMS[problem.dynamics.name](problem.dynamics.params, True)
+        self.settings = hj_settings(accuracy, problem.settings.cfl)
+        self.v0 = jnp.asarray(v0_np, dtype=jnp.float64 if x64 else jnp.float32)
+        self.dtype = str(self.v0.dtype)
+        self.dt = hj_dt(self.dyn, self.grid, problem.settings.cfl)
+        self.nsteps = nsteps
+        self.target = -(nsteps - 0.5) * self.dt  # exactly nsteps sub-steps (the last one half long)
         t = time.perf_counter()
-        hj.step(settings, dyn, grid, 0.0, v0, target, progress_bar=False).block_until_ready()
-        runs.append((time.perf_counter() - t) / nsteps)
-    # one full CFL step (grid passed as an argument, not closed over: no constant folding)
-    one = jax.jit(lambda g, v: settings.time_integrator(settings, dyn, g, 0.0, v, -1e6))
-    t1, v1 = one(grid, v0)
-    return {"step_s": float(np.median(runs)), "step_s_min": float(np.min(runs)), "compile_s": compile_s,
-            "dt": dt, "dt_one": -float(t1), "values_1": np.asarray(v1, dtype=np.float64),
-            "dtype": str(v0.dtype)}
+        self._call()
+        self.compile_s = time.perf_counter() - t
+        self._call()  # warm
+        one = jax.jit(lambda g, v: self.settings.time_integrator(self.settings, self.dyn, g, 0.0, v, -1e6))
+        t1, v1 = one(self.grid, self.v0)
+        self.dt_one = -float(t1)
+        self.values_1 = np.asarray(v1, dtype=np.float64)
+
+    def _call(self):
+        return hj.step(self.settings, self.dyn, self.grid, 0.0, self.v0, self.target,
+                       progress_bar=False).block_until_ready()
+
+    def time_step(self) -> float:
+        """Seconds per step of one call."""
+        set_x64(self.x64)
+        t = time.perf_counter()
+        self._call()
+        return (time.perf_counter() - t) / self.nsteps
 
 
-def time_ours(problem, scheme, rk, nsteps, warm):
-    prob = problem.with_overrides(scheme=scheme, rk_order=rk)
-    s = prob.settings
-    v0 = prob.initial_values()
-    GlobalReachability(prob.grid, prob.dynamics, _with(s, max_iterations=warm)).run(v0)  # warm-up
-    res = GlobalReachability(prob.grid, prob.dynamics, _with(s, max_iterations=nsteps)).run(v0)
-    it = res.iterations
-    per_h = [st.wall_time / st.hamiltonians for st in it]
-    one = GlobalReachability(prob.grid, prob.dynamics, _with(s, max_iterations=1)).run(v0)
-    return {"step_s": float(np.median([st.wall_time for st in it])),
-            "step_s_min": float(np.min([st.wall_time for st in it])),
-            "hamiltonians_per_step": int(it[0].hamiltonians), "us_per_h": 1e6 * float(np.median(per_h)),
-            "dt": float(it[0].dt), "values_1": np.asarray(one.values, dtype=np.float64)}
+class OurStepper:
+    """Our global solver on every cell for nsteps + 1 iterations; seconds per step from iterations 2.."""
+
+    def __init__(self, problem, nsteps):
+        self.problem, self.nsteps = problem, nsteps
+        s = problem.settings
+        self.v0 = problem.initial_values()
+        GlobalReachability(problem.grid, problem.dynamics, _with(s, max_iterations=2)).run(self.v0)  # warm-up
+        one = GlobalReachability(problem.grid, problem.dynamics, _with(s, max_iterations=1)).run(self.v0)
+        self.values_1 = np.asarray(one.values, dtype=np.float64)
+        self.dt = float(one.iterations[0].dt)
+        self.h_per_step = int(one.iterations[0].hamiltonians)
+
+    def time_step(self) -> float:
+        s = self.problem.settings
+        res = GlobalReachability(self.problem.grid, self.problem.dynamics,
+                                 _with(s, max_iterations=self.nsteps + 1)).run(self.v0)
+        it = res.iterations[1:]
+        if len(it) != self.nsteps:
+            raise RuntimeError(f"our solver stopped after {len(res.iterations)} iterations ({res.stop_reason})")
+        return float(sum(st.wall_time for st in it)) / len(it)
 
 
 def _with(settings, **kw):
@@ -206,39 +269,47 @@ def load(config: str, shape) -> RefineProblem:
         grid_shape=shape, time_step="uniform", dissipation="llf")
 
 
-def bench_problem(name, config, shape, accuracies, hj_steps, our_steps, repeats, precisions):
-    problem = load(config, shape)
-    cells = problem.grid.size
-    v0 = problem.initial_values()
+def bench_setting(name, problem, acc, nsteps, rounds, precisions, threads):
+    """Both engines on one problem and setting, interleaved over ``rounds`` rounds; one row per hj dtype."""
+    scheme, rk, stages = SETTINGS[acc]
+    prob = problem.with_overrides(scheme=scheme, rk_order=rk)
+    cells = prob.grid.size
+    ours = OurStepper(prob, nsteps)
+    hjs = [HJStepper(prob, acc, nsteps, ours.v0, x64) for x64 in precisions]
+    engines = [("ours", ours)] + [(h.dtype, h) for h in hjs]
+    times = {k: [] for k, _ in engines}
+    for r in range(rounds):
+        for k, eng in engines[r % len(engines):] + engines[:r % len(engines)]:  # the order rotates
+            times[k].append(eng.time_step())
     rows = []
-    for acc in accuracies:
-        scheme, rk, stages = SETTINGS[acc]
-        ours = time_ours(problem, scheme, rk, our_steps, warm=2)
-        for x64 in precisions:
-            jax.config.update("jax_enable_x64", x64)
-            h = time_hj(problem.with_overrides(scheme=scheme, rk_order=rk), acc, hj_steps, repeats, v0)
-            dv = float(np.max(np.abs(h["values_1"] - ours["values_1"].reshape(h["values_1"].shape))))
-            row = {"problem": name, "cells": cells, "setting": acc, "ours": f"{scheme}+RK{rk}",
-                   "hj_dtype": h["dtype"], "hj_step_s": h["step_s"], "hj_step_s_min": h["step_s_min"],
-                   "hj_compile_s": round(h["compile_s"], 2), "our_step_s": ours["step_s"],
-                   "our_step_s_min": ours["step_s_min"],
-                   "ratio_ours_over_hj": ours["step_s"] / h["step_s"],
-                   "hj_us_per_h": 1e6 * h["step_s"] / (cells * stages), "our_us_per_h": ours["us_per_h"],
-                   "our_h_per_step": ours["hamiltonians_per_step"], "dt_hj": h["dt"], "dt_ours": ours["dt"],
-                   "max_abs_dV_one_step": dv}
-            rows.append(row)
-            print(f"  {acc:9s} hj[{h['dtype']}] {h['step_s'] * 1e3:9.3f} ms/step (compile {h['compile_s']:.1f} s, "
-                  f"dt {h['dt']:.5f})  ours {ours['step_s'] * 1e3:9.3f} ms/step (dt {ours['dt']:.5f})  "
-                  f"ours/hj {row['ratio_ours_over_hj']:.2f}  us/H hj {row['hj_us_per_h']:.4f} ours "
-                  f"{row['our_us_per_h']:.4f}  max|dV| 1 step {dv:.2e}", flush=True)
-    jax.config.update("jax_enable_x64", False)
+    for h in hjs:
+        summ = ratio_summary(times["ours"], times[h.dtype])
+        dv = float(np.max(np.abs(h.values_1 - ours.values_1.reshape(h.values_1.shape))))
+        row = {"problem": name, "cells": cells, "setting": acc, "ours": f"{scheme}+RK{rk}", "threads": threads,
+               "hj_dtype": h.dtype, "ours_dtype": "float64", "steps_per_round": nsteps,
+               "hj_step_s": summ["theirs_median"], "hj_step_s_min": summ["theirs_min"],
+               "our_step_s": summ["ours_median"], "our_step_s_min": summ["ours_min"],
+               "ours_over_hj_median_of_ratios": summ["median_of_ratios"],
+               "ours_over_hj_ratio_of_minima": summ["ratio_of_minima"], "rounds": summ["rounds"],
+               "hj_times_s": times[h.dtype], "our_times_s": times["ours"],
+               "hj_compile_s": round(h.compile_s, 2),
+               "hj_us_per_h": 1e6 * summ["theirs_median"] / (cells * stages),
+               "our_us_per_h": 1e6 * summ["ours_median"] / ours.h_per_step,
+               "our_h_per_step": ours.h_per_step, "dt_hj": h.dt, "dt_ours": ours.dt,
+               "max_abs_dV_one_step": dv}
+        rows.append(row)
+        print(f"  {acc:9s} threads {threads} hj[{h.dtype}] {row['hj_step_s'] * 1e3:9.3f} ms/step "
+              f"(compile {h.compile_s:.1f} s)  ours {row['our_step_s'] * 1e3:9.3f} ms/step  "
+              f"ours/hj median {row['ours_over_hj_median_of_ratios']:.2f} minima "
+              f"{row['ours_over_hj_ratio_of_minima']:.2f}  max|dV| 1 step {dv:.2e}", flush=True)
+    set_x64(False)
     return rows
 
 
 def kernel_run(shape, accuracy="low", chunk=0.1, t_max=10.0, stable_for=1.0, march_alpha=False):
     """hj_reachability to a stable kernel from l (viability: V = min(V, l)), hj's default
     dissipation (march_alpha False) and no Hamiltonian clamp."""
-    jax.config.update("jax_enable_x64", False)
+    set_x64(False)
     problem = load("quadcopter.yaml", shape)
     grid = hj_grid(problem)
     dyn = HJQuadcopter(problem.dynamics.params, march_alpha)
@@ -268,31 +339,36 @@ def kernel_run(shape, accuracy="low", chunk=0.1, t_max=10.0, stable_for=1.0, mar
             "history": history, "alpha": "march" if march_alpha else "hj default"}
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--quick", action="store_true", help="cruise 75x75 only (smoke run)")
-    ap.add_argument("--no-quad", action="store_true", help="skip quadcopter 31x25x41x25")
-    ap.add_argument("--x64", action="store_true", help="also time hj_reachability in float64")
-    ap.add_argument("--kernel-run", action="store_true",
-                    help="also run hj 'low' to a stable kernel on quadcopter (--kernel-shape)")
-    ap.add_argument("--kernel-shape", default="31,25,41,25")
-    ap.add_argument("--kernel-accuracy", default="low", choices=sorted(SETTINGS))
-    ap.add_argument("--kernel-alpha", default="hj", choices=("hj", "march"),
-                    help="dissipation of the kernel run: hj's default partial_max_magnitudes or our alpha")
-    ap.add_argument("--json", help="write the rows to this JSON file")
-    args = ap.parse_args()
-    print(f"jax {jax.__version__} ({jax.devices()[0].platform}), hj_reachability {hj.__version__}, "
-          f"load average {os.getloadavg()[0]:.2f}, {os.cpu_count()} cores", flush=True)
+def thread_env(n: int) -> dict:
+    """Environment of a child process limited to n threads (set before numba and jax import)."""
+    env = dict(os.environ, NUMBA_NUM_THREADS=str(n), OMP_NUM_THREADS=str(n))
+    if n == 1:
+        env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + " --xla_cpu_multi_thread_eigen=false").strip()
+    return env
+
+
+def child(args) -> dict:
+    import numba
+
+    n = args.child
+    print(f"[threads {n}] jax {jax.__version__} ({jax.devices()[0].platform}), hj_reachability {hj.__version__}, "
+          f"numba threads {numba.get_num_threads()}, CPUs {sorted(os.sched_getaffinity(0))}, "
+          f"XLA_FLAGS {os.environ.get('XLA_FLAGS', '')!r}, load average {os.getloadavg()[0]:.2f}", flush=True)
     precisions = (False, True) if args.x64 else (False,)
-    problems = [("cruise 75x75", "cruise.yaml", [75, 75], 20, 10)]
+    problems = [("cruise 75x75", "cruise.yaml", [75, 75], 20)]
     if not args.quick:
-        problems.append(("cruise 201x201", "cruise.yaml", [201, 201], 10, 6))
+        problems.append(("cruise 201x201", "cruise.yaml", [201, 201], 10))
         if not args.no_quad:
-            problems.append(("quadcopter 31x25x41x25", "quadcopter.yaml", [31, 25, 41, 25], 4, 3))
+            problems.append(("quadcopter 31x25x41x25", "quadcopter.yaml", [31, 25, 41, 25], 3))
+    settings = [s for s in args.settings.split(",") if s]
+    load0 = os.getloadavg()[0]
+    t0 = time.time()
     rows = []
-    for name, cfg, shape, hj_steps, our_steps in problems:
-        print(name, flush=True)
-        rows += bench_problem(name, cfg, shape, ("very_high", "low"), hj_steps, our_steps, 3, precisions)
+    for name, cfg, shape, nsteps in problems:
+        print(f"[threads {n}] {name}", flush=True)
+        problem = load(cfg, shape)
+        for acc in settings:
+            rows += bench_setting(name, problem, acc, nsteps, args.rounds, precisions, n)
     kernel = None
     if args.kernel_run:
         kernel = kernel_run([int(s) for s in args.kernel_shape.split(",")], args.kernel_accuracy,
@@ -300,19 +376,87 @@ def main() -> None:
         print(f"  -> kernel {kernel['kernel']} of {kernel['cells']} cells at t={kernel['t_final']} s "
               f"({'stable' if kernel['stable'] else 'eroded to 0' if kernel['kernel'] == 0 else 'still changing'}), "
               f"{kernel['wall_s']} s wall", flush=True)
-    print(f"load average at the end {os.getloadavg()[0]:.2f}\n")
-    print("| problem | cells | setting | hj dtype | hj s/step | ours s/step | ours/hj | hj µs/H | ours µs/H "
-          "| hj compile s | max abs dV, 1 step |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    return {"threads": n, "rows": rows, "kernel_run": kernel, "cpus": sorted(os.sched_getaffinity(0)),
+            "numba_threads": numba.get_num_threads(), "xla_flags": os.environ.get("XLA_FLAGS", ""),
+            "load_average_start": load0, "load_average_end": os.getloadavg()[0],
+            "wall_s": round(time.time() - t0, 1)}
+
+
+def print_table(rows) -> None:
+    print("| problem | cells | setting (ours) | threads | hj dtype (ours float64) | hj ms/step | ours ms/step "
+          "| ours/hj, median of ratios | ours/hj, ratio of minima | hj µs/H | ours µs/H | hj compile s "
+          "| max abs dV, 1 step |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
-        print(f"| {r['problem']} | {r['cells']:,d} | {r['setting']} ({r['ours']}) | {r['hj_dtype']} "
-              f"| {r['hj_step_s']:.3g} | {r['our_step_s']:.3g} | {r['ratio_ours_over_hj']:.2f} "
+        print(f"| {r['problem']} | {r['cells']:,d} | {r['setting']} ({r['ours']}) | {r['threads']} | {r['hj_dtype']} "
+              f"| {r['hj_step_s'] * 1e3:.3g} | {r['our_step_s'] * 1e3:.3g} "
+              f"| {r['ours_over_hj_median_of_ratios']:.2f} | {r['ours_over_hj_ratio_of_minima']:.2f} "
               f"| {r['hj_us_per_h']:.3g} | {r['our_us_per_h']:.3g} | {r['hj_compile_s']} "
               f"| {r['max_abs_dV_one_step']:.1e} |")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--quick", action="store_true", help="cruise 75x75 only (smoke run)")
+    ap.add_argument("--no-quad", action="store_true", help="skip quadcopter 31x25x41x25")
+    ap.add_argument("--x64", action="store_true", help="also time hj_reachability in float64")
+    ap.add_argument("--threads", default="1,2", help="comma-separated thread counts, one process each")
+    ap.add_argument("--rounds", type=int, default=5, help="interleaved rounds per problem and setting")
+    ap.add_argument("--settings", default="very_high,weno5_rk1,low",
+                    help=f"comma-separated, of {sorted(SETTINGS)}")
+    ap.add_argument("--kernel-run", action="store_true",
+                    help="also run hj 'low' to a stable kernel on quadcopter (--kernel-shape), in the first process")
+    ap.add_argument("--kernel-shape", default="31,25,41,25")
+    ap.add_argument("--kernel-accuracy", default="low", choices=sorted(SETTINGS))
+    ap.add_argument("--kernel-alpha", default="hj", choices=("hj", "march"),
+                    help="dissipation of the kernel run: hj's default partial_max_magnitudes or our alpha")
+    ap.add_argument("--json", help="write the rows to this JSON file")
+    ap.add_argument("--child", type=int, default=None, help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    for s in args.settings.split(","):
+        if s and s not in SETTINGS:
+            ap.error(f"--settings: unknown {s!r}; choose from {sorted(SETTINGS)}")
+    if args.child is not None:
+        out = child(args)
+        with open(args.json, "w") as fh:
+            json.dump(out, fh)
+        return
+    threads = [int(n) for n in args.threads.split(",") if n]
+    cpus = sorted(os.sched_getaffinity(0))
+    if max(threads) > len(cpus):
+        ap.error(f"--threads: {max(threads)} > the {len(cpus)} CPUs this process may use")
+    commit = subprocess.run(["git", "-C", ROOT, "rev-parse", "--short", "HEAD"], capture_output=True,
+                            text=True).stdout.strip()
+    dirty = bool(subprocess.run(["git", "-C", ROOT, "status", "--porcelain", "--untracked-files=no"],
+                                capture_output=True, text=True).stdout.strip())
+    procs = []
+    for i, n in enumerate(threads):
+        with tempfile.NamedTemporaryFile(suffix=".json", delete=False) as fh:
+            tmp = fh.name
+        cmd = [sys.executable, os.path.abspath(__file__), "--child", str(n), "--json", tmp,
+               "--rounds", str(args.rounds), "--settings", args.settings]
+        cmd += [f for f, on in (("--quick", args.quick), ("--no-quad", args.no_quad), ("--x64", args.x64)) if on]
+        if args.kernel_run and i == 0:
+            cmd += ["--kernel-run", "--kernel-shape", args.kernel_shape, "--kernel-accuracy", args.kernel_accuracy,
+                    "--kernel-alpha", args.kernel_alpha]
+        subprocess.run(cmd, env=thread_env(n), check=True,
+                       preexec_fn=lambda n=n: os.sched_setaffinity(0, cpus[:n]))
+        with open(tmp) as fh:
+            procs.append(json.load(fh))
+        os.unlink(tmp)
+    rows = [r for p in procs for r in p["rows"]]
+    print()
+    for p in procs:
+        print(f"threads {p['threads']}: CPUs {p['cpus']}, numba threads {p['numba_threads']}, "
+              f"XLA_FLAGS {p['xla_flags']!r}, load average {p['load_average_start']:.2f} -> "
+              f"{p['load_average_end']:.2f}, {p['wall_s']} s")
+    print(f"commit {commit}{' (work tree modified)' if dirty else ''}, {len(cpus)} CPUs\n")
+    print_table(rows)
     if args.json:
         with open(args.json, "w") as fh:
-            json.dump({"rows": rows, "kernel_run": kernel, "jax": jax.__version__,
-                       "hj_reachability": hj.__version__}, fh, indent=1)
+            json.dump({"rows": rows, "processes": [{k: v for k, v in p.items() if k != "rows"} for p in procs],
+                       "jax": jax.__version__, "hj_reachability": hj.__version__, "commit": commit,
+                       "dirty": dirty, "cpus": len(cpus), "argv": sys.argv[1:]}, fh, indent=1)
 
 
 if __name__ == "__main__":

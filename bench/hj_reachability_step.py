@@ -2,6 +2,7 @@
 
     make bench-hj                                   # separate .venv-bench (requirements-bench.txt), then this
     .venv-bench/bin/python bench/hj_reachability_step.py [--quick] [--x64] [--threads 1,2] [--rounds 5] [--json F]
+    .venv-bench/bin/python bench/hj_reachability_step.py --x64 --problems quad --rounds 9   # the 4-D grid only
 
 For cruise 75x75 and 201x201 and quadcopter 31x25x41x25 (config/cruise.yaml,
 config/quadcopter.yaml: same lo/hi/shape/periodic axes, same parameters, linear
@@ -339,6 +340,20 @@ def kernel_run(shape, accuracy="low", chunk=0.1, t_max=10.0, stable_for=1.0, mar
             "history": history, "alpha": "march" if march_alpha else "hj default"}
 
 
+#: --problems key -> (name, config, grid shape, steps per round)
+PROBLEMS = {"cruise75": ("cruise 75x75", "cruise.yaml", [75, 75], 20),
+            "cruise201": ("cruise 201x201", "cruise.yaml", [201, 201], 10),
+            "quad": ("quadcopter 31x25x41x25", "quadcopter.yaml", [31, 25, 41, 25], 3)}
+
+
+def selected_problems(args) -> list[str]:
+    if args.problems:
+        return [k for k in args.problems.split(",") if k]
+    if args.quick:
+        return ["cruise75"]
+    return ["cruise75", "cruise201"] + ([] if args.no_quad else ["quad"])
+
+
 def thread_env(n: int) -> dict:
     """Environment of a child process limited to n threads (set before numba and jax import)."""
     env = dict(os.environ, NUMBA_NUM_THREADS=str(n), OMP_NUM_THREADS=str(n))
@@ -355,11 +370,7 @@ def child(args) -> dict:
           f"numba threads {numba.get_num_threads()}, CPUs {sorted(os.sched_getaffinity(0))}, "
           f"XLA_FLAGS {os.environ.get('XLA_FLAGS', '')!r}, load average {os.getloadavg()[0]:.2f}", flush=True)
     precisions = (False, True) if args.x64 else (False,)
-    problems = [("cruise 75x75", "cruise.yaml", [75, 75], 20)]
-    if not args.quick:
-        problems.append(("cruise 201x201", "cruise.yaml", [201, 201], 10))
-        if not args.no_quad:
-            problems.append(("quadcopter 31x25x41x25", "quadcopter.yaml", [31, 25, 41, 25], 3))
+    problems = [PROBLEMS[k] for k in selected_problems(args)]
     settings = [s for s in args.settings.split(",") if s]
     load0 = os.getloadavg()[0]
     t0 = time.time()
@@ -399,6 +410,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="cruise 75x75 only (smoke run)")
     ap.add_argument("--no-quad", action="store_true", help="skip quadcopter 31x25x41x25")
+    ap.add_argument("--problems", default=None,
+                    help="comma-separated, of cruise75,cruise201,quad (overrides --quick and --no-quad)")
     ap.add_argument("--x64", action="store_true", help="also time hj_reachability in float64")
     ap.add_argument("--threads", default="1,2", help="comma-separated thread counts, one process each")
     ap.add_argument("--rounds", type=int, default=5, help="interleaved rounds per problem and setting")
@@ -416,6 +429,9 @@ def main() -> None:
     for s in args.settings.split(","):
         if s and s not in SETTINGS:
             ap.error(f"--settings: unknown {s!r}; choose from {sorted(SETTINGS)}")
+    for k in selected_problems(args):
+        if k not in PROBLEMS:
+            ap.error(f"--problems: unknown {k!r}; choose from {sorted(PROBLEMS)}")
     if args.child is not None:
         out = child(args)
         with open(args.json, "w") as fh:
@@ -436,6 +452,8 @@ def main() -> None:
         cmd = [sys.executable, os.path.abspath(__file__), "--child", str(n), "--json", tmp,
                "--rounds", str(args.rounds), "--settings", args.settings]
         cmd += [f for f, on in (("--quick", args.quick), ("--no-quad", args.no_quad), ("--x64", args.x64)) if on]
+        if args.problems:
+            cmd += ["--problems", args.problems]
         if args.kernel_run and i == 0:
             cmd += ["--kernel-run", "--kernel-shape", args.kernel_shape, "--kernel-accuracy", args.kernel_accuracy,
                     "--kernel-alpha", args.kernel_alpha]

@@ -126,6 +126,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--start", choices=("l", "neural", "both"), default="l")
     ap.add_argument("--shape", default=None, help="grid shape, e.g. 31,25,41,25 (default: the config's)")
+    ap.add_argument("--time-step", choices=("uniform", "local"), default=None,
+                    help="our solvers' solver.time_step (default: the config's; hj has uniform steps only)")
     ap.add_argument("--engines", default="march,global,hj", help="comma-separated subset of march,global,hj")
     ap.add_argument("--chunk", type=float, default=0.1,
                     help="hj: simulated seconds per chunk (rounded to a whole number of CFL steps)")
@@ -137,6 +139,7 @@ def main() -> None:
     ap.add_argument("--hj-max-time", type=float, default=60.0, help="hj: cap in simulated seconds")
     ap.add_argument("--hj-max-wall", type=float, default=1800.0, help="hj: cap in wall seconds")
     ap.add_argument("--json", help="write the results (without the kernels) to this JSON file")
+    ap.add_argument("--kernels-out", help="write every engine's kernel mask to this .npz (keys START_ENGINE)")
     args = ap.parse_args()
     if args.tol is not None and args.tol < 0:
         args.tol = None
@@ -150,11 +153,13 @@ def main() -> None:
     print(f"jax {jax.__version__}, hj_reachability {hj.__version__}, numba threads {numba.get_num_threads()}, "
           f"CPUs {sorted(os.sched_getaffinity(0))}, load average {os.getloadavg()[0]:.2f}, "
           f"commit {commit}{' (work tree modified)' if dirty else ''}", flush=True)
-    out = []
+    out, kernels = [], {}
     for start in (("l", "neural") if args.start == "both" else (args.start,)):
         problem = RefineProblem.from_file(os.path.join(hjs.ROOT, "config", CONFIGS[start]))
         if args.shape:
             problem = problem.with_overrides(grid_shape=[int(n) for n in args.shape.split(",")])
+        if args.time_step:
+            problem = problem.with_overrides(time_step=args.time_step)
         shape = "x".join(map(str, problem.grid.shape))
         s = problem.settings
         print(f"from {start} ({CONFIGS[start]}), {shape}: {s.scheme}+RK{s.rk_order}, cfl {s.cfl}, "
@@ -165,6 +170,7 @@ def main() -> None:
         res = {}
         for e in engines:
             res[e] = run_hj(problem, v0, args) if e == "hj" else run_ours(problem, v0, e)
+        kernels.update({f"{start}_{e}": r["kernel"] for e, r in res.items()})
         ious = {}
         names = list(res)
         for i, a in enumerate(names):
@@ -188,6 +194,8 @@ def main() -> None:
                   f"| {r['hamiltonians']:,d} | {r['kernel_cells']:,d} |")
     for row in out:
         print(f"{row['start']}: " + ", ".join(f"IoU {k} {v['iou']:.5f}" for k, v in row["iou"].items()))
+    if args.kernels_out:
+        np.savez_compressed(args.kernels_out, **kernels)
     if args.json:
         with open(args.json, "w") as fh:
             json.dump({"rows": out, "commit": commit, "dirty": dirty, "argv": sys.argv[1:], "jax": jax.__version__,

@@ -11,7 +11,10 @@ where the fallback planner runs: lookahead 0.6 s, the default), plus the fallbac
 more with ``hold_time 0`` (continuous-time constraint only), side by side.
 Target: p99 <= 0.5 ms. Times are measured, never asserted.
 
-    PYTHONPATH=. .venv/bin/python bench/filter_compute.py [--n 20000]
+    PYTHONPATH=. .venv/bin/python bench/filter_compute.py [--n 20000] [--results]
+
+``--results`` writes bench/results/filter_compute.json (bench/results.py), the source of the
+filter-call table in docs/benchmarks.md.
 """
 from __future__ import annotations
 
@@ -52,7 +55,9 @@ def main() -> int:
     ap.add_argument("--hold-time", type=float, default=0.03, help="FilterConfig.hold_time of the runs (s)")
     ap.add_argument("--repeat", type=int, default=3, help="runs per backend; the lowest p50/p99 are shown "
                     "(other processes on a shared 2-core machine inflate single runs)")
+    ap.add_argument("--results", action="store_true", help="write bench/results/filter_compute.json")
     args = ap.parse_args()
+    rows_out = []
     problem = RefineProblem.from_file(str(Path(__file__).resolve().parent.parent / "config" / "cruise.yaml"))
     vg = problem.value_grid(problem.solve())
     rng = np.random.default_rng(0)
@@ -91,6 +96,15 @@ def main() -> int:
         for name, (size, p50, p99, mx) in stats.items():
             print(f"{backend:<13}{name:<22}{size:>8}{p50:>11.1f}{p99:>11.1f}{mx:>11.1f}  "
                   f"{'yes' if p99 <= 500 else 'NO'}")
+            rows_out.append([backend, name, int(size), round(p50, 1), round(p99, 1), round(mx, 1)])
+    if args.results:
+        from bench.results import write_results
+
+        path = write_results("filter_compute", {"calls": {
+            "columns": ["QP path", "mix", "calls", "p50 [µs]", "p99 [µs]", "max [µs]"], "rows": rows_out}},
+            notes=f"best of {args.repeat} runs; {args.n} kernel states, {len(Xout)} box states, "
+                  f"hold_time {args.hold_time:g} s unless the mix says otherwise")
+        print(f"wrote {path}")
     return 0
 
 

@@ -4,6 +4,7 @@
     .venv/bin/python bench/obstacle_rerefine.py --grid 41,41,32            # quicker
     .venv/bin/python bench/obstacle_rerefine.py --value-cap none           # without the config's value cap
     .venv/bin/python bench/obstacle_rerefine.py --skip-global              # warm march and march from l only
+    .venv/bin/python bench/obstacle_rerefine.py --results                  # + bench/results/obstacle_rerefine.json
 
 The grid in use is the march's certified result for the config's obstacles; the refiner certified it
 (and keeps its certifier, :class:`~march_ros.certificate.IncrementalCertifier`), and the filter's
@@ -115,6 +116,8 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=3,
                     help="runs of the warm march and its hand-over (the best and the median are reported)")
     ap.add_argument("--json")
+    ap.add_argument("--results", action="store_true",
+                    help="write bench/results/obstacle_rerefine.json (the source of docs/benchmarks.md's table)")
     args = ap.parse_args()
     shape = [int(s) for s in args.grid.split(",")]
     cfg = RefineProblem.from_file(os.path.join(ROOT, "config", "unicycle.yaml")).config
@@ -218,6 +221,30 @@ def main() -> None:
         for b in labels[i + 1:]:
             out[f"iou_{a}_{b}"] = round(kernel_iou(masks[a], masks[b]), 5)
     print(json.dumps(out, indent=1))
+    if args.results:
+        from bench.results import write_results
+
+        names = {"march_warm": "march warm-started from the grid in use", "march_from_l": "march from the new l",
+                 "global_warm": "global warm-started from min(V_current, l_new)"}
+        solvers = [[names[label], row["H"], round(row["H"] / max(warm["H"], 1), 1), row["iterations"],
+                    row.get("to_certified_grid_best_s", row["to_certified_grid_s"]),
+                    round(row["to_certified_grid_s"] / max(warm["to_certified_grid_s"], 1e-9), 1),
+                    row["certificate_evaluated"], row["kernel"], row["certified"]]
+                   for label, row in rows.items()]
+        path = write_results("obstacle_rerefine", {
+            "solvers": {"columns": ["solver", "Hamiltonians", "H / warm march", "iterations",
+                                    "to a certified grid [s]", "time / warm march", "certificate: cells evaluated",
+                                    "kernel cells", "certified"], "rows": solvers},
+            "warm_march": {"columns": ["to a certified grid, best [s]", "median [s]", "in the filter, best [s]",
+                                       "median [s]", "runs", "kernel IoU march from l", "kernel IoU global"],
+                           "rows": [[warm["to_certified_grid_best_s"], warm["to_certified_grid_median_s"],
+                                     warm["to_filter_best_s"], warm["to_filter_median_s"], warm["repeats"],
+                                     out.get("iou_march_warm_march_from_l", ""),
+                                     out.get("iou_march_warm_global_warm", "")]]}},
+            notes=f"grid {shape}, value_cap {base.settings.value_cap}; the grid in use: {current.hamiltonians:,d} H, "
+                  f"kernel {current.kernel_cells:,d}; a box appears; the warm march's times are the best of "
+                  f"{warm['repeats']} runs (the median in the second table), the others one run each")
+        print(f"wrote {path}")
     if args.json:
         os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
         with open(args.json, "w") as fh:

@@ -1,0 +1,73 @@
+"""Benchmark results as files: what a run measured, with the command, the commit and the machine.
+
+A benchmark run with ``--results`` writes ``bench/results/<name>.json``::
+
+    {"name": ..., "command": "...", "commit": "abc1234", "dirty": false, "machine": "...",
+     "load_average": 1.2, "date": "2026-12-21T18:00:00Z", "notes": "...",
+     "tables": {"<table>": {"columns": [...], "rows": [[...], ...]}}}
+
+``scripts/render_benchmarks.py`` writes every ``<!-- results: <name>/<table> -->`` block of
+docs/benchmarks.md from those files, and ``test/project/test_benchmarks_page.py`` fails when a
+block differs from its file. No ROS imports.
+"""
+from __future__ import annotations
+
+import datetime
+import json
+import os
+import platform
+import shlex
+import subprocess
+import sys
+from pathlib import Path
+
+__all__ = ["RESULTS_DIR", "machine", "git_commit", "write_results", "load_results"]
+
+ROOT = Path(__file__).resolve().parent.parent
+RESULTS_DIR = ROOT / "bench" / "results"
+
+
+def machine() -> str:
+    """``<cpu model>, <n> cores, <system>`` of this machine."""
+    model = platform.processor() or ""
+    try:
+        with open("/proc/cpuinfo") as fh:
+            for line in fh:
+                if line.startswith("model name"):
+                    model = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    return f"{model or 'unknown CPU'}, {os.cpu_count()} cores, {platform.system()}"
+
+
+def git_commit() -> tuple[str, bool]:
+    """(short commit of the checkout, whether tracked files differ from it); ('unknown', True) outside git."""
+    try:
+        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True,
+                                text=True, check=True).stdout.strip()
+        dirty = bool(subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=ROOT,
+                                    capture_output=True, text=True, check=True).stdout.strip())
+        return commit, dirty
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown", True
+
+
+def write_results(name: str, tables: dict, notes: str = "", argv: list[str] | None = None) -> Path:
+    """Write ``bench/results/<name>.json`` (see the module docstring); returns its path."""
+    commit, dirty = git_commit()
+    argv = sys.argv if argv is None else argv
+    script = os.path.relpath(os.path.abspath(argv[0]), ROOT) if argv else name
+    doc = {"name": name, "command": shlex.join([".venv/bin/python", script, *argv[1:]]), "commit": commit,
+           "dirty": dirty, "machine": machine(), "load_average": round(os.getloadavg()[0], 2),
+           "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"), "notes": notes,
+           "tables": tables}
+    RESULTS_DIR.mkdir(parents=True, exist_ok=True)
+    path = RESULTS_DIR / f"{name}.json"
+    path.write_text(json.dumps(doc, indent=1) + "\n")
+    return path
+
+
+def load_results(name: str) -> dict:
+    """The results file ``bench/results/<name>.json``."""
+    return json.loads((RESULTS_DIR / f"{name}.json").read_text())

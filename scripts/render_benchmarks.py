@@ -1,0 +1,71 @@
+"""Write the result blocks of docs/benchmarks.md from bench/results/*.json (bench/results.py).
+
+A block is::
+
+    <!-- results: filter_compute/calls -->
+    ...generated: the command, commit, machine, load, then the table...
+    <!-- end results -->
+
+    .venv/bin/python scripts/render_benchmarks.py           # rewrite the blocks
+    .venv/bin/python scripts/render_benchmarks.py --check   # exit 1 if a block is out of date
+"""
+from __future__ import annotations
+
+import argparse
+import re
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from bench.results import load_results  # noqa: E402
+
+PAGE = ROOT / "docs" / "benchmarks.md"
+BLOCK = re.compile(r"(<!-- results: ([\w.-]+)/([\w.-]+) -->\n)(.*?)(<!-- end results -->)", re.S)
+
+
+def _cell(v) -> str:
+    if isinstance(v, float):
+        return f"{v:,.4g}" if abs(v) < 1e4 else f"{v:,.0f}"
+    if isinstance(v, int) and not isinstance(v, bool):
+        return f"{v:,d}"
+    return str(v).replace("|", "\\|")
+
+
+def render_block(name: str, table: str) -> str:
+    """The Markdown of one block (without its markers)."""
+    doc = load_results(name)
+    t = doc["tables"][table]
+    head = (f"`{doc['command']}` at commit {doc['commit']}{' (with local changes)' if doc['dirty'] else ''}, "
+            f"{doc['date'][:10]}, {doc['machine']}, load average {doc['load_average']:g} at the end"
+            + (f". {doc['notes']}" if doc.get("notes") else "") + ":")
+    lines = [head, "", "| " + " | ".join(t["columns"]) + " |", "|" + "---|" * len(t["columns"])]
+    lines += ["| " + " | ".join(_cell(v) for v in row) + " |" for row in t["rows"]]
+    return "\n".join(lines) + "\n"
+
+
+def rendered_page(text: str) -> str:
+    """``text`` with every block rewritten from its results file."""
+    return BLOCK.sub(lambda m: m.group(1) + render_block(m.group(2), m.group(3)) + m.group(5), text)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--check", action="store_true")
+    args = ap.parse_args()
+    text = PAGE.read_text()
+    new = rendered_page(text)
+    if new == text:
+        print("docs/benchmarks.md: result blocks up to date")
+        return 0
+    if args.check:
+        print("docs/benchmarks.md: result blocks out of date; run scripts/render_benchmarks.py")
+        return 1
+    PAGE.write_text(new)
+    print("docs/benchmarks.md: result blocks rewritten")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -228,12 +228,13 @@ def main() -> None:
                  "global_warm": "global warm-started from min(V_current, l_new)"}
         solvers = [[names[label], row["H"], round(row["H"] / max(warm["H"], 1), 1), row["iterations"],
                     row.get("to_certified_grid_best_s", row["to_certified_grid_s"]),
-                    round(row["to_certified_grid_s"] / max(warm["to_certified_grid_s"], 1e-9), 1),
+                    round(row.get("to_certified_grid_best_s", row["to_certified_grid_s"])
+                          / max(warm["to_certified_grid_best_s"], 1e-9), 1),
                     row["certificate_evaluated"], row["kernel"], row["certified"]]
                    for label, row in rows.items()]
         path = write_results("obstacle_rerefine", {
             "solvers": {"columns": ["solver", "Hamiltonians", "H / warm march", "iterations",
-                                    "to a certified grid [s]", "time / warm march", "certificate: cells evaluated",
+                                    "to a certified grid [s]", "time / warm march (best)", "certificate: cells evaluated",
                                     "kernel cells", "certified"], "rows": solvers},
             "warm_march": {"columns": ["to a certified grid, best [s]", "median [s]", "in the filter, best [s]",
                                        "median [s]", "runs", "kernel IoU march from l", "kernel IoU global"],

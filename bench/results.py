@@ -41,13 +41,18 @@ def machine() -> str:
     return f"{model or 'unknown CPU'}, {os.cpu_count()} cores, {platform.system()}"
 
 
+#: the folders whose files decide what a benchmark measures (a change elsewhere, e.g. docs, is not "dirty")
+CODE = ("march_ros", "bench", "config", "scripts", "setup.py", "requirements.txt")
+
+
 def git_commit() -> tuple[str, bool]:
-    """(short commit of the checkout, whether tracked files differ from it); ('unknown', True) outside git."""
+    """(short commit of the checkout, whether the tracked files of :data:`CODE` differ from it); ('unknown',
+    True) outside git."""
     try:
         commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True,
                                 text=True, check=True).stdout.strip()
-        dirty = bool(subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=ROOT,
-                                    capture_output=True, text=True, check=True).stdout.strip())
+        dirty = bool(subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", *CODE],
+                                    cwd=ROOT, capture_output=True, text=True, check=True).stdout.strip())
         return commit, dirty
     except (OSError, subprocess.CalledProcessError):
         return "unknown", True

@@ -107,6 +107,29 @@ def _request(shape=(), scheme="", solver="", eps=0.0, force=False, cls=RefineSrv
     return req
 
 
+def _action_client(node, executor, proc, timeout=60.0):
+    """An ActionClient of ``/refiner/refine`` whose goal requests are known to reach the server and be answered:
+    ``wait_for_server`` only says the client discovered the server, and a goal sent while the server's side is
+    still matching the client is dropped by DDS (no answer, ever). An invalid goal (answered at once with
+    INVALID_REQUEST, no state) is sent until one answer arrives."""
+    ac = ActionClient(node, RefineAction, "/refiner/refine")
+    assert ac.wait_for_server(timeout_sec=30), proc.log_text()[-3000:]
+    deadline = time.monotonic() + timeout
+    while True:
+        fut = ac.send_goal_async(_request(scheme="bogus", cls=RefineAction.Goal))
+        resend = time.monotonic() + 5.0
+        while not fut.done() and time.monotonic() < resend:
+            executor.spin_once(timeout_sec=0.05)
+            assert proc.alive(), f"refiner died:\n{proc.log_text()[-4000:]}"
+        if fut.done():
+            gh = fut.result()
+            if gh.accepted:
+                res = _wait(executor, gh.get_result_async(), proc)
+                assert res.result.error_code == R.INVALID_REQUEST, res.result.error_msg
+            return ac
+        assert time.monotonic() < deadline, f"no goal answered within {timeout} s:\n{proc.log_text()[-3000:]}"
+
+
 def _call(node, executor, proc, req, timeout=60.0):
     cli = node.create_client(RefineSrv, "/refiner/refine")
     try:
@@ -251,8 +274,7 @@ def test_action_feedback_cancel_and_busy_goal(launch_node, rclpy_node, tmp_path)
     proc = _start(launch_node, tmp_path / "grids", topic)
     proc.wait_for_log(r"published value grid", timeout=60)
     node, executor = rclpy_node
-    ac = ActionClient(node, RefineAction, "/refiner/refine")
-    assert ac.wait_for_server(timeout_sec=30)
+    ac = _action_client(node, executor, proc)
 
     feedback = []
     goal = _request(force=True, cls=RefineAction.Goal)
@@ -331,8 +353,7 @@ def test_failed_refinements_keep_last_good_grid(launch_node, rclpy_node, tmp_pat
     assert resp.problem_hash == RefineProblem.from_file(str(empty)).problem_hash()
     assert not (tmp_path / "grids" / f"{resp.problem_hash}.npz").exists()
     # the action says the same
-    ac = ActionClient(node, RefineAction, "/refiner/refine")
-    assert ac.wait_for_server(timeout_sec=30)
+    ac = _action_client(node, executor, proc)
     gh = _wait(executor, ac.send_goal_async(_request(cls=RefineAction.Goal)), proc)
     res = _wait(executor, gh.get_result_async(), proc)
     assert res.status == GoalStatus.STATUS_ABORTED and res.result.error_code == R.NO_VALID_CBF

@@ -56,15 +56,22 @@ def test_cell_sampling_stays_inside_the_kernel(grid):
         sample_kernel_cells(vg, 10, margin=1e3)
 
 
-def test_monte_carlo_filter_keeps_every_upright_start_safe(grid):
+def _with_and_without_filter(grid, label: str, n: int, seed: int, region=None):
+    """``n`` kernel starts (seed ``seed``), each driven by the nominal with and without the filter; prints the
+    counts and returns (starts, unfiltered, filtered)."""
     vg, path = grid
-    starts = sample_kernel_cells(vg, N_STARTS, seed=1, margin=MARGIN, region=UPRIGHT)
-    phases = np.random.default_rng(2).uniform(0.0, 8.0, N_STARTS)
+    starts = sample_kernel_cells(vg, n, seed=seed, margin=MARGIN, region=region)
+    phases = np.random.default_rng(seed + 1).uniform(0.0, 8.0, n)
     off = simulate_quadcopter_unfiltered(vg, starts, phases, STEPS, DT)
     on = simulate_quadcopter_filtered_parallel(path, starts, phases, STEPS, DT, {"gamma": 1.0}, workers=2)
-    print(f"\nquadcopter Monte Carlo (upright kernel) {N_STARTS} starts x {STEPS} steps: violations without "
-          f"filter {off['violating_starts']}, with filter {on['violating_starts']}; filtered z in "
+    print(f"\nquadcopter Monte Carlo ({label}) {n} starts x {STEPS} steps: violations without filter "
+          f"{off['violating_starts']}, with filter {on['violating_starts']}; filtered z in "
           f"[{on['min_z'].min():.4f}, {on['max_z'].max():.4f}]; decisions {on['reasons']}")
+    return starts, off, on
+
+
+def test_monte_carlo_filter_keeps_every_upright_start_safe(grid):
+    starts, off, on = _with_and_without_filter(grid, "upright kernel", N_STARTS, 1, UPRIGHT)
     assert off["violating_starts"] > N_STARTS // 2       # the nominal law is really unsafe
     assert on["violating_starts"] == 0, starts[np.flatnonzero(on["violating"])[:5]]
     assert on["min_z"].min() >= 1.0 and on["max_z"].max() <= 9.0
@@ -77,14 +84,7 @@ def test_whole_kernel_monte_carlo_no_violation_with_the_lookahead_fallback(grid)
 
     The >= 1000-start version of this run (and the one-step fallback beside it) is
     bench/quadcopter_monte_carlo.py; numbers in the README."""
-    vg, path = grid
-    starts = sample_kernel_cells(vg, N_WHOLE, seed=5, margin=MARGIN)
-    phases = np.random.default_rng(6).uniform(0.0, 8.0, N_WHOLE)
-    off = simulate_quadcopter_unfiltered(vg, starts, phases, STEPS, DT)
-    on = simulate_quadcopter_filtered_parallel(path, starts, phases, STEPS, DT, {"gamma": 1.0}, workers=2)
-    print(f"\nquadcopter Monte Carlo (whole kernel) {N_WHOLE} starts: violations without filter "
-          f"{off['violating_starts']}, with filter {on['violating_starts']}; filtered z in "
-          f"[{on['min_z'].min():.4f}, {on['max_z'].max():.4f}]; decisions {on['reasons']}")
+    starts, off, on = _with_and_without_filter(grid, "whole kernel", N_WHOLE, 5)
     assert off["violating_starts"] > 0.9 * N_WHOLE
     inverted = np.abs(starts[:, 2]) >= 2.0
     assert inverted.sum() > 0.1 * N_WHOLE                 # the sample really holds inverted states

@@ -57,7 +57,8 @@ class Parameter:
     """One node parameter.
 
     ``default`` None means "unset" (the parameter is optional; ``kind`` must be
-    given). Range limits apply to a number, and to every entry of a list.
+    given). Range limits apply to a number, and to every entry of a list;
+    ``length`` is the number of entries a list must have.
     ``check(value)`` (optional) raises ValueError with the text after
     ``parameter <name>:`` for what the generic limits cannot say.
     ``applies`` says when a change takes effect ("at once", "at configure", ...).
@@ -73,6 +74,7 @@ class Parameter:
     maximum: float | None = None
     choices: tuple = ()
     nonempty: bool = False
+    length: int | None = None
     read_only: bool = False
     example: Any = None
     applies: str = ""
@@ -132,6 +134,8 @@ class Parameter:
                 return None
             if not out and self.nonempty:
                 raise ValueError(f"parameter {self.name}: must not be empty, e.g. {self.hint()}")
+            if self.length is not None and len(out) != self.length:
+                raise ValueError(f"parameter {self.name}: needs {self.length} entries, got {len(out)}: {out}")
         else:
             out = self._scalar(self.name, self.kind, value)
             if self.kind == "str":
@@ -169,6 +173,8 @@ class Parameter:
             parts.append(f"<= {self.maximum:g}")
         if self.nonempty:
             parts.append("not empty")
+        if self.length is not None:
+            parts.append(f"{self.length} entries")
         return ", ".join(parts)
 
 
@@ -202,15 +208,14 @@ EXECUTOR = Parameter(
 class ParameterSchema:
     """The parameters of one node, in the order they are documented."""
 
-    def __init__(self, node_name: str, parameters: Iterable[Parameter], summary: str = "",
-                 params_file: str = "", notes: str = "", applies: str = "", retired: dict | None = None):
+    def __init__(self, node_name: str, parameters: Iterable[Parameter], params_file: str = "", notes: str = "",
+                 applies: str = "", retired: dict | None = None):
         """``applies``: when a change takes effect for every parameter that does not say it itself (e.g.
         "at start" for a node that reads its parameters once). ``retired``: name -> what to do instead, for
         parameters the node no longer has; an override of one is a warning, not an error."""
         self.node_name = node_name
         self.parameters = [p if p.applies or not applies else replace(p, applies=applies) for p in parameters]
         self.retired = dict(retired or {})
-        self.summary = summary
         self.params_file_path = params_file
         self.notes = notes
         names = [p.name for p in self.parameters]

@@ -1,10 +1,7 @@
-"""Parameter checks shared by the nodes: typed declaration, unknown names, params-file sections.
+"""Parameter checks shared by the nodes: unknown names, params-file sections, declaring a schema.
 
-* :func:`typed_param` declares a parameter dynamically typed (so a value of the
-  wrong type never kills the node at declaration) and converts it to the type of
-  its default: an int where a float is expected is accepted and converted; a
-  string, a bool where a number is expected, or a non-finite number raises
-  ValueError naming the parameter.
+* :func:`declare_checked` declares a node's
+  :class:`~march_ros.nodes.parameter_schema.ParameterSchema` and returns the validated values.
 * :func:`unknown_parameters` lists the overrides given to a node (``-p`` or a
   params file section for it) that it does not declare, with close matches:
   ``gama`` -> "did you mean 'gamma'".
@@ -17,61 +14,12 @@ declaring its parameters. rclpy is not imported here (the node is passed in).
 from __future__ import annotations
 
 import difflib
-import math
 import sys
 
-__all__ = ["typed_param", "unknown_parameters", "params_file_problems", "check_node_parameters",
-           "declare_checked", "coerce"]
+__all__ = ["unknown_parameters", "params_file_problems", "check_node_parameters", "declare_checked"]
 
 #: parameters rclpy itself may receive; never reported as unknown
 _RCLPY_OWN = {"use_sim_time", "start_type_description_service", "start_parameter_event_publisher"}
-
-
-def _num(name, v):
-    if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise ValueError(f"parameter {name}: must be a number, got {v!r} ({type(v).__name__})")
-    v = float(v)
-    if not math.isfinite(v):
-        raise ValueError(f"parameter {name}: must be finite, got {v}")
-    return v
-
-
-def coerce(name: str, value, default):
-    """``value`` converted to the type of ``default`` (int -> float accepted); ValueError names ``name``."""
-    if value is None:
-        return default
-    if isinstance(default, bool):
-        if not isinstance(value, bool):
-            raise ValueError(f"parameter {name}: must be true or false, got {value!r}")
-        return value
-    if isinstance(default, float):
-        return _num(name, value)
-    if isinstance(default, int):
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or float(value) != int(value):
-            raise ValueError(f"parameter {name}: must be an integer, got {value!r}")
-        return int(value)
-    if isinstance(default, str):
-        if not isinstance(value, str):
-            raise ValueError(f"parameter {name}: must be a string, got {value!r}")
-        return value
-    if isinstance(default, (list, tuple)):
-        if isinstance(value, (str, bytes)) or not hasattr(value, "__iter__"):
-            raise ValueError(f"parameter {name}: must be a list, e.g. {list(default)}, got {value!r}")
-        items = list(value)
-        if default and isinstance(default[0], float):
-            return [_num(f"{name}[{i}]", v) for i, v in enumerate(items)]
-        if default and isinstance(default[0], int) and not isinstance(default[0], bool):
-            return [coerce(f"{name}[{i}]", v, 0) for i, v in enumerate(items)]
-        return items
-    return value
-
-
-def typed_param(node, name: str, default, desc: str = ""):
-    """Declare ``name`` dynamically typed and return its value converted to the type of ``default``."""
-    from rcl_interfaces.msg import ParameterDescriptor
-
-    value = node.declare_parameter(name, default, ParameterDescriptor(description=desc, dynamic_typing=True)).value
-    return coerce(name, value, default)
 
 
 def unknown_parameters(node, known) -> list[str]:

@@ -54,11 +54,6 @@ def finish_run(plant, log_file: str, csv_header: str) -> None:
     print("PLANT_SUMMARY " + json.dumps(plant.summary()), flush=True)
 
 
-def _length(x: list, n: int) -> None:
-    if len(x) != n:
-        raise ValueError(f"needs {n} entries, got {len(x)}: {x}")
-
-
 class SimulatedPlant(Node):
     """A plant node; subclasses set the class attributes and implement configure and step."""
 
@@ -83,12 +78,11 @@ class SimulatedPlant(Node):
     @classmethod
     def schema(cls) -> ParameterSchema:
         """The node's parameters: the plants' common ones, then :attr:`MODEL_PARAMETERS`, then the executor."""
-        n = len(cls.INITIAL_STATE)
         return ParameterSchema(cls.NODE_NAME, [
             Parameter("rate", 100.0, "Integration and publishing rate; dt = 1/rate of simulated time", unit="Hz",
                       exclusive_minimum=0.0),
             Parameter("initial_state", list(cls.INITIAL_STATE), cls.INITIAL_STATE_DESC,
-                      check=lambda x: _length(x, n)),
+                      length=len(cls.INITIAL_STATE)),
             Parameter("command_timeout", 0.2, cls.TIMEOUT_DESC, unit="s", exclusive_minimum=0.0),
             Parameter("duration", 0.0, "Simulated time to run; 0 = forever", unit="s", minimum=0.0),
             Parameter("wait_for_command", False, "Hold the initial state until a command arrives"),

@@ -84,8 +84,7 @@ def _extra_obstacles(text: str) -> None:
 SCHEMA = ParameterSchema("unicycle_plant", [
     Parameter("rate", 50.0, "Integration and publishing rate; dt = 1/rate of simulated time", unit="Hz",
               exclusive_minimum=0.0),
-    Parameter("initial_state", [-1.2, 0.0, 0.0], "Initial (x [m], y [m], theta [rad])",
-              check=lambda x: _length(x, 3)),
+    Parameter("initial_state", [-1.2, 0.0, 0.0], "Initial (x [m], y [m], theta [rad])", length=3),
     Parameter("command_timeout", 0.5, "Watchdog: the safe action is held if the last command is older",
               unit="s", exclusive_minimum=0.0),
     Parameter("duration", 0.0, "Simulated time to run; 0 = forever", unit="s", minimum=0.0),
@@ -108,11 +107,6 @@ SCHEMA = ParameterSchema("unicycle_plant", [
     Parameter("child_frame_id", "base_link", "child_frame_id of the odometry (the robot frame)"),
     EXECUTOR,
 ], applies="at start")
-
-
-def _length(x: list, n: int) -> None:
-    if len(x) != n:
-        raise ValueError(f"needs {n} entries, got {len(x)}: {x}")
 
 
 class UnicyclePlant(Node):

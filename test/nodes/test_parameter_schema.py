@@ -61,6 +61,10 @@ def test_lists_unset_values_and_custom_checks():
     w = Parameter("waypoints", [0.0, 0.0], "goals", check=even)
     with pytest.raises(ValueError, match=r"^parameter waypoints: give pairs$"):
         w.convert([1.0])
+    x0 = Parameter("initial_state", [0.0, 50.0], "x0", length=2)
+    assert x0.limits() == "2 entries"
+    with pytest.raises(ValueError, match=r"^parameter initial_state: needs 2 entries, got 3: \[1.0, 2.0, 3.0\]$"):
+        x0.convert([1, 2, 3])
     with pytest.raises(ValueError, match="must be set"):
         Parameter("x", 1.0, "x").convert(None)
 

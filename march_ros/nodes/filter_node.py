@@ -75,8 +75,8 @@ from march_ros.nodes.kernel_slice import KernelSlicePublisher
 from march_ros.nodes.parameter_schema import EXECUTOR, Parameter, ParameterSchema
 from march_ros.nodes.params import check_node_parameters
 from march_ros.nodes.standard_messages import (CONTROL_FIELDS, STATE_FIELDS, UNICYCLE_CONTROL_FIELDS,
-                                               UNICYCLE_STATE_FIELDS, control_to_twist, odometry_to_state,
-                                               parse_fields, twist_to_control)
+                                               UNICYCLE_STATE_FIELDS, control_to_twist, field_problem,
+                                               odometry_to_state, twist_to_control)
 from march_ros.value_grid import ValueGrid
 
 __all__ = ["FilterNode", "GridReceiver", "main", "SCHEMA", "parse_parameters", "check_mappings"]
@@ -97,10 +97,9 @@ def _json_object(text: str) -> None:
 
 def _fields(known):
     def check(value):
-        try:
-            parse_fields(value, "x", known)
-        except ValueError as exc:
-            raise ValueError(str(exc).split("parameter x: ", 1)[-1]) from None
+        problem = field_problem(value, known)
+        if problem:
+            raise ValueError(problem)
     return check
 
 
@@ -195,8 +194,7 @@ def parse_parameters(values: dict):
         "trigger", "rate", "value_grid_topic", "state_topic", "nominal_topic", "command_topic", "status_topic",
         "odom_topic", "cmd_vel_in_topic", "cmd_vel_out_topic", "state_message", "command_message",
         "kernel_slice_topic", "kernel_slice_frame", "kernel_slice_period", "diagnostics_period", "grid_file")}
-    s["state_fields"] = parse_fields(v["state_fields"], "state_fields", STATE_FIELDS)
-    s["control_fields"] = parse_fields(v["control_fields"], "control_fields", CONTROL_FIELDS)
+    s["state_fields"], s["control_fields"] = tuple(v["state_fields"]), tuple(v["control_fields"])  # checked
     cfg = FilterConfig(
         gamma=v["gamma"],
         R_diag=tuple(v["R_diag"]) if v["R_diag"] is not None else None,

@@ -24,7 +24,7 @@ import math
 
 __all__ = ["STATE_FIELDS", "CONTROL_FIELDS", "UNICYCLE_STATE_FIELDS", "UNICYCLE_CONTROL_FIELDS",
            "wrap_angle", "yaw_from_quaternion", "euler_from_quaternion", "quaternion_from_yaw",
-           "parse_fields", "odometry_to_state", "twist_to_control", "control_to_twist", "twist_of"]
+           "field_problem", "parse_fields", "odometry_to_state", "twist_to_control", "control_to_twist", "twist_of"]
 
 _TWIST = ("linear.x", "linear.y", "linear.z", "angular.x", "angular.y", "angular.z")
 #: the state fields an Odometry message offers
@@ -64,19 +64,28 @@ def quaternion_from_yaw(yaw: float) -> tuple[float, float, float, float]:
     return 0.0, 0.0, math.sin(0.5 * yaw), math.cos(0.5 * yaw)
 
 
-def parse_fields(value, name: str, known=STATE_FIELDS, n: int | None = None) -> tuple[str, ...]:
-    """A field mapping checked: a list of known field names without repeats (``n`` of them if given)."""
+def field_problem(value, known=STATE_FIELDS, n: int | None = None) -> str | None:
+    """What is wrong with a field mapping (a list of known field names without repeats, ``n`` of them if
+    given), or None."""
     if isinstance(value, str) or not hasattr(value, "__iter__"):
-        raise ValueError(f"parameter {name}: give a list of field names of {list(known)}, got {value!r}")
-    fields = tuple(str(v) for v in value)
+        return f"give a list of field names of {list(known)}, got {value!r}"
+    fields = [str(v) for v in value]
     bad = [f for f in fields if f not in known]
     if bad:
-        raise ValueError(f"parameter {name}: unknown field(s) {bad}; known: {list(known)}")
+        return f"unknown field(s) {bad}; known: {list(known)}"
     if len(set(fields)) != len(fields):
-        raise ValueError(f"parameter {name}: a field appears twice in {list(fields)}")
+        return f"a field appears twice in {fields}"
     if n is not None and len(fields) != n:
-        raise ValueError(f"parameter {name}: needs {n} fields (one per axis), got {len(fields)}: {list(fields)}")
-    return fields
+        return f"needs {n} fields (one per axis), got {len(fields)}: {fields}"
+    return None
+
+
+def parse_fields(value, name: str, known=STATE_FIELDS, n: int | None = None) -> tuple[str, ...]:
+    """A field mapping checked (:func:`field_problem`); ValueError names the parameter ``name``."""
+    problem = field_problem(value, known, n)
+    if problem:
+        raise ValueError(f"parameter {name}: {problem}")
+    return tuple(str(v) for v in value)
 
 
 def _vector_field(obj, field: str) -> float:

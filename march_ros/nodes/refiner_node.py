@@ -197,11 +197,6 @@ SCHEMA = ParameterSchema(NODE_NAME, [
 """)
 
 
-def check_parameter(name: str, value) -> str | None:
-    """Per-parameter check; returns the reason (naming the parameter and the fix) or None."""
-    return SCHEMA.check(name, value)
-
-
 class RefinerNode(LifecycleNode):
     """The ``refiner`` lifecycle node (see the module docstring for its interfaces)."""
 
@@ -273,7 +268,7 @@ class RefinerNode(LifecycleNode):
 
     def _on_set_parameters(self, params: list) -> SetParametersResult:
         for p in params:
-            reason = check_parameter(p.name, p.value)
+            reason = SCHEMA.check(p.name, p.value)
             if reason:
                 self.get_logger().warning(f"rejected: {reason}")
                 return SetParametersResult(successful=False, reason=reason)

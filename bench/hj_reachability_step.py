@@ -441,10 +441,9 @@ def main() -> None:
     cpus = sorted(os.sched_getaffinity(0))
     if max(threads) > len(cpus):
         ap.error(f"--threads: {max(threads)} > the {len(cpus)} CPUs this process may use")
-    commit = subprocess.run(["git", "-C", ROOT, "rev-parse", "--short", "HEAD"], capture_output=True,
-                            text=True).stdout.strip()
-    dirty = bool(subprocess.run(["git", "-C", ROOT, "status", "--porcelain", "--untracked-files=no"],
-                                capture_output=True, text=True).stdout.strip())
+    from bench.results import git_commit
+
+    commit, dirty = git_commit()  # dirty: the files that decide the figures differ from the commit
     procs = []
     for i, n in enumerate(threads):
         with tempfile.NamedTemporaryFile(suffix=".json", delete=False) as fh:

@@ -32,7 +32,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
 import sys
 import time
 
@@ -144,10 +143,9 @@ def main() -> None:
     if args.tol is not None and args.tol < 0:
         args.tol = None
     engines = [e for e in args.engines.split(",") if e]
-    commit = subprocess.run(["git", "-C", hjs.ROOT, "rev-parse", "--short", "HEAD"], capture_output=True,
-                            text=True).stdout.strip()
-    dirty = bool(subprocess.run(["git", "-C", hjs.ROOT, "status", "--porcelain", "--untracked-files=no"],
-                                capture_output=True, text=True).stdout.strip())
+    from bench.results import git_commit
+
+    commit, dirty = git_commit()  # dirty: the files that decide the figures differ from the commit
     import numba
 
     print(f"jax {jax.__version__}, hj_reachability {hj.__version__}, numba threads {numba.get_num_threads()}, "

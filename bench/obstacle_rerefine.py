@@ -33,8 +33,6 @@ import argparse
 import copy
 import json
 import os
-import platform
-import subprocess
 import sys
 import tempfile
 import time
@@ -204,10 +202,9 @@ def main() -> None:
                                         if "to_filter_s" in row else ""),
               flush=True)
     warm = rows["march_warm"]
-    out = {"grid": shape, "value_cap": base.settings.value_cap,
-           "machine": f"{platform.machine()} {os.cpu_count()} cores",
-           "commit": subprocess.run(["git", "-C", ROOT, "rev-parse", "--short", "HEAD"], capture_output=True,
-                                    text=True).stdout.strip(),
+    from bench.results import git_commit, machine
+
+    out = {"grid": shape, "value_cap": base.settings.value_cap, "machine": machine(), "commit": git_commit()[0],
            "grid_in_use": {"H": current.hamiltonians, "kernel": current.kernel_cells,
                            "band_floor": current.settings["band_floor"]}}
     for label, row in rows.items():

@@ -220,6 +220,18 @@ def exact_diagonal_qp(u_nom: np.ndarray, prep: _Prepared, r: np.ndarray) -> np.n
     return np.clip(u_nom + x * d, prep.lo, prep.hi)
 
 
+def _not_solved(status: str) -> FilterSolution:
+    """OSQP gave no solution (``status`` says why)."""
+    kind = "infeasible" if "infeasible" in status else "failed"
+    return FilterSolution(None, kind, False, math.nan, status, f"OSQP: {status}")
+
+
+def _verified_or_exact(out: FilterSolution, u_nom, prep: _Prepared, R: np.ndarray) -> FilterSolution:
+    """A solver path's answer ``out`` if it verified, else the exact minimiser (diagonal R), else ``out``: the
+    one place both QP paths hand a failed OSQP answer to :func:`exact_diagonal_qp`."""
+    return out if out.success else _exact_fallback(u_nom, prep, R, out)
+
+
 def _exact_fallback(u_nom, prep: _Prepared, R: np.ndarray, failed: FilterSolution) -> FilterSolution:
     """``failed`` (an OSQP answer that did not verify) replaced by the exact minimiser when R is diagonal."""
     if np.count_nonzero(R - np.diag(np.diag(R))) or prep.degenerate:
@@ -298,16 +310,12 @@ def cbf_qp_filter(u_nom, V, gradV, f, g, u_lo, u_hi, gamma, R=None, warm_start=N
     try:
         sol = qpsolvers.solve_problem(problem, solver="osqp", initvals=init, **_OSQP_SETTINGS)
     except Exception as exc:  # solver crash -> the exact path, else failed; never propagate
-        return _exact_fallback(u_nom, prep, R, FilterSolution(None, "failed", False, math.nan, "exception",
-                                                              f"qpsolvers: {exc}"))
-    info = sol.extras.get("info") if isinstance(sol.extras, dict) else None
-    status = str(getattr(info, "status", "found" if sol.found else "not found"))
-    if not sol.found:
-        kind = "infeasible" if "infeasible" in status else "failed"
-        out = FilterSolution(None, kind, False, math.nan, status, f"OSQP: {status}")
+        out = FilterSolution(None, "failed", False, math.nan, "exception", f"qpsolvers: {exc}")
     else:
-        out = prep.finish(sol.x, status)
-    return out if out.success else _exact_fallback(u_nom, prep, R, out)
+        info = sol.extras.get("info") if isinstance(sol.extras, dict) else None
+        status = str(getattr(info, "status", "found" if sol.found else "not found"))
+        out = prep.finish(sol.x, status) if sol.found else _not_solved(status)
+    return _verified_or_exact(out, u_nom, prep, R)
 
 
 class CachedOsqpQp:
@@ -365,13 +373,12 @@ class CachedOsqpQp:
                 self._prob.warm_start(x=w0)
             res = self._prob.solve(raise_error=False)
         except Exception as exc:
-            return _exact_fallback(u_nom, prep, self.R, FilterSolution(None, "failed", False, math.nan,
-                                                                       "exception", f"osqp: {exc}"))
-        status = str(res.info.status)
-        if status not in ("solved", "solved inaccurate"):
-            kind = "infeasible" if "infeasible" in status else "failed"
-            return _exact_fallback(u_nom, prep, self.R,
-                                   FilterSolution(None, kind, False, math.nan, status, f"OSQP: {status}"))
-        self._last_w = np.array(res.x, dtype=np.float64)
-        out = prep.finish(res.x, status)
-        return out if out.success else _exact_fallback(u_nom, prep, self.R, out)
+            out = FilterSolution(None, "failed", False, math.nan, "exception", f"osqp: {exc}")
+        else:
+            status = str(res.info.status)
+            if status in ("solved", "solved inaccurate"):
+                self._last_w = np.array(res.x, dtype=np.float64)
+                out = prep.finish(res.x, status)
+            else:
+                out = _not_solved(status)
+        return _verified_or_exact(out, u_nom, prep, self.R)

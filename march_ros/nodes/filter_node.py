@@ -187,8 +187,9 @@ SCHEMA = ParameterSchema("cbf_filter", [
                         "minimiser when an OSQP answer does not verify); delete the line"})
 
 
-def parse_parameters(values: dict):
-    """Validate raw parameter values -> (FilterConfig, node settings dict). ValueError names the parameter."""
+def parse_parameters(values: dict, whole_set: bool = False):
+    """Validate raw parameter values -> (FilterConfig, node settings dict). ValueError names the parameter.
+    ``whole_set``: also check the field mappings against the system (:func:`check_mappings`)."""
     v = SCHEMA.validate(values)
     s = {key: v[key] for key in (
         "trigger", "rate", "value_grid_topic", "state_topic", "nominal_topic", "command_topic", "status_topic",
@@ -214,7 +215,18 @@ def parse_parameters(values: dict):
         cfg.validate()
     except ValueError as exc:
         raise ValueError(f"parameter {exc}") from None
+    if whole_set:
+        check_mappings(cfg, s)
     return cfg, s
+
+
+def _set_problem(values: dict) -> str | None:
+    """Why the whole parameter set ``values`` is refused, or None."""
+    try:
+        parse_parameters(values, whole_set=True)
+    except ValueError as exc:
+        return str(exc)
+    return None
 
 
 def check_mappings(cfg, s) -> None:
@@ -345,20 +357,10 @@ class FilterNode(LifecycleNode):
                 return SetParametersResult(successful=False, reason=reason)
         if ours:
             current = self._values()
-            changed = dict(current, **{p.name: p.value for p in ours})
-            try:
-                cfg, s = parse_parameters(changed)
-                check_mappings(cfg, s)
-            except ValueError as exc:
-                try:
-                    cfg0, s0 = parse_parameters(current)
-                    check_mappings(cfg0, s0)
-                    valid_before = True
-                except ValueError:
-                    valid_before = False
-                if valid_before:
-                    self.get_logger().error(f"refused parameter change: {exc}")
-                    return SetParametersResult(successful=False, reason=str(exc))
+            reason = _set_problem(dict(current, **{p.name: p.value for p in ours}))
+            if reason and _set_problem(current) is None:
+                self.get_logger().error(f"refused parameter change: {reason}")
+                return SetParametersResult(successful=False, reason=reason)
         if self.filter is not None:
             for p in params:
                 if p.name in ("gamma", "state_timeout", "nominal_timeout", "margin", "hold_time"):
@@ -377,8 +379,7 @@ class FilterNode(LifecycleNode):
                 raise ValueError("; ".join(problems) + f"; known parameters: {sorted(SCHEMA.names)}")
             for warning in SCHEMA.retired_overrides(self):
                 self.get_logger().warning(warning)
-            cfg, s = parse_parameters(self._values())
-            check_mappings(cfg, s)
+            cfg, s = parse_parameters(self._values(), whole_set=True)
             flt = SafetyFilter(cfg)
             if s["grid_file"]:
                 try:

@@ -49,11 +49,7 @@ def config_dirs() -> list[Path]:
             dirs.append(_PACKAGE_DIR.parents[3] / "share" / _PACKAGE / "config")
     except (KeyError, IndexError):
         pass
-    out: list[Path] = []
-    for d in dirs:
-        if d not in out:
-            out.append(d)
-    return out
+    return list(dict.fromkeys(dirs))  # in order, each once
 
 
 def find_config(name: str) -> Path | None:

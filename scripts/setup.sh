@@ -113,9 +113,9 @@ fi
 # ------------------------------------------- 4. compile the numba kernels
 # Into their on-disk caches, for the installed copy (what `march` and `ros2 run` use) and the source
 # tree (what the tests import), so the first run does not wait about 40 s for the compiler. A numba
-# cache is invalidated by a change of its source file; the stamp follows the same files.
+# cache is invalidated by a change of its source file; the build hash above covers every file of march_ros/.
 KERNEL_STAMP="$VENV/.stamp-kernels"
-kernel_hash="$build_hash-$(hash_files $(find march_ros -name '*.py' | sort))"
+kernel_hash="$build_hash"
 if [[ "$FORCE" == 1 || ! -f "$KERNEL_STAMP" || "$(cat "$KERNEL_STAMP")" != "$kernel_hash" ]]; then
   say "compiling the numba kernels (installed copy and source tree; log: $LOG_DIR/kernels-*.log)"
   run kernels-installed "compiling the installed copy's kernels" "$VPY" scripts/compile_kernels.py --installed

@@ -194,16 +194,16 @@ class IncrementalCertifier:
         """:func:`certify` of ``values`` with this instance's grid, system, scheme, boundary and dissipation."""
         from .dilation import dilate
 
-        v, flat, cells, excluded, nonfinite_values, below = _region(self.grid, values, eps, below, outside_cells,
-                                                                    exclude)
         ev = self.evaluator
         if not self.incremental:  # certify's own evaluation, every time
             self._values = None
-            c = certify(self.grid, self.dynamics, v, self.scheme, eps, tol, self.boundary, exclude, below,
+            c = certify(self.grid, self.dynamics, values, self.scheme, eps, tol, self.boundary, exclude, below,
                         self.dissipation, outside_cells, constraint)
             self.evaluated, self.reused = int(c.band_cells), 0
             self.cells, self.hamiltonians = np.zeros(0, dtype=np.int64), np.zeros(0)
             return c
+        v, flat, cells, excluded, nonfinite_values, below = _region(self.grid, values, eps, below, outside_cells,
+                                                                    exclude)
         build = self._build_id(cells.size)
         if self._values is not None:
             changed = np.flatnonzero(flat.view(np.int64) != self._values.view(np.int64))  # bit for bit (NaN, -0.0)

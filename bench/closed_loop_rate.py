@@ -8,7 +8,9 @@ plant, two DDS hops plus the filter), and its achieved step rate. Prints a
 table; nothing is asserted.
 
     PYTHONPATH=. .venv/bin/python bench/closed_loop_rate.py [--seconds 4] [--rates 100 500 1000]
-                                                            [--executors single multi]
+                                                            [--executors single multi] [--results]
+
+``--results`` writes bench/results/closed_loop_rate.json (bench/results.py).
 """
 from __future__ import annotations
 
@@ -29,7 +31,11 @@ def main() -> int:
     ap.add_argument("--rates", type=float, nargs="+", default=[100.0, 500.0, 1000.0])
     ap.add_argument("--executors", nargs="+", default=["single"],
                     help="single and/or multi (the nominal's and the plant's executor)")
+    ap.add_argument("--results", action="store_true", help="write bench/results/closed_loop_rate.json")
     args = ap.parse_args()
+    from bench.results import run_start
+
+    start = run_start()
     base = Path(tempfile.mkdtemp(prefix="march_ros_bench_"))
     cache = str(base / "grids")
     rows = []
@@ -57,6 +63,17 @@ def main() -> int:
     for ex, rate, s in rows:
         print(f"{ex:<9}{rate:>10g}{s['achieved_rate_hz']:>13.1f}{s['steps']:>7}{s['commands']:>7}"
               f"{s['timeouts']:>9}{s['latency_ms_p50']:>10.3f}{s['latency_ms_p99']:>10.3f}{s['violations']:>11}")
+    if args.results and rows:
+        from bench.results import write_results
+
+        out = [[ex, rate, round(s["achieved_rate_hz"], 1), s["steps"], s["commands"], s["timeouts"],
+                round(s["latency_ms_p50"], 2), round(s["latency_ms_p99"], 2), s["violations"]] for ex, rate, s in rows]
+        path = write_results("closed_loop_rate", {"rates": {"columns": [
+            "executor", "target [Hz]", "achieved [Hz]", "steps", "commands", "timeouts", "latency p50 [ms]",
+            "latency p99 [ms]", "violations"], "rows": out}}, start=start,
+            notes=f"4 processes over loopback DDS, about {args.seconds:g} s per run; latency: state stamp -> safe "
+                  "command received by the plant")
+        print(f"wrote {path}")
     return 0
 
 

@@ -2,6 +2,7 @@
 
     .venv/bin/python bench/grid_size_scaling.py            # factors 1 .. 256 (about a minute)
     .venv/bin/python bench/grid_size_scaling.py --json     # also one JSON line per grid
+    .venv/bin/python bench/grid_size_scaling.py --repeats 5 --results   # bench/results/grid_size_scaling.json
 
 The cruise problem of config/cruise.yaml on the same cells (v: 75 nodes on [-20, 20] m/s;
 r: spacing 0.75 m from 20 m) with the r axis stretched to 20 + 60 f m: the band
@@ -57,7 +58,11 @@ def main() -> int:
     ap.add_argument("--global-max", type=int, default=16, help="largest factor global is run at")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--results", action="store_true", help="write bench/results/grid_size_scaling.json")
     args = ap.parse_args()
+    from bench.results import run_start
+
+    start = run_start()
     factors = [int(f) for f in args.factors.split(",")]
     stretched(1).with_overrides(max_iterations=2).solve()  # compile the numba kernels first
     stretched(1, "global").with_overrides(max_iterations=2).solve()
@@ -79,6 +84,23 @@ def main() -> int:
         print(f"| 75x{r['cells'] // 75} | {r['cells']:,} | {r['solver']} | {r['hamiltonians']:,} | {r['iterations']} "
               f"| {r['kernel']} | {r['wall']:.3f} s | {r['total']:.3f} s | {r['cells'] / b['cells']:.0f}x "
               f"| {r['wall'] / b['wall']:.2f}x | {1e6 * r['wall'] / r['hamiltonians']:.3f} |")
+    if args.results:
+        from bench.results import write_results
+
+        out = []
+        for f in factors:
+            m = next(r for r in rows if r["solver"] == "march" and r["factor"] == f)
+            gl = next((r for r in rows if r["solver"] == "global" and r["factor"] == f), None)
+            out.append([f"75x{m['cells'] // 75}", m["cells"], m["hamiltonians"], m["iterations"], m["kernel"],
+                        round(m["wall"], 4), f"{m['wall'] / base['march']['wall']:.2f}x",
+                        gl["hamiltonians"] if gl else "(not run)", round(gl["wall"], 3) if gl else "",
+                        f"{gl['wall'] / base['global']['wall']:.2f}x" if gl else ""])
+        path = write_results("grid_size_scaling", {"grids": {"columns": [
+            "grid", "cells", "march H", "march iterations", "march kernel", "march wall [s]",
+            "march wall / smallest", "global H", "global wall [s]", "global wall / smallest"], "rows": out}},
+            start=start, extra={"runs": rows},
+            notes=f"march wall: the solver's, best of {args.repeats} runs; global: one run, to factor {args.global_max}")
+        print(f"wrote {path}")
     return 0
 
 

@@ -5,12 +5,15 @@
     .venv/bin/python bench/march_vs_global.py --quad-full     # + quadcopter 75x41x75x41 (long)
     .venv/bin/python bench/march_vs_global.py --neural-small  # + from the neural CBF, 31x25x41x25
     .venv/bin/python bench/march_vs_global.py --neural-full   # + from the neural CBF, 75x41x75x41 (~30 min)
+    .venv/bin/python bench/march_vs_global.py --quad-small --neural-small --results   # bench/results/march_vs_global.json
 
 Prints, per problem: Hamiltonians, wall time and kernel cells of each solver,
 global/march ratios, kernel IoU between them and (cruise) against the exact
 kernel. hj_reachability's per-step time on the same grids, side by side with
 ours, is bench/hj_reachability_step.py (`make bench-hj`, separate venv).
-Numba kernels are compiled (warm-up) before anything is timed.
+Numba kernels are compiled (warm-up) before anything is timed. ``--results [NAME]`` writes
+bench/results/NAME.json (default march_vs_global; bench/results.py), the source of the tables of
+docs/benchmarks.md's "March vs global".
 """
 from __future__ import annotations
 
@@ -52,6 +55,8 @@ def run(config: str, shape, solvers=("march", "local", "global"), scheme=None, *
         row[f"t_{s}"] = round(r.wall_time, 3)
         row[f"kernel_{s}"] = r.kernel_cells
         row[f"leaky_{s}"] = r.certificate.leaky_cells
+        row[f"it_{s}"] = len(r.iterations)
+        row[f"stop_{s}"] = r.stop_reason
     if "global" in res:
         g = res["global"]
         for s in res:
@@ -83,7 +88,12 @@ def main() -> None:
     ap.add_argument("--rk", type=int, choices=[1, 2, 3], default=None,
                     help="override every config's solver.rk_order")
     ap.add_argument("--json", help="also write the rows to this JSON file")
+    ap.add_argument("--results", nargs="?", const="march_vs_global", metavar="NAME",
+                    help="write bench/results/NAME.json (default NAME: march_vs_global)")
     args = ap.parse_args()
+    from bench.results import run_start
+
+    start = run_start()
     rows = []
     for shape in ([75, 75], [201, 201]):
         print(f"cruise {shape}", flush=True)
@@ -114,6 +124,38 @@ def main() -> None:
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(rows, fh, indent=1)
+    if args.results:
+        from bench.results import write_results
+
+        path = write_results(args.results, results_tables(rows), start=start, extra={"rows": rows},
+                             notes="one run of each solver, side by side; the numba kernels warmed up first")
+        print(f"wrote {path}")
+
+
+def _ratio(v) -> str:
+    return "" if v in (None, "") else f"{v:.1f}x"
+
+
+def results_tables(rows: list[dict]) -> dict:
+    """The tables of the results file: march and global per problem, and local on the problems it ran."""
+    def g(row, key):
+        return row.get(key, "")
+
+    solvers = [[r["problem"], g(r, "H_march"), g(r, "H_global"), _ratio(r.get("H_ratio_global/march")),
+                g(r, "t_march"), g(r, "t_global"), _ratio(r.get("t_ratio_global/march")), g(r, "iou_march_global"),
+                g(r, "iou_march_exact"), g(r, "it_march"), g(r, "it_global"), g(r, "kernel_march"),
+                g(r, "kernel_global"), f"{g(r, 'stop_march')} / {g(r, 'stop_global') or '-'}",
+                f"{g(r, 'leaky_march')} / {g(r, 'leaky_global')}"] for r in rows]
+    local = [[r["problem"], r["H_local"], _ratio(r.get("H_ratio_global/local")), r["it_local"], r["kernel_local"],
+              r["iou_local_global"], r["leaky_local"]] for r in rows if "H_local" in r]
+    tables = {"solvers": {"columns": ["problem", "H march", "H global", "H global / march", "t march [s]",
+                                      "t global [s]", "t global / march", "IoU march/global", "IoU march/exact",
+                                      "iterations march", "iterations global", "kernel march", "kernel global",
+                                      "stop march / global", "leaky march / global"], "rows": solvers}}
+    if local:
+        tables["local"] = {"columns": ["problem", "H local", "H global / local", "iterations local",
+                                       "kernel local", "IoU local/global", "leaky local"], "rows": local}
+    return tables
 
 
 if __name__ == "__main__":

@@ -15,6 +15,8 @@ Three measurements on a refined grid of config/quadcopter_neural.yaml (README "q
    proves viability; no witness proves nothing (the family is small).
 
     PYTHONPATH=. .venv/bin/python bench/quadcopter_kernel_check.py [--grid-file q21.npz] [--fine-file q31.npz] [--n 1000]
+
+``--results`` writes bench/results/quadcopter_kernel_check.json (bench/results.py).
 """
 from __future__ import annotations
 
@@ -52,7 +54,8 @@ def _grid(path: str, shape: str):
     return vg
 
 
-def node_statistics(vg: ValueGrid, gamma: float, eps: float) -> None:
+def node_statistics(vg: ValueGrid, gamma: float, eps: float) -> list[list]:
+    """Prints the node statistics; returns them as rows (grid, nodes, count, QP-infeasible, share, min H_num)."""
     g, dyn = vg.grid, make_system(vg.system, vg.system_params)
     V = np.asarray(vg.values, float)
     flat = V.reshape(-1)
@@ -70,8 +73,12 @@ def node_statistics(vg: ValueGrid, gamma: float, eps: float) -> None:
     up = (np.abs(x[2]) <= 0.8) & (np.abs(x[3]) <= 3.0)
     print(f"grid {list(g.shape)}: {cells.size} kernel nodes, {int(band.sum())} in the band 0 <= V < {eps}, "
           f"{int((~band).sum())} above (never marched: V_0)")
+    rows = []
     for name, sel in (("band", band), ("band, upright", band & up), ("band, not upright", band & ~up),
                       ("above the band", ~band)):
+        rows.append(["x".join(map(str, g.shape)), name, int(sel.sum()), int((sel & infeasible).sum()),
+                     f"{np.mean(infeasible[sel]):.1%}" if sel.any() else "", float(f"{h_num[sel].min():.3g}")
+                     if sel.any() else ""])
         print(f"  {name:<18} nodes {int(sel.sum()):>7}  one-step QP infeasible at the node "
               f"{int((sel & infeasible).sum()):>6} ({np.mean(infeasible[sel]):.1%})  min H_num {h_num[sel].min():.3g}")
     sel = band & infeasible
@@ -80,6 +87,7 @@ def node_statistics(vg: ValueGrid, gamma: float, eps: float) -> None:
         print(f"  QP-infeasible band nodes: median H_num {np.median(h_num[sel]):.2g}, median H(pbar) "
               f"{np.median(h_bar[sel]):.2g}, median max_u gradV.(f+gu) {np.median(h_central[sel]):.2g}, "
               f"median LF term {np.median(lf):.2g} (> 0 at {np.mean(lf > 0):.0%})")
+    return rows
 
 
 def witness_margins(starts: np.ndarray, params: dict, horizon: float = 6.0, dt: float = 0.01) -> np.ndarray:
@@ -124,22 +132,41 @@ def main() -> int:
     ap.add_argument("--seed", type=int, default=42)
     ap.add_argument("--margin", type=float, default=0.1)
     ap.add_argument("--gamma", type=float, default=1.0)
+    ap.add_argument("--results", action="store_true", help="write bench/results/quadcopter_kernel_check.json")
     args = ap.parse_args()
+    from bench.results import run_start
+
+    start = run_start()
     vg = _grid(args.grid_file, args.grid)
     eps = float((vg.meta.get("certificate") or {}).get("eps", 1.5)) if isinstance(vg.meta, dict) else 1.5
-    node_statistics(vg, args.gamma, eps)
+    nodes = node_statistics(vg, args.gamma, eps)
     fine = _grid(args.fine_file, args.fine)
-    node_statistics(fine, args.gamma, eps)
+    nodes += node_statistics(fine, args.gamma, eps)
     params = {**make_system("quadcopter", vg.system_params).params}
     starts = sample_kernel_cells(vg, args.n, seed=args.seed, margin=args.margin)
     v_fine = ValueFunction(fine).value(starts)
     wit = witness_margins(starts, params)
     up = (np.abs(starts[:, 2]) <= 0.8) & (np.abs(starts[:, 3]) <= 3.0)
     print(f"{args.n} starts from the {list(vg.grid.shape)} kernel (corner V >= {args.margin}, seed {args.seed}):")
+    start_rows = []
     for name, sel in (("all", np.ones(len(starts), bool)), ("upright", up), ("not upright", ~up)):
+        start_rows.append([name, int(sel.sum()), int((v_fine[sel] >= 0).sum()), int((wit[sel] > 0).sum()),
+                           round(float(wit[sel].min()), 2) if sel.any() else ""])
         print(f"  {name:<12} {int(sel.sum()):>5}: inside the {list(fine.grid.shape)} kernel "
               f"{int((v_fine[sel] >= 0).sum()):>5}, viability witness {int((wit[sel] > 0).sum()):>5} "
               f"(smallest witness margin {wit[sel].min():.2f} m)")
+    if args.results:
+        from bench.results import write_results
+
+        path = write_results("quadcopter_kernel_check", {
+            "nodes": {"columns": ["grid", "kernel nodes", "count", "one-step QP infeasible at the node", "share",
+                                  "min H_num"], "rows": nodes},
+            "starts": {"columns": ["starts", "count", f"inside the {'x'.join(map(str, fine.grid.shape))} kernel",
+                                   "viability witness", "smallest witness margin [m]"], "rows": start_rows}},
+            start=start, notes=f"config/quadcopter_neural.yaml; band 0 <= V < {eps:g}, gamma {args.gamma:g}; "
+                               f"{args.n} starts from the {'x'.join(map(str, vg.grid.shape))} kernel (corner V >= "
+                               f"{args.margin}, seed {args.seed})")
+        print(f"wrote {path}")
     return 0
 
 

@@ -17,6 +17,8 @@ test/filter/test_quadcopter_monte_carlo.py). About 2-5 min per 1000 starts and m
 2 workers.
 
     PYTHONPATH=. .venv/bin/python bench/quadcopter_monte_carlo.py [--n 1000] [--seed 11] [--grid 21,17,31,17]
+
+``--results [NAME]`` writes bench/results/NAME.json (default quadcopter_monte_carlo; bench/results.py).
 """
 from __future__ import annotations
 
@@ -52,7 +54,13 @@ def main() -> int:
     ap.add_argument("--modes", default="unfiltered,one-step,lookahead")
     ap.add_argument("--upright", action="store_true", help="only cells inside |phi| <= 0.8, |omega| <= 3 "
                     "(the region of the earlier acceptance run)")
+    ap.add_argument("--results", nargs="?", const="quadcopter_monte_carlo", metavar="NAME",
+                    help="write bench/results/NAME.json (default NAME: quadcopter_monte_carlo)")
     args = ap.parse_args()
+    from bench.results import run_start
+
+    start = run_start()
+    out_rows = []
     if args.grid_file:
         path = args.grid_file
         vg = ValueGrid.load(path)
@@ -95,9 +103,22 @@ def main() -> int:
         v = res["violating"]
         print(f"{mode:<12}{int(v.sum()):>10}{int((v & upright).sum()):>10}{res['min_z'].min():>9.3f}"
               f"{res['max_z'].max():>9.3f}{wall:>10.0f}  {extra}")
+        out_rows.append([mode, int(v.sum()), int((v & upright).sum()), round(float(res["min_z"].min()), 2),
+                         round(float(res["max_z"].max()), 2), round(wall, 1),
+                         ", ".join(f"{k} {res['reasons'][k]}" for k in sorted(res.get("reasons", {})))])
         bad = np.flatnonzero(v)
         if mode != "unfiltered" and bad.size:
             print(f"    violating starts (z, v_z, phi, omega): {np.round(starts[bad[:12]], 2).tolist()}")
+    if args.results:
+        from bench.results import write_results
+
+        path = write_results(args.results, {"modes": {"columns": [
+            "mode", "violating starts", "of them upright", "min z [m]", "max z [m]", "wall [s]", "filter decisions"],
+            "rows": out_rows}}, start=start,
+            notes=f"grid {list(vg.grid.shape)} ({vg.kernel_cells} kernel cells), {args.n} starts from the "
+                  f"{'upright part of the' if args.upright else 'whole'} kernel (corner V >= {args.margin}), seed "
+                  f"{args.seed}, {int(upright.sum())} upright; {STEPS} steps x {DT} s")
+        print(f"wrote {path}")
     return 0
 
 

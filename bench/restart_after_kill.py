@@ -9,7 +9,8 @@ cycle: restart -> the filter's "activated" log line (process start, imports, con
 (FilterStatus reason ok/inactive/qp_infeasible), and the Fast DDS error lines in the
 restarted filter's and the plant's logs (shared-memory transport errors included). The
 plant summary at the end gives the violations and the watchdog's timeout steps.
-``--profile`` replaces the Fast DDS profile of every child (to compare transports).
+``--profile`` replaces the Fast DDS profile of every child (to compare transports). ``--results`` writes
+bench/results/restart_after_kill.json (bench/results.py).
 """
 from __future__ import annotations
 
@@ -37,7 +38,11 @@ def main() -> int:
     ap.add_argument("--wait", type=float, default=1.0, help="seconds between kill -9 and restart")
     ap.add_argument("--profile", default=None, help="Fast DDS profile XML for every child")
     ap.add_argument("--domain", type=int, default=None)
+    ap.add_argument("--results", action="store_true", help="write bench/results/restart_after_kill.json")
     args = ap.parse_args()
+    from bench.results import run_start
+
+    start = run_start()
     dom = args.domain or default_domain_id()
     os.environ["ROS_DOMAIN_ID"] = str(dom)
     log_dir = tempfile.mkdtemp(prefix="march_ros_restart_")
@@ -110,6 +115,18 @@ def main() -> int:
         node.destroy_node()
         rclpy.try_shutdown()
     print(f"logs: {log_dir}")
+    if args.results and rows:
+        from bench.results import write_results
+
+        out = [[r["cycle"], r["restart_to_ready_s"], r["restart_to_first_command_s"], r["restart_to_first_filtered_s"],
+                r["kill_to_first_command_s"], ", ".join(r["fastdds_errors_restarted_filter"]) or "none"] for r in rows]
+        path = write_results("restart_after_kill", {"cycles": {"columns": [
+            "cycle", "restart -> ready [s]", "restart -> first command [s]", "restart -> first filtered command [s]",
+            "kill -> first command [s]", "Fast DDS errors (restarted filter)"], "rows": out}}, start=start,
+            extra={"plant_summary": summary, "plant_fastdds_errors": sorted(set(plant_errs))},
+            notes=f"kill -9 of the filter of the running cruise loop, a new filter {args.wait:g} s later; the plant "
+                  f"counted {summary.get('violations') if summary else '?'} violations over the run")
+        print(f"wrote {path}")
     return 0
 
 

@@ -3,8 +3,11 @@
 A benchmark run with ``--results`` writes ``bench/results/<name>.json``::
 
     {"name": ..., "command": "...", "commit": "abc1234", "dirty": false, "machine": "...",
-     "load_average": 1.2, "date": "2026-12-21T18:00:00Z", "notes": "...",
-     "tables": {"<table>": {"columns": [...], "rows": [[...], ...]}}}
+     "load_average": 1.2, "load_average_start": 0.9, "date": "2026-12-21T18:00:00Z", "notes": "...",
+     "tables": {"<table>": {"columns": [...], "rows": [[...], ...], "commands": [[...], ...]}}}
+
+``commands`` (optional) gives, per row, the exact commands that measured it (``bench/refine_table.py``);
+``load_average`` is the 1-min load average at the end, ``load_average_start`` (optional) at the start.
 
 ``scripts/render_benchmarks.py`` writes every ``<!-- results: <name>/<table> -->`` block of
 docs/benchmarks.md from those files, and ``test/project/test_benchmarks_page.py`` fails when a
@@ -21,7 +24,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-__all__ = ["RESULTS_DIR", "machine", "git_commit", "write_results", "load_results"]
+__all__ = ["RESULTS_DIR", "machine", "git_commit", "run_start", "write_results", "load_results"]
 
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS_DIR = ROOT / "bench" / "results"
@@ -58,15 +61,30 @@ def git_commit() -> tuple[str, bool]:
         return "unknown", True
 
 
-def write_results(name: str, tables: dict, notes: str = "", argv: list[str] | None = None) -> Path:
-    """Write ``bench/results/<name>.json`` (see the module docstring); returns its path."""
+def run_start() -> dict:
+    """The commit, dirty flag and load average when a run starts: call it before measuring and pass it to
+    :func:`write_results`, so that the file names the code that ran even if the tree changes meanwhile."""
     commit, dirty = git_commit()
+    return {"commit": commit, "dirty": dirty, "load_average_start": round(os.getloadavg()[0], 2)}
+
+
+def write_results(name: str, tables: dict, notes: str = "", argv: list[str] | None = None,
+                  start: dict | None = None, extra: dict | None = None) -> Path:
+    """Write ``bench/results/<name>.json`` (see the module docstring); returns its path. ``start`` is
+    :func:`run_start` taken before the run (without it, the commit is read now); ``extra`` adds keys (raw
+    records of the runs, e.g. ``runs``)."""
+    if start is None:
+        commit, dirty = git_commit()
+        start = {"commit": commit, "dirty": dirty}
     argv = sys.argv if argv is None else argv
     script = os.path.relpath(os.path.abspath(argv[0]), ROOT) if argv else name
-    doc = {"name": name, "command": shlex.join([".venv/bin/python", script, *argv[1:]]), "commit": commit,
-           "dirty": dirty, "machine": machine(), "load_average": round(os.getloadavg()[0], 2),
+    doc = {"name": name, "command": shlex.join([".venv/bin/python", script, *argv[1:]]), "commit": start["commit"],
+           "dirty": start["dirty"], "machine": machine(), "load_average": round(os.getloadavg()[0], 2),
            "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"), "notes": notes,
            "tables": tables}
+    if "load_average_start" in start:
+        doc["load_average_start"] = start["load_average_start"]
+    doc.update(extra or {})
     RESULTS_DIR.mkdir(parents=True, exist_ok=True)
     path = RESULTS_DIR / f"{name}.json"
     path.write_text(json.dumps(doc, indent=1) + "\n")

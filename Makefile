@@ -17,7 +17,7 @@ HJ_STABLE_ARGS ?= --start both
 export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 export FASTDDS_DEFAULT_PROFILES_FILE := $(CURDIR)/config/fastdds_localhost.xml
 
-.PHONY: setup test test-fast demo bench bench-hj bench-hj-stable lint clean
+.PHONY: setup test test-fast demo bench bench-results bench-page bench-hj bench-hj-stable lint clean
 
 setup:
 	bash scripts/setup.sh
@@ -36,6 +36,24 @@ demo: setup
 # runs bench/__main__.py
 bench: setup
 	$(PY) -m bench $(BENCH_ARGS)
+
+# the benchmarks that write bench/results/*.json (about an hour on 2 cores, at nice 10; the
+# ROS ones keep DDS on loopback), then the result blocks of docs/benchmarks.md
+bench-results: setup
+	nice -n 10 $(PY) bench/march_vs_global.py --quad-small --neural-small --results
+	nice -n 10 $(PY) bench/refine_table.py cruise_settings tube quad_schemes scheme_stability --results
+	nice -n 10 $(PY) bench/grid_size_scaling.py --repeats 5 --results
+	nice -n 10 $(PY) bench/obstacle_rerefine.py --results
+	nice -n 10 $(PY) bench/filter_compute.py --results
+	nice -n 10 $(PY) bench/quadcopter_monte_carlo.py --results
+	nice -n 10 $(PY) bench/quadcopter_kernel_check.py --results
+	nice -n 10 $(PY) bench/closed_loop_rate.py --seconds 10 --results
+	nice -n 10 $(PY) bench/restart_after_kill.py --cycles 3 --results
+	$(MAKE) bench-page
+
+# rewrite the result blocks of docs/benchmarks.md from bench/results/*.json
+bench-page:
+	$(PY) scripts/render_benchmarks.py
 
 # hj_reachability (JAX) vs our engine, per step on the same grids. Uses its own
 # venv .venv-bench (requirements.txt + requirements-bench.txt; scripts/setup_bench.sh),

@@ -4,6 +4,7 @@
     .venv/bin/python bench/refine_table.py tube --results              # cruise, grid x --outside-cells
     .venv/bin/python bench/refine_table.py quad_schemes --results      # quadcopter from l, schemes and time steps
     .venv/bin/python bench/refine_table.py scheme_stability --results  # quadcopter 15x13x21x13, scheme x dissipation
+    .venv/bin/python bench/refine_table.py quad_tube --results         # quadcopter from l with the tube
     .venv/bin/python bench/refine_table.py --list                      # the suites and their commands
 
 Every run is one ``march refine`` command (``march_ros.cli.main``, called in this process, so that the
@@ -184,6 +185,35 @@ def quad_schemes(run: Runner, args) -> tuple[dict, str]:
         "quadcopter 31x25x41x25 from l (config/quadcopter.yaml), one run each"
 
 
+def _kernel_iou(a: str, b: str) -> float | str:
+    from march_ros.cli import kernel_iou
+    from march_ros.value_grid import ValueGrid
+
+    try:
+        return round(kernel_iou(ValueGrid.load(a).values >= 0, ValueGrid.load(b).values >= 0), 5)
+    except (OSError, ValueError):
+        return ""
+
+
+def quad_tube(run: Runner, args) -> tuple[dict, str]:
+    base = ["--config", "config/quadcopter.yaml"]
+    specs = [("(config: no tube)", []), ("`--outside-cells 6`", ["--outside-cells", "6"]),
+             ("`--outside-cells 9`", ["--outside-cells", "9"])]
+    ref = _out("quad_tube", "0")
+    done, rows, cmds = [], [], []
+    for i, (label, flags) in enumerate(specs):
+        r = run.refine([*base, *flags, "--out", _out("quad_tube", str(i))])
+        cmds.append([r["command"]])
+        done.append((label, i, r))
+    for label, i, r in done if not run.dry else []:
+        rows.append([label, r["stop_reason"], r["iterations"], r["hamiltonians"], round(r["wall_time"], 1),
+                     r["kernel_cells"], _kernel_iou(_out("quad_tube", str(i)), ref), r["leaky_cells"], r["certified"]])
+    cols = ["flags", "stop", "iterations", "Hamiltonians", "wall [s]", "kernel cells", "kernel IoU with no tube",
+            "leaky cells", "certified"]
+    return {"runs": {"columns": cols, "rows": rows, "commands": cmds}}, \
+        "quadcopter 31x25x41x25 from l (config/quadcopter.yaml), the march; one run each"
+
+
 def scheme_stability(run: Runner, args) -> tuple[dict, str]:
     base = ["--config", "config/quadcopter.yaml", "--grid", "15,13,21,13", "--rk", "3", "--cfl", "0.75"]
     skip = {tuple(s.split(":")) for s in args.skip.split(",") if s}
@@ -207,7 +237,7 @@ def scheme_stability(run: Runner, args) -> tuple[dict, str]:
 
 
 SUITES = {"cruise_settings": cruise_settings, "tube": tube, "quad_schemes": quad_schemes,
-          "scheme_stability": scheme_stability}
+          "scheme_stability": scheme_stability, "quad_tube": quad_tube}
 
 
 def main() -> int:

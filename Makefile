@@ -41,7 +41,7 @@ bench: setup
 # ROS ones keep DDS on loopback), then the result blocks of docs/benchmarks.md
 bench-results: setup
 	nice -n 10 $(PY) bench/march_vs_global.py --quad-small --neural-small --results
-	nice -n 10 $(PY) bench/refine_table.py cruise_settings tube quad_schemes scheme_stability --results
+	nice -n 10 $(PY) bench/refine_table.py cruise_settings tube quad_schemes scheme_stability quad_tube --results
 	nice -n 10 $(PY) bench/grid_size_scaling.py --repeats 5 --results
 	nice -n 10 $(PY) bench/obstacle_rerefine.py --results
 	nice -n 10 $(PY) bench/filter_compute.py --results

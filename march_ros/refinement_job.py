@@ -22,11 +22,13 @@ import time
 import traceback
 from dataclasses import dataclass
 
+import numpy as np
+
 from .problem import RefineProblem
 from .solvers import Cancelled
 from .value_grid import ValueGrid
 
-__all__ = ["RefinementJob", "Outcome", "OK", "BUSY", "INVALID_REQUEST", "NO_VALID_CBF", "CANCELED", "FAILED",
+__all__ = ["RefinementJob", "Outcome", "obstacle_warm_start", "OK", "BUSY", "INVALID_REQUEST", "NO_VALID_CBF", "CANCELED", "FAILED",
            "CODE_NAMES"]
 
 OK, BUSY, INVALID_REQUEST, NO_VALID_CBF, CANCELED, FAILED = range(6)
@@ -60,6 +62,19 @@ class Outcome:
         out.output_path = self.output_path
         out.from_cache = bool(self.from_cache)
         return out
+
+
+def obstacle_warm_start(served: ValueGrid | None, base: RefineProblem, new: RefineProblem) -> dict | None:
+    """The solve arguments that warm-start ``new`` (``base`` with obstacles added) from the served grid.
+
+    ``V0 = min(V_served, l_new)``, the march from the cells that changed, with the served grid's band floor;
+    None (refine from the failure margin) unless ``served`` is the result of ``base``.
+    """
+    if served is None or served.meta.get("problem_hash") != base.problem_hash():
+        return None
+    floor = float((served.meta.get("settings") or {}).get("band_floor", 0.0))
+    return {"initial_values": np.minimum(served.values, new.initial_values()),
+            "warm_from": served.values, "warm_floor": floor}
 
 
 class RefinementJob:

@@ -54,8 +54,6 @@ and can be configured again after ``ros2 param set``.
 """
 from __future__ import annotations
 
-import copy
-import json
 import math
 import os
 import queue
@@ -64,7 +62,6 @@ import threading
 import time
 import traceback
 
-import numpy as np
 from builtin_interfaces.msg import Time as TimeMsg
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rcl_interfaces.msg import SetParametersResult
@@ -82,10 +79,11 @@ from march_ros.nodes.conversions import value_grid_to_msg
 from march_ros.nodes.executors import run_node
 from march_ros.nodes.parameter_schema import Parameter, ParameterSchema
 from march_ros.nodes.params import check_node_parameters
-from march_ros.obstacles import parse_obstacles
-from march_ros.problem import NOMINAL_TYPES, RefineProblem, load_config
+from march_ros.problem import NOMINAL_TYPES, RefineProblem
 from march_ros.refinement_job import (BUSY, CANCELED, CODE_NAMES, FAILED, INVALID_REQUEST, NO_VALID_CBF, OK,
-                                      Outcome, RefinementJob)
+                                      Outcome, RefinementJob, obstacle_warm_start)
+from march_ros.refinement_request import (MAX_GRID_CELLS, RequestError, changed_obstacles, parse_obstacle_change,
+                                          problem_for_request, problem_from_settings)
 from march_ros.config_files import find_config
 from march_ros.solvers import SOLVERS
 from march_ros.srv import Obstacles as ObstaclesSrv
@@ -97,8 +95,6 @@ __all__ = ["RefinerNode", "main", "SCHEMA", "default_config_file", "default_outp
            "MAX_GRID_CELLS"]
 
 NODE_NAME = "refiner"
-#: Largest grid (number of nodes) a request or parameter may ask for.
-MAX_GRID_CELLS = 20_000_000
 #: Minimum time between two action feedback messages (10 Hz).
 FEEDBACK_PERIOD = 0.1
 
@@ -119,10 +115,6 @@ def default_output_dir(user_log_dir: str | None = None) -> str:
     if user_log_dir:
         return os.path.join(user_log_dir, "march_ros", "grids")
     return os.path.join(os.path.expanduser("~"), ".march_ros", "grids")
-
-
-class RequestError(ValueError):
-    """A request (or parameter) that cannot be served; the message names the field."""
 
 
 def _problem_file(path: str) -> None:
@@ -283,72 +275,7 @@ class RefinerNode(LifecycleNode):
             p = SCHEMA.validate(raw)
         except ValueError as exc:
             raise RequestError(str(exc)) from None
-        path = p["config_file"]
-        try:
-            cfg = load_config(path)
-        except Exception as exc:
-            raise RequestError(f"parameter config_file: cannot read {path!r} ({exc}); fix the YAML") from None
-        cfg = copy.deepcopy(cfg)
-        if p["system"]:
-            sys_cfg = cfg.get("system")
-            name = sys_cfg if isinstance(sys_cfg, str) else (sys_cfg or {}).get("name")
-            if name != p["system"]:
-                cfg["system"] = {"name": p["system"]}
-        if p["nominal_type"]:
-            cfg["nominal"] = dict(cfg.get("nominal") or {}, type=p["nominal_type"])
-        try:
-            base = RefineProblem.from_dict(cfg)
-        except Exception as exc:
-            which = "config_file" + ("/system" if p["system"] else "") + \
-                ("/nominal_type" if p["nominal_type"] else "")
-            raise RequestError(f"parameter {which} ({path}): {exc}") from None
-        n = base.dynamics.state_dim
-        shape = p["grid_shape"] or None
-        if shape is not None and len(shape) != n:
-            raise RequestError(
-                f"parameter grid_shape: must have {n} entries (one per state axis "
-                f"{list(base.dynamics.axis_names)}), got {shape}; fix it or set [] for the config file's grid")
-        try:
-            problem = base.with_overrides(solver=p["solver"] or None, scheme=p["scheme"] or None,
-                                          grid_shape=shape, eps=p["eps"] or None,
-                                          tol=float(p["tol"]) if p["tol"] >= 0 else None)
-        except Exception as exc:
-            raise RequestError(f"parameters solver/scheme/eps/tol/grid_shape: {exc}") from None
-        if self._obstacles is not None and problem.nominal["type"] == "obstacles":
-            problem = problem.with_obstacles(self._obstacles)
-        return problem
-
-    @staticmethod
-    def _problem_for_request(base: RefineProblem, req) -> RefineProblem:
-        """Apply a request's overrides; RequestError names the request field and the fix."""
-        if req.solver and req.solver not in SOLVERS:
-            raise RequestError(f"request.solver: unknown solver {req.solver!r}; choose one of "
-                               f"{sorted(SOLVERS)} or '' for the node's value")
-        if req.scheme and req.scheme not in SCHEMES:
-            raise RequestError(f"request.scheme: unknown scheme {req.scheme!r}; choose one of "
-                               f"{sorted(SCHEMES)} or '' for the node's value")
-        eps = float(req.eps)
-        if not math.isfinite(eps) or eps < 0:
-            raise RequestError(f"request.eps: the band half-width must be > 0 (or 0 for the node's "
-                               f"value), got {eps}")
-        shape = [int(v) for v in req.grid_shape]
-        n = base.dynamics.state_dim
-        if shape:
-            if len(shape) != n:
-                raise RequestError(
-                    f"request.grid_shape: must have {n} entries (one per state axis "
-                    f"{list(base.dynamics.axis_names)}) or be empty for the node's grid, got {shape}")
-            bad = [i for i, v in enumerate(shape) if v < 2]
-            if bad:
-                raise RequestError(f"request.grid_shape[{bad[0]}]: must be >= 2 nodes, got {shape}")
-            if math.prod(shape) > MAX_GRID_CELLS:
-                raise RequestError(f"request.grid_shape: {shape} has {math.prod(shape)} nodes, more than "
-                                   f"{MAX_GRID_CELLS}; use a coarser grid")
-        try:
-            return base.with_overrides(solver=req.solver or None, scheme=req.scheme or None,
-                                       grid_shape=shape or None, eps=eps or None)
-        except Exception as exc:
-            raise RequestError(f"request: {exc}") from None
+        return problem_from_settings(p, self._obstacles)
 
     # ------------------------------------------------------------ lifecycle
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -530,7 +457,7 @@ class RefinerNode(LifecycleNode):
                                    f"'configure' of /{NODE_NAME} first")
         try:
             base = self._problem_from_parameters()
-            problem = self._problem_for_request(base, req)
+            problem = problem_for_request(base, req.solver, req.scheme, req.eps, req.grid_shape)
         except RequestError as exc:
             self.get_logger().warning(f"{origin}: INVALID_REQUEST: {exc}")
             return Outcome(INVALID_REQUEST, str(exc))
@@ -538,24 +465,10 @@ class RefinerNode(LifecycleNode):
         return self._refine(problem, bool(req.force), progress, origin)
 
     # ------------------------------------------------------------ obstacles
-    @staticmethod
-    def _parse_change(text: str) -> dict:
-        """The JSON obstacle change ``text`` checked for its form; RequestError says what is wrong."""
-        try:
-            change = json.loads(text)
-        except json.JSONDecodeError as exc:
-            raise RequestError(f"not JSON ({exc}); give "
-                               '{"add": [...]}, {"remove": [names]} or {"replace": [...]}') from None
-        if not isinstance(change, dict) or len(change) != 1 or next(iter(change)) not in ("add", "remove",
-                                                                                          "replace"):
-            raise RequestError(f"{text[:200]!r}: give exactly one of "
-                               '{"add": [...]}, {"remove": [names]} or {"replace": [...]}')
-        return change
-
     def _on_obstacles(self, msg) -> None:
         """Check the form of an obstacle change and queue it (applied by the obstacle worker)."""
         try:
-            change = self._parse_change(msg.data)
+            change = parse_obstacle_change(msg.data)
         except RequestError as exc:
             self.get_logger().error(f"obstacles: ignoring a message: {exc}")
             return
@@ -564,7 +477,7 @@ class RefinerNode(LifecycleNode):
     def _on_obstacles_service(self, req, resp):
         """``~/obstacles`` service: the same change, answered when it is applied (in queue order)."""
         try:
-            change = self._parse_change(req.change_json)
+            change = parse_obstacle_change(req.change_json)
         except RequestError as exc:
             self.get_logger().error(f"obstacles service: INVALID_REQUEST: {exc}")
             out, names = Outcome(INVALID_REQUEST, str(exc)), []
@@ -624,30 +537,14 @@ class RefinerNode(LifecycleNode):
                     return Outcome(INVALID_REQUEST, msg)
                 current = base.obstacles()
                 try:
-                    if kind == "remove":
-                        if not isinstance(items, list) or not all(isinstance(n, str) for n in items):
-                            raise ValueError('"remove": give a list of obstacle names')
-                        missing = sorted(set(items) - {o.name for o in current})
-                        if missing:
-                            raise ValueError(f"no obstacle named {missing}; present: {[o.name for o in current]}")
-                        new_list = [o for o in current if o.name not in set(items)]
-                    elif kind == "add":
-                        if not isinstance(items, list):
-                            raise ValueError('"add": give a list of obstacles')
-                        new_list = parse_obstacles([o.to_dict() for o in current] + items, field="obstacles")
-                    else:
-                        new_list = parse_obstacles(items, field="obstacles")
-                except ValueError as exc:
+                    new_list = changed_obstacles(current, change)
+                except RequestError as exc:
                     log.error(f"obstacles {kind}: {exc}; change ignored")
                     return Outcome(INVALID_REQUEST, str(exc))
                 new = base.with_obstacles(new_list)
-                warm = None
                 with self._grid_lock:
-                    vg = self._grid
-                if kind == "add" and vg is not None and vg.meta.get("problem_hash") == base.problem_hash():
-                    floor = float((vg.meta.get("settings") or {}).get("band_floor", 0.0))
-                    warm = {"initial_values": np.minimum(vg.values, new.initial_values()),
-                            "warm_from": vg.values, "warm_floor": floor}
+                    served = self._grid
+                warm = obstacle_warm_start(served, base, new) if kind == "add" else None
                 origin = f"obstacles {kind}" + (f" (warm-started from {base.problem_hash()})" if warm else "")
                 out = self._refine(new, force=False, progress=None, origin=origin, solve_kwargs=warm)
                 if out.code == OK:

@@ -19,7 +19,7 @@ import json
 import numpy as np
 import pytest
 import yaml
-from scipy import ndimage
+from kernel_checks import beyond_one_cell
 
 from march_ros import cli
 from march_ros.problem import RefineProblem
@@ -34,21 +34,6 @@ CASES = {
     "periodic": ({"name": "rotating_drift"}, [-np.pi, -1.5], [np.pi, 1.5], [48, 41]),
 }
 EPS = (0.02, 0.2, 3.0)
-
-
-def beyond_one_cell(kernel: np.ndarray, exact: np.ndarray, periodic) -> int:
-    """Kernel points more than one cell (in any axis, wrapping periodic ones) from the exact kernel."""
-    grown = exact.copy()
-    for d in range(exact.ndim):
-        step = np.zeros_like(grown)
-        for shift in (-1, 1):
-            if periodic[d]:
-                step |= np.roll(grown, shift, axis=d)
-            else:
-                step |= ndimage.shift(grown.astype(np.uint8), [shift if a == d else 0 for a in range(exact.ndim)],
-                                      order=0, cval=0).astype(bool)
-        grown |= step
-    return int(np.count_nonzero(kernel & ~grown))
 
 
 def solve(case: str, solver: str, **settings):

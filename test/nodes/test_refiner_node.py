@@ -556,7 +556,7 @@ def test_thin_eps_request_publishes_a_sound_grid(launch_node, rclpy_node, tmp_pa
     l is wrong deep inside at high closing speed) still gives a grid within one cell of
     the exact kernel, certified over the whole superlevel set."""
     from march_ros.systems import cruise_exact_kernel
-    from test_soundness_sweep import beyond_one_cell
+    from kernel_checks import beyond_one_cell
 
     topic = _topic()
     proc = _start(launch_node, tmp_path / "grids", topic)

@@ -18,16 +18,34 @@ from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from march_ros.msg import Control, FilterStatus, State  # noqa: E402
 
 
+def _release(node) -> None:
+    """Stop what a node runs beside rclpy: the filter's grid receiver process, the refiner's worker."""
+    receiver = getattr(node, "_grid_rx", None)
+    if receiver is not None:
+        receiver.close()
+    if hasattr(node, "stop"):  # RefinerNode
+        node.stop()
+
+
 @pytest.fixture
 def context(ros_env):
+    """The nodes a test appends are released and destroyed at its end, then rclpy shuts down."""
     rclpy.init()
     nodes = []
     try:
         yield nodes
     finally:
         for n in nodes:
+            _release(n)
             n.destroy_node()
         rclpy.try_shutdown()
+
+
+def _activate(node) -> None:
+    from rclpy.lifecycle import TransitionCallbackReturn
+
+    assert node.trigger_configure() == TransitionCallbackReturn.SUCCESS
+    assert node.trigger_activate() == TransitionCallbackReturn.SUCCESS
 
 
 def _spin(nodes, cond, timeout=20.0):
@@ -105,34 +123,28 @@ def test_the_unicycle_nodes_talk_odometry_and_twist(context):
 
 
 def test_the_filter_node_configures_and_answers_without_a_grid(context):
-    from rclpy.lifecycle import TransitionCallbackReturn
-
     from march_ros.nodes.filter_node import FilterNode
 
     flt = FilterNode()
     context.append(flt)
-    try:
-        assert flt.trigger_configure() == TransitionCallbackReturn.SUCCESS
-        assert flt.trigger_activate() == TransitionCallbackReturn.SUCCESS
-        probe = _probe(context)
-        status = []
-        probe.create_subscription(FilterStatus, "filter_status", status.append, 10)
-        pub_x = probe.create_publisher(State, "state", 10)
-        pub_u = probe.create_publisher(Control, "nominal_command", 10)
-        x, u = State(), Control()
+    _activate(flt)
+    probe = _probe(context)
+    status = []
+    probe.create_subscription(FilterStatus, "filter_status", status.append, 10)
+    pub_x = probe.create_publisher(State, "state", 10)
+    pub_u = probe.create_publisher(Control, "nominal_command", 10)
+    x, u = State(), Control()
+    x.header.stamp = probe.get_clock().now().to_msg()
+    x.x, u.u = [0.0, 50.0], [100.0]
+
+    def sent():
         x.header.stamp = probe.get_clock().now().to_msg()
-        x.x, u.u = [0.0, 50.0], [100.0]
+        pub_x.publish(x)
+        pub_u.publish(u)
+        return bool(status)
 
-        def sent():
-            x.header.stamp = probe.get_clock().now().to_msg()
-            pub_x.publish(x)
-            pub_u.publish(u)
-            return bool(status)
-
-        _spin([flt, probe], sent)
-        assert status[0].reason == "no_grid" and status[0].fallback   # no grid: never the nominal
-    finally:
-        flt._grid_rx.close()
+    _spin([flt, probe], sent)
+    assert status[0].reason == "no_grid" and status[0].fallback   # no grid: never the nominal
 
 
 _RCLPY_OWN = {"use_sim_time", "start_type_description_service", "start_parameter_event_publisher"}
@@ -161,23 +173,16 @@ def test_every_node_declares_exactly_its_schema(context, exe):
     schema = dict(node_schemas())[exe]
     node = classes[exe]()
     context.append(node)
-    try:
-        declared = set(node._parameters) - _RCLPY_OWN
-        assert node.get_name() == schema.node_name
-        assert declared == set(schema.names), declared ^ set(schema.names)
-        for p in schema:
-            if p.default is not None:
-                assert node.get_parameter(p.name).value == p.default, p.name
-    finally:
-        if exe == "filter_node":
-            node._grid_rx.close()
-        if exe == "refiner_node":
-            node.stop()
+    declared = set(node._parameters) - _RCLPY_OWN
+    assert node.get_name() == schema.node_name
+    assert declared == set(schema.names), declared ^ set(schema.names)
+    for p in schema:
+        if p.default is not None:
+            assert node.get_parameter(p.name).value == p.default, p.name
 
 
 def test_the_refiner_node_refines_and_publishes_a_certified_grid(context, tmp_path):
     """In-process: configure starts the refinement in its worker; the certified grid arrives latched."""
-    from rclpy.lifecycle import TransitionCallbackReturn
     from rclpy.parameter import Parameter
 
     from march_ros.msg import ValueGrid
@@ -187,17 +192,13 @@ def test_the_refiner_node_refines_and_publishes_a_certified_grid(context, tmp_pa
     refiner = RefinerNode(parameter_overrides=[Parameter("output_dir", value=str(tmp_path)),
                                                Parameter("grid_shape", value=[31, 31])])
     context.append(refiner)
-    try:
-        assert refiner.trigger_configure() == TransitionCallbackReturn.SUCCESS
-        assert refiner.trigger_activate() == TransitionCallbackReturn.SUCCESS
-        probe = _probe(context)
-        got = []
-        probe.create_subscription(ValueGrid, "value_grid", got.append, LATCHED_QOS)
-        _spin([refiner, probe], lambda: got, timeout=120.0)
-        assert list(got[0].shape) == [31, 31] and got[0].certified and got[0].system == "cruise"
-        assert list(tmp_path.glob("*.npz")), "the result file is written before it is published"
-    finally:
-        refiner.stop()
+    _activate(refiner)
+    probe = _probe(context)
+    got = []
+    probe.create_subscription(ValueGrid, "value_grid", got.append, LATCHED_QOS)
+    _spin([refiner, probe], lambda: got, timeout=120.0)
+    assert list(got[0].shape) == [31, 31] and got[0].certified and got[0].system == "cruise"
+    assert list(tmp_path.glob("*.npz")), "the result file is written before it is published"
 
 
 def test_runtime_parameter_changes_are_refused_or_checked_against_the_current_set(context):
@@ -218,12 +219,9 @@ def test_runtime_parameter_changes_are_refused_or_checked_against_the_current_se
     flt = FilterNode(parameter_overrides=[Parameter("system", value="unicycle"),
                                           Parameter("backend", value="osqp_cached")])
     context.append(flt)
-    try:
-        assert flt.trigger_configure() == TransitionCallbackReturn.SUCCESS
-        assert flt.set_parameters([Parameter("R_diag", value=[1.0, 2.0])])[0].successful
-        res = flt.set_parameters([Parameter("R_diag", value=[1.0])])[0]
-        assert not res.successful and "R" in res.reason, res.reason
-        res = flt.set_parameters([Parameter("gamma", value=-1.0)])[0]
-        assert not res.successful and res.reason == "parameter gamma: must be >= 0, got -1"
-    finally:
-        flt._grid_rx.close()
+    assert flt.trigger_configure() == TransitionCallbackReturn.SUCCESS
+    assert flt.set_parameters([Parameter("R_diag", value=[1.0, 2.0])])[0].successful
+    res = flt.set_parameters([Parameter("R_diag", value=[1.0])])[0]
+    assert not res.successful and "R" in res.reason, res.reason
+    res = flt.set_parameters([Parameter("gamma", value=-1.0)])[0]
+    assert not res.successful and res.reason == "parameter gamma: must be >= 0, got -1"

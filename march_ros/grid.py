@@ -135,12 +135,15 @@ def signed_distance(grid: Grid, inside: np.ndarray) -> np.ndarray:
     if inside.all() or not inside.any():
         raise ValueError("signed_distance: the mask has no boundary (all cells on one side)")
     h = grid.spacing
-    pad = [(n, n) if p else (0, 0) for n, p in zip(grid.shape, grid.periodic)]
+    # a periodic axis is unrolled by n // 2 + 1 cells on each side: the nearest cell of the other side is at
+    # most half a period away along it, so every cell of the middle copy sees it (and the padded array's
+    # ends are no boundary to the transform)
+    pad = [(min(n, n // 2 + 1),) * 2 if p else (0, 0) for n, p in zip(grid.shape, grid.periodic)]
     m = np.pad(inside, pad, mode="wrap") if any(grid.periodic) else inside
     d_in = ndimage.distance_transform_edt(m, sampling=h)
     d_out = ndimage.distance_transform_edt(~m, sampling=h)
     if any(grid.periodic):
-        sl = tuple(slice(n, 2 * n) if p else slice(None) for n, p in zip(grid.shape, grid.periodic))
+        sl = tuple(slice(a, a + n) for (a, _), n in zip(pad, grid.shape))
         d_in, d_out = d_in[sl], d_out[sl]
     # distance_transform_edt measures to the nearest cell centre of the other
     # side; move the zero level half a cell towards it.

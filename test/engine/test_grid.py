@@ -53,3 +53,35 @@ def test_value_grid_file_roundtrip_and_checksum(tmp_path):
 
     with pytest.raises(ValueError, match="checksum mismatch"):
         ValueGrid.load(str(tmp_path / "bad.npz"))
+
+
+def _signed_distance_brute_force(g: Grid, inside: np.ndarray) -> np.ndarray:
+    """Every cell against every cell of the other side, periodic axes by their shortest wrap."""
+    idx = np.stack(np.unravel_index(np.arange(inside.size), inside.shape), axis=1)
+    flat = inside.reshape(-1)
+    out = np.empty(inside.size)
+    n = np.array(inside.shape)
+    for c in range(inside.size):
+        other = idx[flat != flat[c]]
+        off = np.abs(other - idx[c])
+        off = np.where(np.array(g.periodic), np.minimum(off, n - off), off)
+        d = np.sqrt((((off * g.spacing) ** 2).sum(axis=1)).min()) - 0.5 * float(np.min(g.spacing))
+        out[c] = d if flat[c] else -d
+    return out.reshape(inside.shape)
+
+
+def test_signed_distance_equals_brute_force_on_random_masks():
+    """Up to three axes, any of them periodic, odd and even lengths down to 2 nodes."""
+    rng = np.random.default_rng(7)
+    checked = 0
+    while checked < 60:
+        nd = int(rng.integers(1, 4))
+        shape = [int(s) for s in rng.integers(2, 10, nd)]
+        periodic = [bool(b) for b in rng.integers(0, 2, nd)]
+        g = Grid([0.0] * nd, list(rng.uniform(1.0, 5.0, nd)), shape, periodic)
+        inside = rng.random(shape) < rng.uniform(0.05, 0.95)
+        if inside.all() or not inside.any():
+            continue
+        np.testing.assert_allclose(signed_distance(g, inside), _signed_distance_brute_force(g, inside),
+                                   rtol=0, atol=1e-12, err_msg=f"shape {shape} periodic {periodic}")
+        checked += 1

@@ -44,6 +44,8 @@ bench-results: setup
 	nice -n 10 $(PY) bench/refine_table.py cruise_settings tube quad_schemes scheme_stability quad_tube --results
 	nice -n 10 $(PY) bench/grid_size_scaling.py --repeats 5 --results
 	nice -n 10 $(PY) bench/obstacle_rerefine.py --results
+	nice -n 10 $(PY) bench/global_cost_estimate.py --config config/quadcopter.yaml --grid 31,25,41,25 \
+		--reference-grid 11,9,15,9 --reference-grid 15,13,21,13 --check --results global_cost_quadcopter
 	nice -n 10 $(PY) bench/filter_compute.py --results
 	nice -n 10 $(PY) bench/quadcopter_monte_carlo.py --results
 	nice -n 10 $(PY) bench/quadcopter_kernel_check.py --results

@@ -69,8 +69,37 @@ def render_block(name: str, table: str, kind: str | None = None) -> str:
     return "\n".join(lines) + "\n"
 
 
+START = re.compile(r"^<!-- results: [^>]*-->", re.M)  # markers start a line (prose may quote them)
+END = "<!-- end results -->"
+
+
+def check_markers(text: str) -> None:
+    """Every start marker has its end marker before the next block starts (else a rewrite would swallow the
+    text up to a later block's end); ValueError names the line."""
+    marks = sorted([(m.start(), "start") for m in START.finditer(text)] +
+                   [(m.start(), "end") for m in re.finditer("^" + re.escape(END), text, re.M)])
+    open_at = None
+    for pos, kind in marks:
+        line = text.count("\n", 0, pos) + 1
+        if kind == "start":
+            if open_at is not None:
+                raise ValueError(f"docs/benchmarks.md:{open_at}: a results block without '{END}' before the next "
+                                 "block; close it")
+            if not BLOCK.match(text, pos):
+                raise ValueError(f"docs/benchmarks.md:{line}: malformed results marker; write "
+                                 "'<!-- results: <file>/<table>[:commands] -->'")
+            open_at = line
+        else:
+            if open_at is None:
+                raise ValueError(f"docs/benchmarks.md:{line}: '{END}' without a results block before it")
+            open_at = None
+    if open_at is not None:
+        raise ValueError(f"docs/benchmarks.md:{open_at}: a results block without '{END}'; close it")
+
+
 def rendered_page(text: str) -> str:
-    """``text`` with every block rewritten from its results file."""
+    """``text`` with every block rewritten from its results file (ValueError for unbalanced markers)."""
+    check_markers(text)
     return BLOCK.sub(lambda m: m.group(1) + render_block(m.group(2), m.group(3), m.group(4)) + m.group(6), text)
 
 

@@ -80,3 +80,16 @@ def test_a_commands_block_lists_the_commands_of_every_row(fake_results):
     assert out.startswith("<!-- results: fake/cells:commands -->\n<details>") and "</details>\n<!-- end" in out
     with pytest.raises(KeyError, match="records no commands"):
         mod.rendered_page("<!-- results: fake/plain:commands -->\n<!-- end results -->\n")
+
+
+@pytest.mark.parametrize("text, where", [
+    ("x\n<!-- results: a/b -->\nold\n<!-- /results -->\n\n<!-- results: c/d -->\n<!-- end results -->\n", ":2: "),
+    ("<!-- results: a/b -->\nnever closed\n", ":1: "),
+    ("text\n<!-- end results -->\n", ":2: "),
+    ("<!-- results: a b -->\n<!-- end results -->\n", "malformed"),
+])
+def test_unbalanced_markers_are_refused_not_rewritten(text, where):
+    """A block without its end marker would otherwise swallow the page up to the next block's end."""
+    mod = _renderer()
+    with pytest.raises(ValueError, match=where):
+        mod.rendered_page(text)

@@ -21,6 +21,11 @@ from .grid import Grid
 from .hamiltonian import HamiltonianEvaluator
 from .result import Certificate
 
+try:
+    import numba as nb
+except ImportError:  # pragma: no cover
+    nb = None
+
 __all__ = ["certify", "certified_region", "failure_side_depth", "certificate_settings", "certify_value_grid",
            "constraint_margin", "IncrementalCertifier", "certifier_key"]
 
@@ -141,21 +146,23 @@ class IncrementalCertifier:
     claim about which cells changed from anyone.
 
     Reuse needs the inputs of a cell's evaluation to be those :func:`certify` gives it: the
-    compiled backend and a dynamics table filled whole by one call at the first evaluation, as
+    compiled backend with the system's compiled cell dynamics (a cell's f, g, k from its coordinates
+    alone, any grid size), or a dynamics table filled whole by one call at the first evaluation, as
     :func:`certify`'s own table is (grids of at most
     :data:`~march_ros.dynamics_table.FILL_ALL_CELLS` cells). Otherwise (:attr:`incremental` is
     False) every call is a full :func:`certify`.
     """
 
     def __init__(self, grid: Grid, dynamics: ControlAffineDynamics, scheme: str = "weno5", boundary: str = "linear",
-                 dissipation: str = "auto"):
+                 dissipation: str = "auto", dynamics_source: str = "auto"):
         self.grid = grid
         self.dynamics = dynamics
         self.scheme = scheme
         self.boundary = boundary
         self.dissipation = dissipation
         self.key = certifier_key(grid, dynamics, scheme, boundary, dissipation)
-        self.evaluator = HamiltonianEvaluator(grid, dynamics, scheme, boundary, dissipation=dissipation)
+        self.evaluator = HamiltonianEvaluator(grid, dynamics, scheme, boundary, dissipation=dissipation,
+                                              dynamics_source=dynamics_source)
         self._values: np.ndarray | None = None  # the values the stored Hamiltonians were computed from
         self._ham = np.zeros(grid.size)
         self._build = np.zeros(grid.size, dtype=np.uint8)  # 0: none stored; else the build (_build_id)
@@ -173,13 +180,15 @@ class IncrementalCertifier:
 
     @property
     def incremental(self) -> bool:
-        """Whether Hamiltonians are reused: the compiled backend with a dynamics table filled whole
-        at the first evaluation (as :func:`certify`'s own table is: the same ``f``, ``g``, ``k``
-        call on the same cells gives the same numbers)."""
+        """Whether Hamiltonians are reused: the compiled backend with compiled cell dynamics, or with a
+        dynamics table filled whole at the first evaluation (as :func:`certify`'s own table is: the
+        same ``f``, ``g``, ``k`` call on the same cells gives the same numbers)."""
         from .dynamics_table import FILL_ALL_CELLS
 
         ev = self.evaluator
-        return ev.backend == "numba" and self.grid.size <= FILL_ALL_CELLS and ev.table is not None
+        if ev.backend != "numba":
+            return False
+        return ev.compiled_dynamics or (self.grid.size <= FILL_ALL_CELLS and ev.table is not None)
 
     @staticmethod
     def _build_id(n: int) -> int:
@@ -234,6 +243,13 @@ def failure_side_depth(grid: Grid, values: np.ndarray, radius: int) -> float:
     a leak (docs/algorithm.md). 0 when nothing crosses zero.
     """
     v = np.asarray(values, dtype=np.float64)
+    if _jumps_across is not None:  # one pass, no grid-sized temporaries; the same jumps, the same median
+        flat = np.ascontiguousarray(v).reshape(-1)
+        args = (flat, np.asarray(grid.shape, dtype=np.int64), grid.strides, np.asarray(grid.periodic, dtype=np.bool_))
+        jumps = np.empty(_jumps_across(*args, np.empty(0)))
+        _jumps_across(*args, jumps)
+        jumps = jumps[np.isfinite(jumps)]
+        return float(radius * np.median(jumps)) if jumps.size else 0.0
     found = []
     for d in range(v.ndim):
         if grid.periodic[d]:
@@ -246,6 +262,37 @@ def failure_side_depth(grid: Grid, values: np.ndarray, radius: int) -> float:
     jumps = np.concatenate(found) if found else np.zeros(0)
     jumps = jumps[np.isfinite(jumps)]
     return float(radius * np.median(jumps)) if jumps.size else 0.0
+
+
+def _jumps_across_py(v, shape, strides, periodic, out):
+    """``|a - b|`` of every pair of neighbours along an axis (periodic axes: the wrapping pair too) on
+    opposite sides of zero (``(a >= 0) != (b >= 0)``), into ``out`` when it is large enough; returns how
+    many there are (call once with an empty ``out`` to size it). Not fastmath: NaNs compare as numpy's."""
+    ndim = shape.size
+    write = out.size > 0
+    k = 0
+    for c in range(v.size):
+        rem = c
+        for d in range(ndim - 1, -1, -1):
+            n = shape[d]
+            q = rem // n
+            i = rem - q * n
+            rem = q
+            if i < n - 1:
+                b = v[c + strides[d]]
+            elif periodic[d]:
+                b = v[c - (n - 1) * strides[d]]
+            else:
+                continue
+            a = v[c]
+            if (a >= 0) != (b >= 0):
+                if write:
+                    out[k] = abs(a - b)
+                k += 1
+    return k
+
+
+_jumps_across = nb.njit(cache=True, fastmath=False)(_jumps_across_py) if nb is not None else None
 
 
 def certificate_settings(meta: dict, scheme: str | None = None, eps: float | None = None,

@@ -23,7 +23,12 @@ from typing import Sequence
 
 import numpy as np
 
-__all__ = ["ControlAffineDynamics"]
+try:  # numba is a dependency, but the core still works without it
+    import numba as nb
+except ImportError:  # pragma: no cover
+    nb = None
+
+__all__ = ["ControlAffineDynamics", "jit_cell"]
 
 Array = np.ndarray
 States = Sequence[Array]
@@ -42,6 +47,14 @@ def _overridable_bound(attr: str, declared):
         return declared.fget(self) if isinstance(declared, property) else declared
 
     return property(get, doc=getattr(declared, "__doc__", None) if isinstance(declared, property) else None)
+
+
+def jit_cell(fn):
+    """``fn(x, p, f, g, k)`` compiled for the Hamiltonian kernel (None without numba): the
+    :attr:`ControlAffineDynamics.cell_function` of a system. Not ``fastmath``: the kernel then gets
+    the same ``f``, ``g``, ``k`` as the system's numpy methods, to the bit (``fastmath=False`` is
+    explicit because a callee inherits the fastmath of a caller that sets it)."""
+    return nb.njit(cache=True, fastmath=False, error_model="numpy")(fn) if nb is not None else None
 
 
 class ControlAffineDynamics:
@@ -69,6 +82,14 @@ class ControlAffineDynamics:
     periodic_axes: tuple = ()
     control_names: tuple = ()
     default_params: dict = {}
+    #: optional compiled per-cell dynamics: a :func:`jit_cell` function ``(x, p, f, g, k)`` that writes
+    #: ``f (n,)``, ``g (n, m)`` and ``k (n, d)`` at one state vector ``x`` from ``p =``
+    #: :meth:`cell_parameters`, in the arithmetic of :meth:`f`, :meth:`g`, :meth:`k`. The Hamiltonian
+    #: kernel then computes each cell's dynamics from its coordinates instead of reading a grid-sized
+    #: table; a subclass that overrides ``f``, ``g`` or ``k`` does not inherit it. The built-in
+    #: systems have one; the kernel knows the functions of :mod:`march_ros.cell_dynamics` (others keep
+    #: the table).
+    cell_function = None
 
     def __init__(self, **params):
         unknown = sorted(set(params) - set(self.default_params))
@@ -166,6 +187,10 @@ class ControlAffineDynamics:
         if np.any(~np.isfinite(lo)) or np.any(~np.isfinite(hi)) or np.any(lo > hi):
             raise ValueError(f"system '{self.name}': control bounds must be finite with lo <= hi, "
                              f"got lo={lo.tolist()} hi={hi.tolist()}")
+
+    def cell_parameters(self) -> np.ndarray:
+        """The numbers :attr:`cell_function` reads (float64, from :attr:`params`); none by default."""
+        return np.zeros(0)
 
     def f(self, x: States) -> list:
         """Drift, one array (or scalar) per state axis."""

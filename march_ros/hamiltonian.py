@@ -38,6 +38,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .cell_dynamics import compiled_dynamics
 from .dynamics import ControlAffineDynamics
 from .dynamics_table import DEFAULT_MAX_BYTES, DynamicsTable, dynamics_arrays
 from .finite_differences import Scheme, get_scheme
@@ -45,14 +46,18 @@ from .grid import Grid
 from . import dilation
 from . import fused_derivatives as fused
 
-__all__ = ["HamiltonianEvaluator", "Evaluation", "BOUNDARY_CONDITIONS", "DISSIPATIONS", "resolve_dissipation",
-           "upwind_hamiltonian"]
+__all__ = ["HamiltonianEvaluator", "Evaluation", "BOUNDARY_CONDITIONS", "DISSIPATIONS", "DYNAMICS_SOURCES",
+           "resolve_dissipation", "upwind_hamiltonian"]
 
 #: how values are continued past a non-periodic edge
 BOUNDARY_CONDITIONS = ("linear", "away_from_zero")
 #: numerical Hamiltonians: ``auto`` (= upwind for the first-order scheme, llf for the others),
 #: monotone upwind, or local Lax-Friedrichs
 DISSIPATIONS = ("auto", "upwind", "llf")
+#: where the compiled kernel gets a cell's f, g, k: ``auto`` (the system's compiled cell function when it
+#: has one, else ``table``), ``compiled`` (the cell function; an error for a system without one) or
+#: ``table`` (the grid-sized dynamics table when it fits, else computed by numpy for each call's cells)
+DYNAMICS_SOURCES = ("auto", "compiled", "table")
 
 
 def resolve_dissipation(dissipation: str, scheme: str) -> str:
@@ -213,11 +218,15 @@ class HamiltonianEvaluator:
         table_bytes: the numba backend keeps each evaluated cell's ``f, g, k``
             in a grid-wide :class:`DynamicsTable` when it takes at most this many
             bytes (0: never; the dynamics are then recomputed at every call).
+        dynamics: ``auto`` (default), ``compiled`` or ``table`` (:data:`DYNAMICS_SOURCES`): with the
+            compiled cell function of the system (:mod:`march_ros.cell_dynamics`), the numba backend
+            computes each cell's ``f, g, k`` in the kernel and builds no table. The values are the
+            same either way.
     """
 
     def __init__(self, grid: Grid, dynamics: ControlAffineDynamics, scheme: str | Scheme = "weno5",
                  boundary: str = "linear", backend: str = "auto", dissipation: str = "auto",
-                 table_bytes: int = DEFAULT_MAX_BYTES):
+                 table_bytes: int = DEFAULT_MAX_BYTES, dynamics_source: str = "auto"):
         if dynamics.state_dim != grid.ndim:
             raise ValueError(f"system '{dynamics.name}' has {dynamics.state_dim} state axes but the "
                              f"grid has {grid.ndim}; give one grid entry per axis {dynamics.axis_names}")
@@ -238,11 +247,21 @@ class HamiltonianEvaluator:
         self.dissipation = resolve_dissipation(dissipation, self.scheme.name)
         self._table_bytes = int(table_bytes)
         self._table: DynamicsTable | None = None
+        if dynamics_source not in DYNAMICS_SOURCES:
+            raise ValueError(f"dynamics: unknown source {dynamics_source!r}; choose one of {list(DYNAMICS_SOURCES)}")
+        cell = compiled_dynamics(dynamics) if dynamics_source != "table" else None
+        if dynamics_source == "compiled" and cell is None:
+            raise ValueError(f"dynamics: compiled: system '{dynamics.name}' has no compiled cell function "
+                             "(march_ros.cell_dynamics); use 'table' or 'auto'")
+        #: whether the numba backend computes f, g, k in the kernel (no table)
+        self.compiled_dynamics = cell is not None and self.backend == "numba"
+        self._cell_number = cell[0] if cell is not None else -1
 
     @property
     def table(self) -> DynamicsTable | None:
-        """The dynamics table (made on first use), or None when it is off or too large."""
-        if self._table is None and self.backend == "numba" and DynamicsTable.fits(
+        """The dynamics table (made on first use), or None when it is off, too large or not needed
+        (compiled dynamics)."""
+        if self._table is None and self.backend == "numba" and not self.compiled_dynamics and DynamicsTable.fits(
                 self.grid, self.dynamics, self._table_bytes):
             self._table = DynamicsTable(self.grid, self.dynamics)
         return self._table
@@ -252,7 +271,8 @@ class HamiltonianEvaluator:
         e.g. by :func:`~march_ros.certificate.certifier_key`): a table only gains cells, and a cell's
         entries are those this evaluator would compute, so a solve that follows another on the same
         grid and system does not fill its own."""
-        if self.backend == "numba" and self._table is None and other.backend == "numba" and other.table is not None:
+        if (self.backend == "numba" and not self.compiled_dynamics and self._table is None
+                and other.backend == "numba" and other.table is not None):
             self._table = other.table
 
     @property
@@ -347,10 +367,15 @@ class HamiltonianEvaluator:
 
     def _evaluate_fused(self, values: np.ndarray, cells: np.ndarray,
                         threaded: bool | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """Compiled path: f/g/k (from the table, or computed for these cells), then one fused loop."""
+        """Compiled path: f/g/k (computed in the kernel, from the table, or computed for these cells),
+        then one fused loop."""
         dyn = self.dynamics
-        table = self.table
-        if table is not None:
+        cell = None
+        table = None if self.compiled_dynamics else self.table
+        if self.compiled_dynamics:  # the parameters are read at every call, like f, g, k
+            cell = (self._cell_number, np.ascontiguousarray(dyn.cell_parameters(), dtype=np.float64).reshape(-1))
+            f = g = k = None
+        elif table is not None:
             table.ensure(cells, lambda c: fused.fused_coordinates(c, self.grid))
             f, g, k = table.f, table.g, table.k
         else:
@@ -360,18 +385,18 @@ class HamiltonianEvaluator:
             np.atleast_1d(np.asarray(dyn.control_lo, dtype=float)), np.atleast_1d(np.asarray(dyn.control_hi, dtype=float)),
             k, np.atleast_1d(np.asarray(dyn.disturbance_lo, dtype=float)),
             np.atleast_1d(np.asarray(dyn.disturbance_hi, dtype=float)), self.dissipation, table is not None,
-            threaded)
+            threaded, cell)
 
     def evaluate(self, values: np.ndarray, cells: np.ndarray, threaded: bool | None = None) -> Evaluation:
         """Numerical Hamiltonian and CFL rate at flat ``cells`` of the flat ``values``.
 
-        ``threaded`` (compiled path with the table, or at most ``CHUNK`` cells): run the threaded
+        ``threaded`` (compiled path with compiled dynamics or the table, or at most ``CHUNK`` cells): run the threaded
         (True) or the serial (False) build; None: by the number of cells
         (:func:`~march_ros.fused_derivatives.threaded_build`)."""
         values = values.reshape(-1)
         cells = np.asarray(cells, dtype=np.int64).reshape(-1)
-        if cells.size <= CHUNK or (self.backend == "numba" and self.table is not None):
-            # the compiled path with the table makes no per-cell temporaries: one call, no copies
+        if cells.size <= CHUNK or (self.backend == "numba" and (self.compiled_dynamics or self.table is not None)):
+            # the compiled path with compiled dynamics or the table makes no per-cell temporaries: one call
             h, r = self._evaluate_chunk(values, cells, threaded)
             return Evaluation(h, r)
         ham = np.empty(cells.size)

@@ -11,7 +11,7 @@ from .. import dilation
 from ..certificate import certified_region, failure_side_depth
 from ..dynamics import ControlAffineDynamics
 from ..grid import Grid
-from ..hamiltonian import DISSIPATIONS, HamiltonianEvaluator
+from ..hamiltonian import DISSIPATIONS, DYNAMICS_SOURCES, HamiltonianEvaluator
 from ..result import IterationStats, RefineResult
 from ..time_integration import RK_ORDERS, TIME_STEPS, cfl_time_step, local_time_steps
 
@@ -73,6 +73,10 @@ class SolverSettings:
             the cap: cells far inside the kernel do not have to converge to their own steady state
             before the certificate (unchanged: the whole superlevel set) passes. A performance
             setting; the filter sees a zero gradient above the cap (docs/numerics.md).
+        dynamics: where the compiled kernel gets each cell's ``f``, ``g``, ``k``: ``auto`` (default:
+            the system's compiled cell function when it has one, else the grid-sized dynamics table),
+            ``compiled`` or ``table`` (:data:`~march_ros.hamiltonian.DYNAMICS_SOURCES`). The same values
+            to rounding; ``table`` takes ``grid.size * n * (1 + m + d)`` floats more memory.
     """
 
     scheme: str = "weno5"
@@ -89,6 +93,7 @@ class SolverSettings:
     halo: int | None = None
     outside_cells: int | None = None
     value_cap: float | None = None
+    dynamics: str = "auto"
 
     @property
     def below(self) -> float:
@@ -116,6 +121,8 @@ class SolverSettings:
             raise ValueError(f"band_below: must be a number > 0 or null, got {self.band_below!r}")
         if not (isinstance(self.tol, (int, float)) and self.tol >= 0):
             raise ValueError(f"tol: must be a number >= 0, got {self.tol!r}")
+        if self.dynamics not in DYNAMICS_SOURCES:
+            raise ValueError(f"dynamics: must be one of {list(DYNAMICS_SOURCES)}, got {self.dynamics!r}")
         if self.dissipation not in DISSIPATIONS:
             raise ValueError(f"dissipation: must be one of {list(DISSIPATIONS)}, got {self.dissipation!r}")
         if int(self.max_iterations) < 1:
@@ -157,7 +164,8 @@ class Solver:
         self.grid = grid
         self.dynamics = dynamics
         self.evaluator = HamiltonianEvaluator(grid, dynamics, self.settings.scheme, self.settings.boundary,
-                                              dissipation=self.settings.dissipation)
+                                              dissipation=self.settings.dissipation,
+                                              dynamics_source=self.settings.dynamics)
         self.progress = progress
         self.show_progress = show_progress
         self.reach = self.settings.outside_cells

@@ -7,9 +7,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..dynamics import ControlAffineDynamics
+from ..dynamics import ControlAffineDynamics, jit_cell
 
-__all__ = ["Cruise", "cruise_exact_kernel"]
+__all__ = ["Cruise", "cruise_exact_kernel", "cruise_cell"]
 
 
 class Cruise(ControlAffineDynamics):
@@ -40,6 +40,10 @@ class Cruise(ControlAffineDynamics):
     def control_hi(self):
         return np.array([self.params["u_max"]])
 
+    def cell_parameters(self) -> np.ndarray:
+        """What :func:`cruise_cell` reads: ``1 / mass``."""
+        return np.array([1.0 / self.params["mass"]])
+
     def f(self, x):
         v, _ = x
         return [0.0 * v, -v]
@@ -51,6 +55,18 @@ class Cruise(ControlAffineDynamics):
         """``l(x)`` = signed distance to the failure set ``r < r_min or r > r_max``."""
         _, r = x
         return np.minimum(r - self.params["r_min"], self.params["r_max"] - r)
+
+
+def _cruise_cell(x, p, f, g, k):
+    """:meth:`Cruise.f`, :meth:`Cruise.g` at one state, in the same arithmetic."""
+    f[0] = 0.0 * x[0]
+    f[1] = -x[0]
+    g[0, 0] = p[0]
+    g[1, 0] = 0.0
+
+
+cruise_cell = jit_cell(_cruise_cell)
+Cruise.cell_function = cruise_cell
 
 
 def cruise_exact_kernel(system: Cruise, v: np.ndarray, r: np.ndarray) -> np.ndarray:

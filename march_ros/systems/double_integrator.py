@@ -8,9 +8,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..dynamics import ControlAffineDynamics
+from ..dynamics import ControlAffineDynamics, jit_cell
 
-__all__ = ["DoubleIntegrator", "double_integrator_exact_kernel"]
+__all__ = ["DoubleIntegrator", "double_integrator_exact_kernel", "double_integrator_cell"]
 
 
 class DoubleIntegrator(ControlAffineDynamics):
@@ -60,6 +60,20 @@ class DoubleIntegrator(ControlAffineDynamics):
     def failure_margin(self, x):
         """``l(x) = x_max - |x|``: right in position, wrong at speed (it ignores braking)."""
         return self.params["x_max"] - np.abs(x[0])
+
+
+def _double_integrator_cell(x, p, f, g, k):
+    """:meth:`DoubleIntegrator.f`, ``g``, ``k`` at one state, in the same arithmetic."""
+    f[0] = x[1]
+    f[1] = 0.0 * x[1]
+    g[0, 0] = 0.0
+    g[1, 0] = 1.0
+    k[0, 0] = 0.0
+    k[1, 0] = 1.0
+
+
+double_integrator_cell = jit_cell(_double_integrator_cell)
+DoubleIntegrator.cell_function = double_integrator_cell
 
 
 def double_integrator_exact_kernel(system: DoubleIntegrator, x: np.ndarray, v: np.ndarray) -> np.ndarray:

@@ -9,9 +9,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..dynamics import ControlAffineDynamics
+from ..dynamics import ControlAffineDynamics, jit_cell
 
-__all__ = ["DoubleIntegratorUnstable", "double_integrator_unstable_exact_kernel"]
+__all__ = ["DoubleIntegratorUnstable", "double_integrator_unstable_exact_kernel", "double_integrator_unstable_cell"]
 
 
 class DoubleIntegratorUnstable(ControlAffineDynamics):
@@ -50,6 +50,23 @@ class DoubleIntegratorUnstable(ControlAffineDynamics):
         """``l(x) = min(x_max - |x|, y_max - |y|)``."""
         p = self.params
         return np.minimum(p["x_max"] - np.abs(x[0]), p["y_max"] - np.abs(x[2]))
+
+
+def _double_integrator_unstable_cell(x, p, f, g, k):
+    """:meth:`DoubleIntegratorUnstable.f`, ``g`` at one state, in the same arithmetic."""
+    f[0] = x[1]
+    f[1] = 0.0 * x[1]
+    f[2] = x[2]
+    g[0, 0] = 0.0
+    g[0, 1] = 0.0
+    g[1, 0] = 1.0
+    g[1, 1] = 0.0
+    g[2, 0] = 0.0
+    g[2, 1] = 1.0
+
+
+double_integrator_unstable_cell = jit_cell(_double_integrator_unstable_cell)
+DoubleIntegratorUnstable.cell_function = double_integrator_unstable_cell
 
 
 def double_integrator_unstable_exact_kernel(system: DoubleIntegratorUnstable, x, v, y) -> np.ndarray:

@@ -4,11 +4,13 @@
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
-from ..dynamics import ControlAffineDynamics
+from ..dynamics import ControlAffineDynamics, jit_cell
 
-__all__ = ["Quadcopter"]
+__all__ = ["Quadcopter", "quadcopter_cell"]
 
 
 class Quadcopter(ControlAffineDynamics):
@@ -42,6 +44,12 @@ class Quadcopter(ControlAffineDynamics):
     def control_hi(self):
         return np.array([self.params["T_max"]] * 2)
 
+    def cell_parameters(self) -> np.ndarray:
+        """What :func:`quadcopter_cell` reads: ``-Cd_v/mass, gravity, -Cd_phi/Iyy, mass, arm/Iyy``."""
+        p = self.params
+        return np.array([-p["Cd_v"] / p["mass"], p["gravity"], -p["Cd_phi"] / p["Iyy"], p["mass"],
+                         p["arm"] / p["Iyy"]])
+
     def f(self, x):
         _, vz, _, om = x
         p = self.params
@@ -58,3 +66,26 @@ class Quadcopter(ControlAffineDynamics):
         """``l(x)`` = signed distance to the failure set ``z < z_min or z > z_max``."""
         z = x[0]
         return np.minimum(z - self.params["z_min"], self.params["z_max"] - z)
+
+
+def _quadcopter_cell(x, p, f, g, k):
+    """:meth:`Quadcopter.f`, :meth:`Quadcopter.g` at one state, in the same arithmetic."""
+    vz = x[1]
+    om = x[3]
+    f[0] = vz
+    f[1] = p[0] * vz - p[1]
+    f[2] = om
+    f[3] = p[2] * om
+    c = math.cos(x[2]) / p[3]
+    g[0, 0] = 0.0
+    g[0, 1] = 0.0
+    g[1, 0] = c
+    g[1, 1] = c
+    g[2, 0] = 0.0
+    g[2, 1] = 0.0
+    g[3, 0] = -p[4]
+    g[3, 1] = p[4]
+
+
+quadcopter_cell = jit_cell(_quadcopter_cell)
+Quadcopter.cell_function = quadcopter_cell

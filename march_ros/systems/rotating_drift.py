@@ -7,11 +7,13 @@ gives the kernel from the worst future excursion, a one-dimensional maximum.
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
-from ..dynamics import ControlAffineDynamics
+from ..dynamics import ControlAffineDynamics, jit_cell
 
-__all__ = ["RotatingDrift", "rotating_drift_exact_kernel"]
+__all__ = ["RotatingDrift", "rotating_drift_exact_kernel", "rotating_drift_cell"]
 
 
 class RotatingDrift(ControlAffineDynamics):
@@ -39,6 +41,10 @@ class RotatingDrift(ControlAffineDynamics):
     def control_hi(self):
         return np.array([self.params["u_max"]])
 
+    def cell_parameters(self) -> np.ndarray:
+        """What :func:`rotating_drift_cell` reads: ``omega, b``."""
+        return np.array([self.params["omega"], self.params["b"]])
+
     def f(self, x):
         theta, _ = x
         return [self.params["omega"] + 0.0 * theta, self.params["b"] * np.cos(theta)]
@@ -49,6 +55,18 @@ class RotatingDrift(ControlAffineDynamics):
     def failure_margin(self, x):
         """``l(x) = y_max - |y|``."""
         return self.params["y_max"] - np.abs(x[1])
+
+
+def _rotating_drift_cell(x, p, f, g, k):
+    """:meth:`RotatingDrift.f`, ``g`` at one state, in the same arithmetic."""
+    f[0] = p[0] + 0.0 * x[0]
+    f[1] = p[1] * math.cos(x[0])
+    g[0, 0] = 0.0
+    g[1, 0] = 1.0
+
+
+rotating_drift_cell = jit_cell(_rotating_drift_cell)
+RotatingDrift.cell_function = rotating_drift_cell
 
 
 def _worst_excursion(phase: np.ndarray, primitive, omega: float, samples: int = 4001) -> np.ndarray:

@@ -12,11 +12,13 @@ obstacles (circles and boxes in the plane) come with the problem's nominal
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
-from ..dynamics import ControlAffineDynamics
+from ..dynamics import ControlAffineDynamics, jit_cell
 
-__all__ = ["Unicycle"]
+__all__ = ["Unicycle", "unicycle_cell"]
 
 
 class Unicycle(ControlAffineDynamics):
@@ -66,3 +68,21 @@ class Unicycle(ControlAffineDynamics):
     def turn_radius(self) -> float:
         """Radius of the tightest circle the robot can drive (``v_min / omega_max``)."""
         return self.params["v_min"] / self.params["omega_max"]
+
+
+def _unicycle_cell(x, p, f, g, k):
+    """:meth:`Unicycle.f`, :meth:`Unicycle.g` at one state, in the same arithmetic."""
+    zero = 0.0 * x[0]
+    f[0] = zero
+    f[1] = zero
+    f[2] = zero
+    g[0, 0] = math.cos(x[2])
+    g[0, 1] = 0.0
+    g[1, 0] = math.sin(x[2])
+    g[1, 1] = 0.0
+    g[2, 0] = 0.0
+    g[2, 1] = 1.0
+
+
+unicycle_cell = jit_cell(_unicycle_cell)
+Unicycle.cell_function = unicycle_cell

@@ -1,4 +1,4 @@
-"""DynamicsTable: the cached f, g, k give the same Hamiltonians, each cell computed once."""
+"""DynamicsTable (``dynamics_source="table"``): the cached f, g, k give the same Hamiltonians, each cell computed once."""
 import numpy as np
 import pytest
 
@@ -20,8 +20,8 @@ def test_table_gives_the_same_hamiltonians_and_computes_each_cell_once(fill_all,
     monkeypatch.setattr(dynamics_table, "FILL_ALL_CELLS", GRID.size if fill_all else GRID.size - 1)
     rng = np.random.default_rng(3)
     values = rng.normal(size=GRID.size)
-    with_table = HamiltonianEvaluator(GRID, Quadcopter(), "weno5")
-    without = HamiltonianEvaluator(GRID, Quadcopter(), "weno5", table_bytes=0)
+    with_table = HamiltonianEvaluator(GRID, Quadcopter(), "weno5", dynamics_source="table")
+    without = HamiltonianEvaluator(GRID, Quadcopter(), "weno5", table_bytes=0, dynamics_source="table")
     assert with_table.table is not None and without.table is None
     a_cells = np.unique(rng.integers(0, GRID.size, size=300))
     b_cells = np.unique(rng.integers(0, GRID.size, size=300))
@@ -35,5 +35,5 @@ def test_table_gives_the_same_hamiltonians_and_computes_each_cell_once(fill_all,
 
 def test_table_is_not_made_when_over_the_limit():
     need = DynamicsTable.nbytes(GRID, Quadcopter())
-    assert HamiltonianEvaluator(GRID, Quadcopter(), "weno5", table_bytes=need - 1).table is None
-    assert HamiltonianEvaluator(GRID, Quadcopter(), "weno5", table_bytes=need).table is not None
+    assert HamiltonianEvaluator(GRID, Quadcopter(), "weno5", table_bytes=need - 1, dynamics_source="table").table is None
+    assert HamiltonianEvaluator(GRID, Quadcopter(), "weno5", table_bytes=need, dynamics_source="table").table is not None

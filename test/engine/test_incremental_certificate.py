@@ -220,16 +220,23 @@ def test_a_certifier_is_for_one_system_and_scheme(unicycle):
 
 
 def test_without_a_whole_table_every_call_is_the_full_certificate(unicycle, monkeypatch):
+    """With the dynamics table (solver.dynamics: table) of a grid too large to fill whole, no reuse;
+    with the compiled cell dynamics, reuse on any grid size, and the same certificates."""
     from march_ros import dynamics_table
 
     problem, r0, new, r1 = unicycle
     monkeypatch.setattr(dynamics_table, "FILL_ALL_CELLS", new.grid.size - 1)
     how, counts = settings_of(new, r1)
-    cert = IncrementalCertifier(new.grid, new.dynamics, **how)
+    cert = IncrementalCertifier(new.grid, new.dynamics, dynamics_source="table", **how)
     assert not cert.incremental
     for v in (r0.values, r1.values, r1.values):
         same(cert.certify(v, **counts), full(new, v, how, counts))
         assert cert.reused == 0
+    compiled = IncrementalCertifier(new.grid, new.dynamics, **how)
+    assert compiled.incremental and compiled.evaluator.table is None
+    for v in (r0.values, r1.values, r1.values):
+        same(compiled.certify(v, **counts), full(new, v, how, counts))
+    assert compiled.reused > 0
 
 
 def test_the_receiver_keeps_its_certifier_and_catches_a_planted_defect(unicycle):

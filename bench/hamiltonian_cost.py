@@ -1,0 +1,190 @@
+"""Where the time of one numerical Hamiltonian goes, per cell, and the compiled dynamics against the table.
+
+    .venv/bin/python bench/hamiltonian_cost.py                    # profile + table vs compiled, both grids
+    .venv/bin/python bench/hamiltonian_cost.py --before main      # + the kernel of another commit, side by side
+    .venv/bin/python bench/hamiltonian_cost.py --results          # write bench/results/hamiltonian_cost.json
+
+Two grids: the quadcopter 31x25x41x25 (config/quadcopter.yaml, V_0 = l) and cruise 201x201
+(config/cruise.yaml, V_0 = l). Every cell of the grid is evaluated in one call of the serial build (one
+thread), WENO5 with llf unless a row says otherwise. Each variant runs ``--rounds`` times in a rotating
+order; a figure is the minimum over the rounds in ns per cell (per Hamiltonian). The rows subtract:
+
+  gathers      the 7-point stencil gather of every axis (the values summed, nothing else)
+  + WENO5      the derivative kernel (gathers + both one-sided WENO5 reconstructions; writes p-, p+)
+  H, table     the full Hamiltonian, f and g read from the grid-sized dynamics table
+  H, compiled  the full Hamiltonian, f and g computed in the kernel from the cell's coordinates
+  H, first     the same with the first-order scheme and the upwind Hamiltonian (control maximisation
+               over the box's vertices and the v_i = 0 hyperplanes)
+  evaluate()   HamiltonianEvaluator.evaluate on the whole grid (the Python bookkeeping included)
+
+``copy`` is the memory bandwidth of this machine measured with a numpy copy of 256 MB (bytes read +
+written per second). With ``--before COMMIT`` the fused kernel of that commit (``git show``) is loaded as a
+separate module and timed on the same cells with the table, in the same rotation: the ratio new/old per
+Hamiltonian. Times are measured, never asserted. Load average: printed (and in the results file).
+"""
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+import numba as nb  # noqa: E402
+
+from march_ros import fused_derivatives as fused  # noqa: E402
+from march_ros.config_files import find_config  # noqa: E402
+from march_ros.dynamics_table import DynamicsTable  # noqa: E402
+from march_ros.hamiltonian import HamiltonianEvaluator  # noqa: E402
+from march_ros.problem import RefineProblem  # noqa: E402
+
+
+@nb.njit(cache=True, fastmath=True, error_model="numpy")
+def _gathers_only(values, cells, shape, strides, periodic, radius, boundary, out):
+    ndim = shape.size
+    s = np.empty(7)
+    idx = np.empty(ndim, dtype=np.int64)
+    for t in range(cells.size):
+        c = cells[t]
+        fused._unravel(c, shape, idx)
+        acc = 0.0
+        for d in range(ndim):
+            fused._gather_axis(values, c, idx[d], shape[d], strides[d], periodic[d], radius, boundary, s)
+            for o in range(2 * radius + 1):
+                acc += s[o]
+        out[t] = acc
+
+
+def _load_before(commit: str):
+    """The fused kernel module of ``commit`` as a module of its own (its numba cache in a temp dir)."""
+    src = subprocess.run(["git", "show", f"{commit}:march_ros/fused_derivatives.py"], cwd=ROOT, check=True,
+                         capture_output=True, text=True).stdout
+    d = Path(tempfile.mkdtemp(prefix="march_before_"))
+    path = d / "fused_before.py"
+    path.write_text(src)
+    spec = importlib.util.spec_from_file_location("fused_before", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _problem(name: str):
+    if name == "quadcopter":
+        return RefineProblem.from_file(str(find_config("quadcopter.yaml")))
+    return RefineProblem.from_file(str(find_config("cruise.yaml"))).with_overrides(grid_shape=[201, 201])
+
+
+def measure(name: str, rounds: int, before=None) -> dict:
+    problem = _problem(name)
+    grid, dyn = problem.grid, problem.dynamics
+    v = np.ascontiguousarray(problem.initial_values(), dtype=float).reshape(-1)
+    cells = np.arange(grid.size, dtype=np.int64)
+    shape = np.asarray(grid.shape, dtype=np.int64)
+    periodic = np.asarray(grid.periodic, dtype=np.bool_)
+    ev = {}
+    for label, scheme, diss, mode in (("weno5", "weno5", "llf", "table"), ("weno5c", "weno5", "llf", "compiled"),
+                                      ("first", "first", "upwind", "table"),
+                                      ("firstc", "first", "upwind", "compiled")):
+        ev[label] = HamiltonianEvaluator(grid, dyn, scheme, dissipation=diss, dynamics_source=mode)
+    table = DynamicsTable(grid, dyn)
+    table.ensure(cells, lambda c: fused.fused_coordinates(c, grid))
+    out = np.empty(cells.size)
+    pm = np.empty((grid.ndim, cells.size))
+    pp = np.empty((grid.ndim, cells.size))
+    ulo = np.atleast_1d(np.asarray(dyn.control_lo, dtype=float))
+    uhi = np.atleast_1d(np.asarray(dyn.control_hi, dtype=float))
+    dlo = np.zeros(0)
+    ham = np.empty(cells.size)
+    rate = np.empty(cells.size)
+    h = grid.spacing
+    scheme5 = fused.SCHEME_IDS["weno5"]
+
+    def run_gathers():
+        _gathers_only(v, cells, shape, grid.strides, periodic, 3, 0, out)
+
+    def run_derivs():
+        fused._kernel_serial(v, cells, shape, grid.strides, periodic, h, scheme5, 3, 0, pm, pp)
+
+    def run_eval(label):
+        return lambda: ev[label].evaluate(v, cells, threaded=False)
+
+    variants = {"gathers": run_gathers, "+ WENO5": run_derivs,
+                "H, table": run_eval("weno5"), "H, compiled": run_eval("weno5c"),
+                "H first upwind, table": run_eval("first"), "H first upwind, compiled": run_eval("firstc")}
+    if before is not None:
+        def run_before():
+            before._hamiltonian_serial(v, cells, shape, grid.strides, periodic, h, scheme5, 3, 0, table.f, table.g,
+                                       ulo, uhi, table.k, dlo, dlo, ham, rate, 1, cells)
+        variants["H, table, before"] = run_before
+    for fn in variants.values():  # compile / warm up
+        fn()
+    times = {k: [] for k in variants}
+    keys = list(variants)
+    for r in range(rounds):
+        order = keys[r % len(keys):] + keys[:r % len(keys)]
+        for k in order:
+            t = time.perf_counter()
+            variants[k]()
+            times[k].append(time.perf_counter() - t)
+    ns = {k: 1e9 * min(t) / cells.size for k, t in times.items()}
+    ratio = {k: float(np.median(np.array(times[k]) / np.array(times["H, table"]))) for k in times}
+    return {"problem": f"{name} {'x'.join(map(str, grid.shape))}", "cells": int(cells.size), "ns": ns,
+            "ratio_to_table": ratio}
+
+
+def bandwidth() -> float:
+    a = np.ones(32 << 20)  # 256 MB
+    b = np.empty_like(a)
+    best = np.inf
+    for _ in range(5):
+        t = time.perf_counter()
+        np.copyto(b, a)
+        best = min(best, time.perf_counter() - t)
+    return 2 * a.nbytes / best / 1e9
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--rounds", type=int, default=7)
+    ap.add_argument("--before", default=None, help="a commit whose fused kernel (table path) is timed too")
+    ap.add_argument("--problems", default="quadcopter,cruise")
+    ap.add_argument("--results", action="store_true", help="write bench/results/hamiltonian_cost.json")
+    args = ap.parse_args()
+    before = _load_before(args.before) if args.before else None
+    bw = bandwidth()
+    print(f"numpy copy: {bw:.1f} GB/s (read + write); load average {os.getloadavg()[0]:.2f}", flush=True)
+    rows = []
+    for name in args.problems.split(","):
+        res = measure(name, args.rounds, before)
+        print(f"{res['problem']} ({res['cells']:,} cells), serial build, ns per cell (min of {args.rounds}); "
+              f"load average {os.getloadavg()[0]:.2f}", flush=True)
+        for k, val in res["ns"].items():
+            print(f"  {k:28s} {val:8.1f}   x{res['ratio_to_table'][k]:.3f} of 'H, table'", flush=True)
+        rows.append(res)
+    if args.results:
+        from bench.results import write_results
+
+        cols = ["problem", "cells"] + [f"{k}, ns" for k in rows[0]["ns"]]
+        table = {"columns": cols, "rows": [[r["problem"], r["cells"]] + [round(x, 1) for x in r["ns"].values()]
+                                           for r in rows]}
+        rcols = ["problem"] + [f"{k} / H, table" for k in rows[0]["ns"] if k != "H, table"]
+        rtable = {"columns": rcols, "rows": [[r["problem"]] + [round(r["ratio_to_table"][k], 3)
+                                                               for k in r["ns"] if k != "H, table"] for r in rows]}
+        path = write_results("hamiltonian_cost", {"ns_per_cell": table, "ratios": rtable},
+                             notes=f"serial build, every cell of the grid per call, minimum over {args.rounds} "
+                                   f"rounds; numpy copy {bw:.1f} GB/s" + (f"; before = {args.before}"
+                                                                          if args.before else ""))
+        print(f"wrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

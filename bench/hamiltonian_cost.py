@@ -2,6 +2,7 @@
 
     .venv/bin/python bench/hamiltonian_cost.py                    # profile + table vs compiled, both grids
     .venv/bin/python bench/hamiltonian_cost.py --before main      # + the kernel of another commit, side by side
+    .venv/bin/python bench/hamiltonian_cost.py --march            # + the marches, table against compiled
     .venv/bin/python bench/hamiltonian_cost.py --results          # write bench/results/hamiltonian_cost.json
 
 Two grids: the quadcopter 31x25x41x25 (config/quadcopter.yaml, V_0 = l) and cruise 201x201
@@ -20,7 +21,11 @@ order; a figure is the minimum over the rounds in ns per cell (per Hamiltonian).
 ``copy`` is the memory bandwidth of this machine measured with a numpy copy of 256 MB (bytes read +
 written per second). With ``--before COMMIT`` the fused kernel of that commit (``git show``) is loaded as a
 separate module and timed on the same cells with the table, in the same rotation: the ratio new/old per
-Hamiltonian. Times are measured, never asserted. Load average: printed (and in the results file).
+Hamiltonian. ``--march`` runs the march of config/cruise.yaml (75x75) and of config/quadcopter_neural.yaml
+(31x25x41x25) with ``solver.dynamics`` table and compiled, alternately, ``--march-rounds`` times each: the
+Hamiltonians (the same for both) and the wall time per Hamiltonian of the march's iterations (minimum over
+the rounds; the certificate is not included). Times are measured, never asserted. Load average: printed
+(and in the results file).
 """
 from __future__ import annotations
 
@@ -140,6 +145,29 @@ def measure(name: str, rounds: int, before=None) -> dict:
             "ratio_to_table": ratio}
 
 
+def march(config: str, rounds: int) -> dict:
+    """The march of ``config`` with both dynamics sources, alternately: Hamiltonians and ns per Hamiltonian."""
+    base = RefineProblem.from_file(str(find_config(config)))
+    from march_ros.solvers import make_solver
+
+    v0 = base.initial_values()
+    per = {"table": [], "compiled": []}
+    counts = {}
+    for r in range(rounds + 1):  # round 0: warm-up (compiles, fills caches), not counted
+        for source in (("table", "compiled") if r % 2 == 0 else ("compiled", "table")):
+            problem = base.with_overrides(dynamics=source)
+            solver = make_solver(problem.solver_name, problem.grid, problem.dynamics, problem.settings)
+            res = solver.run(v0.copy())
+            counts[source] = (len(res.iterations), res.hamiltonians, res.kernel_cells)
+            if r:
+                per[source].append(sum(s.wall_time for s in res.iterations) / res.hamiltonians)
+    assert counts["table"] == counts["compiled"], counts
+    ns = {k: 1e9 * min(v) for k, v in per.items()}
+    ratio = float(np.median(np.array(per["compiled"]) / np.array(per["table"])))
+    return {"problem": f"{config} {'x'.join(map(str, base.grid.shape))}", "iterations": counts["table"][0],
+            "hamiltonians": counts["table"][1], "kernel": counts["table"][2], "ns": ns, "ratio": ratio}
+
+
 def bandwidth() -> float:
     a = np.ones(32 << 20)  # 256 MB
     b = np.empty_like(a)
@@ -156,6 +184,8 @@ def main() -> int:
     ap.add_argument("--rounds", type=int, default=7)
     ap.add_argument("--before", default=None, help="a commit whose fused kernel (table path) is timed too")
     ap.add_argument("--problems", default="quadcopter,cruise")
+    ap.add_argument("--march", action="store_true", help="+ the marches with either dynamics source")
+    ap.add_argument("--march-rounds", type=int, default=3)
     ap.add_argument("--results", action="store_true", help="write bench/results/hamiltonian_cost.json")
     args = ap.parse_args()
     before = _load_before(args.before) if args.before else None
@@ -169,6 +199,15 @@ def main() -> int:
         for k, val in res["ns"].items():
             print(f"  {k:28s} {val:8.1f}   x{res['ratio_to_table'][k]:.3f} of 'H, table'", flush=True)
         rows.append(res)
+    marches = []
+    if args.march:
+        for config in ("cruise.yaml", "quadcopter_neural.yaml"):
+            res = march(config, args.march_rounds)
+            print(f"march {res['problem']}: {res['iterations']} iterations, {res['hamiltonians']:,} Hamiltonians, "
+                  f"kernel {res['kernel']:,}; ns per Hamiltonian table {res['ns']['table']:.1f}, compiled "
+                  f"{res['ns']['compiled']:.1f}, compiled/table {res['ratio']:.3f} (median of {args.march_rounds} "
+                  f"rounds); load average {os.getloadavg()[0]:.2f}", flush=True)
+            marches.append(res)
     if args.results:
         from bench.results import write_results
 
@@ -178,7 +217,14 @@ def main() -> int:
         rcols = ["problem"] + [f"{k} / H, table" for k in rows[0]["ns"] if k != "H, table"]
         rtable = {"columns": rcols, "rows": [[r["problem"]] + [round(r["ratio_to_table"][k], 3)
                                                                for k in r["ns"] if k != "H, table"] for r in rows]}
-        path = write_results("hamiltonian_cost", {"ns_per_cell": table, "ratios": rtable},
+        tables = {"ns_per_cell": table, "ratios": rtable}
+        if marches:
+            tables["march"] = {"columns": ["problem", "iterations", "Hamiltonians", "kernel", "table, ns per H",
+                                           "compiled, ns per H", "compiled / table"],
+                               "rows": [[m["problem"], m["iterations"], m["hamiltonians"], m["kernel"],
+                                         round(m["ns"]["table"], 1), round(m["ns"]["compiled"], 1),
+                                         round(m["ratio"], 3)] for m in marches]}
+        path = write_results("hamiltonian_cost", tables,
                              notes=f"serial build, every cell of the grid per call, minimum over {args.rounds} "
                                    f"rounds; numpy copy {bw:.1f} GB/s" + (f"; before = {args.before}"
                                                                           if args.before else ""))

@@ -35,7 +35,7 @@ except ImportError:  # pragma: no cover
     nb = None
     prange = range
 
-__all__ = ["dilate", "dilate_in_band", "stale_cells", "near_kernel", "near_kernel_mask"]
+__all__ = ["dilate", "dilate_in_band", "stale_cells", "near_kernel", "near_kernel_mask", "CellFlags"]
 
 
 def _mark_cross_py(c, shape, strides, periodic, radius, mark, found, count):
@@ -213,6 +213,40 @@ def _any_at_least_py(cells, shape, strides, periodic, radius, a, floor, out):
     return k
 
 
+def _mark_changed_py(cells, shape, strides, periodic, radius, flags, changed_bit, stale_bit):
+    """Set ``changed_bit`` and ``stale_bit`` of ``flags`` at each of ``cells`` and ``stale_bit`` on its
+    cross of ``radius`` (the cross of :func:`_any_at_least_py`: a cell is in the cross of ``c`` exactly
+    when ``c`` is in its cross)."""
+    ndim = shape.size
+    for t in range(cells.size):
+        c = cells[t]
+        flags[c] |= changed_bit | stale_bit
+        rem = c
+        for d in range(ndim - 1, -1, -1):
+            n = shape[d]
+            q = rem // n
+            i = rem - q * n
+            rem = q
+            st = strides[d]
+            for o in range(-radius, radius + 1):
+                j = i + o
+                if o == 0:
+                    continue
+                if j < 0 or j >= n:
+                    if not periodic[d]:
+                        continue
+                    j %= n
+                flags[c + (j - i) * st] |= stale_bit
+
+
+def _mark_evaluated_py(cells, flags, evaluated_bit, stale_bit):
+    """Set ``evaluated_bit`` and clear ``stale_bit`` of ``flags`` at ``cells``."""
+    keep = 255 ^ stale_bit
+    for t in range(cells.size):
+        c = cells[t]
+        flags[c] = (flags[c] | evaluated_bit) & keep
+
+
 #: below this many input cells the serial build is used (thread start-up is not amortised)
 PARALLEL_MIN_CELLS = 50_000
 
@@ -222,8 +256,12 @@ if nb is not None:
     _dilate = nb.njit(cache=True)(_dilate_py)
     _dilate_threaded = nb.njit(cache=True, parallel=True)(_dilate_threaded_py)
     _any_at_least = nb.njit(cache=True)(_any_at_least_py)
+    _mark_changed = nb.njit(cache=True)(_mark_changed_py)
+    _mark_evaluated = nb.njit(cache=True)(_mark_evaluated_py)
 else:  # pragma: no cover
     _any_at_least = _any_at_least_py
+    _mark_changed = _mark_changed_py
+    _mark_evaluated = _mark_evaluated_py
     _mark_cross = _mark_cross_py
     _keep = _keep_py
     _dilate = _dilate_py
@@ -307,6 +345,47 @@ def stale_cells(grid, radius: int, cells: np.ndarray, last_change: np.ndarray, l
     flat grid-sized integer arrays; -1 = never). The others' Hamiltonians read nothing new."""
     cells = np.ascontiguousarray(cells, dtype=np.int64)
     return _any_in_cross_at_least(grid, radius, cells, last_change, np.ascontiguousarray(last_eval[cells]))
+
+
+#: bits of the march's per-cell flags (one byte per cell, :class:`CellFlags`)
+EVALUATED, STALE, LOWERED = 1, 2, 4
+
+
+class CellFlags:
+    """The march's per-cell bookkeeping in one byte per cell (instead of two int32 iteration stamps):
+    ``EVALUATED`` (the cell has been evaluated), ``STALE`` (a cell of its cross of ``radius``, itself
+    included, was lowered at or after its last evaluation) and ``LOWERED`` (lowered since the last
+    :meth:`take_lowered`). :meth:`stale` gives the cells :func:`stale_cells` gives with the stamps:
+    never evaluated, or a lowering in the cross at or after the last evaluation."""
+
+    def __init__(self, grid, radius: int):
+        self.grid = grid
+        self.radius = int(radius)
+        self.flags = np.zeros(grid.size, dtype=np.uint8)
+        self._args = (np.asarray(grid.shape, dtype=np.int64), grid.strides, np.asarray(grid.periodic, dtype=np.bool_))
+
+    def evaluated(self, cells: np.ndarray) -> None:
+        """``cells`` were evaluated (their stencils read nothing lowered since)."""
+        _mark_evaluated(np.ascontiguousarray(cells, dtype=np.int64), self.flags, EVALUATED, STALE)
+
+    def lowered(self, cells: np.ndarray) -> None:
+        """``cells`` were lowered (after this iteration's :meth:`evaluated`): the cells of their crosses are stale."""
+        _mark_changed(np.ascontiguousarray(cells, dtype=np.int64), *self._args, self.radius, self.flags, LOWERED, STALE)
+
+    def never_evaluated(self) -> np.ndarray:
+        """Mask of the cells never evaluated."""
+        return (self.flags & EVALUATED) == 0
+
+    def take_lowered(self) -> np.ndarray:
+        """The cells lowered since the last call (sorted); their ``LOWERED`` bits are cleared."""
+        cells = np.flatnonzero(self.flags & LOWERED)
+        self.flags[cells] &= np.uint8(255 ^ LOWERED)
+        return cells
+
+    def stale(self, cells: np.ndarray) -> np.ndarray:
+        """Those of ``cells`` never evaluated or stale."""
+        f = self.flags[cells]
+        return cells[((f & STALE) != 0) | ((f & EVALUATED) == 0)]
 
 
 def near_kernel(grid, radius: int, cells: np.ndarray, values: np.ndarray) -> np.ndarray:

@@ -53,8 +53,9 @@ def jit_cell(fn):
     """``fn(x, p, f, g, k)`` compiled for the Hamiltonian kernel (None without numba): the
     :attr:`ControlAffineDynamics.cell_function` of a system. Not ``fastmath``: the kernel then gets
     the same ``f``, ``g``, ``k`` as the system's numpy methods, to the bit (``fastmath=False`` is
-    explicit because a callee inherits the fastmath of a caller that sets it)."""
-    return nb.njit(cache=True, fastmath=False, error_model="numpy")(fn) if nb is not None else None
+    explicit because a callee inherits the fastmath of a caller that sets it). Inlined into its
+    caller (``inline="always"``): a call per cell would cost more than the dynamics."""
+    return nb.njit(cache=True, fastmath=False, inline="always", error_model="numpy")(fn) if nb is not None else None
 
 
 class ControlAffineDynamics:

@@ -7,18 +7,13 @@ numerical Hamiltonian (upwind: ``_upwind_hamiltonian``, specialised for one or
 two controls without disturbance in ``_upwind_hamiltonian2``; or local LF). The
 numpy path stays as the reference; tests check the two agree to rounding.
 
-A cell's ``f``, ``g``, ``k`` come from grid-wide or per-cell arrays (``dyn_index``) or, with a
-system number ``sys_id >= 0``, from the system's compiled cell function at the cell's coordinates
-(:mod:`march_ros.cell_dynamics`; no arrays of the grid's size).
+A cell's ``f``, ``g``, ``k`` come from a grid-wide table or from per-cell arrays (``dyn_index``); the
+per-cell arrays of a system with a compiled cell function are computed from the cells' coordinates by
+:func:`march_ros.cell_dynamics.cell_arrays` (no arrays of the grid's size).
 """
 from __future__ import annotations
 
 import numpy as np
-
-from . import cell_dynamics as _cells
-
-# before the njit decorators below: their caches also depend on the cell functions' files
-_cells.stamp_with_dependencies(__file__)
 
 try:  # numba is a dependency, but the core still works without it
     import numba as nb
@@ -401,16 +396,14 @@ if AVAILABLE:
         return best
 
     def _hamiltonian_py(values, cells, shape, strides, periodic, h, scheme, radius, boundary,
-                        f, g, ulo, uhi, k, dlo, dhi, ham, rate, dissipation, dyn_index, sys_id, sys_p, lo):
+                        f, g, ulo, uhi, k, dlo, dhi, ham, rate, dissipation, dyn_index):
         """Fused: derivatives, numerical Hamiltonian (upwind, or H(x, p_bar) + local LF), CFL rate.
         The dynamics of ``cells[t]`` are column ``dyn_index[t]`` of f, g, k (per-cell arrays: t;
-        a grid-wide table: the cell itself) or, when ``sys_id >= 0``, those of the compiled cell
-        function number ``sys_id`` (parameters ``sys_p``) at the cell's coordinates (grid corner ``lo``)."""
+        a grid-wide table: the cell itself)."""
         ndim = shape.size
         nu = ulo.size
         nd = dlo.size
         m = cells.size
-        own = sys_id >= 0
         for blk in nb.prange((m + _BLOCK - 1) // _BLOCK):
             s = np.empty(7)  # scratch per block, not per cell
             idx = np.empty(ndim, dtype=np.int64)
@@ -426,33 +419,9 @@ if AVAILABLE:
             ucs = np.empty((5, ndim))
             ufree = np.empty(nu, dtype=np.int64)
             ucomb = np.empty(nu, dtype=np.int64)
-            t0 = blk * _BLOCK
-            t1 = min(m, t0 + _BLOCK)
-            if own:  # the block's dynamics first, into block-sized columns read like per-cell arrays
-                xs = np.empty(ndim)
-                f1 = np.empty(ndim)
-                g1 = np.empty((ndim, nu))
-                k1 = np.empty((ndim, nd))
-                fa = np.empty((ndim, t1 - t0))
-                ga = np.empty((ndim, nu, t1 - t0))
-                ka = np.empty((ndim, nd, t1 - t0))
-                for t in range(t0, t1):
-                    _unravel(cells[t], shape, idx)
-                    _cell_state(idx, lo, h, xs)
-                    _cells.cell_dynamics(sys_id, xs, sys_p, f1, g1, k1)
-                    for i in range(ndim):
-                        fa[i, t - t0] = f1[i]
-                        for j in range(nu):
-                            ga[i, j, t - t0] = g1[i, j]
-                        for j in range(nd):
-                            ka[i, j, t - t0] = k1[i, j]
-            else:
-                fa = f
-                ga = g
-                ka = k
-            for t in range(t0, t1):
+            for t in range(blk * _BLOCK, min(m, (blk + 1) * _BLOCK)):
                 c = cells[t]
-                ti = t - t0 if own else dyn_index[t]
+                ti = dyn_index[t]
                 _unravel(c, shape, idx)
                 for d in range(ndim):
                     _gather_axis(values, c, idx[d], shape[d], strides[d], periodic[d], radius, boundary, s)
@@ -462,46 +431,38 @@ if AVAILABLE:
                 hv = 0.0
                 rt = 0.0
                 if dissipation == 0 and nd == 0 and (nu == 1 or nu == 2):
-                    hv = _upwind_hamiltonian2(ti, fa, ga, ulo, uhi, pbar, jump, ucs)
+                    hv = _upwind_hamiltonian2(ti, f, g, ulo, uhi, pbar, jump, ucs)
                 elif dissipation == 0:
-                    hv = _upwind_hamiltonian(ti, fa, ga, ka, ulo, uhi, dlo, dhi, pbar, jump, uw, uu, ua, ub, ux,
+                    hv = _upwind_hamiltonian(ti, f, g, k, ulo, uhi, dlo, dhi, pbar, jump, uw, uu, ua, ub, ux,
                                              uctrl, ucave, ufree, ucomb)
                 else:
                     for d in range(ndim):
-                        hv += pbar[d] * fa[d, ti]
+                        hv += pbar[d] * f[d, ti]
                     for j in range(nu):
                         bj = 0.0
                         for d in range(ndim):
-                            bj += pbar[d] * ga[d, j, ti]
+                            bj += pbar[d] * g[d, j, ti]
                         hv += max(bj * ulo[j], bj * uhi[j])
                     for j in range(nd):
                         cj = 0.0
                         for d in range(ndim):
-                            cj += pbar[d] * ka[d, j, ti]
+                            cj += pbar[d] * k[d, j, ti]
                         hv += min(cj * dlo[j], cj * dhi[j])
                 for d in range(ndim):
-                    centre = fa[d, ti]
+                    centre = f[d, ti]
                     radius_ = 0.0
                     for j in range(nu):
-                        centre += ga[d, j, ti] * 0.5 * (ulo[j] + uhi[j])
-                        radius_ += abs(ga[d, j, ti]) * 0.5 * (uhi[j] - ulo[j])
+                        centre += g[d, j, ti] * 0.5 * (ulo[j] + uhi[j])
+                        radius_ += abs(g[d, j, ti]) * 0.5 * (uhi[j] - ulo[j])
                     for j in range(nd):
-                        centre += ka[d, j, ti] * 0.5 * (dlo[j] + dhi[j])
-                        radius_ += abs(ka[d, j, ti]) * 0.5 * (dhi[j] - dlo[j])
+                        centre += k[d, j, ti] * 0.5 * (dlo[j] + dhi[j])
+                        radius_ += abs(k[d, j, ti]) * 0.5 * (dhi[j] - dlo[j])
                     alpha = abs(centre) + radius_
                     if dissipation != 0:
                         hv += alpha * jump[d]
                     rt += alpha / h[d]
                 ham[t] = hv
                 rate[t] = rt
-
-    @nb.njit(cache=True, fastmath=False, error_model="numpy")
-    def _cell_state(idx, lo, h, x):
-        """The coordinates of the cell with multi-index ``idx`` into x, in the arithmetic of
-        :func:`_coordinates_py`. ``fastmath=False`` explicitly: a callee inherits the caller's
-        fastmath when it sets none, and a fused multiply-add would move x by an ulp."""
-        for d in range(idx.size):
-            x[d] = lo[d] + h[d] * idx[d]
 
     def _coordinates_py(cells, shape, strides, lo, h, x):
         """State coordinates of flat cells into x (ndim, M); serial only (cheaper than starting threads)."""
@@ -574,27 +535,20 @@ def fused_hamiltonian(values, cells, grid, scheme_name, radius, boundary, f, g, 
     """Numerical Hamiltonian and CFL rate at cells, from per-cell ``f (n,M)``, ``g (n,m,M)``, ``k (n,d,M)``
     or, with ``table``, from grid-wide ``f (n,N)``, ``g (n,m,N)``, ``k (n,d,N)`` read at the cells, or,
     with ``cell = (number, parameters)`` (:func:`march_ros.cell_dynamics.compiled_dynamics`), from the
-    system's compiled cell function at each cell (``f``, ``g``, ``k`` are then not read; None is fine).
-    ``threaded``: which build runs (None: :func:`threaded_build` of the number of cells)."""
+    system's compiled cell function at the cells (per-cell arrays made here; ``f``, ``g``, ``k`` are not
+    read, None is fine). ``threaded``: which build runs (None: :func:`threaded_build` of the number of cells)."""
     m = cells.size
-    n, nu, nd = grid.ndim, ulo.size, dlo.size
+    use_threads = threaded_build(m) if threaded is None else bool(threaded)
     if cell is not None:
-        sys_id, sys_p = int(cell[0]), cell[1]
-        f, g, k = np.empty((n, 0)), np.empty((n, nu, 0)), np.empty((n, nd, 0))
-        dyn_index = _NO_INDEX
-    else:
-        sys_id, sys_p = -1, _NO_PARAMS
-        dyn_index = cells if table else np.arange(m, dtype=np.int64)
+        from .cell_dynamics import cell_arrays
+
+        f, g, k = cell_arrays(cell[0], cell[1], cells, grid, ulo.size, dlo.size, threaded=use_threads)
+        table = False
+    dyn_index = cells if table else np.arange(m, dtype=np.int64)
     ham = np.empty(m)
     rate = np.empty(m)
     shape, strides, periodic, h = _grid_args(grid)
-    use_threads = threaded_build(m) if threaded is None else bool(threaded)
     kernel = _hamiltonian_parallel if use_threads else _hamiltonian_serial
     kernel(values, cells, shape, strides, periodic, h, SCHEME_IDS[scheme_name], radius, BOUNDARY_IDS[boundary],
-           f, g, ulo, uhi, k, dlo, dhi, ham, rate, DISSIPATION_IDS[dissipation], dyn_index, sys_id, sys_p,
-           np.asarray(grid.lo, dtype=np.float64))
+           f, g, ulo, uhi, k, dlo, dhi, ham, rate, DISSIPATION_IDS[dissipation], dyn_index)
     return ham, rate
-
-
-_NO_INDEX = np.zeros(0, dtype=np.int64)
-_NO_PARAMS = np.zeros(0)

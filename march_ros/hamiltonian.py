@@ -75,6 +75,9 @@ def resolve_dissipation(dissipation: str, scheme: str) -> str:
     return dissipation
 
 CHUNK = 1 << 17
+#: cells per call of the kernel with compiled dynamics: their per-cell f, g, k (n (1 + m + d) floats a
+#: cell) stay a few MB however many cells are asked for
+COMPILED_CHUNK = 1 << 14
 
 
 @dataclass
@@ -395,14 +398,18 @@ class HamiltonianEvaluator:
         (:func:`~march_ros.fused_derivatives.threaded_build`)."""
         values = values.reshape(-1)
         cells = np.asarray(cells, dtype=np.int64).reshape(-1)
-        if cells.size <= CHUNK or (self.backend == "numba" and (self.compiled_dynamics or self.table is not None)):
-            # the compiled path with compiled dynamics or the table makes no per-cell temporaries: one call
+        compiled = self.backend == "numba" and self.compiled_dynamics
+        chunk = COMPILED_CHUNK if compiled else CHUNK
+        if cells.size <= chunk or (self.backend == "numba" and not compiled and self.table is not None):
+            # the compiled path with the table makes no per-cell temporaries: one call, no copies
             h, r = self._evaluate_chunk(values, cells, threaded)
             return Evaluation(h, r)
         ham = np.empty(cells.size)
         rate = np.empty(cells.size)
-        for s in range(0, cells.size, CHUNK):
-            ham[s:s + CHUNK], rate[s:s + CHUNK] = self._evaluate_chunk(values, cells[s:s + CHUNK])
+        if compiled:  # every chunk in the build the whole call would run (the builds differ by ulps)
+            threaded = fused.threaded_build(cells.size) if threaded is None else bool(threaded)
+        for s in range(0, cells.size, chunk):
+            ham[s:s + chunk], rate[s:s + chunk] = self._evaluate_chunk(values, cells[s:s + chunk], threaded)
         return Evaluation(ham, rate)
 
     def neighbours(self, cells: np.ndarray, mark: np.ndarray | None = None) -> np.ndarray:

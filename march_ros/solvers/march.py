@@ -36,7 +36,9 @@ step comes from the CFL bound of Q_k alone (``time_step: local``: each cell's ow
 bound). Every per-iteration cost is in the number of cells of Q_k (the kernel count
 is kept incrementally; the grid-sized passes are the byte scan of the dilation
 mark, or for a set of 1/8 of the grid or more the dense dilation, one scan of the
-lowering stamps per check, and one scan of the grid for the sweep).
+per-cell flags per check, and one scan of the grid for the sweep). The bookkeeping is one byte per
+cell (:class:`~march_ros.dilation.CellFlags`: evaluated, stale, lowered since the last check) besides
+the values and the dilation's byte mark.
 """
 from __future__ import annotations
 
@@ -82,21 +84,20 @@ class BoundaryMarch(Solver):
         radius = self.evaluator.radius
         halo = radius if s.halo is None else min(int(s.halo), radius)
         small = halo < radius
-        # when each cell was last evaluated / lowered (iteration numbers, -1 = never)
-        last_eval = np.full(self.grid.size, -1, dtype=np.int32)
-        last_change = np.full(self.grid.size, -1, dtype=np.int32) if small else None
+        # one byte per cell: evaluated yet, stale (a lowering in its stencil cross since its last
+        # evaluation), lowered since the last check (dilation.CellFlags)
+        flags = dilation.CellFlags(self.grid, radius)
         if prev is not None:  # the cells certified before count as evaluated; the changed ones as lowered
-            last_eval[prev > -(self.below if warm_floor is None else float(warm_floor))] = 0
+            flags.evaluated(np.flatnonzero(prev > -(self.below if warm_floor is None else float(warm_floor))))
             if small:
-                last_change[v != prev] = 0
+                flags.lowered(np.flatnonzero(v != prev))
         check = True  # Q_0 evaluates the whole band
-        last_check = 0
         for it in range(int(s.max_iterations)):
             if q.size == 0 and not check:  # the small-halo march found no leaks: check what it may have missed
-                q = self._check_cells(v, mark, last_change, last_eval, last_check)
-                check, last_check = True, it
+                q = self._check_cells(v, mark, flags)
+                check = True
             if q.size == 0:  # nothing leaks among the evaluated cells: the sweep evaluates the rest
-                q, check = self._sweep(v, last_eval), True
+                q, check = self._sweep(v, flags), True
             if q.size == 0:  # an empty band or check and an empty sweep: nothing left that can leak
                 stop = "no_leaks"
                 break
@@ -114,15 +115,15 @@ class BoundaryMarch(Solver):
             leaky = int(qm.size)
             if before is not None and gained < 0:  # cells left the kernel: the tube shrinks
                 qm = self.leave_tube(v, q[(before >= 0) & (v[q] < 0)], qm, mark)
-            last_eval[q] = it
+            flags.evaluated(q)
             if small:
-                last_change[qm] = it
+                flags.lowered(qm)
             st = IterationStats(it, int(q.size), leaky, int(q.size + stages), kernel, dt, self.now() - ti,
                                 check=check)
             stats.append(st)
             self._report(st, bar)
             if qm.size == 0 and check:  # no evaluated cell leaks: stop unless the sweep finds cells to evaluate
-                q = self._sweep(v, last_eval)
+                q = self._sweep(v, flags)
                 if q.size == 0:
                     stop = "no_leaks"
                     break
@@ -170,7 +171,7 @@ class BoundaryMarch(Solver):
         mark[cells] = False
         return cells
 
-    def _sweep(self, v: np.ndarray, last_eval: np.ndarray):
+    def _sweep(self, v: np.ndarray, flags: dilation.CellFlags):
         """The sweep: the cells of the certified region (``V > -below``, the tube, C included) never
         evaluated yet, i.e. the superlevel cells above the band that no dilation reached. When the
         boundary has steepened past the band floor (:meth:`deepen`), the floor goes down and the
@@ -178,15 +179,14 @@ class BoundaryMarch(Solver):
         to evaluate (after the first, only a deeper floor adds cells)."""
         old = self.deepen(v)
         region = self.region_mask(v)
-        todo = region & (last_eval < 0)
+        todo = region & flags.never_evaluated()
         if old is not None:
             todo |= region & (v <= -old)
         return np.flatnonzero(todo)
 
-    def _check_cells(self, v, mark, last_change, last_eval, last_check: int) -> np.ndarray:
+    def _check_cells(self, v, mark, flags: dilation.CellFlags) -> np.ndarray:
         """The cells above the band floor whose full-radius stencil holds a cell lowered
         since the cell was last evaluated (candidates: the stencil-radius dilation of the cells
-        lowered in or after iteration ``last_check``, the previous check)."""
-        lowered = np.flatnonzero(last_change >= last_check)
-        cells = self.band_neighbours(lowered, v, np.inf, mark)
-        return dilation.stale_cells(self.grid, self.evaluator.radius, cells, last_change, last_eval)
+        lowered since the previous check, the check iteration included)."""
+        cells = self.band_neighbours(flags.take_lowered(), v, np.inf, mark)
+        return flags.stale(cells)

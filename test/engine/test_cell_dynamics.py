@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from march_ros import cell_dynamics, fused_derivatives
+from march_ros import cell_dynamics
 from march_ros.config_files import find_config
 from march_ros.dynamics_table import dynamics_arrays
 from march_ros.grid import Grid
@@ -130,16 +130,15 @@ def test_parameters_are_read_at_every_call():
     np.testing.assert_allclose(after, ref, rtol=1e-12, atol=1e-12 * np.abs(ref).max())
 
 
-def test_kernel_cache_depends_on_the_cell_function_files():
-    """numba keys a cache by its function's own file: the kernel module's locator adds the files of the
-    cell functions, so editing one recompiles the kernel instead of loading stale machine code."""
-    cache = fused_derivatives._hamiltonian_serial._cache
-    locator = cache._impl.locator
-    stamp = locator.get_source_stamp()
-    assert isinstance(stamp, tuple) and len(stamp) == 1 + len(cell_dynamics.DEPENDENCIES)
-    assert {p.rsplit("/", 1)[-1] for p in cell_dynamics.DEPENDENCIES} >= {
+def test_the_cache_depends_on_the_cell_function_files():
+    """numba keys a cache by its function's own file: the locator of cell_dynamics' functions adds the
+    files of the cell functions (and of jit_cell), so editing one recompiles what inlines it."""
+    for fn in (cell_dynamics.block_dynamics, cell_dynamics._cell_arrays_serial, cell_dynamics._cell_arrays_parallel):
+        stamp = fn._cache._impl.locator.get_source_stamp()
+        assert isinstance(stamp, tuple) and len(stamp) == 1 + len(cell_dynamics.DEPENDENCIES)
+    assert {p.rsplit("/", 1)[-1] for p in cell_dynamics.DEPENDENCIES} == {
         "cruise.py", "quadcopter.py", "unicycle.py", "double_integrator.py", "double_integrator_unstable.py",
-        "rotating_drift.py", "cell_dynamics.py"}
+        "rotating_drift.py", "dynamics.py"}
 
 
 def test_solver_setting_dynamics():
@@ -161,3 +160,18 @@ def test_cruise_march_counts_are_the_same_with_the_table_and_compiled():
     assert (len(a.iterations), a.hamiltonians, a.kernel_cells) == (len(b.iterations), b.hamiltonians, b.kernel_cells)
     assert (a.hamiltonians, a.kernel_cells) == (139455, 667)
     np.testing.assert_array_equal(a.values, b.values)
+
+
+def test_a_call_over_chunk_cells_is_the_tables_to_the_bit():
+    """More than CHUNK cells: the compiled dynamics are made COMPILED_CHUNK cells at a time, each chunk in
+    the build the whole call runs, so the result is the one call of the table path, to the bit."""
+    from march_ros.hamiltonian import CHUNK
+
+    problem = RefineProblem.from_file(str(find_config("quadcopter.yaml"))).with_overrides(grid_shape=[19, 17, 29, 17])
+    assert problem.grid.size > CHUNK and problem.grid.size % CHUNK < 50_000  # a last chunk under the threads
+    values = problem.initial_values().reshape(-1) + np.random.default_rng(5).normal(size=problem.grid.size) * 0.1
+    cells = np.arange(problem.grid.size)
+    a = HamiltonianEvaluator(problem.grid, problem.dynamics, dynamics_source="compiled").evaluate(values, cells)
+    b = HamiltonianEvaluator(problem.grid, problem.dynamics, dynamics_source="table").evaluate(values, cells)
+    np.testing.assert_array_equal(a.hamiltonian, b.hamiltonian)
+    np.testing.assert_array_equal(a.cfl_rate, b.cfl_rate)

@@ -75,9 +75,11 @@ def resolve_dissipation(dissipation: str, scheme: str) -> str:
     return dissipation
 
 CHUNK = 1 << 17
-#: cells per call of the kernel with compiled dynamics: their per-cell f, g, k (n (1 + m + d) floats a
-#: cell) stay a few MB however many cells are asked for
+#: cells per call of the serial kernel with compiled dynamics: their per-cell f, g, k (n (1 + m + d)
+#: floats a cell) stay a few MB however many cells are asked for; the threaded build takes
+#: COMPILED_CHUNK_THREADED cells a call (each call starts the threads twice: the dynamics, the kernel)
 COMPILED_CHUNK = 1 << 14
+COMPILED_CHUNK_THREADED = 1 << 16
 
 
 @dataclass
@@ -399,15 +401,15 @@ class HamiltonianEvaluator:
         values = values.reshape(-1)
         cells = np.asarray(cells, dtype=np.int64).reshape(-1)
         compiled = self.backend == "numba" and self.compiled_dynamics
-        chunk = COMPILED_CHUNK if compiled else CHUNK
+        if compiled:  # every chunk in the build the whole call would run (the builds differ by ulps)
+            threaded = fused.threaded_build(cells.size) if threaded is None else bool(threaded)
+        chunk = (COMPILED_CHUNK_THREADED if threaded else COMPILED_CHUNK) if compiled else CHUNK
         if cells.size <= chunk or (self.backend == "numba" and not compiled and self.table is not None):
             # the compiled path with the table makes no per-cell temporaries: one call, no copies
             h, r = self._evaluate_chunk(values, cells, threaded)
             return Evaluation(h, r)
         ham = np.empty(cells.size)
         rate = np.empty(cells.size)
-        if compiled:  # every chunk in the build the whole call would run (the builds differ by ulps)
-            threaded = fused.threaded_build(cells.size) if threaded is None else bool(threaded)
         for s in range(0, cells.size, chunk):
             ham[s:s + chunk], rate[s:s + chunk] = self._evaluate_chunk(values, cells[s:s + chunk], threaded)
         return Evaluation(ham, rate)

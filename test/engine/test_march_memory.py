@@ -55,8 +55,8 @@ def test_failure_side_depth_is_the_numpy_median(shape, periodic, monkeypatch):
 
 def test_the_march_keeps_no_table_and_allocates_a_few_bytes_per_cell():
     """config/quadcopter_neural.yaml's band march on 21x17x31x17: with compiled dynamics no table is
-    built, and the march allocates (numpy, tracemalloc peak) far less per cell than the table alone
-    took (97 bytes per cell); the same counts as with the table."""
+    built, and the march allocates (numpy, tracemalloc peak) at least 90 bytes per cell less than with
+    the table (which alone takes 97); the same counts as with the table."""
     base = RefineProblem.from_file(str(find_config("quadcopter_neural.yaml"))).with_overrides(
         grid_shape=[21, 17, 31, 17], max_iterations=60)
     v0 = base.initial_values()
@@ -75,5 +75,4 @@ def test_the_march_keeps_no_table_and_allocates_a_few_bytes_per_cell():
                        solver.evaluator.table is None)
     assert out["table"][:3] == out["compiled"][:3]
     assert out["compiled"][4] and not out["table"][4]
-    assert out["table"][3] > 97
-    assert out["compiled"][3] < 40, out
+    assert out["table"][3] - out["compiled"][3] > 90, out

@@ -13,7 +13,8 @@ order; a figure is the minimum over the rounds in ns per cell (per Hamiltonian).
   gathers      the 7-point stencil gather of every axis (the values summed, nothing else)
   + WENO5      the derivative kernel (gathers + both one-sided WENO5 reconstructions; writes p-, p+)
   H, table     the full Hamiltonian, f and g read from the grid-sized dynamics table
-  H, compiled  the full Hamiltonian, f and g computed in the kernel from the cell's coordinates
+  H, compiled  the full Hamiltonian, f and g computed per call from the cells' coordinates (the system's
+               compiled cell function, march_ros/cell_dynamics.py)
   H, first     the same with the first-order scheme and the upwind Hamiltonian (control maximisation
                over the box's vertices and the v_i = 0 hyperplanes)
   evaluate()   HamiltonianEvaluator.evaluate on the whole grid (the Python bookkeeping included)

@@ -195,6 +195,7 @@ if AVAILABLE:
                 _state(cells[t], cells[t - 1] if t > t0 else -2, shape, lo, h, idx, xs)
                 _c5(xs, p, f1, g1, k1)
                 _store(t, f1, g1, k1, fa, ga, ka)
+
     def _cell_arrays_py(sid, cells, shape, lo, h, p, fa, ga, ka):
         m = cells.size
         for blk in nb.prange((m + _BLOCK - 1) // _BLOCK):

@@ -223,10 +223,11 @@ class HamiltonianEvaluator:
         table_bytes: the numba backend keeps each evaluated cell's ``f, g, k``
             in a grid-wide :class:`DynamicsTable` when it takes at most this many
             bytes (0: never; the dynamics are then recomputed at every call).
-        dynamics: ``auto`` (default), ``compiled`` or ``table`` (:data:`DYNAMICS_SOURCES`): with the
-            compiled cell function of the system (:mod:`march_ros.cell_dynamics`), the numba backend
-            computes each cell's ``f, g, k`` in the kernel and builds no table. The values are the
-            same either way.
+        dynamics_source: ``auto`` (default), ``compiled`` or ``table`` (:data:`DYNAMICS_SOURCES`, the
+            setting ``solver.dynamics``): with the compiled cell function of the system
+            (:mod:`march_ros.cell_dynamics`), the numba backend computes the evaluated cells' ``f, g, k``
+            from their coordinates, :data:`COMPILED_CHUNK` cells a call, and builds no table. The
+            Hamiltonians are the same to the bit either way.
     """
 
     def __init__(self, grid: Grid, dynamics: ControlAffineDynamics, scheme: str | Scheme = "weno5",
@@ -258,7 +259,7 @@ class HamiltonianEvaluator:
         if dynamics_source == "compiled" and cell is None:
             raise ValueError(f"dynamics: compiled: system '{dynamics.name}' has no compiled cell function "
                              "(march_ros.cell_dynamics); use 'table' or 'auto'")
-        #: whether the numba backend computes f, g, k in the kernel (no table)
+        #: whether the numba backend computes f, g, k from the cells' coordinates (no table)
         self.compiled_dynamics = cell is not None and self.backend == "numba"
         self._cell_number = cell[0] if cell is not None else -1
 
@@ -372,8 +373,8 @@ class HamiltonianEvaluator:
 
     def _evaluate_fused(self, values: np.ndarray, cells: np.ndarray,
                         threaded: bool | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """Compiled path: f/g/k (computed in the kernel, from the table, or computed for these cells),
-        then one fused loop."""
+        """Compiled path: f/g/k (from the compiled cell function or the table, or computed by numpy for
+        these cells), then one fused loop."""
         dyn = self.dynamics
         cell = None
         table = None if self.compiled_dynamics else self.table

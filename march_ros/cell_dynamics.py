@@ -208,15 +208,19 @@ else:  # pragma: no cover
     cell_dynamics = block_dynamics = None
 
 
-def cell_arrays(sid: int, params: np.ndarray, cells: np.ndarray, grid, nu: int, nd: int, threaded: bool = False):
+def cell_arrays(sid: int, params: np.ndarray, cells: np.ndarray, grid, nu: int, nd: int, threaded: bool = False,
+                arrays: tuple | None = None):
     """Per-cell ``f (n, M)``, ``g (n, m, M)``, ``k (n, d, M)`` of system number ``sid`` (parameters
     ``params``) at flat ``cells`` of ``grid``: what :func:`~march_ros.dynamics_table.dynamics_arrays` gives
-    at the cells' coordinates, to the bit, from the compiled cell function."""
+    at the cells' coordinates, to the bit, from the compiled cell function. ``arrays``: the grid's
+    ``(shape, lo, spacing)`` as int64 and float64 arrays (None: made here)."""
     n, m = grid.ndim, cells.size
     f, g, k = np.empty((n, m)), np.empty((n, nu, m)), np.empty((n, nd, m))
+    if arrays is None:
+        arrays = (np.asarray(grid.shape, dtype=np.int64), np.asarray(grid.lo, dtype=np.float64), grid.spacing)
+    shape, lo, h = arrays
     run = _cell_arrays_parallel if threaded else _cell_arrays_serial
-    run(int(sid), np.ascontiguousarray(cells, dtype=np.int64), np.asarray(grid.shape, dtype=np.int64),
-        np.asarray(grid.lo, dtype=np.float64), grid.spacing, params, f, g, k)
+    run(int(sid), np.ascontiguousarray(cells, dtype=np.int64), shape, lo, h, params, f, g, k)
     return f, g, k
 
 

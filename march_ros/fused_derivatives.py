@@ -516,6 +516,13 @@ def _grid_args(grid):
             grid.spacing)
 
 
+def grid_arrays(grid) -> tuple:
+    """``(shape, strides, periodic, spacing, lo)`` of ``grid`` as the kernels take them (a caller that
+    evaluates many times on one grid keeps them: :class:`~march_ros.grid.Grid` recomputes its
+    ``spacing`` and ``strides`` at every access)."""
+    return _grid_args(grid) + (np.asarray(grid.lo, dtype=np.float64),)
+
+
 def fused_coordinates(cells, grid) -> np.ndarray:
     """State coordinates ``(ndim, M)`` of flat cells."""
     x = np.empty((grid.ndim, cells.size))
@@ -531,23 +538,26 @@ def threaded_build(m: int) -> bool:
 
 
 def fused_hamiltonian(values, cells, grid, scheme_name, radius, boundary, f, g, ulo, uhi, k, dlo, dhi,
-                      dissipation="upwind", table: bool = False, threaded: bool | None = None, cell=None):
+                      dissipation="upwind", table: bool = False, threaded: bool | None = None, cell=None,
+                      arrays: tuple | None = None):
     """Numerical Hamiltonian and CFL rate at cells, from per-cell ``f (n,M)``, ``g (n,m,M)``, ``k (n,d,M)``
     or, with ``table``, from grid-wide ``f (n,N)``, ``g (n,m,N)``, ``k (n,d,N)`` read at the cells, or,
     with ``cell = (number, parameters)`` (:func:`march_ros.cell_dynamics.compiled_dynamics`), from the
     system's compiled cell function at the cells (per-cell arrays made here; ``f``, ``g``, ``k`` are not
-    read, None is fine). ``threaded``: which build runs (None: :func:`threaded_build` of the number of cells)."""
+    read, None is fine). ``threaded``: which build runs (None: :func:`threaded_build` of the number of cells).
+    ``arrays``: :func:`grid_arrays` of ``grid`` (None: made here)."""
     m = cells.size
     use_threads = threaded_build(m) if threaded is None else bool(threaded)
+    shape, strides, periodic, h, lo = grid_arrays(grid) if arrays is None else arrays
     if cell is not None:
         from .cell_dynamics import cell_arrays
 
-        f, g, k = cell_arrays(cell[0], cell[1], cells, grid, ulo.size, dlo.size, threaded=use_threads)
+        f, g, k = cell_arrays(cell[0], cell[1], cells, grid, ulo.size, dlo.size, threaded=use_threads,
+                              arrays=(shape, lo, h))
         table = False
     dyn_index = cells if table else np.arange(m, dtype=np.int64)
     ham = np.empty(m)
     rate = np.empty(m)
-    shape, strides, periodic, h = _grid_args(grid)
     kernel = _hamiltonian_parallel if use_threads else _hamiltonian_serial
     kernel(values, cells, shape, strides, periodic, h, SCHEME_IDS[scheme_name], radius, BOUNDARY_IDS[boundary],
            f, g, ulo, uhi, k, dlo, dhi, ham, rate, DISSIPATION_IDS[dissipation], dyn_index)

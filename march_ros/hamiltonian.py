@@ -262,6 +262,7 @@ class HamiltonianEvaluator:
         #: whether the numba backend computes f, g, k from the cells' coordinates (no table)
         self.compiled_dynamics = cell is not None and self.backend == "numba"
         self._cell_number = cell[0] if cell is not None else -1
+        self._grid_arrays = fused.grid_arrays(grid) if self.backend == "numba" else None
 
     @property
     def table(self) -> DynamicsTable | None:
@@ -391,7 +392,7 @@ class HamiltonianEvaluator:
             np.atleast_1d(np.asarray(dyn.control_lo, dtype=float)), np.atleast_1d(np.asarray(dyn.control_hi, dtype=float)),
             k, np.atleast_1d(np.asarray(dyn.disturbance_lo, dtype=float)),
             np.atleast_1d(np.asarray(dyn.disturbance_hi, dtype=float)), self.dissipation, table is not None,
-            threaded, cell)
+            threaded, cell, self._grid_arrays)
 
     def evaluate(self, values: np.ndarray, cells: np.ndarray, threaded: bool | None = None) -> Evaluation:
         """Numerical Hamiltonian and CFL rate at flat ``cells`` of the flat ``values``.

@@ -54,9 +54,10 @@ BOUNDARY_CONDITIONS = ("linear", "away_from_zero")
 #: numerical Hamiltonians: ``auto`` (= upwind for the first-order scheme, llf for the others),
 #: monotone upwind, or local Lax-Friedrichs
 DISSIPATIONS = ("auto", "upwind", "llf")
-#: where the compiled kernel gets a cell's f, g, k: ``auto`` (the system's compiled cell function when it
-#: has one, else ``table``), ``compiled`` (the cell function; an error for a system without one) or
-#: ``table`` (the grid-sized dynamics table when it fits, else computed by numpy for each call's cells)
+#: where the compiled kernel gets a cell's f, g, k: ``auto`` (the grid-sized dynamics table when it fits in
+#: ``table_bytes``, it is the faster; else the system's compiled cell function when it has one), ``compiled``
+#: (the cell function; an error for a system without one) or ``table`` (the table when it fits, else
+#: computed by numpy for each call's cells)
 DYNAMICS_SOURCES = ("auto", "compiled", "table")
 
 
@@ -226,8 +227,9 @@ class HamiltonianEvaluator:
         dynamics_source: ``auto`` (default), ``compiled`` or ``table`` (:data:`DYNAMICS_SOURCES`, the
             setting ``solver.dynamics``): with the compiled cell function of the system
             (:mod:`march_ros.cell_dynamics`), the numba backend computes the evaluated cells' ``f, g, k``
-            from their coordinates, :data:`COMPILED_CHUNK` cells a call, and builds no table. The
-            Hamiltonians are the same to the bit either way.
+            from their coordinates, :data:`COMPILED_CHUNK` cells a call, and builds no table. ``auto``
+            takes the table when it fits in ``table_bytes`` (faster per Hamiltonian) and the compiled
+            cell function otherwise. The Hamiltonians are the same to the bit either way.
     """
 
     def __init__(self, grid: Grid, dynamics: ControlAffineDynamics, scheme: str | Scheme = "weno5",
@@ -259,6 +261,8 @@ class HamiltonianEvaluator:
         if dynamics_source == "compiled" and cell is None:
             raise ValueError(f"dynamics: compiled: system '{dynamics.name}' has no compiled cell function "
                              "(march_ros.cell_dynamics); use 'table' or 'auto'")
+        if dynamics_source == "auto" and DynamicsTable.fits(grid, dynamics, self._table_bytes):
+            cell = None  # the table is faster per Hamiltonian (docs/numerics.md); compiled where it does not fit
         #: whether the numba backend computes f, g, k from the cells' coordinates (no table)
         self.compiled_dynamics = cell is not None and self.backend == "numba"
         self._cell_number = cell[0] if cell is not None else -1

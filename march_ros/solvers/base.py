@@ -74,9 +74,11 @@ class SolverSettings:
             before the certificate (unchanged: the whole superlevel set) passes. A performance
             setting; the filter sees a zero gradient above the cap (docs/numerics.md).
         dynamics: where the compiled kernel gets each cell's ``f``, ``g``, ``k``: ``auto`` (default:
-            the system's compiled cell function when it has one, else the grid-sized dynamics table),
-            ``compiled`` or ``table`` (:data:`~march_ros.hamiltonian.DYNAMICS_SOURCES`). The same values
-            to rounding; ``table`` takes ``grid.size * n * (1 + m + d)`` floats more memory.
+            the grid-sized dynamics table when it fits in 1 GiB, else the system's compiled cell
+            function when it has one), ``compiled`` or ``table``
+            (:data:`~march_ros.hamiltonian.DYNAMICS_SOURCES`). The same Hamiltonians to the bit; the
+            table takes ``grid.size * n * (1 + m + d)`` floats more memory and is faster per
+            Hamiltonian (docs/numerics.md).
     """
 
     scheme: str = "weno5"

@@ -85,11 +85,18 @@ def test_compiled_dynamics_match_the_table_and_numpy(name, scheme, dissipation):
     assert not table.compiled_dynamics and table.table is not None
 
 
-def test_auto_takes_the_cell_function_and_table_is_kept():
+def test_auto_takes_the_table_when_it_fits_else_the_cell_function():
+    from march_ros.dynamics_table import DynamicsTable
+
     grid, dyn = _grid("quadcopter")
-    assert HamiltonianEvaluator(grid, dyn).compiled_dynamics
-    assert HamiltonianEvaluator(grid, dyn).table is None
+    assert not HamiltonianEvaluator(grid, dyn).compiled_dynamics
+    assert HamiltonianEvaluator(grid, dyn).table is not None
+    need = DynamicsTable.nbytes(grid, dyn)
+    small = HamiltonianEvaluator(grid, dyn, table_bytes=need - 1)
+    assert small.compiled_dynamics and small.table is None
+    assert HamiltonianEvaluator(grid, dyn, dynamics_source="compiled").compiled_dynamics
     assert not HamiltonianEvaluator(grid, dyn, dynamics_source="table").compiled_dynamics
+    assert HamiltonianEvaluator(grid, dyn, dynamics_source="table", table_bytes=need - 1).table is None
     assert not HamiltonianEvaluator(grid, dyn, backend="numpy").compiled_dynamics
     with pytest.raises(ValueError, match="dynamics: unknown source"):
         HamiltonianEvaluator(grid, dyn, dynamics_source="fast")
@@ -107,8 +114,8 @@ def test_a_subclass_that_overrides_f_keeps_the_table():
     grid, _ = _grid("quadcopter")
     dyn = _LowerCeiling()
     assert cell_dynamics.compiled_dynamics(dyn) is None
-    ev = HamiltonianEvaluator(grid, dyn)
-    assert not ev.compiled_dynamics and ev.table is not None
+    ev = HamiltonianEvaluator(grid, dyn, table_bytes=1)  # too small for a table: still no cell function
+    assert not ev.compiled_dynamics and ev.table is None
     with pytest.raises(ValueError, match="no compiled cell function"):
         HamiltonianEvaluator(grid, dyn, dynamics_source="compiled")
     values = np.random.default_rng(2).normal(size=grid.size)
@@ -119,7 +126,7 @@ def test_a_subclass_that_overrides_f_keeps_the_table():
 
 def test_parameters_are_read_at_every_call():
     grid, dyn = _grid("quadcopter")
-    ev = HamiltonianEvaluator(grid, dyn)
+    ev = HamiltonianEvaluator(grid, dyn, dynamics_source="compiled")
     values = np.random.default_rng(4).normal(size=grid.size)
     cells = np.arange(grid.size)
     before = ev.evaluate(values, cells).hamiltonian

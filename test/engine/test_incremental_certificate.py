@@ -232,7 +232,7 @@ def test_without_a_whole_table_every_call_is_the_full_certificate(unicycle, monk
     for v in (r0.values, r1.values, r1.values):
         same(cert.certify(v, **counts), full(new, v, how, counts))
         assert cert.reused == 0
-    compiled = IncrementalCertifier(new.grid, new.dynamics, **how)
+    compiled = IncrementalCertifier(new.grid, new.dynamics, dynamics_source="compiled", **how)
     assert compiled.incremental and compiled.evaluator.table is None
     for v in (r0.values, r1.values, r1.values):
         same(compiled.certify(v, **counts), full(new, v, how, counts))

@@ -267,28 +267,31 @@ def failure_side_depth(grid: Grid, values: np.ndarray, radius: int) -> float:
 def _jumps_across_py(v, shape, strides, periodic, out):
     """``|a - b|`` of every pair of neighbours along an axis (periodic axes: the wrapping pair too) on
     opposite sides of zero (``(a >= 0) != (b >= 0)``), into ``out`` when it is large enough; returns how
-    many there are (call once with an empty ``out`` to size it). Not fastmath: NaNs compare as numpy's."""
-    ndim = shape.size
+    many there are (call once with an empty ``out`` to size it). Axis by axis, the flat C-order grid as
+    (outer, n, inner) blocks: no index arithmetic per cell. Not fastmath: NaNs compare as numpy's."""
     write = out.size > 0
     k = 0
-    for c in range(v.size):
-        rem = c
-        for d in range(ndim - 1, -1, -1):
-            n = shape[d]
-            q = rem // n
-            i = rem - q * n
-            rem = q
-            if i < n - 1:
-                b = v[c + strides[d]]
-            elif periodic[d]:
-                b = v[c - (n - 1) * strides[d]]
-            else:
-                continue
-            a = v[c]
-            if (a >= 0) != (b >= 0):
-                if write:
-                    out[k] = abs(a - b)
-                k += 1
+    for d in range(shape.size):
+        n = shape[d]
+        inner = strides[d]
+        outer = v.size // (n * inner)
+        for o in range(outer):
+            base = o * n * inner
+            for i in range(n):
+                if i < n - 1:
+                    off = inner
+                elif periodic[d]:
+                    off = -(n - 1) * inner
+                else:
+                    continue
+                row = base + i * inner
+                for j in range(row, row + inner):
+                    a = v[j]
+                    b = v[j + off]
+                    if (a >= 0) != (b >= 0):
+                        if write:
+                            out[k] = abs(a - b)
+                        k += 1
     return k
 
 

@@ -24,8 +24,8 @@ refiner:
     # refinement (configure, service or action).
     # grid_shape: [75, 75]    # unset by default
 
-    # Override nominal.type: failure_margin, boxes, grid_file, mlp, obstacles; empty = the
-    # config file's. Applies at the next refinement (configure, service or action).
+    # Override nominal.type: failure_margin, boxes, grid_file, mlp, obstacles, lifted; empty =
+    # the config file's. Applies at the next refinement (configure, service or action).
     nominal_type: ""
 
     # Override solver.scheme: eno2, first, weno3, weno5; empty = the config file's. Applies at

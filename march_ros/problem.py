@@ -33,7 +33,9 @@ SECTIONS = ("system", "grid", "nominal", "solver", "certificate", "description")
 SYSTEM_KEYS = ("name", "params", "disturbance")
 GRID_KEYS = ("lo", "hi", "shape")
 NOMINAL_KEYS = {"failure_margin": ("type",), "boxes": ("type", "boxes"), "grid_file": ("type", "path"),
-                "mlp": ("type", "path"), "obstacles": ("type", "obstacles", "axes")}
+                "mlp": ("type", "path"), "obstacles": ("type", "obstacles", "axes"),
+                "lifted": ("type", "path", "axes", "braking")}
+BRAKING_KEYS = ("position", "velocity", "lo", "hi", "accel")
 BOX_KEYS = ("lo", "hi")
 CERTIFICATE_KEYS = ("eps", "below", "tol")
 
@@ -142,6 +144,96 @@ def _mlp_values(problem: "RefineProblem") -> np.ndarray:
     return signed_distance(problem.grid, inside)
 
 
+def _lifted_axes(problem: "RefineProblem", vg: ValueGrid) -> list:
+    """The problem's axis indices that the lifted grid's axes are (``nominal.axes``, default the file's
+    own axis names), checked against the problem's grid axis by axis."""
+    names = list(problem.dynamics.axis_names)
+    path = problem.nominal.get("path")
+    axes = problem.nominal.get("axes")
+    if axes is None:
+        axes = list(vg.axis_names)
+    if not (isinstance(axes, list) and len(axes) == vg.grid.ndim and all(isinstance(a, str) for a in axes)):
+        raise ValueError(f"nominal.axes: give {vg.grid.ndim} axis names of {names} (one per axis of {path}), "
+                         f"got {axes!r}")
+    unknown = [a for a in axes if a not in names]
+    if unknown or len(set(axes)) != len(axes):
+        raise ValueError(f"nominal.axes: {axes!r} must be distinct axis names of system "
+                         f"'{system_label(problem.dynamics)}' {names}")
+    index = [names.index(a) for a in axes]
+    g, sub = problem.grid, vg.grid
+    for k, d in enumerate(index):
+        mine = (g.lo[d], g.hi[d], g.shape[d], g.periodic[d])
+        theirs = (sub.lo[k], sub.hi[k], sub.shape[k], sub.periodic[k])
+        if mine[2:] != theirs[2:] or not np.allclose(mine[:2], theirs[:2], rtol=0.0, atol=1e-9):
+            raise ValueError(f"nominal.path: axis {k} of {path} (lo, hi, shape, periodic) = {theirs} differs "
+                             f"from the grid's axis '{names[d]}' {mine}; refine the file on the same axis")
+    return index
+
+
+def _braking_values(problem: "RefineProblem", spec) -> np.ndarray:
+    """``min(p - lo - max(0, -v)^2 / (2 a), hi - p - max(0, v)^2 / (2 a))`` on the grid (broadcast):
+    the distance left to a wall after braking at deceleration ``accel``."""
+    if not isinstance(spec, dict):
+        raise ValueError(f"nominal.braking: give {{{', '.join(BRAKING_KEYS)}}}, got {spec!r}")
+    _known_keys("nominal.braking", spec, BRAKING_KEYS)
+    names = list(problem.dynamics.axis_names)
+    index = {}
+    for key in ("position", "velocity"):
+        if spec.get(key) not in names:
+            raise ValueError(f"nominal.braking.{key}: give an axis name of {names}, got {spec.get(key)!r}")
+        index[key] = names.index(spec[key])
+    if index["position"] == index["velocity"]:
+        raise ValueError("nominal.braking: position and velocity must be different axes")
+    numbers = {}
+    for key in ("lo", "hi", "accel"):
+        numbers[key] = _number_list(spec.get(key), f"nominal.braking.{key}", 1)[0]
+        if not np.isfinite(numbers[key]):
+            raise ValueError(f"nominal.braking.{key}: must be finite, got {spec.get(key)!r}")
+    if not numbers["accel"] > 0:
+        raise ValueError(f"nominal.braking.accel: must be > 0, got {spec.get('accel')!r}")
+    if not numbers["lo"] < numbers["hi"]:
+        raise ValueError(f"nominal.braking: need lo < hi, got lo={numbers['lo']}, hi={numbers['hi']}")
+    axes = problem.grid.axes
+    shape = [1] * problem.grid.ndim
+    shape[index["position"]] = -1
+    pos = axes[index["position"]].reshape(shape)
+    shape = [1] * problem.grid.ndim
+    shape[index["velocity"]] = -1
+    vel = axes[index["velocity"]].reshape(shape)
+    two_a = 2.0 * numbers["accel"]
+    return np.minimum(pos - numbers["lo"] - np.maximum(0.0, -vel) ** 2 / two_a,
+                      numbers["hi"] - pos - np.maximum(0.0, vel) ** 2 / two_a)
+
+
+def _lifted_values(problem: "RefineProblem") -> np.ndarray:
+    """``nominal.type: lifted``: a value grid on some of the axes (e.g. a refined 4-D quadcopter grid in
+    the 6-D planar quadrotor), constant along the others, joined (``min``) with the optional braking
+    margin and the system's failure margin."""
+    path = problem.nominal.get("path")
+    if not path:
+        raise ValueError("nominal.path: give the .npz value-grid file for nominal.type lifted")
+    vg = ValueGrid.load(problem.resolve_path(path))
+    if vg.grid.ndim >= problem.grid.ndim:
+        raise ValueError(f"nominal.path: {path} has {vg.grid.ndim} axes, the grid {problem.grid.ndim}; "
+                         "nominal.type lifted takes a grid on fewer axes (use grid_file for the same axes)")
+    problem._check_finite_file(vg.values, f"nominal.path ({path}, nominal.type lifted)")
+    index = _lifted_axes(problem, vg)
+    order = np.argsort(index)  # the file's axes in the problem's axis order
+    values = np.transpose(vg.values, order)
+    shape = [1] * problem.grid.ndim
+    for d in sorted(index):
+        shape[d] = problem.grid.shape[d]
+    out = np.broadcast_to(values.reshape(shape), problem.grid.shape)
+    braking = problem.nominal.get("braking")
+    if braking is not None:
+        out = np.minimum(out, _braking_values(problem, braking))
+    if getattr(problem.dynamics, "failure_margin", None) is not None:
+        out = np.minimum(out, problem._failure_margin(problem.grid.mesh(), "nominal.type lifted"))
+    out = np.array(np.broadcast_to(out, problem.grid.shape), dtype=np.float64)
+    problem._check_finite(out, f"nominal.path ({path}, nominal.type lifted)")
+    return out
+
+
 def _obstacles_values(problem: "RefineProblem") -> np.ndarray:
     """``nominal.type: obstacles``: the failure margin cut by the obstacles (:meth:`RefineProblem.obstacle_values`)."""
     return problem.obstacle_values(parse_obstacles(problem.nominal.get("obstacles")))
@@ -149,7 +241,8 @@ def _obstacles_values(problem: "RefineProblem") -> np.ndarray:
 
 #: nominal.type -> the loader of V_0 = l(x) on the problem's grid (:meth:`RefineProblem.initial_values`)
 NOMINAL_SOURCES = {"failure_margin": _failure_margin_values, "boxes": _boxes_values,
-                   "grid_file": _grid_file_values, "mlp": _mlp_values, "obstacles": _obstacles_values}
+                   "grid_file": _grid_file_values, "mlp": _mlp_values, "obstacles": _obstacles_values,
+                   "lifted": _lifted_values}
 NOMINAL_TYPES = tuple(NOMINAL_SOURCES)
 
 
@@ -201,13 +294,15 @@ class RefineProblem:
         if nom.get("type") not in NOMINAL_TYPES:
             raise ValueError(f"nominal.type: unknown {nom.get('type')!r}; choose one of {list(NOMINAL_TYPES)}")
         _known_keys(f"nominal (type {nom['type']})", nom, NOMINAL_KEYS[nom["type"]])
-        if nom["type"] in ("grid_file", "mlp") and not nom.get("path"):
-            raise ValueError(f"nominal.path: give the {'.npz value-grid' if nom['type'] == 'grid_file' else 'MLP .npz'}"
+        if nom["type"] in ("grid_file", "mlp", "lifted") and not nom.get("path"):
+            raise ValueError(f"nominal.path: give the {'MLP .npz' if nom['type'] == 'mlp' else '.npz value-grid'}"
                              f" file for nominal.type {nom['type']}")
         self.nominal = nom
         if nom["type"] == "obstacles":  # refused at load time, not at solve time
             parse_obstacles(nom.get("obstacles"))
             self.plane_axes()
+        if nom["type"] == "lifted" and nom.get("braking") is not None:
+            _braking_values(self, nom["braking"])
         cert = cfg.get("certificate") or {}
         if not isinstance(cert, dict):
             raise ValueError(f"certificate: give a mapping with keys {list(CERTIFICATE_KEYS)}, got {cert!r}")
@@ -297,6 +392,13 @@ class RefineProblem:
             raise ValueError(f"{source}: the initial values are NaN/Inf at "
                              f"{first_bad_state(self.dynamics, self.grid, bad)}; they must be finite everywhere")
 
+    def _check_finite_file(self, values: np.ndarray, source: str) -> None:
+        """ValueError naming ``source`` when a file's values (on their own grid) are not all finite."""
+        bad = np.flatnonzero(~np.isfinite(values))
+        if bad.size:
+            raise ValueError(f"{source}: the file's values are NaN/Inf at index "
+                             f"{np.unravel_index(bad[0], values.shape)}; they must be finite everywhere")
+
     def _failure_margin(self, x, source: str) -> np.ndarray:
         """The system's ``failure_margin`` on the mesh ``x``, checked (shape, finite)."""
         label = system_label(self.dynamics)
@@ -329,7 +431,7 @@ class RefineProblem:
     def problem_hash(self) -> str:
         """sha256 of everything that determines the result (file sources by checksum)."""
         nominal = dict(self.nominal)
-        if nominal["type"] in ("grid_file", "mlp") and nominal.get("path"):
+        if nominal["type"] in ("grid_file", "mlp", "lifted") and nominal.get("path"):
             import hashlib as _h
 
             with open(self.resolve_path(nominal["path"]), "rb") as fh:

@@ -9,18 +9,19 @@ from ..dynamics import ControlAffineDynamics
 from .cruise import Cruise, cruise_exact_kernel
 from .double_integrator import DoubleIntegrator, double_integrator_exact_kernel
 from .double_integrator_unstable import DoubleIntegratorUnstable, double_integrator_unstable_exact_kernel
+from .planar_quadrotor import PlanarQuadrotor
 from .quadcopter import Quadcopter
 from .rotating_drift import RotatingDrift, rotating_drift_exact_kernel
 from .unicycle import Unicycle
 
-__all__ = ["Cruise", "Quadcopter", "DoubleIntegrator", "DoubleIntegratorUnstable", "RotatingDrift", "Unicycle",
+__all__ = ["Cruise", "Quadcopter", "PlanarQuadrotor", "DoubleIntegrator", "DoubleIntegratorUnstable", "RotatingDrift", "Unicycle",
            "cruise_exact_kernel", "double_integrator_exact_kernel", "double_integrator_unstable_exact_kernel",
            "rotating_drift_exact_kernel", "exact_kernel", "make_system", "system_spec", "disturbance_of",
            "BUILTIN_SYSTEMS"]
 
 BUILTIN_SYSTEMS = {"cruise": Cruise, "quadcopter": Quadcopter, "double_integrator": DoubleIntegrator,
                    "double_integrator_unstable": DoubleIntegratorUnstable, "rotating_drift": RotatingDrift,
-                   "unicycle": Unicycle}
+                   "unicycle": Unicycle, "planar_quadrotor": PlanarQuadrotor}
 
 _EXACT_KERNELS = {"cruise": cruise_exact_kernel, "double_integrator": double_integrator_exact_kernel,
                   "double_integrator_unstable": double_integrator_unstable_exact_kernel,

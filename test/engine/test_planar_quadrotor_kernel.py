@@ -1,0 +1,69 @@
+"""The 6-D planar quadrotor's refined kernel where the x limits cannot bind equals the 4-D quadcopter's.
+
+With ``x_min``/``x_max`` far outside the grid, the failure margin is the 4-D one (z only) on every
+(x, v_x) slice, and the (z, v_z, phi, omega) dynamics are the 4-D model's term for term
+(test_planar_quadrotor.py). V_0 is constant along x and v_x, so every numerical derivative along
+them is exactly 0 (differences of equal values), the cell's Hamiltonian is the 4-D one of its
+projection, and the march's sets (band, leaks, dilation, sweep, floor depth) are the 4-D ones
+repeated on each slice. The only thing that differs is the CFL rate: the 6-D one also counts
+``|x'|/dx`` and ``|v_x'|/dv_x``. Both runs therefore take the same fixed step ``max_dt``, below the
+6-D CFL bound on every cell of the grid, so no iteration's step is the CFL one. Then the refined
+values agree to rounding and the kernels cell for cell. Solving the 6-D problem does not read
+the 4-D result: this checks the solver in 6-D (its stencils along x and v_x, the periodic phi axis
+at index 4, the dilation and the certificate) against the 4-D one.
+"""
+
+import numpy as np
+
+from march_ros.grid import Grid
+from march_ros.problem import RefineProblem
+from march_ros.systems.planar_quadrotor import QUADCOPTER_AXES
+
+QUAD_SHAPE = [9, 7, 11, 7]  # a coarse 4-D quadcopter grid
+XY_SHAPE = [2, 3]            # (x, v_x) slices
+FAR = 1.0e4                  # x_min = -FAR, x_max = FAR: beyond the grid, cannot bind
+
+
+def _problems():
+    quad = RefineProblem.from_file("config/quadcopter.yaml").with_overrides(grid_shape=QUAD_SHAPE)
+    cfg = quad.config
+    params6 = dict(cfg["system"]["params"], x_min=-FAR, x_max=FAR)
+    six = {"system": {"name": "planar_quadrotor", "params": params6},
+           "grid": {"lo": [-5.0, -8.0] + list(cfg["grid"]["lo"]), "hi": [5.0, 8.0] + list(cfg["grid"]["hi"]),
+                    "shape": XY_SHAPE + QUAD_SHAPE},
+           "nominal": {"type": "failure_margin"}, "solver": dict(cfg["solver"])}
+    p6 = RefineProblem.from_dict(six)
+    # one fixed step for both: below the 6-D CFL bound on every grid cell (the 4-D bound is larger)
+    g6 = p6.grid
+    speeds = p6.dynamics.max_speed(g6.mesh())
+    rate = sum(np.max(s) / h for s, h in zip(speeds, g6.spacing))
+    max_dt = 0.5 * cfg["solver"]["cfl"] / rate
+    return quad.with_overrides(max_dt=max_dt), p6.with_overrides(max_dt=max_dt), max_dt
+
+
+def test_every_xv_slice_of_the_6d_kernel_is_the_4d_kernel():
+    p4, p6, max_dt = _problems()
+    r4, r6 = p4.solve(), p6.solve()
+    for r in (r4, r6):
+        assert r.stop_reason == "no_leaks" and r.certificate.passed, r.certificate.reasons()
+    # every iteration took the fixed step, in both runs
+    assert all(it.dt == max_dt for it in r4.iterations + r6.iterations if it.dt > 0)
+    k4 = r4.values >= 0
+    assert 850 <= k4.sum() <= 1100  # measured 960 of 4851 cells (916 iterations)
+    k6 = r6.values >= 0
+    assert k6.shape == tuple(XY_SHAPE + QUAD_SHAPE)
+    for i in range(XY_SHAPE[0]):
+        for j in range(XY_SHAPE[1]):
+            assert np.array_equal(k6[i, j], k4), (i, j, int((k6[i, j] != k4).sum()))
+            np.testing.assert_allclose(r6.values[i, j], r4.values, rtol=0, atol=1e-9)
+    assert r6.kernel_cells == XY_SHAPE[0] * XY_SHAPE[1] * r4.kernel_cells
+    # the same march: iterations, and Hamiltonians slice for slice
+    assert len(r6.iterations) == len(r4.iterations)
+    assert r6.hamiltonians == XY_SHAPE[0] * XY_SHAPE[1] * r4.hamiltonians
+
+
+def test_the_axes_of_the_6d_grid_are_the_4d_ones():
+    p4, p6, _ = _problems()
+    sub = Grid([p6.grid.lo[d] for d in QUADCOPTER_AXES], [p6.grid.hi[d] for d in QUADCOPTER_AXES],
+               [p6.grid.shape[d] for d in QUADCOPTER_AXES], [p6.grid.periodic[d] for d in QUADCOPTER_AXES])
+    assert sub == p4.grid

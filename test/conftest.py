@@ -26,7 +26,7 @@ from ros_harness import NodeLauncher, RosTestEnv
 SLOW_MODULES = {
     "test_monte_carlo", "test_quadcopter_monte_carlo", "test_soundness_sweep", "test_neural_march",
     "test_quadcopter_kernel", "test_threaded_kernels", "test_unicycle", "test_outside_cells",
-    "test_unicycle_monte_carlo",
+    "test_unicycle_monte_carlo", "test_planar_quadrotor_witnesses", "test_planar_quadrotor_monte_carlo",
 }
 _ROS_FIXTURES = {"launch_node", "rclpy_node", "ros_env"}
 _ROS_MODULES = {"ros_harness", "march_ros.launcher"}
@@ -115,3 +115,12 @@ def rclpy_node(ros_env: RosTestEnv, request):
         executor.shutdown()
         node.destroy_node()
         ctx.try_shutdown()
+
+
+@pytest.fixture(scope="session")
+def planar_quadrotor_9(tmp_path_factory):
+    """(problem, result, value grid) of config/planar_quadrotor.yaml refined on 9^6 (V4 on 9^4), made once
+    per test run for the 6-D witness and Monte Carlo modules (test/planar_quadrotor_grid.py)."""
+    from planar_quadrotor_grid import refined_planar_grid
+
+    return refined_planar_grid(tmp_path_factory.mktemp("planar_quadrotor"), 9)

@@ -137,9 +137,9 @@ def test_lifted_source_broadcasts_the_4d_grid_and_joins_the_braking_and_failure_
     assert plain.problem_hash() != p.problem_hash()
 
 
-def test_lifted_source_takes_axes_in_another_order(tmp_path):
+def test_lifted_source_checks_the_axes_it_is_given(tmp_path):
     path, v4 = _quad_file(tmp_path, shape=(7, 5, 8, 5))
-    # the 4-D file's (z, v_z) given as the 6-D system's (x, v_x)... refused: x's grid axis differs
+    # the 4-D file given as the 6-D system's (x, v_x, phi, omega): refused, the x grid axis differs
     with pytest.raises(ValueError, match="nominal.path: axis 0 of .* differs from the grid's axis 'x'"):
         _lifted_problem(path, axes=["x", "v_x", "phi", "omega"]).initial_values()
     # an explicit axes list equal to the file's names gives the same values
@@ -175,3 +175,24 @@ def test_lifted_source_refuses_a_grid_that_does_not_match(tmp_path):
         RefineProblem.from_dict({"system": "planar_quadrotor",
                                  "grid": {"lo": [0] * 6, "hi": [1] * 6, "shape": [5] * 6},
                                  "nominal": {"type": "lifted"}})
+
+
+def test_lifted_source_transposes_a_file_given_in_another_axis_order(tmp_path):
+    """A 2-D file whose axis 0 is v_z's grid and axis 1 z's, lifted with axes [v_z, z]."""
+    grid = Grid([-8.0, 0.0], [8.0, 10.0], [5, 7])
+    a0, a1 = grid.mesh()
+    values = 100.0 + a0 + 10.0 * a1   # large: the failure margin decides nowhere inside the box
+    vg = ValueGrid(grid=grid, values=values, system="double_integrator", system_params={},
+                   axis_names=["s", "t"], axis_units=["", ""], control_lo=[-1.0], control_hi=[1.0])
+    path = str(tmp_path / "two.npz")
+    vg.save(path)
+    p = _lifted_problem(path, axes=["v_z", "z"])
+    v0 = p.initial_values()
+    z, vz = p.grid.axes[2], p.grid.axes[3]
+    walls = np.minimum(np.minimum(p.grid.axes[0][1] + 4.0, 4.0 - p.grid.axes[0][1]),
+                       np.minimum(z - 1.0, 9.0 - z)[:, None])
+    expected = np.minimum(100.0 + vz[None, :] + 10.0 * z[:, None], walls)
+    for phi_i in (0, 3):
+        np.testing.assert_array_equal(v0[1, 2, :, :, phi_i, 4], expected)
+    with pytest.raises(ValueError, match="axis 0 of .* differs from the grid's axis 'z'"):
+        _lifted_problem(path, axes=["z", "v_z"]).initial_values()

@@ -8,9 +8,11 @@ braking family of march_ros/nominal_controllers/planar_braking.py, simulated in 
   outside it) and one node deeper (the whole radius-1 cross in the kernel). A witness is a member
   that stays in the failure box and ends nearly at rest. This is evidence for the kernel, not a
   proof of it: the grid kernel is only resolved to about a cell (docs/algorithm.md), and a start no
-  member saves may be viable by a maneuver outside the family (on this grid: fast climbs that need
-  a flip). The counts are asserted as measured.
-* Outside: nodes two or more cells outside the kernel where V_0 >= 0 (the march removed them). The
+  member saves may be viable by a maneuver outside the family (the misses seen on 11^6 were mostly
+  fast climbs towards the ceiling, which may need a flip the family does not do). The counts are
+  asserted as measured.
+* Outside: nodes two or more cells outside the kernel (no kernel node among their 12 axis
+  neighbours) where V_0 >= 0 (the march removed them). The
   march's constraint set is {V_0 >= 0}: the box, the braking margin of nominal.braking and V4, and
   a trajectory that stays in the z band forever stays in the 4-D kernel, so the witness constraint
   is the box and the braking margin. A witness there shows that the refined kernel leaves out a
@@ -97,3 +99,15 @@ def test_nodes_two_cells_outside_are_mostly_not_saved(refined):
     print("outside witnessed", int(w["witness"].sum()), "of", len(starts))
     assert len(starts) == SAMPLES
     assert int(w["witness"].sum()) <= 40   # measured 36 of 150: conservative by >= 2 cells there
+
+
+def test_kernel_is_mirror_symmetric(refined):
+    """(x, v_x, phi, omega) -> -(x, v_x, phi, omega) with T1 <-> T2 maps the dynamics, the box, the braking
+    margin and the grid (symmetric about 0 on those axes) onto themselves, so it maps the kernel onto itself.
+    The solver does not use this; measured on 9^6: the same kernel, values within 5.3e-11."""
+    _, vg = refined
+    v = vg.values
+    n = v.shape[4]
+    mirror = v[::-1, ::-1, :, :, :, ::-1][:, :, :, :, (-np.arange(n)) % n, :]
+    assert np.array_equal(v >= 0, mirror >= 0)
+    assert np.abs(v - mirror).max() < 1e-8

@@ -23,11 +23,13 @@ term for term. The failure set is leaving the box
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from ..dynamics import ControlAffineDynamics
 
-__all__ = ["PlanarQuadrotor", "QUADCOPTER_AXES"]
+__all__ = ["PlanarQuadrotor", "QUADCOPTER_AXES", "planar_quadrotor_cell_py"]
 
 #: indices of the 4-D quadcopter's (z, v_z, phi, omega) in this system's state
 QUADCOPTER_AXES = (2, 3, 4, 5)
@@ -75,6 +77,13 @@ class PlanarQuadrotor(ControlAffineDynamics):
     def control_hi(self):
         return np.array([self.params["T_max"]] * 2)
 
+    def cell_parameters(self) -> np.ndarray:
+        """What :func:`planar_quadrotor_cell_py` reads: ``-Cd_v/mass, gravity, -Cd_phi/Iyy, mass, arm/Iyy``
+        (the quadcopter's ``cell_parameters`` on the engine-speed branch)."""
+        p = self.params
+        return np.array([-p["Cd_v"] / p["mass"], p["gravity"], -p["Cd_phi"] / p["Iyy"], p["mass"],
+                         p["arm"] / p["Iyy"]])
+
     def f(self, x):
         _, vx, _, vz, _, om = x
         p = self.params
@@ -97,3 +106,29 @@ class PlanarQuadrotor(ControlAffineDynamics):
         px, z = x[0], x[2]
         return np.minimum(np.minimum(px - p["x_min"], p["x_max"] - px),
                           np.minimum(z - p["z_min"], p["z_max"] - z))
+
+
+def planar_quadrotor_cell_py(x, p, f, g, k):
+    """:meth:`PlanarQuadrotor.f`, :meth:`PlanarQuadrotor.g` at one state ``x`` (6,) into ``f (6,)``,
+    ``g (6, 2)``, with ``p = cell_parameters()``, in the same arithmetic. Plain Python: the compiled
+    per-cell dynamics of the engine-speed branch take it as ``jit_cell(planar_quadrotor_cell_py)``."""
+    vx = x[1]
+    vz = x[3]
+    om = x[5]
+    f[0] = vx
+    f[1] = p[0] * vx
+    f[2] = vz
+    f[3] = p[0] * vz - p[1]
+    f[4] = om
+    f[5] = p[2] * om
+    s = -math.sin(x[4]) / p[3]
+    c = math.cos(x[4]) / p[3]
+    for i in (0, 2, 4):
+        g[i, 0] = 0.0
+        g[i, 1] = 0.0
+    g[1, 0] = s
+    g[1, 1] = s
+    g[3, 0] = c
+    g[3, 1] = c
+    g[5, 0] = -p[4]
+    g[5, 1] = p[4]

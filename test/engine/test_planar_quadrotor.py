@@ -196,3 +196,18 @@ def test_lifted_source_transposes_a_file_given_in_another_axis_order(tmp_path):
         np.testing.assert_array_equal(v0[1, 2, :, :, phi_i, 4], expected)
     with pytest.raises(ValueError, match="axis 0 of .* differs from the grid's axis 'z'"):
         _lifted_problem(path, axes=["z", "v_z"]).initial_values()
+
+
+def test_the_cell_function_gives_f_and_g_to_the_bit():
+    from march_ros.dynamics_table import dynamics_arrays
+    from march_ros.systems.planar_quadrotor import planar_quadrotor_cell_py
+
+    for params in ({}, {"mass": 1.3, "Cd_v": 0.7, "Cd_phi": 0.1, "Iyy": 0.4, "arm": 0.3}):
+        system = PlanarQuadrotor(**params)
+        f, g, _ = dynamics_arrays(system, [STATES[:, d] for d in range(6)], STATES.shape[0])
+        p = system.cell_parameters()
+        for t, x in enumerate(STATES):
+            fc, gc, kc = np.full(6, np.nan), np.full((6, 2), np.nan), np.zeros((6, 0))
+            planar_quadrotor_cell_py(x, p, fc, gc, kc)
+            np.testing.assert_array_equal(fc, f[:, t])
+            np.testing.assert_array_equal(gc, g[:, :, t])

@@ -25,7 +25,8 @@ import sys
 import numpy as np
 
 from .dynamics import ControlAffineDynamics
-from .systems import cruise, double_integrator, double_integrator_unstable, quadcopter, rotating_drift, unicycle
+from .systems import (cruise, double_integrator, double_integrator_unstable, planar_quadrotor, quadcopter,
+                      rotating_drift, unicycle)
 
 try:
     import numba as nb
@@ -37,11 +38,13 @@ __all__ = ["CELL_FUNCTIONS", "cell_dynamics", "block_dynamics", "cell_arrays", "
 
 AVAILABLE = nb is not None
 _BLOCK = 2048
-_MODULES = (cruise, quadcopter, unicycle, double_integrator, double_integrator_unstable, rotating_drift)
+_MODULES = (cruise, quadcopter, unicycle, double_integrator, double_integrator_unstable, rotating_drift,
+            planar_quadrotor)
 #: the cell functions the kernel knows; a system's number is its place here
 CELL_FUNCTIONS = (cruise.cruise_cell, quadcopter.quadcopter_cell, unicycle.unicycle_cell,
                   double_integrator.double_integrator_cell,
-                  double_integrator_unstable.double_integrator_unstable_cell, rotating_drift.rotating_drift_cell)
+                  double_integrator_unstable.double_integrator_unstable_cell, rotating_drift.rotating_drift_cell,
+                  planar_quadrotor.planar_quadrotor_cell)
 #: the files the machine code of this module's compiled functions depends on besides this one
 DEPENDENCIES = tuple(os.path.abspath(m.__file__) for m in _MODULES) + (os.path.abspath(sys.modules[
     ControlAffineDynamics.__module__].__file__),)
@@ -104,7 +107,7 @@ def stamp_with_dependencies(module_file: str, dependencies=DEPENDENCIES) -> bool
 stamp_with_dependencies(__file__)
 
 if AVAILABLE:
-    _c0, _c1, _c2, _c3, _c4, _c5 = CELL_FUNCTIONS
+    _c0, _c1, _c2, _c3, _c4, _c5, _c6 = CELL_FUNCTIONS
 
     @nb.njit(cache=True, fastmath=False, inline="always", error_model="numpy")
     def cell_dynamics(sid, x, p, f, g, k):
@@ -121,6 +124,8 @@ if AVAILABLE:
             _c4(x, p, f, g, k)
         elif sid == 5:
             _c5(x, p, f, g, k)
+        elif sid == 6:
+            _c6(x, p, f, g, k)
 
     @nb.njit(cache=True, fastmath=False, inline="always", error_model="numpy")
     def _state(c, prev, shape, lo, h, idx, x):
@@ -194,6 +199,11 @@ if AVAILABLE:
             for t in range(t0, t1):
                 _state(cells[t], cells[t - 1] if t > t0 else -2, shape, lo, h, idx, xs)
                 _c5(xs, p, f1, g1, k1)
+                _store(t, f1, g1, k1, fa, ga, ka)
+        elif sid == 6:
+            for t in range(t0, t1):
+                _state(cells[t], cells[t - 1] if t > t0 else -2, shape, lo, h, idx, xs)
+                _c6(xs, p, f1, g1, k1)
                 _store(t, f1, g1, k1, fa, ga, ka)
 
     def _cell_arrays_py(sid, cells, shape, lo, h, p, fa, ga, ka):

@@ -19,8 +19,9 @@ BOXES = {"cruise": ([-20.0, 20.0], [20.0, 80.0]),
          "unicycle": ([-2.0, -2.0, 0.0], [2.0, 2.0, 2 * np.pi]),
          "double_integrator": ([-1.5, -2.0], [1.5, 2.0]),
          "double_integrator_unstable": ([-1.5, -2.0, -1.5], [1.5, 2.0, 1.5]),
-         "rotating_drift": ([-np.pi, -1.5], [np.pi, 1.5])}
-SHAPES = {2: (23, 19), 3: (11, 9, 12), 4: (9, 7, 11, 8)}
+         "rotating_drift": ([-np.pi, -1.5], [np.pi, 1.5]),
+         "planar_quadrotor": ([-5.0, -8.0, 0.0, -8.0, -np.pi, -10.0], [5.0, 8.0, 10.0, 8.0, np.pi, 10.0])}
+SHAPES = {2: (23, 19), 3: (11, 9, 12), 4: (9, 7, 11, 8), 6: (5, 4, 6, 4, 7, 5)}
 SCHEMES = [("first", "upwind"), ("eno2", "upwind"), ("eno2", "llf"), ("weno3", "llf"), ("weno3", "upwind"),
            ("weno5", "llf"), ("weno5", "upwind")]
 
@@ -145,7 +146,7 @@ def test_the_cache_depends_on_the_cell_function_files():
         assert isinstance(stamp, tuple) and len(stamp) == 1 + len(cell_dynamics.DEPENDENCIES)
     assert {p.rsplit("/", 1)[-1] for p in cell_dynamics.DEPENDENCIES} == {
         "cruise.py", "quadcopter.py", "unicycle.py", "double_integrator.py", "double_integrator_unstable.py",
-        "rotating_drift.py", "dynamics.py"}
+        "rotating_drift.py", "planar_quadrotor.py", "dynamics.py"}
 
 
 def test_solver_setting_dynamics():

@@ -14,7 +14,7 @@ import math
 import numpy as np
 
 from ..systems.planar_quadrotor import PlanarQuadrotor
-from .quadcopter import target_height
+from .quadcopter import mixed_thrusts, target_height
 
 __all__ = ["PLANAR_NOMINAL_DEFAULTS", "planar_quadrotor_nominal_control_batch", "planar_quadrotor_nominal_control"]
 
@@ -40,9 +40,7 @@ def planar_quadrotor_nominal_control_batch(x: np.ndarray, t, params: dict | None
     total = p["mass"] * np.hypot(ax, up)
     err = (phi - phi_t + math.pi) % (2.0 * math.pi) - math.pi
     tau = p["Iyy"] * (-p["kp_phi"] * err - p["kd_phi"] * om)
-    d = tau / (2.0 * p["arm"])
-    u = np.column_stack([0.5 * total - d, 0.5 * total + d])
-    return np.clip(u, p["T_min"], p["T_max"])
+    return mixed_thrusts(total, tau, p)
 
 
 def planar_quadrotor_nominal_control(x, t: float, params: dict | None = None) -> np.ndarray:

@@ -12,7 +12,8 @@ import numpy as np
 
 from ..systems.quadcopter import Quadcopter
 
-__all__ = ["QUAD_NOMINAL_DEFAULTS", "target_height", "quadcopter_nominal_control", "quadcopter_nominal_control_batch"]
+__all__ = ["QUAD_NOMINAL_DEFAULTS", "target_height", "quadcopter_nominal_control", "quadcopter_nominal_control_batch",
+           "mixed_thrusts"]
 
 QUAD_NOMINAL_DEFAULTS = {"target_low": 0.0, "target_high": 10.0, "period": 4.0, "kp": 4.0, "kd": 2.0,
                          "kp_phi": 10.0, "kd_phi": 5.0, "phase": 0.0,
@@ -35,8 +36,14 @@ def quadcopter_nominal_control_batch(x: np.ndarray, t, params: dict | None = Non
     az = p["kp"] * (zt - z) - p["kd"] * vz
     T = p["mass"] * (p["gravity"] + az) / np.maximum(np.cos(phi), 0.2)
     tau = p["Iyy"] * (-p["kp_phi"] * phi - p["kd_phi"] * om)
+    return mixed_thrusts(T, tau, p)
+
+
+def mixed_thrusts(total, tau, p: dict) -> np.ndarray:
+    """Rotor thrusts ``(T1, T2)`` (k, 2) giving the total thrust ``total`` and the torque ``tau`` (rotor 2 on
+    the arm's + side), clipped to ``[T_min, T_max]``."""
     d = tau / (2.0 * p["arm"])
-    u = np.column_stack([0.5 * T - d, 0.5 * T + d])
+    u = np.column_stack([0.5 * total - d, 0.5 * total + d])
     return np.clip(u, p["T_min"], p["T_max"])
 
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..systems.planar_quadrotor import PlanarQuadrotor
-from .quadcopter import wrap_angle
+from .quadcopter import one_step, rk4_held
 
 __all__ = ["PLANAR_DEFAULTS", "planar_quadrotor_rhs", "planar_quadrotor_step_batch", "planar_quadrotor_step"]
 
@@ -34,19 +34,9 @@ def planar_quadrotor_rhs(x: np.ndarray, u: np.ndarray, p: dict) -> np.ndarray:
 def planar_quadrotor_step_batch(x: np.ndarray, u: np.ndarray, dt: float, params: dict | None = None) -> np.ndarray:
     """One RK4 step of states (k, 6) under held controls (k, 2); phi wrapped into [-pi, pi)."""
     p = PLANAR_DEFAULTS if params is None else {**PLANAR_DEFAULTS, **params}
-    x = np.asarray(x, dtype=float)
-    u = np.asarray(u, dtype=float)
-    k1 = planar_quadrotor_rhs(x, u, p)
-    k2 = planar_quadrotor_rhs(x + 0.5 * dt * k1, u, p)
-    k3 = planar_quadrotor_rhs(x + 0.5 * dt * k2, u, p)
-    k4 = planar_quadrotor_rhs(x + dt * k3, u, p)
-    out = x + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-    out[:, 4] = wrap_angle(out[:, 4])
-    return out
+    return rk4_held(planar_quadrotor_rhs, x, u, dt, p, angle_axis=4)
 
 
 def planar_quadrotor_step(x, u, dt: float, params: dict | None = None) -> tuple:
     """:func:`planar_quadrotor_step_batch` for one state ``(x, v_x, z, v_z, phi, omega)`` and ``(T1, T2)``."""
-    out = planar_quadrotor_step_batch(np.asarray(x, dtype=float).reshape(1, 6),
-                                      np.asarray(u, dtype=float).reshape(1, 2), dt, params)
-    return tuple(float(v) for v in out[0])
+    return one_step(planar_quadrotor_step_batch, x, u, dt, params)

@@ -11,7 +11,8 @@ import numpy as np
 
 from ..systems.quadcopter import Quadcopter
 
-__all__ = ["QUAD_DEFAULTS", "LEVEL_GAINS", "level_command", "quadcopter_step", "quadcopter_step_batch", "hover_thrust", "wrap_angle"]
+__all__ = ["QUAD_DEFAULTS", "LEVEL_GAINS", "level_command", "quadcopter_step", "quadcopter_step_batch", "hover_thrust", "wrap_angle",
+           "rk4_held", "one_step"]
 
 QUAD_DEFAULTS = dict(Quadcopter.default_params)
 
@@ -69,22 +70,32 @@ def _rhs(x: np.ndarray, u: np.ndarray, p: dict) -> np.ndarray:
     ])
 
 
+def rk4_held(rhs, x, u, dt: float, p: dict, angle_axis: int) -> np.ndarray:
+    """One RK4 step of states ``x`` (k, n) under held controls ``u`` (k, m) of ``rhs(x, u, p)``; the
+    periodic ``angle_axis`` wrapped into [-pi, pi)."""
+    x = np.asarray(x, dtype=float)
+    u = np.asarray(u, dtype=float)
+    k1 = rhs(x, u, p)
+    k2 = rhs(x + 0.5 * dt * k1, u, p)
+    k3 = rhs(x + 0.5 * dt * k2, u, p)
+    k4 = rhs(x + dt * k3, u, p)
+    out = x + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    out[:, angle_axis] = wrap_angle(out[:, angle_axis])
+    return out
+
+
 def quadcopter_step_batch(x: np.ndarray, u: np.ndarray, dt: float, params: dict | None = None) -> np.ndarray:
     """One RK4 step of states (k, 4) under held controls (k, 2); phi wrapped into [-pi, pi)."""
     p = QUAD_DEFAULTS if params is None else {**QUAD_DEFAULTS, **params}
-    x = np.asarray(x, dtype=float)
-    u = np.asarray(u, dtype=float)
-    k1 = _rhs(x, u, p)
-    k2 = _rhs(x + 0.5 * dt * k1, u, p)
-    k3 = _rhs(x + 0.5 * dt * k2, u, p)
-    k4 = _rhs(x + dt * k3, u, p)
-    out = x + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-    out[:, 2] = wrap_angle(out[:, 2])
-    return out
+    return rk4_held(_rhs, x, u, dt, p, angle_axis=2)
+
+
+def one_step(step_batch, x, u, dt: float, params: dict | None) -> tuple:
+    """``step_batch`` (states (k, n), controls (k, m)) for one state ``x`` and control ``u``, as a tuple."""
+    out = step_batch(np.asarray(x, dtype=float).reshape(1, -1), np.asarray(u, dtype=float).reshape(1, -1), dt, params)
+    return tuple(float(v) for v in out[0])
 
 
 def quadcopter_step(x, u, dt: float, params: dict | None = None) -> tuple:
     """:func:`quadcopter_step_batch` for one state ``(z, v_z, phi, omega)`` and control ``(T1, T2)``."""
-    out = quadcopter_step_batch(np.asarray(x, dtype=float).reshape(1, 4),
-                                np.asarray(u, dtype=float).reshape(1, 2), dt, params)
-    return tuple(float(v) for v in out[0])
+    return one_step(quadcopter_step_batch, x, u, dt, params)

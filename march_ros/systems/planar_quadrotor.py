@@ -28,6 +28,7 @@ import math
 import numpy as np
 
 from ..dynamics import ControlAffineDynamics, jit_cell
+from .quadcopter import TwoRotorThrust
 
 __all__ = ["PlanarQuadrotor", "QUADCOPTER_AXES", "planar_quadrotor_cell_py", "planar_quadrotor_cell"]
 
@@ -35,7 +36,7 @@ __all__ = ["PlanarQuadrotor", "QUADCOPTER_AXES", "planar_quadrotor_cell_py", "pl
 QUADCOPTER_AXES = (2, 3, 4, 5)
 
 
-class PlanarQuadrotor(ControlAffineDynamics):
+class PlanarQuadrotor(TwoRotorThrust, ControlAffineDynamics):
     """Planar quadrotor kept inside a box in (x, z)."""
 
     name = "planar_quadrotor"
@@ -68,21 +69,6 @@ class PlanarQuadrotor(ControlAffineDynamics):
                 raise ValueError(f"{label}: need parameters {axis}_min < {axis}_max, got "
                                  f"{axis}_min={lo!r}, {axis}_max={hi!r}")
         super().validate()
-
-    @property
-    def control_lo(self):
-        return np.array([self.params["T_min"]] * 2)
-
-    @property
-    def control_hi(self):
-        return np.array([self.params["T_max"]] * 2)
-
-    def cell_parameters(self) -> np.ndarray:
-        """What :func:`planar_quadrotor_cell_py` reads: ``-Cd_v/mass, gravity, -Cd_phi/Iyy, mass, arm/Iyy``
-        (the quadcopter's ``cell_parameters``)."""
-        p = self.params
-        return np.array([-p["Cd_v"] / p["mass"], p["gravity"], -p["Cd_phi"] / p["Iyy"], p["mass"],
-                         p["arm"] / p["Iyy"]])
 
     def f(self, x):
         _, vx, _, vz, _, om = x

@@ -10,10 +10,34 @@ import numpy as np
 
 from ..dynamics import ControlAffineDynamics, jit_cell
 
-__all__ = ["Quadcopter", "quadcopter_cell"]
+__all__ = ["Quadcopter", "quadcopter_cell", "thrust_model_parameters", "TwoRotorThrust"]
 
 
-class Quadcopter(ControlAffineDynamics):
+def thrust_model_parameters(p: dict) -> np.ndarray:
+    """``-Cd_v/mass, gravity, -Cd_phi/Iyy, mass, arm/Iyy`` of the thrust model's parameters ``p`` (the cell
+    functions of the quadcopter and of the planar quadrotor read these)."""
+    return np.array([-p["Cd_v"] / p["mass"], p["gravity"], -p["Cd_phi"] / p["Iyy"], p["mass"],
+                     p["arm"] / p["Iyy"]])
+
+
+class TwoRotorThrust:
+    """The quadcopter's thrust model, shared by the 4-D quadcopter and the 6-D planar quadrotor: two rotor
+    thrusts in ``[T_min, T_max]`` and the parameters their cell functions read."""
+
+    @property
+    def control_lo(self):
+        return np.array([self.params["T_min"]] * 2)
+
+    @property
+    def control_hi(self):
+        return np.array([self.params["T_max"]] * 2)
+
+    def cell_parameters(self) -> np.ndarray:
+        """What the cell function reads (:func:`thrust_model_parameters`)."""
+        return thrust_model_parameters(self.params)
+
+
+class Quadcopter(TwoRotorThrust, ControlAffineDynamics):
     """Planar quadcopter hovering between a floor and a ceiling."""
 
     name = "quadcopter"
@@ -36,19 +60,6 @@ class Quadcopter(ControlAffineDynamics):
             raise ValueError("system 'quadcopter': need z_min < z_max")
         super().validate()
 
-    @property
-    def control_lo(self):
-        return np.array([self.params["T_min"]] * 2)
-
-    @property
-    def control_hi(self):
-        return np.array([self.params["T_max"]] * 2)
-
-    def cell_parameters(self) -> np.ndarray:
-        """What :func:`quadcopter_cell` reads: ``-Cd_v/mass, gravity, -Cd_phi/Iyy, mass, arm/Iyy``."""
-        p = self.params
-        return np.array([-p["Cd_v"] / p["mass"], p["gravity"], -p["Cd_phi"] / p["Iyy"], p["mass"],
-                         p["arm"] / p["Iyy"]])
 
     def f(self, x):
         _, vz, _, om = x

@@ -96,6 +96,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--grid", required=True, help="target grid shape, e.g. 21,21,21,21,21,21")
     ap.add_argument("--reference-grid", required=True, action="append",
                     help="coarser grid the global solver runs to its end on (give it twice for the low estimate)")
+    ap.add_argument("--reference-config", action="append",
+                    help="problem YAML of each reference grid, in the order of --reference-grid (default: "
+                         "--config); for initial values tied to the grid, e.g. nominal.type lifted")
     ap.add_argument("--timed-steps", type=int, default=3, help="steps timed on the target after one warm-up")
     ap.add_argument("--check", action="store_true", help="also run the target to its end (small grids only)")
     ap.add_argument("--results", metavar="NAME", help="write bench/results/NAME.json")
@@ -105,10 +108,13 @@ def main(argv: list[str] | None = None) -> int:
     shape = [int(v) for v in args.grid.split(",")]
     target = base.with_overrides(grid_shape=shape)
     print(f"load average {os.getloadavg()[0]:.2f}")
+    ref_configs = args.reference_config or [args.config] * len(args.reference_grid)
+    if len(ref_configs) != len(args.reference_grid):
+        ap.error("give one --reference-config per --reference-grid (or none)")
     references = []
-    for text in args.reference_grid:
+    for text, ref_config in zip(args.reference_grid, ref_configs):
         ref_shape = [int(v) for v in text.split(",")]
-        reference = run_to_end(base.with_overrides(grid_shape=ref_shape))
+        reference = run_to_end(RefineProblem.from_file(ref_config).with_overrides(grid_shape=ref_shape))
         reference["shape"] = ref_shape
         references.append(reference)
         print(f"reference {ref_shape}: {reference['steps']} steps, dt {reference['dt']:.4g}, simulated time "

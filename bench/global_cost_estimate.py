@@ -16,7 +16,7 @@ The estimate has two measured parts:
    * *high*: ``T / dt`` with ``T`` the finest reference's (``dt``: the target's first step; with
      ``time_step: local`` the smallest cell step);
    * *low* (two references): ``T`` extrapolated linearly in ``dt`` from the two references to the
-     target's ``dt``.
+     target's ``dt`` (left out when that gives no positive time).
 
    On the quadcopter from ``l`` (``config/quadcopter.yaml``), 31x25x41x25 from 11x9x15x9 and 15x13x21x13,
    the two bracket the full run (``--check``, see docs/benchmarks.md).
@@ -82,9 +82,11 @@ def estimate(step: dict, references: list[dict]) -> dict:
     if len(refs) >= 2:
         (t1, d1), (t2, d2) = [(r["sim_time"], r["dt"]) for r in refs[-2:]]
         times["low"] = t2 + (t2 - t1) / (d2 - d1) * (step["dt"] - d2) if d1 != d2 else t2
+    if times.get("low", 1.0) <= 0:  # the coarse grids' times fall too fast to extrapolate: no low estimate
+        del times["low"]
     out = {}
     for key, t in times.items():
-        steps = max(t, 0.0) / step["dt"]
+        steps = t / step["dt"]
         out[key] = {"steps": steps, "hamiltonians": steps * step["step_hamiltonians"],
                     "wall": steps * step["step_wall"]}
     return out

@@ -18,6 +18,8 @@ def test_high_uses_the_finest_reference_and_low_extrapolates_linearly_in_dt():
     assert est["high"] == {"steps": 32.0, "hamiltonians": 3200.0, "wall": 16.0}   # 8 / 0.25
     assert est["low"]["steps"] == pytest.approx(28.0)                             # T(0.25) = 7
     assert set(gce.estimate(step, [coarse])) == {"high"}
+    falling = {"dt": 0.5, "sim_time": 2.0}  # T(0.25) would be -2: no low estimate
+    assert set(gce.estimate(step, [falling, coarse])) == {"high"}
 
 
 def test_the_cruise_global_run_matches_its_measured_parts():

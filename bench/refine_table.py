@@ -5,6 +5,7 @@
     .venv/bin/python bench/refine_table.py quad_schemes --results      # quadcopter from l, schemes and time steps
     .venv/bin/python bench/refine_table.py scheme_stability --results  # quadcopter 15x13x21x13, scheme x dissipation
     .venv/bin/python bench/refine_table.py quad_tube --results         # quadcopter from l with the tube
+    .venv/bin/python bench/refine_table.py planar_band --results       # 6-D planar quadrotor, band floor, time steps
     .venv/bin/python bench/refine_table.py --list                      # the suites and their commands
 
 Every run is one ``march refine`` command (``march_ros.cli.main``, called in this process, so that the
@@ -236,8 +237,76 @@ def scheme_stability(run: Runner, args) -> tuple[dict, str]:
          "cell: the march's kernel cells (stop reason unless no_leaks, iterations, Hamiltonians); one run each")
 
 
+def _planar_config(run: Runner, n: int) -> str:
+    """out/pq_<n>.yaml: config/planar_quadrotor.yaml on n^6 with V4 refined on n^4 (the 4-D run is made
+    here, with config/quadcopter.yaml, into out/quadcopter_<n>.npz)."""
+    import yaml
+
+    quad = f"out/quadcopter_{n}.npz"
+    run.refine(["--config", "config/quadcopter.yaml", "--grid", ",".join([str(n)] * 4), "--out", quad])
+    cfg = yaml.safe_load((ROOT / "config" / "planar_quadrotor.yaml").read_text())
+    cfg["grid"]["shape"] = [n] * 6
+    cfg["nominal"]["path"] = quad
+    path = f"out/pq_{n}.yaml"
+    if not run.dry:
+        (ROOT / path).write_text(yaml.safe_dump(cfg, sort_keys=False))
+    return path
+
+
+def _witnessed_difference(path: str, ref: str, samples: int) -> str:
+    """Braking witnesses (nominal_controllers/planar_braking) of ``samples`` random nodes of each kernel
+    that the other does not hold: ``"a of k / b of k"`` (this kernel only / the reference only)."""
+    from march_ros.nominal_controllers.planar_braking import braking_witnesses
+    from march_ros.value_grid import ValueGrid
+
+    try:
+        a, b = ValueGrid.load(path), ValueGrid.load(ref)
+    except (OSError, ValueError):
+        return ""
+    ka, kb = a.values >= 0, b.values >= 0
+    out = []
+    for mask in (ka & ~kb, kb & ~ka):
+        flat = np.flatnonzero(mask)
+        if flat.size == 0:
+            out.append("none")
+            continue
+        pick = np.random.default_rng(1).choice(flat, size=min(samples, flat.size), replace=False)
+        idx = np.unravel_index(pick, mask.shape)
+        starts = np.column_stack([a.grid.axes[d][idx[d]] for d in range(mask.ndim)])
+        out.append(f"{int(braking_witnesses(starts, a.system_params)['witness'].sum())} of {pick.size}")
+    return " / ".join(out)
+
+
+def planar_band(run: Runner, args) -> tuple[dict, str]:
+    specs = [("`--band-below 4.5 --time-step uniform` (symmetric band)", ["--band-below", "4.5", "--time-step", "uniform"]),
+             ("`--time-step uniform` (`band_below: auto`)", ["--time-step", "uniform"]),
+             ("(config: `band_below: auto`, `time_step: local`)", [])]
+    rows, cmds = [], []
+    for n in [int(k) for k in args.planar_grids.split(",")]:
+        cfg = _planar_config(run, n)
+        ref = _out("planar_band", f"{n}_0")
+        for i, (label, flags) in enumerate(specs):
+            path = _out("planar_band", f"{n}_{i}")
+            r = run.refine(["--config", cfg, *flags, "--out", path])
+            cmds.append([r["command"]])
+            if run.dry:
+                continue
+            cert = r.get("certificate") or {}
+            rows.append([f"{n}^6", label, r["stop_reason"], r["iterations"], r["hamiltonians"],
+                         round(r["wall_time"], 1), r["kernel_cells"], _kernel_iou(path, ref),
+                         "" if i == 0 else _witnessed_difference(path, ref, args.witness_samples),
+                         round(float(cert.get("below") or 0.0), 3), r["leaky_cells"], r["certified"]])
+    cols = ["grid", "flags", "stop", "iterations", "Hamiltonians", "wall [s]", "kernel cells",
+            "kernel IoU with the symmetric band", "witnessed: only in this kernel / only in the symmetric band's",
+            "band floor", "leaky cells", "certified"]
+    return {"runs": {"columns": cols, "rows": rows, "commands": cmds}}, \
+        ("planar quadrotor n^6 (config/planar_quadrotor.yaml as out/pq_n.yaml, V4 refined on n^4 with "
+         "config/quadcopter.yaml), the march; witnesses: the braking family, RK4 at 100 Hz for 10 s, on random "
+         "nodes of each difference; one run each")
+
+
 SUITES = {"cruise_settings": cruise_settings, "tube": tube, "quad_schemes": quad_schemes,
-          "scheme_stability": scheme_stability, "quad_tube": quad_tube}
+          "scheme_stability": scheme_stability, "quad_tube": quad_tube, "planar_band": planar_band}
 
 
 def main() -> int:
@@ -248,6 +317,8 @@ def main() -> int:
     ap.add_argument("--tube-big", default="1201", help="tube: grids run without the tube and with 9 cells only")
     ap.add_argument("--skip", default="first:llf", help="scheme_stability: scheme:dissipation cells not run "
                     "(first:llf takes hundreds of millions of Hamiltonians to an empty kernel)")
+    ap.add_argument("--planar-grids", default="9,13", help="planar_band: n of the n^6 grids")
+    ap.add_argument("--witness-samples", type=int, default=150, help="planar_band: witnessed nodes per difference")
     ap.add_argument("--results", action="store_true", help="write bench/results/refine_<suite>.json")
     args = ap.parse_args()
     unknown = [s for s in args.suites if s not in SUITES]

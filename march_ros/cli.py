@@ -51,8 +51,13 @@ def _number(text: str, lo: float | None = None, lo_open: bool = True, hi: float 
 
 
 def _positive(text: str) -> float:
-    """A finite number > 0 (``--eps``, ``--band-below``)."""
+    """A finite number > 0 (``--eps``)."""
     return _number(text, 0.0, True, what="a number > 0")
+
+
+def _band_below(text: str):
+    """``--band-below``: a finite number > 0 or ``auto`` (the failure-side depth the certificate needs)."""
+    return "auto" if text.strip().lower() == "auto" else _number(text, 0.0, True, what="a number > 0 or auto")
 
 
 def _non_negative(text: str) -> float:
@@ -283,7 +288,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--scheme", choices=["first", "eno2", "weno3", "weno5"])
     r.add_argument("--rk", type=int, choices=[1, 2, 3], help="TVD-RK order")
     r.add_argument("--eps", type=_positive, help="band half-width (> 0)")
-    r.add_argument("--band-below", type=_positive, help="band depth on the failure side (> 0)")
+    r.add_argument("--band-below", type=_band_below, metavar="DEPTH|auto",
+                   help="band depth on the failure side (> 0), or auto: the depth the certificate needs")
     r.add_argument("--time-step", choices=["uniform", "local"],
                    help="uniform CFL step per iteration, or each cell its own (steady state)")
     r.add_argument("--tol", type=_non_negative, help="leak tolerance on H (>= 0)")

@@ -15,7 +15,10 @@ from ..hamiltonian import DISSIPATIONS, DYNAMICS_SOURCES, HamiltonianEvaluator
 from ..result import IterationStats, RefineResult
 from ..time_integration import RK_ORDERS, TIME_STEPS, cfl_time_step, local_time_steps
 
-__all__ = ["SolverSettings", "Solver", "Cancelled"]
+__all__ = ["SolverSettings", "Solver", "Cancelled", "BAND_BELOW_AUTO"]
+
+#: ``band_below: auto``: the band floor is the failure-side depth the certificate needs, computed per run
+BAND_BELOW_AUTO = "auto"
 
 
 class Cancelled(Exception):
@@ -52,6 +55,9 @@ class SolverSettings:
             frozen). Each run deepens it to at least the stencil radius times the
             boundary's slope (:func:`march_ros.certificate.failure_side_depth`): a
             shallower floor flattens the boundary and lets leaks pass unseen.
+            ``"auto"``: that depth alone, from the initial values, deepened as the
+            boundary steepens (the shallowest floor the certificate accepts; the
+            band stays a few cells deep on the failure side however fine the grid).
         halo: march only: radius of ``dilate(Q_k^-)`` while marching. None
             (default): the scheme's stencil radius, exactly the cells whose
             Hamiltonian can change (Algorithm 1). A smaller halo (e.g. 1)
@@ -90,7 +96,7 @@ class SolverSettings:
     dissipation: str = "auto"
     max_iterations: int = 100000
     max_dt: float | None = None
-    band_below: float | None = None
+    band_below: float | str | None = None
     time_step: str = "uniform"
     halo: int | None = None
     outside_cells: int | None = None
@@ -99,12 +105,17 @@ class SolverSettings:
 
     @property
     def below(self) -> float:
-        """Depth of the band under zero (``eps`` unless ``band_below`` is set)."""
+        """Depth of the band under zero asked for (``eps`` unless ``band_below`` is set; 0 for
+        ``auto``, whose floor is the failure-side depth each run computes, see :meth:`Solver.start`)."""
+        if self.band_below == BAND_BELOW_AUTO:
+            return 0.0
         return float(self.eps if self.band_below is None else self.band_below)
 
     def in_band(self, v: np.ndarray) -> np.ndarray:
-        """Mask of the starting band ``-below < v < eps`` (the march's Q_0, before any deepening)."""
-        return (v < self.eps) & (v > -self.below)
+        """Mask of the starting band ``-below < v < eps`` (the march's Q_0, before any deepening; with
+        ``band_below: auto``, whose depth each run computes, ``0 <= v < eps``)."""
+        below = self.below
+        return (v < self.eps) & ((v > -below) if below > 0 else (v >= 0))
 
     def validate(self) -> None:
         from ..finite_differences import get_scheme
@@ -118,9 +129,11 @@ class SolverSettings:
             raise ValueError(f"cfl: must be in (0, 1], got {self.cfl!r}")
         if not (isinstance(self.eps, (int, float)) and np.isfinite(self.eps) and self.eps > 0):
             raise ValueError(f"eps: the band half-width must be a number > 0, got {self.eps!r}")
-        if self.band_below is not None and not (isinstance(self.band_below, (int, float))
-                                                and np.isfinite(self.band_below) and self.band_below > 0):
-            raise ValueError(f"band_below: must be a number > 0 or null, got {self.band_below!r}")
+        bb = self.band_below
+        if bb is not None and bb != BAND_BELOW_AUTO and not (isinstance(bb, (int, float)) and not isinstance(bb, bool)
+                                                             and np.isfinite(bb) and bb > 0):
+            raise ValueError(f"band_below: must be a number > 0, '{BAND_BELOW_AUTO}' (the failure-side depth the "
+                             f"certificate needs) or null (= eps), got {bb!r}")
         if not (isinstance(self.tol, (int, float)) and self.tol >= 0):
             raise ValueError(f"tol: must be a number >= 0, got {self.tol!r}")
         if self.dynamics not in DYNAMICS_SOURCES:

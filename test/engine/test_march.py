@@ -207,3 +207,32 @@ def test_march_work_does_not_grow_with_the_grid():
     g_small, g_big = solve(1, "global"), solve(8, "global")
     assert g_big.kernel_cells == g_small.kernel_cells == small.kernel_cells
     assert g_big.hamiltonians >= 7 * g_small.hamiltonians
+
+
+def test_band_below_auto_resolves_the_failure_side_only_as_deep_as_the_certificate_needs():
+    """``band_below: auto``: the floor is the failure-side depth (stencil radius x the boundary's slope)
+    of the values, not a fixed depth: on cruise 201x201 (WENO5, RK3, no tube) the run's floor is that
+    depth of its own result, shallower than a 3 m floor, with the same kernel against the exact one and
+    fewer Hamiltonians (measured: floor 0.90 m, 1,824,661 H and 4847 cells against 2,367,943 H and
+    4839 cells with 3 m; IoU with the exact kernel 0.99876 both)."""
+    from march_ros.certificate import failure_side_depth
+
+    sysm = Cruise()
+    g = Grid([-20, 20], [20, 80], [201, 201])
+    v, r = g.mesh()
+    l = sysm.failure_margin([v, r])
+    exact = cruise_exact_kernel(sysm, v, r)
+    runs = {}
+    for below in ("auto", 3.0):
+        st = SolverSettings(scheme="weno5", rk_order=3, eps=10.5, band_below=below, tol=1e-3, time_step="local",
+                            halo=1)
+        runs[below] = BoundaryMarch(g, sysm, st).run(l)
+        assert runs[below].stop_reason == "no_leaks"
+        cert = certify(g, sysm, runs[below].values, "weno5", 10.5, 1e-3, below=runs[below].settings["band_floor"])
+        assert cert.passed, cert.reasons()
+        assert kernel_iou(runs[below].kernel, exact) >= 0.998
+    auto = runs["auto"]
+    floor = auto.settings["band_floor"]
+    assert auto.settings["band_below"] == "auto"
+    assert floor >= failure_side_depth(g, auto.values, 3) * (1 - 1e-9) and 0.5 < floor < 3.0
+    assert auto.hamiltonians < runs[3.0].hamiltonians

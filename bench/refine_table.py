@@ -5,7 +5,7 @@
     .venv/bin/python bench/refine_table.py quad_schemes --results      # quadcopter from l, schemes and time steps
     .venv/bin/python bench/refine_table.py scheme_stability --results  # quadcopter 15x13x21x13, scheme x dissipation
     .venv/bin/python bench/refine_table.py quad_tube --results         # quadcopter from l with the tube
-    .venv/bin/python bench/refine_table.py planar_band --results       # 6-D planar quadrotor, band floor, time steps
+    .venv/bin/python bench/refine_table.py planar_band --results       # 6-D planar quadrotor: band floor, time steps, filter
     .venv/bin/python bench/refine_table.py --list                      # the suites and their commands
 
 Every run is one ``march refine`` command (``march_ros.cli.main``, called in this process, so that the
@@ -277,10 +277,30 @@ def _witnessed_difference(path: str, ref: str, samples: int) -> str:
     return " / ".join(out)
 
 
+def _filter_monte_carlo(path: str, starts: int) -> tuple[str, str]:
+    """The filter Monte Carlo of test/filter/test_planar_quadrotor_monte_carlo.py on the grid ``path``:
+    ``("violations of starts (without the filter)", "infeasible QPs of steps, smallest box margin")``."""
+    from march_ros.filter.simulate_planar_quadrotor import (simulate_planar_quadrotor_filtered,
+                                                            simulate_planar_quadrotor_unfiltered)
+    from march_ros.filter.simulate_quadcopter import sample_kernel_cells
+    from march_ros.value_grid import ValueGrid
+
+    try:
+        vg = ValueGrid.load(path)
+    except (OSError, ValueError):
+        return "", ""
+    x0 = sample_kernel_cells(vg, starts, seed=11, margin=0.1)
+    phases = np.random.default_rng(11).uniform(0.0, 8.0, len(x0))
+    bare = simulate_planar_quadrotor_unfiltered(vg, x0, phases, 250, 0.01)
+    f = simulate_planar_quadrotor_filtered(vg, x0, phases, 250, 0.01)
+    return (f"{f['violating_starts']} of {len(x0)} ({bare['violating_starts']})",
+            f"{f['reasons'].get('qp_infeasible', 0)} of {f['steps']}, {float(f['min_margin'].min()):.3f} m")
+
+
 def planar_band(run: Runner, args) -> tuple[dict, str]:
-    specs = [("`--band-below 4.5 --time-step uniform` (symmetric band)", ["--band-below", "4.5", "--time-step", "uniform"]),
-             ("`--time-step uniform` (`band_below: auto`)", ["--time-step", "uniform"]),
-             ("(config: `band_below: auto`, `time_step: local`)", [])]
+    specs = [("(config: symmetric band, uniform steps)", []),
+             ("`--band-below auto`", ["--band-below", "auto"]),
+             ("`--band-below auto --time-step local`", ["--band-below", "auto", "--time-step", "local"])]
     rows, cmds = [], []
     for n in [int(k) for k in args.planar_grids.split(",")]:
         cfg = _planar_config(run, n)
@@ -295,14 +315,17 @@ def planar_band(run: Runner, args) -> tuple[dict, str]:
             rows.append([f"{n}^6", label, r["stop_reason"], r["iterations"], r["hamiltonians"],
                          round(r["wall_time"], 1), r["kernel_cells"], _kernel_iou(path, ref),
                          "" if i == 0 else _witnessed_difference(path, ref, args.witness_samples),
-                         round(float(cert.get("below") or 0.0), 3), r["leaky_cells"], r["certified"]])
+                         round(float(cert.get("below") or 0.0), 3), r["leaky_cells"], r["certified"],
+                         *_filter_monte_carlo(path, args.planar_starts)])
     cols = ["grid", "flags", "stop", "iterations", "Hamiltonians", "wall [s]", "kernel cells",
             "kernel IoU with the symmetric band", "witnessed: only in this kernel / only in the symmetric band's",
-            "band floor", "leaky cells", "certified"]
+            "band floor", "leaky cells", "certified", "filter Monte Carlo: violating starts (without the filter)",
+            "infeasible QPs of filter steps, smallest box margin"]
     return {"runs": {"columns": cols, "rows": rows, "commands": cmds}}, \
         ("planar quadrotor n^6 (config/planar_quadrotor.yaml as out/pq_n.yaml, V4 refined on n^4 with "
          "config/quadcopter.yaml), the march; witnesses: the braking family, RK4 at 100 Hz for 10 s, on random "
-         "nodes of each difference; one run each")
+         "nodes of each difference; filter Monte Carlo: test/filter/test_planar_quadrotor_monte_carlo.py's (seed 11, "
+         "2.5 s at 100 Hz); one run each")
 
 
 SUITES = {"cruise_settings": cruise_settings, "tube": tube, "quad_schemes": quad_schemes,
@@ -319,6 +342,7 @@ def main() -> int:
                     "(first:llf takes hundreds of millions of Hamiltonians to an empty kernel)")
     ap.add_argument("--planar-grids", default="9,13", help="planar_band: n of the n^6 grids")
     ap.add_argument("--witness-samples", type=int, default=150, help="planar_band: witnessed nodes per difference")
+    ap.add_argument("--planar-starts", type=int, default=40, help="planar_band: filter Monte Carlo starts per grid")
     ap.add_argument("--results", action="store_true", help="write bench/results/refine_<suite>.json")
     args = ap.parse_args()
     unknown = [s for s in args.suites if s not in SUITES]

@@ -43,9 +43,10 @@ solver:
   scheme: weno5
   rk_order: 1                  # forward Euler: one Hamiltonian per step (docs/decisions/0002-rk1-neural.md)
   cfl: 0.9                     # Courant number; forward Euler with a monotone scheme is stable up to 1
-  eps: 4.5                     # starting band reaches 4.5 inside the zero level (performance only)
-  band_below: auto             # failure side resolved as deep as the certificate needs (3 cells of the boundary's slope)
-  time_step: local             # each cell its own CFL step
+  eps: 4.5                     # starting band |V| < 4.5 (performance only)
+  band_below: null             # symmetric band, as in Algorithm 1 (auto: 2.4-7x fewer Hamiltonians, but the filter
+                               # fails more often on the shallower failure side: docs/benchmarks.md, Planar quadrotor)
+  time_step: uniform           # one CFL step per iteration
   halo: 1                      # radius-1 dilate(Q_k^-); when no leaks, check the cells whose stencil changed since their last evaluation
   tol: 1.0e-3
   boundary: linear

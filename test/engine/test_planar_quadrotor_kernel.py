@@ -14,6 +14,7 @@ at index 4, the dilation and the certificate) against the 4-D one.
 """
 
 import numpy as np
+import pytest
 
 from march_ros.grid import Grid
 from march_ros.problem import RefineProblem
@@ -24,8 +25,8 @@ XY_SHAPE = [2, 3]            # (x, v_x) slices
 FAR = 1.0e4                  # x_min = -FAR, x_max = FAR: beyond the grid, cannot bind
 
 
-def _problems():
-    quad = RefineProblem.from_file("config/quadcopter.yaml").with_overrides(grid_shape=QUAD_SHAPE)
+def _problems(**settings):
+    quad = RefineProblem.from_file("config/quadcopter.yaml").with_overrides(grid_shape=QUAD_SHAPE, **settings)
     cfg = quad.config
     params6 = dict(cfg["system"]["params"], x_min=-FAR, x_max=FAR)
     six = {"system": {"name": "planar_quadrotor", "params": params6},
@@ -41,15 +42,24 @@ def _problems():
     return quad.with_overrides(max_dt=max_dt), p6.with_overrides(max_dt=max_dt), max_dt
 
 
-def test_every_xv_slice_of_the_6d_kernel_is_the_4d_kernel():
-    p4, p6, max_dt = _problems()
+@pytest.mark.parametrize("settings", [{}, {"band_below": "auto", "time_step": "local"}],
+                         ids=["quadcopter_config", "planar_config_band_and_steps"])
+def test_every_xv_slice_of_the_6d_kernel_is_the_4d_kernel(settings):
+    """With config/quadcopter.yaml's solver settings, and with config/planar_quadrotor.yaml's band floor
+    (``auto``: the failure-side depth, from the same jumps across zero on every slice) and per-cell
+    steps (each capped at the fixed step)."""
+    p4, p6, max_dt = _problems(**settings)
     r4, r6 = p4.solve(), p6.solve()
     for r in (r4, r6):
         assert r.stop_reason == "no_leaks" and r.certificate.passed, r.certificate.reasons()
     # every iteration took the fixed step, in both runs
     assert all(it.dt == max_dt for it in r4.iterations + r6.iterations if it.dt > 0)
     k4 = r4.values >= 0
-    assert 850 <= k4.sum() <= 1100  # measured 960 of 4851 cells (916 iterations)
+    if not settings:
+        assert 850 <= k4.sum() <= 1100  # measured 960 of 4851 cells (916 iterations)
+    else:
+        assert r6.settings["band_below"] == "auto" and r6.settings["band_floor"] == r4.settings["band_floor"]
+        assert 900 <= k4.sum() <= 1100  # measured 1012 of 4851 cells (846 iterations, floor 3.75)
     k6 = r6.values >= 0
     assert k6.shape == tuple(XY_SHAPE + QUAD_SHAPE)
     for i in range(XY_SHAPE[0]):

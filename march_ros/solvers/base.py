@@ -58,6 +58,8 @@ class SolverSettings:
             ``"auto"``: that depth alone, from the initial values, deepened as the
             boundary steepens (the shallowest floor the certificate accepts; the
             band stays a few cells deep on the failure side however fine the grid).
+            The certificate holds as for any floor; the filter, which also reads the
+            failure side, fails more often on such grids (docs/algorithm.md "The band").
         halo: march only: radius of ``dilate(Q_k^-)`` while marching. None
             (default): the scheme's stencil radius, exactly the cells whose
             Hamiltonian can change (Algorithm 1). A smaller halo (e.g. 1)

@@ -43,11 +43,11 @@ def _problems(**settings):
 
 
 @pytest.mark.parametrize("settings", [{}, {"band_below": "auto", "time_step": "local"}],
-                         ids=["quadcopter_config", "planar_config_band_and_steps"])
+                         ids=["quadcopter_config", "auto_floor_local_steps"])
 def test_every_xv_slice_of_the_6d_kernel_is_the_4d_kernel(settings):
-    """With config/quadcopter.yaml's solver settings, and with config/planar_quadrotor.yaml's band floor
-    (``auto``: the failure-side depth, from the same jumps across zero on every slice) and per-cell
-    steps (each capped at the fixed step)."""
+    """With config/quadcopter.yaml's solver settings, and with the band floor ``auto`` (the failure-side
+    depth, from the same jumps across zero on every slice) and per-cell steps (each capped at the fixed
+    step)."""
     p4, p6, max_dt = _problems(**settings)
     r4, r6 = p4.solve(), p6.solve()
     for r in (r4, r6):

@@ -89,7 +89,7 @@ def test_global_certified_kernels_stay_within_one_cell(case):
 @pytest.mark.parametrize("settings", [
     {"eps": 3.0, "band_below": 0.01},           # a failure side far thinner than one cell of slope
     {"eps": 3.0, "band_below": "auto"},         # the floor the certificate needs, and no deeper
-    {"eps": 3.0, "band_below": "auto", "rk_order": 1, "time_step": "local"},  # config/planar_quadrotor.yaml's
+    {"eps": 3.0, "band_below": "auto", "rk_order": 1, "time_step": "local"},  # the fastest 6-D settings
     {"eps": 0.05, "halo": 1},
     {"eps": 0.05, "band_below": 0.5, "outside_cells": 3},
     {"eps": 0.05, "rk_order": 1, "time_step": "local"},

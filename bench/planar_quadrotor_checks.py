@@ -53,11 +53,15 @@ def main() -> int:
     ap.add_argument("--steps", type=int, default=250, help="steps of 0.01 s per start")
     ap.add_argument("--margin", type=float, default=0.1, help="starts in cells whose corners are all >= this")
     ap.add_argument("--seed", type=int, default=11)
+    ap.add_argument("--lookahead-horizon", type=float, default=None,
+                    help="the filter's fallback planner horizon in s (FilterConfig.lookahead_horizon; default: its "
+                         "default)")
     ap.add_argument("--results", metavar="NAME", help="write bench/results/NAME.json")
     args = ap.parse_args()
 
     from march_ros.filter.simulate_planar_quadrotor import (simulate_planar_quadrotor_filtered,
                                                             simulate_planar_quadrotor_unfiltered)
+    from march_ros.filter.safety_filter import FilterConfig
     from march_ros.filter.simulate_quadcopter import sample_kernel_cells
     from march_ros.nominal_controllers.planar_braking import braking_witnesses
     from march_ros.value_grid import ValueGrid
@@ -80,7 +84,9 @@ def main() -> int:
     starts = sample_kernel_cells(vg, args.starts, seed=args.seed, margin=args.margin)
     phases = np.random.default_rng(args.seed).uniform(0.0, 8.0, len(starts))
     bare = simulate_planar_quadrotor_unfiltered(vg, starts, phases, args.steps, 0.01)
-    filtered = simulate_planar_quadrotor_filtered(vg, starts, phases, args.steps, 0.01)
+    horizon = {} if args.lookahead_horizon is None else {"lookahead_horizon": args.lookahead_horizon}
+    config = FilterConfig(system="planar_quadrotor", system_params=dict(vg.system_params or {}), **horizon)
+    filtered = simulate_planar_quadrotor_filtered(vg, starts, phases, args.steps, 0.01, config=config)
     reasons = ", ".join(f"{k} {v}" for k, v in sorted(filtered["reasons"].items()))
     rows.append(["filter Monte Carlo: starts leaving the box without the filter", len(starts),
                  int(bare["violating_starts"])])
@@ -96,7 +102,8 @@ def main() -> int:
         shape = "x".join(str(n) for n in vg.grid.shape)
         notes = (f"{args.grid}: planar quadrotor {shape}, {int(kernel.sum()):,} kernel cells, certified "
                  f"{meta.get('certified')}; witnesses: RK4 at 100 Hz for 10 s; Monte Carlo: {args.steps} steps "
-                 f"of 0.01 s, starts in cells with corners >= {args.margin}, seed {args.seed}")
+                 f"of 0.01 s, starts in cells with corners >= {args.margin}, seed {args.seed}, the filter's lookahead_horizon "
+                 f"{config.lookahead_horizon:g} s")
         path = write_results(args.results, {"checks": {"columns": ["check", "population", "result"], "rows": rows}},
                              notes=notes, argv=sys.argv, start=start)
         print(f"wrote {path}")

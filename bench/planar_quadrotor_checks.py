@@ -38,11 +38,26 @@ def _shells(kernel: np.ndarray, periodic) -> tuple[np.ndarray, np.ndarray]:
     return kernel & ~inner, inner
 
 
-def _sample(grid, mask: np.ndarray, k: int, seed: int) -> np.ndarray:
+def sample_nodes(grid, mask: np.ndarray, k: int, seed: int) -> np.ndarray:
+    """States (k, ndim) of up to ``k`` distinct random nodes of ``mask`` (seeded)."""
     flat = np.flatnonzero(mask)
     pick = np.random.default_rng(seed).choice(flat, size=min(k, flat.size), replace=False)
     idx = np.unravel_index(pick, mask.shape)
     return np.column_stack([grid.axes[d][idx[d]] for d in range(mask.ndim)])
+
+
+def filter_monte_carlo(vg, n: int, seed: int = 11, margin: float = 0.1, steps: int = 250, config=None):
+    """test/filter/test_planar_quadrotor_monte_carlo.py's Monte Carlo on ``vg``: ``n`` starts in cells whose
+    corners are all >= ``margin``, 0.01 s steps, with and without the filter (``config``: a FilterConfig, or
+    the filter's defaults). Returns ``(unfiltered, filtered)`` as the simulate functions give them."""
+    from march_ros.filter.simulate_planar_quadrotor import (simulate_planar_quadrotor_filtered,
+                                                            simulate_planar_quadrotor_unfiltered)
+    from march_ros.filter.simulate_quadcopter import sample_kernel_cells
+
+    starts = sample_kernel_cells(vg, n, seed=seed, margin=margin)
+    phases = np.random.default_rng(seed).uniform(0.0, 8.0, len(starts))
+    return (simulate_planar_quadrotor_unfiltered(vg, starts, phases, steps, 0.01),
+            simulate_planar_quadrotor_filtered(vg, starts, phases, steps, 0.01, config=config))
 
 
 def main() -> int:
@@ -59,10 +74,7 @@ def main() -> int:
     ap.add_argument("--results", metavar="NAME", help="write bench/results/NAME.json")
     args = ap.parse_args()
 
-    from march_ros.filter.simulate_planar_quadrotor import (simulate_planar_quadrotor_filtered,
-                                                            simulate_planar_quadrotor_unfiltered)
     from march_ros.filter.safety_filter import FilterConfig
-    from march_ros.filter.simulate_quadcopter import sample_kernel_cells
     from march_ros.nominal_controllers.planar_braking import braking_witnesses
     from march_ros.value_grid import ValueGrid
 
@@ -76,25 +88,21 @@ def main() -> int:
     rows = []
     t0 = time.perf_counter()
     for name, mask, seed in (("boundary", boundary, 1), ("one cell deeper", inner, 2)):
-        starts = _sample(vg.grid, mask, args.witnesses, seed)
+        starts = sample_nodes(vg.grid, mask, args.witnesses, seed)
         w = braking_witnesses(starts, vg.system_params)
         rows.append([f"braking witnesses, kernel nodes: {name}", f"{int(mask.sum()):,}",
                      f"{int(w['witness'].sum())} of {len(starts)}"])
         print(rows[-1], flush=True)
-    starts = sample_kernel_cells(vg, args.starts, seed=args.seed, margin=args.margin)
-    phases = np.random.default_rng(args.seed).uniform(0.0, 8.0, len(starts))
-    bare = simulate_planar_quadrotor_unfiltered(vg, starts, phases, args.steps, 0.01)
     horizon = {} if args.lookahead_horizon is None else {"lookahead_horizon": args.lookahead_horizon}
     config = FilterConfig(system="planar_quadrotor", system_params=dict(vg.system_params or {}), **horizon)
-    filtered = simulate_planar_quadrotor_filtered(vg, starts, phases, args.steps, 0.01, config=config)
+    bare, filtered = filter_monte_carlo(vg, args.starts, args.seed, args.margin, args.steps, config)
+    n = len(filtered["violating"])
     reasons = ", ".join(f"{k} {v}" for k, v in sorted(filtered["reasons"].items()))
-    rows.append(["filter Monte Carlo: starts leaving the box without the filter", len(starts),
-                 int(bare["violating_starts"])])
-    rows.append(["filter Monte Carlo: starts leaving the box with the filter", len(starts),
-                 int(filtered["violating_starts"])])
-    rows.append(["filter Monte Carlo: smallest box margin with the filter [m]", len(starts),
+    rows.append(["filter Monte Carlo: starts leaving the box without the filter", n, int(bare["violating_starts"])])
+    rows.append(["filter Monte Carlo: starts leaving the box with the filter", n, int(filtered["violating_starts"])])
+    rows.append(["filter Monte Carlo: smallest box margin with the filter [m]", n,
                  round(float(filtered["min_margin"].min()), 4)])
-    rows.append(["filter Monte Carlo: filter steps by outcome", len(starts), reasons])
+    rows.append(["filter Monte Carlo: filter steps by outcome", n, reasons])
     for r in rows[-4:]:
         print(r, flush=True)
     print(f"{time.perf_counter() - t0:.1f} s", flush=True)

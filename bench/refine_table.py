@@ -256,6 +256,7 @@ def _planar_config(run: Runner, n: int) -> str:
 def _witnessed_difference(path: str, ref: str, samples: int) -> str:
     """Braking witnesses (nominal_controllers/planar_braking) of ``samples`` random nodes of each kernel
     that the other does not hold: ``"a of k / b of k"`` (this kernel only / the reference only)."""
+    from bench.planar_quadrotor_checks import sample_nodes
     from march_ros.nominal_controllers.planar_braking import braking_witnesses
     from march_ros.value_grid import ValueGrid
 
@@ -266,34 +267,26 @@ def _witnessed_difference(path: str, ref: str, samples: int) -> str:
     ka, kb = a.values >= 0, b.values >= 0
     out = []
     for mask in (ka & ~kb, kb & ~ka):
-        flat = np.flatnonzero(mask)
-        if flat.size == 0:
+        if not mask.any():
             out.append("none")
             continue
-        pick = np.random.default_rng(1).choice(flat, size=min(samples, flat.size), replace=False)
-        idx = np.unravel_index(pick, mask.shape)
-        starts = np.column_stack([a.grid.axes[d][idx[d]] for d in range(mask.ndim)])
-        out.append(f"{int(braking_witnesses(starts, a.system_params)['witness'].sum())} of {pick.size}")
+        starts = sample_nodes(a.grid, mask, samples, seed=1)
+        out.append(f"{int(braking_witnesses(starts, a.system_params)['witness'].sum())} of {len(starts)}")
     return " / ".join(out)
 
 
 def _filter_monte_carlo(path: str, starts: int) -> tuple[str, str]:
     """The filter Monte Carlo of test/filter/test_planar_quadrotor_monte_carlo.py on the grid ``path``:
     ``("violations of starts (without the filter)", "infeasible QPs of steps, smallest box margin")``."""
-    from march_ros.filter.simulate_planar_quadrotor import (simulate_planar_quadrotor_filtered,
-                                                            simulate_planar_quadrotor_unfiltered)
-    from march_ros.filter.simulate_quadcopter import sample_kernel_cells
+    from bench.planar_quadrotor_checks import filter_monte_carlo
     from march_ros.value_grid import ValueGrid
 
     try:
         vg = ValueGrid.load(path)
     except (OSError, ValueError):
         return "", ""
-    x0 = sample_kernel_cells(vg, starts, seed=11, margin=0.1)
-    phases = np.random.default_rng(11).uniform(0.0, 8.0, len(x0))
-    bare = simulate_planar_quadrotor_unfiltered(vg, x0, phases, 250, 0.01)
-    f = simulate_planar_quadrotor_filtered(vg, x0, phases, 250, 0.01)
-    return (f"{f['violating_starts']} of {len(x0)} ({bare['violating_starts']})",
+    bare, f = filter_monte_carlo(vg, starts)
+    return (f"{f['violating_starts']} of {len(f['violating'])} ({bare['violating_starts']})",
             f"{f['reasons'].get('qp_infeasible', 0)} of {f['steps']}, {float(f['min_margin'].min()):.3f} m")
 
 

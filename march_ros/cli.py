@@ -57,6 +57,7 @@ def _positive(text: str) -> float:
 
 def _band_below(text: str):
     """``--band-below``: a finite number > 0 or ``auto`` (the failure-side depth the certificate needs)."""
+    # "auto" is solvers.base.BAND_BELOW_AUTO, spelt out: importing the solvers here would slow every command's start
     return "auto" if text.strip().lower() == "auto" else _number(text, 0.0, True, what="a number > 0 or auto")
 
 

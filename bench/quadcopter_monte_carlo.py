@@ -8,7 +8,7 @@ included) and, from the same starts and nominal phases, runs 2.5 s at 100 Hz:
 
   unfiltered   the aggressive nominal law straight to the plant
   one-step     SafetyFilter with lookahead_horizon 0 (fallback = argmax_u gradV.g u, the old behaviour)
-  lookahead    SafetyFilter with the default fallback planner (0.6 s, 3 pieces)
+  lookahead    SafetyFilter with the default fallback planner (FilterConfig.lookahead_horizon, 3 pieces)
 
 A violation is z leaving [1, 9] at any step. Prints violations, min/max z,
 decision counts and the filter's compute time per decision kind. Counts are
@@ -37,6 +37,7 @@ sys.path.insert(0, str(ROOT))
 from march_ros.filter.simulate_quadcopter import (sample_kernel_cells,  # noqa: E402
                                                   simulate_quadcopter_filtered_parallel,
                                                   simulate_quadcopter_unfiltered)
+from march_ros.filter import FilterConfig  # noqa: E402
 from march_ros.problem import RefineProblem  # noqa: E402
 from march_ros.value_grid import ValueGrid  # noqa: E402
 
@@ -117,7 +118,8 @@ def main() -> int:
             "rows": out_rows}}, start=start,
             notes=f"grid {list(vg.grid.shape)} ({vg.kernel_cells} kernel cells), {args.n} starts from the "
                   f"{'upright part of the' if args.upright else 'whole'} kernel (corner V >= {args.margin}), seed "
-                  f"{args.seed}, {int(upright.sum())} upright; {STEPS} steps x {DT} s")
+                  f"{args.seed}, {int(upright.sum())} upright; {STEPS} steps x {DT} s; lookahead: the filter's "
+                  f"default horizon, {FilterConfig().lookahead_horizon} s")
         print(f"wrote {path}")
     return 0
 

@@ -52,7 +52,7 @@ cbf_filter:
     # Horizon of the fallback planner (the best bang-bang sequence by min(l, V(T))), used when
     # the QP is infeasible or failed or the state is stale or outside; 0 = one-step bang-bang
     # argmax gradV.g u. Unit: s. Allowed: >= 0. Applies at configure.
-    lookahead_horizon: 0.6
+    lookahead_horizon: 0.3
 
     # Constant pieces of each planned bang-bang sequence. Allowed: >= 1, <= 4. Applies at
     # configure.

@@ -7,7 +7,7 @@ passes the sampled-data condition over its hold (:meth:`SafetyFilter.hold_check`
 docs/filter.md).
 
 Fallback control (``fallback_mode="safest"``, the default): the grid's safest
-control. With ``lookahead_horizon > 0`` (default 0.6 s) it is the first piece
+control. With ``lookahead_horizon > 0`` (default 0.3 s) it is the first piece
 of the best bang-bang sequence over that horizon, scored by
 ``min(min_s l(x(s)), V(x(T)))`` on the grid's own model
 (:class:`~march_ros.filter.lookahead.LookaheadPlanner`: the dynamic programming
@@ -104,7 +104,7 @@ class FilterConfig:
     backend: str = "osqp_cached"
     system: str | None = "cruise"
     system_params: dict = field(default_factory=dict)
-    lookahead_horizon: float = 0.6
+    lookahead_horizon: float = 0.3
     lookahead_segments: int = 3
     lookahead_dt: float = 0.1
     require_certified: bool = True

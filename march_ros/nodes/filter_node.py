@@ -129,7 +129,7 @@ SCHEMA = ParameterSchema("cbf_filter", [
               "latency). Above 0, every command is checked over that hold on the grid's model (the sampled-data "
               "condition of docs/filter.md); 0 = the continuous-time constraint only", unit="s", minimum=0.0,
               maximum=1.0, applies="at once"),
-    Parameter("lookahead_horizon", 0.6, "Horizon of the fallback planner (the best bang-bang sequence by "
+    Parameter("lookahead_horizon", 0.3, "Horizon of the fallback planner (the best bang-bang sequence by "
               "min(l, V(T))), used when the QP is infeasible or failed or the state is stale or outside; "
               "0 = one-step bang-bang argmax gradV.g u", unit="s", minimum=0.0, applies="at configure"),
     Parameter("lookahead_segments", 3, "Constant pieces of each planned bang-bang sequence", minimum=1,

@@ -345,13 +345,20 @@ def _dpp_scores_brute_force(vf, mass, l_fn, x0, pieces, u_first, horizon, segmen
     return out
 
 
-def test_lookahead_fallback_is_the_best_predicted_bang_bang_sequence(cruise_grid):
+@pytest.mark.parametrize("horizon, substeps", [(None, 1), (0.6, 2)], ids=["default_0.3s", "0.6s"])
+def test_lookahead_fallback_is_the_best_predicted_bang_bang_sequence(cruise_grid, horizon, substeps):
     """The lookahead fallback maximises min(min_s l(x(s)), V(x(T))) over the bang-bang sequences."""
     one = SafetyFilter(FilterConfig(fallback_command=(0.0,), lookahead_horizon=0.0), cruise_grid)
-    la = SafetyFilter(FilterConfig(fallback_command=(0.0,)), cruise_grid)  # default: 0.6 s, 3 pieces
+    cfg = FilterConfig(fallback_command=(0.0,)) if horizon is None else \
+        FilterConfig(fallback_command=(0.0,), lookahead_horizon=horizon)
+    if horizon is None:
+        assert cfg.lookahead_horizon == 0.3 and cfg.lookahead_segments == 3 and cfg.lookahead_dt == 0.1
+    horizon = cfg.lookahead_horizon
+    la = SafetyFilter(cfg, cruise_grid)
     planner = la._active.planner
     assert planner is not None and one._active.planner is None
-    assert planner.sequences == 4 * 9 and planner.substeps == 2  # 3 pieces (lo, centre, hi) + u_first
+    # 3 pieces (lo, centre, hi) + u_first; pieces of horizon / 3 in steps of at most lookahead_dt
+    assert planner.sequences == 4 * 9 and planner.substeps == substeps
     mass = float(cruise_grid.system_params.get("mass", 1650.0))
     dyn = la._active.dyn
     for x in ([6.0, 45.0], [15.0, 41.0], [25.0, 45.0], [-8.0, 58.0]):
@@ -359,7 +366,7 @@ def test_lookahead_fallback_is_the_best_predicted_bang_bang_sequence(cruise_grid
         assert d1.reason == d2.reason and d1.reason in ("qp_infeasible", "state_outside_grid")
         u_first = one.filter(x, [U_MAX], 0.0).u_safe[0]
         scores = _dpp_scores_brute_force(la.value_function, mass, lambda r: float(dyn.failure_margin([0.0, r])),
-                                         x, [-U_MAX, 0.0, U_MAX], u_first, 0.6, 3, 0.1)
+                                         x, [-U_MAX, 0.0, U_MAX], u_first, horizon, 3, 0.1)
         best = max(s for s, _ in scores)
         u, score, own = planner.plan(np.array(x, float), np.array([u_first]))
         assert score == pytest.approx(best, abs=1e-9)
@@ -367,7 +374,7 @@ def test_lookahead_fallback_is_the_best_predicted_bang_bang_sequence(cruise_grid
         assert any(f == u[0] and s == pytest.approx(best, abs=1e-9) for s, f in scores)
         assert list(d2.u_safe) == [u[0]]
         if d2.reason == "qp_infeasible":
-            assert "lookahead 0.6 s" in d2.detail
+            assert f"lookahead {horizon} s" in d2.detail
     # closing in at 25 m/s, 45 m gap (outside the grid, values flat there): the one-step control has no
     # gradient and takes the tie command (0 N); the lookahead sees the gap shrink and brakes
     assert list(one.filter([25.0, 45.0], [U_MAX], 0.0).u_safe) == [0.0]

@@ -239,6 +239,35 @@ def _mark_changed_py(cells, shape, strides, periodic, radius, flags, changed_bit
                 flags[c + (j - i) * st] |= stale_bit
 
 
+def _mark_changed_threaded_py(cells, shape, strides, periodic, radius, flags, changed_bit, stale_bit):
+    """:func:`_mark_changed_py` on all cores, in two passes: the cells' own bits first, then
+    ``stale_bit`` on their crosses. In the second pass every thread only ORs ``stale_bit`` into bytes
+    whose other bits no thread changes any more, so two threads racing on a byte write the same value
+    (the same flags as the serial build)."""
+    ndim = shape.size
+    for t in prange(cells.size):
+        c = cells[t]
+        flags[c] |= changed_bit | stale_bit
+    for t in prange(cells.size):
+        c = cells[t]
+        rem = c
+        for d in range(ndim - 1, -1, -1):
+            n = shape[d]
+            q = rem // n
+            i = rem - q * n
+            rem = q
+            st = strides[d]
+            for o in range(-radius, radius + 1):
+                j = i + o
+                if o == 0:
+                    continue
+                if j < 0 or j >= n:
+                    if not periodic[d]:
+                        continue
+                    j %= n
+                flags[c + (j - i) * st] |= stale_bit
+
+
 def _mark_evaluated_py(cells, flags, evaluated_bit, stale_bit):
     """Set ``evaluated_bit`` and clear ``stale_bit`` of ``flags`` at ``cells``."""
     keep = 255 ^ stale_bit
@@ -257,10 +286,12 @@ if nb is not None:
     _dilate_threaded = nb.njit(cache=True, parallel=True)(_dilate_threaded_py)
     _any_at_least = nb.njit(cache=True)(_any_at_least_py)
     _mark_changed = nb.njit(cache=True)(_mark_changed_py)
+    _mark_changed_threaded = nb.njit(cache=True, parallel=True)(_mark_changed_threaded_py)
     _mark_evaluated = nb.njit(cache=True)(_mark_evaluated_py)
 else:  # pragma: no cover
     _any_at_least = _any_at_least_py
     _mark_changed = _mark_changed_py
+    _mark_changed_threaded = _mark_changed_threaded_py
     _mark_evaluated = _mark_evaluated_py
     _mark_cross = _mark_cross_py
     _keep = _keep_py
@@ -370,7 +401,9 @@ class CellFlags:
 
     def lowered(self, cells: np.ndarray) -> None:
         """``cells`` were lowered (after this iteration's :meth:`evaluated`): the cells of their crosses are stale."""
-        _mark_changed(np.ascontiguousarray(cells, dtype=np.int64), *self._args, self.radius, self.flags, LOWERED, STALE)
+        cells = np.ascontiguousarray(cells, dtype=np.int64)
+        kernel = _mark_changed_threaded if cells.size >= PARALLEL_MIN_CELLS else _mark_changed
+        kernel(cells, *self._args, self.radius, self.flags, LOWERED, STALE)
 
     def never_evaluated(self) -> np.ndarray:
         """Mask of the cells never evaluated."""

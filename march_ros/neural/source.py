@@ -6,6 +6,9 @@ in state units with the periodic phi axis wrapped.
 """
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 
 from ..grid import Grid, signed_distance
@@ -30,11 +33,28 @@ def mlp_values_on_grid(grid: Grid, mlp_path, batch: int = 200000) -> np.ndarray:
     mlp = _as_mlp(mlp_path)
     out = np.empty(grid.shape)
     flat = out.reshape(-1)
-    cells = np.arange(grid.size)
-    for s in range(0, grid.size, batch):
-        x = np.stack(grid.coordinates(cells[s:s + batch]), axis=1)
-        flat[s:s + batch] = mlp.value(x)
+
+    def evaluate(start: int) -> None:
+        x = np.stack(grid.coordinates(np.arange(start, min(start + batch, grid.size))), axis=1)
+        flat[start:start + batch] = mlp.value(x)
+
+    starts = range(0, grid.size, batch)
+    workers = min(len(starts), _cpu_count())
+    if workers <= 1:
+        for start in starts:
+            evaluate(start)
+    else:  # numpy's tanh and matmul release the GIL; each batch is computed as in the serial loop
+        with ThreadPoolExecutor(workers) as pool:
+            list(pool.map(evaluate, starts))
     return out
+
+
+def _cpu_count() -> int:
+    """CPUs this process may run on."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover (not Linux)
+        return os.cpu_count() or 1
 
 
 def mlp_initial_values(grid: Grid, mlp_path) -> np.ndarray:

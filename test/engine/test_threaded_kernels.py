@@ -30,3 +30,22 @@ def test_threaded_derivatives_equal_serial():
     # fastmath lets the two builds round differently (measured: < 1e-13 absolute)
     np.testing.assert_allclose(out[0][0], out[1][0], rtol=1e-10, atol=1e-11)
     np.testing.assert_allclose(out[0][1], out[1][1], rtol=1e-10, atol=1e-11)
+
+
+@pytest.mark.parametrize("radius", [1, 3])
+def test_threaded_changed_marks_equal_serial(radius):
+    """The march's stale marks: the threaded two-pass build sets the same flag bytes as the serial one,
+    including crosses that overlap each other and the listed cells, edges and the periodic wrap."""
+    import march_ros.dilation as dil
+
+    grid = Grid([0, -1, -np.pi, -2], [1, 1, np.pi, 2], [17, 9, 21, 7], periodic=[False, False, True, False])
+    rng = np.random.default_rng(1)
+    args = (np.asarray(grid.shape, dtype=np.int64), grid.strides, np.asarray(grid.periodic, dtype=np.bool_))
+    for size in (200, 8_000):  # sparse and dense enough that most crosses overlap
+        cells = np.sort(rng.choice(grid.size, size=size, replace=False)).astype(np.int64)
+        start = rng.integers(0, 256, size=grid.size).astype(np.uint8) & np.uint8(dil.EVALUATED)
+        serial, threaded = start.copy(), start.copy()
+        dil._mark_changed(cells, *args, radius, serial, dil.LOWERED, dil.STALE)
+        dil._mark_changed_threaded(cells, *args, radius, threaded, dil.LOWERED, dil.STALE)
+        np.testing.assert_array_equal(serial, threaded)
+        assert np.all(serial[cells] & dil.LOWERED) and np.count_nonzero(serial & dil.STALE) > cells.size

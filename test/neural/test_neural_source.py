@@ -34,6 +34,22 @@ def test_initial_values_are_signed_distance_to_h_negative():
     np.testing.assert_allclose(v, signed_distance(g, h >= 0))
 
 
+def test_batches_on_threads_give_the_serial_loop_bit_for_bit(monkeypatch):
+    """Uneven batches evaluated on a thread pool fill every cell with exactly what the serial loop over
+    the same batches gives (the batch size itself may move the last bit: BLAS blocks by rows)."""
+    import march_ros.neural.source as source
+
+    g = small_grid()
+    assert source._cpu_count() >= 1
+    for batch in (1000, 997):
+        threaded = source.mlp_values_on_grid(g, NET, batch=batch)
+        with monkeypatch.context() as m:
+            m.setattr(source, "_cpu_count", lambda: 1)
+            serial = source.mlp_values_on_grid(g, NET, batch=batch)
+        np.testing.assert_array_equal(threaded, serial)
+        assert np.isfinite(serial).all()
+
+
 def test_initial_values_of_a_known_net():
     g = small_grid()
     v = mlp_initial_values(g, z_net())

@@ -17,6 +17,7 @@ import numpy as np
 
 try:  # numba is a dependency, but the core still works without it
     import numba as nb
+    from numba.extending import intrinsic
 except ImportError:  # pragma: no cover
     nb = None
 
@@ -464,6 +465,243 @@ if AVAILABLE:
                 ham[t] = hv
                 rate[t] = rt
 
+    @nb.njit(cache=True, inline="always", fastmath=True, error_model="numpy")
+    def _next_index(c, prev, shape, idx):
+        """Multi-index of flat cell c into idx, which holds that of cell prev: c = prev + 1 (the
+        common case, sorted cells) is a carry from the last axis, anything else :func:`_unravel`."""
+        if c == prev + 1:
+            d = shape.size - 1
+            idx[d] += 1
+            while d > 0 and idx[d] == shape[d]:
+                idx[d] = 0
+                d -= 1
+                idx[d] += 1
+        else:
+            _unravel(c, shape, idx)
+
+    @intrinsic
+    def _fma(typingctx, a, b, c):
+        """a * b + c rounded once (llvm.fma), whatever the fastmath flags of the caller."""
+        sig = nb.types.float64(nb.types.float64, nb.types.float64, nb.types.float64)
+
+        def codegen(context, builder, signature, args):
+            return builder.fma(*args)
+        return sig, codegen
+
+    @nb.njit(cache=True, inline="always", error_model="numpy")
+    def _weno5_pair(v0, v1, v2, v3, v4, v5, v6, hd):
+        """Left and right WENO5 derivatives from the 7-point stencil v0..v6: the operations, in order
+        and rounding, that ``_stencil_derivatives`` (scheme 3) compiles to with ``fastmath`` on this
+        LLVM (x * (1 / hd), the common subexpressions of the two sides shared, fused multiply-adds).
+        Compiled without fastmath, so they stay as written and vectorise across cells with the same
+        bits; test/engine/test_weno5_llf_kernel.py checks it against the generic kernel."""
+        t1 = v4 - v3
+        t2 = 1.0 / hd
+        t3 = t1 * t2
+        t4 = v3 - v2
+        t5 = t4 * t2
+        t6 = 3.0 * t5
+        t7 = _fma(t3, -4.0, t6)
+        t8 = v5 - v4
+        t9 = t8 * t2
+        t10 = t7 + t9
+        t11 = t10 * t10
+        t12 = -t3
+        t13 = _fma(t12, 2.0, t5)
+        t14 = t13 + t9
+        t15 = t14 * t14
+        t16 = t15 * 1.0833333333333333
+        t17 = t9 * t9
+        t18 = t3 * t3
+        t19 = t5 * t5
+        t20 = v2 - v1
+        t21 = t20 * t2
+        t22 = t21 * t21
+        t23 = v1 - v0
+        t24 = t23 * t2
+        t25 = t24 * t24
+        t26 = t22 if t22 > t25 else t25
+        t27 = t19 if t19 > t26 else t26
+        t28 = t18 if t18 > t27 else t27
+        t29 = t17 if t17 > t28 else t28
+        t30 = _fma(1e-06, t29, 1e-99)
+        t31 = t16 + t30
+        t32 = _fma(0.25, t11, t31)
+        t33 = t32 * t32
+        t34 = 0.3 / t33
+        t35 = 0.3333333333333333 * t5
+        t36 = _fma(t3, 0.8333333333333333, t35)
+        t37 = _fma(t9, -0.16666666666666666, t36)
+        t38 = t21 - t3
+        t39 = t38 * t38
+        t40 = -t5
+        t41 = _fma(t40, 2.0, t21)
+        t42 = t3 + t41
+        t43 = t42 * t42
+        t44 = t43 * 1.0833333333333333
+        t45 = t30 + t44
+        t46 = _fma(0.25, t39, t45)
+        t47 = t46 * t46
+        t48 = 0.6 / t47
+        t49 = -0.16666666666666666 * t21
+        t50 = _fma(t5, 0.8333333333333333, t49)
+        t51 = _fma(t3, 0.3333333333333333, t50)
+        t52 = _fma(t21, -4.0, t24)
+        t53 = t52 + t6
+        t54 = t53 * t53
+        t55 = t21 + t21
+        t56 = t24 - t55
+        t57 = t56 + t5
+        t58 = t57 * t57
+        t59 = _fma(1.0833333333333333, t58, t30)
+        t60 = _fma(0.25, t54, t59)
+        t61 = t60 * t60
+        t62 = 0.1 / t61
+        t63 = 0.3333333333333333 * t24
+        t64 = _fma(t21, -1.1666666666666665, t63)
+        t65 = _fma(t5, 1.8333333333333333, t64)
+        t66 = t62 * t65
+        t67 = _fma(t48, t51, t66)
+        t68 = _fma(t34, t37, t67)
+        t69 = t48 + t62
+        t70 = t69 + t34
+        t71 = t68 / t70
+        t72 = 3.0 * t3
+        t73 = _fma(t5, -4.0, t21)
+        t74 = t72 + t73
+        t75 = t74 * t74
+        t76 = v6 - v5
+        t77 = t76 * t2
+        t78 = t77 * t77
+        t79 = t17 if t17 > t78 else t78
+        t80 = t18 if t18 > t79 else t79
+        t81 = t19 if t19 > t80 else t80
+        t82 = t22 if t22 > t81 else t81
+        t83 = _fma(1e-06, t82, 1e-99)
+        t84 = t83 + t44
+        t85 = _fma(0.25, t75, t84)
+        t86 = t85 * t85
+        t87 = 0.3 / t86
+        t88 = t9 - t5
+        t89 = t88 * t88
+        t90 = t16 + t83
+        t91 = _fma(0.25, t89, t90)
+        t92 = t91 * t91
+        t93 = 0.6 / t92
+        t94 = 1.8333333333333333 * t3
+        t95 = _fma(t9, -1.1666666666666665, t94)
+        t96 = _fma(0.3333333333333333, t77, t95)
+        t97 = _fma(t9, -4.0, t72)
+        t98 = t97 + t77
+        t99 = t98 * t98
+        t100 = t9 + t9
+        t101 = t3 - t100
+        t102 = t77 + t101
+        t103 = t102 * t102
+        t104 = _fma(1.0833333333333333, t103, t83)
+        t105 = _fma(0.25, t99, t104)
+        t106 = t105 * t105
+        t107 = 0.1 / t106
+        t108 = t96 * t107
+        t109 = _fma(t93, t37, t108)
+        t110 = _fma(t87, t51, t109)
+        t111 = t93 + t107
+        t112 = t111 + t87
+        t113 = t110 / t112
+        return t71, t113
+
+    _WB = 256  # cells per block of the WENO5/LLF kernel
+
+    @nb.njit(cache=True, fastmath=True, error_model="numpy")
+    def _gather_block(values, cells, t0, nc, idx, d, n, st, periodic, boundary, buf, s):
+        """The 7-point stencils along axis d of cells[t0:t0 + nc] into the columns of buf (7, _WB)."""
+        for j in range(nc):
+            c = cells[t0 + j]
+            i = idx[d, j]
+            if i >= 3 and i < n - 3:
+                for o in range(7):
+                    buf[o, j] = values[c + (o - 3) * st]
+            else:
+                _gather_axis(values, c, i, n, st, periodic, 3, boundary, s)
+                for o in range(7):
+                    buf[o, j] = s[o]
+
+    @nb.njit(cache=True, fastmath=True, error_model="numpy")
+    def _llf_block(t0, nc, dyn_index, pbar, jump, f, g, ulo, uhi, k, dlo, dhi, h, ham, rate):
+        """H(x, p_bar) + local LF dissipation and the CFL rate of cells[t0:t0 + nc] from the columns
+        of pbar, jump (ndim, _WB): the arithmetic of the ``dissipation != 0`` path of _hamiltonian_py."""
+        ndim = h.size
+        nu = ulo.size
+        nd = dlo.size
+        pb = np.empty(ndim)  # one cell's p_bar, contiguous like _hamiltonian_py's (same loop code, same rounding)
+        for jc in range(nc):
+            t = t0 + jc
+            ti = dyn_index[t]
+            for d in range(ndim):
+                pb[d] = pbar[d, jc]
+            hv = 0.0
+            rt = 0.0
+            for d in range(ndim):
+                hv += pb[d] * f[d, ti]
+            for j in range(nu):
+                bj = 0.0
+                for d in range(ndim):
+                    bj += pb[d] * g[d, j, ti]
+                hv += max(bj * ulo[j], bj * uhi[j])
+            for j in range(nd):
+                cj = 0.0
+                for d in range(ndim):
+                    cj += pb[d] * k[d, j, ti]
+                hv += min(cj * dlo[j], cj * dhi[j])
+            for d in range(ndim):
+                centre = f[d, ti]
+                radius_ = 0.0
+                for j in range(nu):
+                    centre += g[d, j, ti] * 0.5 * (ulo[j] + uhi[j])
+                    radius_ += abs(g[d, j, ti]) * 0.5 * (uhi[j] - ulo[j])
+                for j in range(nd):
+                    centre += k[d, j, ti] * 0.5 * (dlo[j] + dhi[j])
+                    radius_ += abs(k[d, j, ti]) * 0.5 * (dhi[j] - dlo[j])
+                alpha = abs(centre) + radius_
+                hv += alpha * jump[d, jc]
+                rt += alpha / h[d]
+            ham[t] = hv
+            rate[t] = rt
+
+    def _hamiltonian_weno5_llf_py(values, cells, shape, strides, periodic, h, boundary,
+                                  f, g, ulo, uhi, k, dlo, dhi, ham, rate, dyn_index):
+        """:func:`_hamiltonian_py` for WENO5 with local LF, the same values bit for bit, by blocks of
+        _WB cells: the multi-indices (:func:`_next_index`), then per axis the stencils
+        (:func:`_gather_block`) and both reconstructions in one loop over the block
+        (:func:`_weno5_pair`, vectorised), then the Hamiltonian (:func:`_llf_block`)."""
+        ndim = shape.size
+        m = cells.size
+        for blk in nb.prange((m + _WB - 1) // _WB):
+            s = np.empty(7)
+            buf = np.empty((7, _WB))
+            pbar = np.empty((ndim, _WB))
+            jump = np.empty((ndim, _WB))
+            idx = np.empty((ndim, _WB), dtype=np.int64)
+            cur = np.empty(ndim, dtype=np.int64)
+            t0 = blk * _WB
+            nc = min(m, t0 + _WB) - t0
+            prev = -2
+            for j in range(nc):
+                c = cells[t0 + j]
+                _next_index(c, prev, shape, cur)
+                prev = c
+                for d in range(ndim):
+                    idx[d, j] = cur[d]
+            for d in range(ndim):
+                _gather_block(values, cells, t0, nc, idx, d, shape[d], strides[d], periodic[d], boundary, buf, s)
+                hd = h[d]
+                for j in range(nc):
+                    a, b = _weno5_pair(buf[0, j], buf[1, j], buf[2, j], buf[3, j], buf[4, j], buf[5, j],
+                                       buf[6, j], hd)
+                    pbar[d, j] = 0.5 * (a + b)
+                    jump[d, j] = 0.5 * (b - a)
+            _llf_block(t0, nc, dyn_index, pbar, jump, f, g, ulo, uhi, k, dlo, dhi, h, ham, rate)
+
     def _coordinates_py(cells, shape, strides, lo, h, x):
         """State coordinates of flat cells into x (ndim, M); serial only (cheaper than starting threads)."""
         idx = np.empty(shape.size, dtype=np.int64)
@@ -493,6 +731,10 @@ if AVAILABLE:
     _hamiltonian_serial = nb.njit(cache=True, fastmath=True, error_model="numpy")(_hamiltonian_py)
     _hamiltonian_parallel = nb.njit(cache=True, parallel=True, fastmath=True, error_model="numpy")(
         _named_copy(_hamiltonian_py, "_hamiltonian_py_threaded"))
+    # without fastmath: the arithmetic of _weno5_pair is already the one to keep
+    _weno5_llf_serial = nb.njit(cache=True, error_model="numpy")(_hamiltonian_weno5_llf_py)
+    _weno5_llf_parallel = nb.njit(cache=True, parallel=True, error_model="numpy")(
+        _named_copy(_hamiltonian_weno5_llf_py, "_hamiltonian_weno5_llf_py_threaded"))
     _coordinates_serial = nb.njit(cache=True)(_coordinates_py)
 
 #: below this many cells the serial build is used
@@ -558,6 +800,11 @@ def fused_hamiltonian(values, cells, grid, scheme_name, radius, boundary, f, g, 
     dyn_index = cells if table else np.arange(m, dtype=np.int64)
     ham = np.empty(m)
     rate = np.empty(m)
+    if scheme_name == "weno5" and dissipation == "llf":
+        kernel = _weno5_llf_parallel if use_threads else _weno5_llf_serial
+        kernel(values, cells, shape, strides, periodic, h, BOUNDARY_IDS[boundary], f, g, ulo, uhi, k, dlo, dhi,
+               ham, rate, dyn_index)
+        return ham, rate
     kernel = _hamiltonian_parallel if use_threads else _hamiltonian_serial
     kernel(values, cells, shape, strides, periodic, h, SCHEME_IDS[scheme_name], radius, BOUNDARY_IDS[boundary],
            f, g, ulo, uhi, k, dlo, dhi, ham, rate, DISSIPATION_IDS[dissipation], dyn_index)

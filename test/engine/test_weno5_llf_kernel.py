@@ -1,0 +1,48 @@
+"""The WENO5 + local LF kernel (``_hamiltonian_weno5_llf_py``) gives the generic kernel's
+(``_hamiltonian_py``) Hamiltonians and rates bit for bit, serial and threaded, at edge and interior
+cells, periodic axes, both boundary extrapolations, sorted and unsorted cells."""
+import numpy as np
+import pytest
+
+import march_ros.fused_derivatives as fused
+from march_ros.grid import Grid
+
+pytestmark = pytest.mark.skipif(not fused.AVAILABLE, reason="numba not installed")
+
+
+def _both(values, cells, grid, boundary, f, g, k, ulo, uhi, dlo, dhi, threaded):
+    shape, strides, periodic, h, _ = fused.grid_arrays(grid)
+    out = []
+    for special in (False, True):
+        ham = np.empty(cells.size)
+        rate = np.empty(cells.size)
+        b = fused.BOUNDARY_IDS[boundary]
+        if special:
+            kern = fused._weno5_llf_parallel if threaded else fused._weno5_llf_serial
+            kern(values, cells, shape, strides, periodic, h, b, f, g, ulo, uhi, k, dlo, dhi, ham, rate, cells)
+        else:
+            kern = fused._hamiltonian_parallel if threaded else fused._hamiltonian_serial
+            kern(values, cells, shape, strides, periodic, h, 3, 3, b, f, g, ulo, uhi, k, dlo, dhi, ham, rate, 1,
+                 cells)
+        out.append((ham, rate))
+    return out
+
+
+@pytest.mark.parametrize("threaded", [False, True])
+@pytest.mark.parametrize("boundary", ["linear", "away_from_zero"])
+def test_weno5_llf_kernel_equals_generic_bitwise(threaded, boundary):
+    grid = Grid([0, -1, -np.pi, -2], [1, 1, np.pi, 2], [17, 11, 21, 9], periodic=[False, False, True, False])
+    rng = np.random.default_rng(0)
+    x = grid.coordinates(np.arange(grid.size))
+    values = np.minimum(x[0] - 0.2, 0.8 - x[0]) + 0.3 * rng.normal(size=grid.size)
+    n = grid.size
+    f = rng.normal(size=(4, n))
+    g = rng.normal(size=(4, 2, n)) * (rng.random((4, 2, n)) < 0.6)
+    k = rng.normal(size=(4, 1, n))
+    ulo, uhi = np.array([-1.0, 0.0]), np.array([1.0, 2.5])
+    dlo, dhi = np.array([-0.1]), np.array([0.2])
+    for cells in (np.arange(n, dtype=np.int64), rng.permutation(n)[: n // 2].astype(np.int64),
+                  np.sort(rng.choice(n, n // 3, replace=False)).astype(np.int64)):
+        (h0, r0), (h1, r1) = _both(values, cells, grid, boundary, f, g, k, ulo, uhi, dlo, dhi, threaded)
+        assert np.array_equal(h0, h1)
+        assert np.array_equal(r0, r1)

@@ -774,7 +774,7 @@ def fused_coordinates(cells, grid) -> np.ndarray:
 
 def threaded_build(m: int) -> bool:
     """Whether a call on ``m`` cells runs the threaded build (else the serial one). The two builds
-    agree to a few ulps, not bitwise (``fastmath``); each computes a cell's values from its stencil
+    agree to a few ulps, not bitwise (``fastmath``; the WENO5/LLF kernel's two builds agree bitwise); each computes a cell's values from its stencil
     and dynamics alone, whatever the other cells of the call (``test/engine/test_incremental_certificate.py``)."""
     return m >= PARALLEL_MIN_CELLS
 

@@ -1,6 +1,7 @@
-"""The WENO5 + local LF kernel (``_hamiltonian_weno5_llf_py``) gives the generic kernel's
-(``_hamiltonian_py``) Hamiltonians and rates bit for bit, serial and threaded, at edge and interior
-cells, periodic axes, both boundary extrapolations, sorted and unsorted cells."""
+"""The WENO5 + local LF kernel (``_hamiltonian_weno5_llf_py``) gives the serial generic kernel's
+(``_hamiltonian_py``) Hamiltonians and rates bit for bit, in both its builds, at edge and interior
+cells, periodic axes, both boundary extrapolations, sorted and unsorted cells. (The generic kernel's
+threaded build is not the reference: under fastmath its rounding can differ from the serial build's.)"""
 import numpy as np
 import pytest
 
@@ -21,7 +22,7 @@ def _both(values, cells, grid, boundary, f, g, k, ulo, uhi, dlo, dhi, threaded):
             kern = fused._weno5_llf_parallel if threaded else fused._weno5_llf_serial
             kern(values, cells, shape, strides, periodic, h, b, f, g, ulo, uhi, k, dlo, dhi, ham, rate, cells)
         else:
-            kern = fused._hamiltonian_parallel if threaded else fused._hamiltonian_serial
+            kern = fused._hamiltonian_serial
             kern(values, cells, shape, strides, periodic, h, 3, 3, b, f, g, ulo, uhi, k, dlo, dhi, ham, rate, 1,
                  cells)
         out.append((ham, rate))

@@ -7,6 +7,12 @@ numerical Hamiltonian (upwind: ``_upwind_hamiltonian``, specialised for one or
 two controls without disturbance in ``_upwind_hamiltonian2``; or local LF). The
 numpy path stays as the reference; tests check the two agree to rounding.
 
+WENO5 with local LF, the setting of the quadcopter configs, has a kernel of its own
+(``_hamiltonian_weno5_llf_py``): blocks of 256 cells, the multi-index stepped from cell to
+cell, the stencils of one axis gathered into a block buffer, and both reconstructions
+(:func:`_weno5_pair`) in one loop the compiler vectorises. It gives the generic kernel's
+values bit for bit (test/engine/test_weno5_llf_kernel.py) in about 0.55x the time.
+
 A cell's ``f``, ``g``, ``k`` come from a grid-wide table or from per-cell arrays (``dyn_index``); the
 per-cell arrays of a system with a compiled cell function are computed from the cells' coordinates by
 :func:`march_ros.cell_dynamics.cell_arrays` (no arrays of the grid's size).
@@ -489,126 +495,75 @@ if AVAILABLE:
         return sig, codegen
 
     @nb.njit(cache=True, inline="always", error_model="numpy")
+    def _larger(a, b):
+        """a if a > b else b: one step of the regularisation's max, in the order the generic kernel takes."""
+        return a if a > b else b
+
+    @nb.njit(cache=True, inline="always", error_model="numpy")
     def _weno5_pair(v0, v1, v2, v3, v4, v5, v6, hd):
-        """Left and right WENO5 derivatives from the 7-point stencil v0..v6: the operations, in order
-        and rounding, that ``_stencil_derivatives`` (scheme 3) compiles to with ``fastmath`` on this
-        LLVM (x * (1 / hd), the common subexpressions of the two sides shared, fused multiply-adds).
-        Compiled without fastmath, so they stay as written and vectorise across cells with the same
-        bits; test/engine/test_weno5_llf_kernel.py checks it against the generic kernel."""
-        t1 = v4 - v3
-        t2 = 1.0 / hd
-        t3 = t1 * t2
-        t4 = v3 - v2
-        t5 = t4 * t2
-        t6 = 3.0 * t5
-        t7 = _fma(t3, -4.0, t6)
-        t8 = v5 - v4
-        t9 = t8 * t2
-        t10 = t7 + t9
-        t11 = t10 * t10
-        t12 = -t3
-        t13 = _fma(t12, 2.0, t5)
-        t14 = t13 + t9
-        t15 = t14 * t14
-        t16 = t15 * 1.0833333333333333
-        t17 = t9 * t9
-        t18 = t3 * t3
-        t19 = t5 * t5
-        t20 = v2 - v1
-        t21 = t20 * t2
-        t22 = t21 * t21
-        t23 = v1 - v0
-        t24 = t23 * t2
-        t25 = t24 * t24
-        t26 = t22 if t22 > t25 else t25
-        t27 = t19 if t19 > t26 else t26
-        t28 = t18 if t18 > t27 else t27
-        t29 = t17 if t17 > t28 else t28
-        t30 = _fma(1e-06, t29, 1e-99)
-        t31 = t16 + t30
-        t32 = _fma(0.25, t11, t31)
-        t33 = t32 * t32
-        t34 = 0.3 / t33
-        t35 = 0.3333333333333333 * t5
-        t36 = _fma(t3, 0.8333333333333333, t35)
-        t37 = _fma(t9, -0.16666666666666666, t36)
-        t38 = t21 - t3
-        t39 = t38 * t38
-        t40 = -t5
-        t41 = _fma(t40, 2.0, t21)
-        t42 = t3 + t41
-        t43 = t42 * t42
-        t44 = t43 * 1.0833333333333333
-        t45 = t30 + t44
-        t46 = _fma(0.25, t39, t45)
-        t47 = t46 * t46
-        t48 = 0.6 / t47
-        t49 = -0.16666666666666666 * t21
-        t50 = _fma(t5, 0.8333333333333333, t49)
-        t51 = _fma(t3, 0.3333333333333333, t50)
-        t52 = _fma(t21, -4.0, t24)
-        t53 = t52 + t6
-        t54 = t53 * t53
-        t55 = t21 + t21
-        t56 = t24 - t55
-        t57 = t56 + t5
-        t58 = t57 * t57
-        t59 = _fma(1.0833333333333333, t58, t30)
-        t60 = _fma(0.25, t54, t59)
-        t61 = t60 * t60
-        t62 = 0.1 / t61
-        t63 = 0.3333333333333333 * t24
-        t64 = _fma(t21, -1.1666666666666665, t63)
-        t65 = _fma(t5, 1.8333333333333333, t64)
-        t66 = t62 * t65
-        t67 = _fma(t48, t51, t66)
-        t68 = _fma(t34, t37, t67)
-        t69 = t48 + t62
-        t70 = t69 + t34
-        t71 = t68 / t70
-        t72 = 3.0 * t3
-        t73 = _fma(t5, -4.0, t21)
-        t74 = t72 + t73
-        t75 = t74 * t74
-        t76 = v6 - v5
-        t77 = t76 * t2
-        t78 = t77 * t77
-        t79 = t17 if t17 > t78 else t78
-        t80 = t18 if t18 > t79 else t79
-        t81 = t19 if t19 > t80 else t80
-        t82 = t22 if t22 > t81 else t81
-        t83 = _fma(1e-06, t82, 1e-99)
-        t84 = t83 + t44
-        t85 = _fma(0.25, t75, t84)
-        t86 = t85 * t85
-        t87 = 0.3 / t86
-        t88 = t9 - t5
-        t89 = t88 * t88
-        t90 = t16 + t83
-        t91 = _fma(0.25, t89, t90)
-        t92 = t91 * t91
-        t93 = 0.6 / t92
-        t94 = 1.8333333333333333 * t3
-        t95 = _fma(t9, -1.1666666666666665, t94)
-        t96 = _fma(0.3333333333333333, t77, t95)
-        t97 = _fma(t9, -4.0, t72)
-        t98 = t97 + t77
-        t99 = t98 * t98
-        t100 = t9 + t9
-        t101 = t3 - t100
-        t102 = t77 + t101
-        t103 = t102 * t102
-        t104 = _fma(1.0833333333333333, t103, t83)
-        t105 = _fma(0.25, t99, t104)
-        t106 = t105 * t105
-        t107 = 0.1 / t106
-        t108 = t96 * t107
-        t109 = _fma(t93, t37, t108)
-        t110 = _fma(t87, t51, t109)
-        t111 = t93 + t107
-        t112 = t111 + t87
-        t113 = t110 / t112
-        return t71, t113
+        """Left and right WENO5 derivatives from the 7-point stencil v0..v6, in a fixed order of operations.
+
+        The formulas are :func:`_weno5_side` on the first differences ``q_i = (v_{i+1} - v_i) / hd``:
+        the left side on ``q0..q4``, the right side on ``q5..q1``. The order and rounding of every
+        operation are those that ``_stencil_derivatives`` (scheme 3) compiles to under ``fastmath``
+        with this numba: ``x * (1 / hd)``, the terms the two sides share computed once, and fused
+        multiply-adds (:func:`_fma`) where that build fuses. Compiled without ``fastmath``, the
+        order stays as written, so the function vectorises across cells with the same bits in the
+        serial and the threaded build; test/engine/test_weno5_llf_kernel.py checks it against the
+        generic kernel bit for bit. Each side's candidates are named by the differences they use
+        (``phi_012`` from ``q0, q1, q2``), with their smoothness ``s`` plus the regularisation ``eps``
+        (``e_012``) and weight ``w``."""
+        ih = 1.0 / hd
+        q0 = (v1 - v0) * ih
+        q1 = (v2 - v1) * ih
+        q2 = (v3 - v2) * ih
+        q3 = (v4 - v3) * ih
+        q4 = (v5 - v4) * ih
+        q5 = (v6 - v5) * ih
+        sq0 = q0 * q0
+        sq1 = q1 * q1
+        sq2 = q2 * q2
+        sq3 = q3 * q3
+        sq4 = q4 * q4
+        sq5 = q5 * q5
+        # eps = 1e-6 max(q^2) + 1e-99 over each side's five differences
+        eps_l = _fma(1e-06, _larger(sq4, _larger(sq3, _larger(sq2, _larger(sq1, sq0)))), 1e-99)
+        eps_r = _fma(1e-06, _larger(sq1, _larger(sq2, _larger(sq3, _larger(sq4, sq5)))), 1e-99)
+        # 13/12 (second difference)^2 of the two candidates both sides use
+        d_123 = q3 + _fma(q2, -2.0, q1)
+        c_123 = (d_123 * d_123) * 1.0833333333333333
+        d_234 = _fma(q3, -2.0, q2) + q4
+        c_234 = (d_234 * d_234) * 1.0833333333333333
+        # candidates (the one on q1, q2, q3 and the one on q2, q3, q4 serve both sides)
+        phi_012 = _fma(q2, 1.8333333333333333, _fma(q1, -1.1666666666666665, 0.3333333333333333 * q0))
+        phi_123 = _fma(q3, 0.3333333333333333, _fma(q2, 0.8333333333333333, -0.16666666666666666 * q1))
+        phi_234 = _fma(q4, -0.16666666666666666, _fma(q3, 0.8333333333333333, 0.3333333333333333 * q2))
+        phi_543 = _fma(0.3333333333333333, q5, _fma(q4, -1.1666666666666665, 1.8333333333333333 * q3))
+        # left side: smoothness + eps of the candidates on q0..q2, q1..q3, q2..q4, then the weights
+        b_012 = _fma(q1, -4.0, q0) + 3.0 * q2
+        d_012 = (q0 - (q1 + q1)) + q2
+        e_012 = _fma(0.25, b_012 * b_012, _fma(1.0833333333333333, d_012 * d_012, eps_l))
+        b_13 = q1 - q3
+        e_123 = _fma(0.25, b_13 * b_13, eps_l + c_123)
+        b_234 = _fma(q3, -4.0, 3.0 * q2) + q4
+        e_234 = _fma(0.25, b_234 * b_234, c_234 + eps_l)
+        w_012 = 0.1 / (e_012 * e_012)
+        w_123 = 0.6 / (e_123 * e_123)
+        w_234 = 0.3 / (e_234 * e_234)
+        left = _fma(w_234, phi_234, _fma(w_123, phi_123, w_012 * phi_012)) / ((w_123 + w_012) + w_234)
+        # right side: the candidates on q5..q3, q4..q2, q3..q1
+        b_543 = _fma(q4, -4.0, 3.0 * q3) + q5
+        d_543 = q5 + (q3 - (q4 + q4))
+        e_543 = _fma(0.25, b_543 * b_543, _fma(1.0833333333333333, d_543 * d_543, eps_r))
+        b_42 = q4 - q2
+        e_432 = _fma(0.25, b_42 * b_42, c_234 + eps_r)
+        b_321 = 3.0 * q3 + _fma(q2, -4.0, q1)
+        e_321 = _fma(0.25, b_321 * b_321, eps_r + c_123)
+        w_543 = 0.1 / (e_543 * e_543)
+        w_432 = 0.6 / (e_432 * e_432)
+        w_321 = 0.3 / (e_321 * e_321)
+        right = _fma(w_321, phi_123, _fma(w_432, phi_234, phi_543 * w_543)) / ((w_432 + w_543) + w_321)
+        return left, right
 
     _WB = 256  # cells per block of the WENO5/LLF kernel
 
@@ -773,9 +728,10 @@ def fused_coordinates(cells, grid) -> np.ndarray:
 
 
 def threaded_build(m: int) -> bool:
-    """Whether a call on ``m`` cells runs the threaded build (else the serial one). The two builds
-    agree to a few ulps, not bitwise (``fastmath``; the WENO5/LLF kernel's two builds agree bitwise); each computes a cell's values from its stencil
-    and dynamics alone, whatever the other cells of the call (``test/engine/test_incremental_certificate.py``)."""
+    """Whether a call on ``m`` cells runs the threaded build (else the serial one). The generic
+    kernel's two builds agree to a few ulps, not bitwise (``fastmath``); the WENO5/LLF kernel's agree
+    bitwise. Each computes a cell's values from its stencil and dynamics alone, whatever the other
+    cells of the call (``test/engine/test_incremental_certificate.py``)."""
     return m >= PARALLEL_MIN_CELLS
 
 

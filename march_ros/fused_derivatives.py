@@ -7,6 +7,12 @@ numerical Hamiltonian (upwind: ``_upwind_hamiltonian``, specialised for one or
 two controls without disturbance in ``_upwind_hamiltonian2``; or local LF). The
 numpy path stays as the reference; tests check the two agree to rounding.
 
+WENO5 with local LF, the setting of the quadcopter configs, has a kernel of its own
+(``_hamiltonian_weno5_llf_py``): blocks of 256 cells, the multi-index stepped from cell to
+cell, the stencils of one axis gathered into a block buffer, and both reconstructions
+(:func:`_weno5_pair`) in one loop the compiler vectorises. It gives the generic kernel's
+values bit for bit (test/engine/test_weno5_llf_kernel.py) in about 0.55x the time.
+
 A cell's ``f``, ``g``, ``k`` come from a grid-wide table or from per-cell arrays (``dyn_index``); the
 per-cell arrays of a system with a compiled cell function are computed from the cells' coordinates by
 :func:`march_ros.cell_dynamics.cell_arrays` (no arrays of the grid's size).
@@ -17,6 +23,7 @@ import numpy as np
 
 try:  # numba is a dependency, but the core still works without it
     import numba as nb
+    from numba.extending import intrinsic
 except ImportError:  # pragma: no cover
     nb = None
 
@@ -464,6 +471,192 @@ if AVAILABLE:
                 ham[t] = hv
                 rate[t] = rt
 
+    @nb.njit(cache=True, inline="always", fastmath=True, error_model="numpy")
+    def _next_index(c, prev, shape, idx):
+        """Multi-index of flat cell c into idx, which holds that of cell prev: c = prev + 1 (the
+        common case, sorted cells) is a carry from the last axis, anything else :func:`_unravel`."""
+        if c == prev + 1:
+            d = shape.size - 1
+            idx[d] += 1
+            while d > 0 and idx[d] == shape[d]:
+                idx[d] = 0
+                d -= 1
+                idx[d] += 1
+        else:
+            _unravel(c, shape, idx)
+
+    @intrinsic
+    def _fma(typingctx, a, b, c):
+        """a * b + c rounded once (llvm.fma), whatever the fastmath flags of the caller."""
+        sig = nb.types.float64(nb.types.float64, nb.types.float64, nb.types.float64)
+
+        def codegen(context, builder, signature, args):
+            return builder.fma(*args)
+        return sig, codegen
+
+    @nb.njit(cache=True, inline="always", error_model="numpy")
+    def _larger(a, b):
+        """a if a > b else b: one step of the regularisation's max, in the order the generic kernel takes."""
+        return a if a > b else b
+
+    @nb.njit(cache=True, inline="always", error_model="numpy")
+    def _weno5_pair(v0, v1, v2, v3, v4, v5, v6, hd):
+        """Left and right WENO5 derivatives from the 7-point stencil v0..v6, in a fixed order of operations.
+
+        The formulas are :func:`_weno5_side` on the first differences ``q_i = (v_{i+1} - v_i) / hd``:
+        the left side on ``q0..q4``, the right side on ``q5..q1``. The order and rounding of every
+        operation are those that ``_stencil_derivatives`` (scheme 3) compiles to under ``fastmath``
+        with this numba: ``x * (1 / hd)``, the terms the two sides share computed once, and fused
+        multiply-adds (:func:`_fma`) where that build fuses. Compiled without ``fastmath``, the
+        order stays as written, so the function vectorises across cells with the same bits in the
+        serial and the threaded build; test/engine/test_weno5_llf_kernel.py checks it against the
+        generic kernel bit for bit. Each side's candidates are named by the differences they use
+        (``phi_012`` from ``q0, q1, q2``), with their smoothness ``s`` plus the regularisation ``eps``
+        (``e_012``) and weight ``w``."""
+        ih = 1.0 / hd
+        q0 = (v1 - v0) * ih
+        q1 = (v2 - v1) * ih
+        q2 = (v3 - v2) * ih
+        q3 = (v4 - v3) * ih
+        q4 = (v5 - v4) * ih
+        q5 = (v6 - v5) * ih
+        sq0 = q0 * q0
+        sq1 = q1 * q1
+        sq2 = q2 * q2
+        sq3 = q3 * q3
+        sq4 = q4 * q4
+        sq5 = q5 * q5
+        # eps = 1e-6 max(q^2) + 1e-99 over each side's five differences
+        eps_l = _fma(1e-06, _larger(sq4, _larger(sq3, _larger(sq2, _larger(sq1, sq0)))), 1e-99)
+        eps_r = _fma(1e-06, _larger(sq1, _larger(sq2, _larger(sq3, _larger(sq4, sq5)))), 1e-99)
+        # 13/12 (second difference)^2 of the two candidates both sides use
+        d_123 = q3 + _fma(q2, -2.0, q1)
+        c_123 = (d_123 * d_123) * 1.0833333333333333
+        d_234 = _fma(q3, -2.0, q2) + q4
+        c_234 = (d_234 * d_234) * 1.0833333333333333
+        # candidates (the one on q1, q2, q3 and the one on q2, q3, q4 serve both sides)
+        phi_012 = _fma(q2, 1.8333333333333333, _fma(q1, -1.1666666666666665, 0.3333333333333333 * q0))
+        phi_123 = _fma(q3, 0.3333333333333333, _fma(q2, 0.8333333333333333, -0.16666666666666666 * q1))
+        phi_234 = _fma(q4, -0.16666666666666666, _fma(q3, 0.8333333333333333, 0.3333333333333333 * q2))
+        phi_543 = _fma(0.3333333333333333, q5, _fma(q4, -1.1666666666666665, 1.8333333333333333 * q3))
+        # left side: smoothness + eps of the candidates on q0..q2, q1..q3, q2..q4, then the weights
+        b_012 = _fma(q1, -4.0, q0) + 3.0 * q2
+        d_012 = (q0 - (q1 + q1)) + q2
+        e_012 = _fma(0.25, b_012 * b_012, _fma(1.0833333333333333, d_012 * d_012, eps_l))
+        b_13 = q1 - q3
+        e_123 = _fma(0.25, b_13 * b_13, eps_l + c_123)
+        b_234 = _fma(q3, -4.0, 3.0 * q2) + q4
+        e_234 = _fma(0.25, b_234 * b_234, c_234 + eps_l)
+        w_012 = 0.1 / (e_012 * e_012)
+        w_123 = 0.6 / (e_123 * e_123)
+        w_234 = 0.3 / (e_234 * e_234)
+        left = _fma(w_234, phi_234, _fma(w_123, phi_123, w_012 * phi_012)) / ((w_123 + w_012) + w_234)
+        # right side: the candidates on q5..q3, q4..q2, q3..q1
+        b_543 = _fma(q4, -4.0, 3.0 * q3) + q5
+        d_543 = q5 + (q3 - (q4 + q4))
+        e_543 = _fma(0.25, b_543 * b_543, _fma(1.0833333333333333, d_543 * d_543, eps_r))
+        b_42 = q4 - q2
+        e_432 = _fma(0.25, b_42 * b_42, c_234 + eps_r)
+        b_321 = 3.0 * q3 + _fma(q2, -4.0, q1)
+        e_321 = _fma(0.25, b_321 * b_321, eps_r + c_123)
+        w_543 = 0.1 / (e_543 * e_543)
+        w_432 = 0.6 / (e_432 * e_432)
+        w_321 = 0.3 / (e_321 * e_321)
+        right = _fma(w_321, phi_123, _fma(w_432, phi_234, phi_543 * w_543)) / ((w_432 + w_543) + w_321)
+        return left, right
+
+    _WB = 256  # cells per block of the WENO5/LLF kernel
+
+    @nb.njit(cache=True, fastmath=True, error_model="numpy")
+    def _gather_block(values, cells, t0, nc, idx, d, n, st, periodic, boundary, buf, s):
+        """The 7-point stencils along axis d of cells[t0:t0 + nc] into the columns of buf (7, _WB)."""
+        for j in range(nc):
+            c = cells[t0 + j]
+            i = idx[d, j]
+            if i >= 3 and i < n - 3:
+                for o in range(7):
+                    buf[o, j] = values[c + (o - 3) * st]
+            else:
+                _gather_axis(values, c, i, n, st, periodic, 3, boundary, s)
+                for o in range(7):
+                    buf[o, j] = s[o]
+
+    @nb.njit(cache=True, fastmath=True, error_model="numpy")
+    def _llf_block(t0, nc, dyn_index, pbar, jump, f, g, ulo, uhi, k, dlo, dhi, h, ham, rate):
+        """H(x, p_bar) + local LF dissipation and the CFL rate of cells[t0:t0 + nc] from the columns
+        of pbar, jump (ndim, _WB): the arithmetic of the ``dissipation != 0`` path of _hamiltonian_py."""
+        ndim = h.size
+        nu = ulo.size
+        nd = dlo.size
+        pb = np.empty(ndim)  # one cell's p_bar, contiguous like _hamiltonian_py's (same loop code, same rounding)
+        for jc in range(nc):
+            t = t0 + jc
+            ti = dyn_index[t]
+            for d in range(ndim):
+                pb[d] = pbar[d, jc]
+            hv = 0.0
+            rt = 0.0
+            for d in range(ndim):
+                hv += pb[d] * f[d, ti]
+            for j in range(nu):
+                bj = 0.0
+                for d in range(ndim):
+                    bj += pb[d] * g[d, j, ti]
+                hv += max(bj * ulo[j], bj * uhi[j])
+            for j in range(nd):
+                cj = 0.0
+                for d in range(ndim):
+                    cj += pb[d] * k[d, j, ti]
+                hv += min(cj * dlo[j], cj * dhi[j])
+            for d in range(ndim):
+                centre = f[d, ti]
+                radius_ = 0.0
+                for j in range(nu):
+                    centre += g[d, j, ti] * 0.5 * (ulo[j] + uhi[j])
+                    radius_ += abs(g[d, j, ti]) * 0.5 * (uhi[j] - ulo[j])
+                for j in range(nd):
+                    centre += k[d, j, ti] * 0.5 * (dlo[j] + dhi[j])
+                    radius_ += abs(k[d, j, ti]) * 0.5 * (dhi[j] - dlo[j])
+                alpha = abs(centre) + radius_
+                hv += alpha * jump[d, jc]
+                rt += alpha / h[d]
+            ham[t] = hv
+            rate[t] = rt
+
+    def _hamiltonian_weno5_llf_py(values, cells, shape, strides, periodic, h, boundary,
+                                  f, g, ulo, uhi, k, dlo, dhi, ham, rate, dyn_index):
+        """:func:`_hamiltonian_py` for WENO5 with local LF, the same values bit for bit, by blocks of
+        _WB cells: the multi-indices (:func:`_next_index`), then per axis the stencils
+        (:func:`_gather_block`) and both reconstructions in one loop over the block
+        (:func:`_weno5_pair`, vectorised), then the Hamiltonian (:func:`_llf_block`)."""
+        ndim = shape.size
+        m = cells.size
+        for blk in nb.prange((m + _WB - 1) // _WB):
+            s = np.empty(7)
+            buf = np.empty((7, _WB))
+            pbar = np.empty((ndim, _WB))
+            jump = np.empty((ndim, _WB))
+            idx = np.empty((ndim, _WB), dtype=np.int64)
+            cur = np.empty(ndim, dtype=np.int64)
+            t0 = blk * _WB
+            nc = min(m, t0 + _WB) - t0
+            prev = -2
+            for j in range(nc):
+                c = cells[t0 + j]
+                _next_index(c, prev, shape, cur)
+                prev = c
+                for d in range(ndim):
+                    idx[d, j] = cur[d]
+            for d in range(ndim):
+                _gather_block(values, cells, t0, nc, idx, d, shape[d], strides[d], periodic[d], boundary, buf, s)
+                hd = h[d]
+                for j in range(nc):
+                    a, b = _weno5_pair(buf[0, j], buf[1, j], buf[2, j], buf[3, j], buf[4, j], buf[5, j],
+                                       buf[6, j], hd)
+                    pbar[d, j] = 0.5 * (a + b)
+                    jump[d, j] = 0.5 * (b - a)
+            _llf_block(t0, nc, dyn_index, pbar, jump, f, g, ulo, uhi, k, dlo, dhi, h, ham, rate)
+
     def _coordinates_py(cells, shape, strides, lo, h, x):
         """State coordinates of flat cells into x (ndim, M); serial only (cheaper than starting threads)."""
         idx = np.empty(shape.size, dtype=np.int64)
@@ -493,6 +686,10 @@ if AVAILABLE:
     _hamiltonian_serial = nb.njit(cache=True, fastmath=True, error_model="numpy")(_hamiltonian_py)
     _hamiltonian_parallel = nb.njit(cache=True, parallel=True, fastmath=True, error_model="numpy")(
         _named_copy(_hamiltonian_py, "_hamiltonian_py_threaded"))
+    # without fastmath: the arithmetic of _weno5_pair is already the one to keep
+    _weno5_llf_serial = nb.njit(cache=True, error_model="numpy")(_hamiltonian_weno5_llf_py)
+    _weno5_llf_parallel = nb.njit(cache=True, parallel=True, error_model="numpy")(
+        _named_copy(_hamiltonian_weno5_llf_py, "_hamiltonian_weno5_llf_py_threaded"))
     _coordinates_serial = nb.njit(cache=True)(_coordinates_py)
 
 #: below this many cells the serial build is used
@@ -531,9 +728,10 @@ def fused_coordinates(cells, grid) -> np.ndarray:
 
 
 def threaded_build(m: int) -> bool:
-    """Whether a call on ``m`` cells runs the threaded build (else the serial one). The two builds
-    agree to a few ulps, not bitwise (``fastmath``); each computes a cell's values from its stencil
-    and dynamics alone, whatever the other cells of the call (``test/engine/test_incremental_certificate.py``)."""
+    """Whether a call on ``m`` cells runs the threaded build (else the serial one). The generic
+    kernel's two builds agree to a few ulps, not bitwise (``fastmath``); the WENO5/LLF kernel's agree
+    bitwise. Each computes a cell's values from its stencil and dynamics alone, whatever the other
+    cells of the call (``test/engine/test_incremental_certificate.py``)."""
     return m >= PARALLEL_MIN_CELLS
 
 
@@ -558,6 +756,11 @@ def fused_hamiltonian(values, cells, grid, scheme_name, radius, boundary, f, g, 
     dyn_index = cells if table else np.arange(m, dtype=np.int64)
     ham = np.empty(m)
     rate = np.empty(m)
+    if scheme_name == "weno5" and dissipation == "llf":
+        kernel = _weno5_llf_parallel if use_threads else _weno5_llf_serial
+        kernel(values, cells, shape, strides, periodic, h, BOUNDARY_IDS[boundary], f, g, ulo, uhi, k, dlo, dhi,
+               ham, rate, dyn_index)
+        return ham, rate
     kernel = _hamiltonian_parallel if use_threads else _hamiltonian_serial
     kernel(values, cells, shape, strides, periodic, h, SCHEME_IDS[scheme_name], radius, BOUNDARY_IDS[boundary],
            f, g, ulo, uhi, k, dlo, dhi, ham, rate, DISSIPATION_IDS[dissipation], dyn_index)

@@ -129,6 +129,33 @@ class MLP:
         X = _check_states(X)
         return self._forward(X)[0]
 
+    def values_of_batches(self, batches: list, tanh_map=map, scratch: list | None = None) -> list:
+        """``[value(X) for X in batches]``, the same values bit for bit, layer by layer over the batches.
+
+        Each batch's products are computed as :meth:`value` computes them, in this thread; the tanh of
+        each layer's batches goes through ``tanh_map(fn, arrays)`` (e.g. a thread pool's ``map``: numpy's
+        tanh releases the GIL, and it is most of the time of a small network). ``scratch``: a list this
+        method keeps two float buffers per batch in between calls, so that repeated calls do not
+        allocate (and fault in) the activations again."""
+        scratch = [] if scratch is None else scratch
+        width = max(w.shape[0] for w in self.weights[:-1]) if len(self.weights) > 1 else 1
+        acts = []
+        for k, X in enumerate(batches):
+            X = _check_states(X)
+            if len(scratch) <= k or scratch[k][0].size < X.shape[0] * width:
+                scratch[k:k + 1] = [(np.empty(X.shape[0] * width), np.empty(X.shape[0] * width))]
+            acts.append(features(X, self.x_offset, self.x_scale))
+        for layer, (w, b) in enumerate(zip(self.weights[:-1], self.biases[:-1])):
+            nxt = []
+            for k, a in enumerate(acts):
+                z = scratch[k][layer % 2][:a.shape[0] * w.shape[0]].reshape(a.shape[0], w.shape[0])
+                np.matmul(a, w.T, out=z)
+                np.add(z, b, out=z)
+                nxt.append(z)
+            acts = nxt
+            list(tanh_map(lambda z: np.tanh(z, out=z), acts))
+        return [(a @ self.weights[-1].T + self.biases[-1])[:, 0] for a in acts]
+
     def value_and_gradient(self, X) -> tuple[np.ndarray, np.ndarray]:
         """``h`` (N,) and ``dh/dx`` (N, 4) w.r.t. ``(z, v_z, phi, omega)``."""
         X = _check_states(X)

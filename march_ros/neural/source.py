@@ -33,19 +33,23 @@ def mlp_values_on_grid(grid: Grid, mlp_path, batch: int = 200000) -> np.ndarray:
     mlp = _as_mlp(mlp_path)
     out = np.empty(grid.shape)
     flat = out.reshape(-1)
-
-    def evaluate(start: int) -> None:
-        x = np.stack(grid.coordinates(np.arange(start, min(start + batch, grid.size))), axis=1)
-        flat[start:start + batch] = mlp.value(x)
-
-    starts = range(0, grid.size, batch)
+    starts = list(range(0, grid.size, batch))
     workers = min(len(starts), _cpu_count())
+
+    def states(start: int) -> np.ndarray:
+        return np.stack(grid.coordinates(np.arange(start, min(start + batch, grid.size))), axis=1)
+
     if workers <= 1:
         for start in starts:
-            evaluate(start)
-    else:  # numpy's tanh and matmul release the GIL; each batch is computed as in the serial loop
-        with ThreadPoolExecutor(workers) as pool:
-            list(pool.map(evaluate, starts))
+            flat[start:start + batch] = mlp.value(states(start))
+        return out
+    # a few batches at a time: the products in this thread, each layer's tanh on the pool
+    scratch: list = []
+    with ThreadPoolExecutor(workers) as pool:
+        for g in range(0, len(starts), 2 * workers):
+            group = starts[g:g + 2 * workers]
+            for start, h in zip(group, mlp.values_of_batches([states(s) for s in group], pool.map, scratch)):
+                flat[start:start + batch] = h
     return out
 
 

@@ -11,8 +11,10 @@ thread), WENO5 with llf unless a row says otherwise. Each variant runs ``--round
 order; a figure is the minimum over the rounds in ns per cell (per Hamiltonian). The rows subtract:
 
   gathers      the 7-point stencil gather of every axis (the values summed, nothing else)
-  + WENO5      the derivative kernel (gathers + both one-sided WENO5 reconstructions; writes p-, p+)
-  H, table     the full Hamiltonian, f and g read from the grid-sized dynamics table
+  + WENO5      the generic derivative kernel (gathers + both one-sided WENO5 reconstructions; writes p-, p+)
+  H, table     the full Hamiltonian, f and g read from the grid-sized dynamics table (HamiltonianEvaluator:
+               for WENO5 with llf, the kernel of its own, march_ros/fused_derivatives.py; the two rows above
+               time the parts of the generic kernel, which the first-order rows run)
   H, compiled  the full Hamiltonian, f and g computed per call from the cells' coordinates (the system's
                compiled cell function, march_ros/cell_dynamics.py)
   H, first     the same with the first-order scheme and the upwind Hamiltonian (control maximisation
@@ -22,7 +24,8 @@ order; a figure is the minimum over the rounds in ns per cell (per Hamiltonian).
 ``copy`` is the memory bandwidth of this machine measured with a numpy copy of 256 MB (bytes read +
 written per second). With ``--before COMMIT`` the fused kernel of that commit (``git show``) is loaded as a
 separate module and timed on the same cells with the table, in the same rotation: the ratio new/old per
-Hamiltonian. ``--march`` runs the march of config/cruise.yaml (75x75) and of config/quadcopter_neural.yaml
+Hamiltonian (its generic kernel, with WENO5 and llf: the kernel the evaluator runs for them at that commit
+when it has no kernel of their own). ``--march`` runs the march of config/cruise.yaml (75x75) and of config/quadcopter_neural.yaml
 (31x25x41x25) with ``solver.dynamics`` table and compiled, alternately, ``--march-rounds`` times each: the
 Hamiltonians (the same for both) and the wall time per Hamiltonian of the march's iterations (minimum over
 the rounds; the certificate is not included). Times are measured, never asserted. Load average: printed

@@ -28,6 +28,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .fused_derivatives import _named_copy
+
 try:
     import numba as nb
     from numba import prange
@@ -216,34 +218,12 @@ def _any_at_least_py(cells, shape, strides, periodic, radius, a, floor, out):
 def _mark_changed_py(cells, shape, strides, periodic, radius, flags, changed_bit, stale_bit):
     """Set ``changed_bit`` and ``stale_bit`` of ``flags`` at each of ``cells`` and ``stale_bit`` on its
     cross of ``radius`` (the cross of :func:`_any_at_least_py`: a cell is in the cross of ``c`` exactly
-    when ``c`` is in its cross)."""
-    ndim = shape.size
-    for t in range(cells.size):
-        c = cells[t]
-        flags[c] |= changed_bit | stale_bit
-        rem = c
-        for d in range(ndim - 1, -1, -1):
-            n = shape[d]
-            q = rem // n
-            i = rem - q * n
-            rem = q
-            st = strides[d]
-            for o in range(-radius, radius + 1):
-                j = i + o
-                if o == 0:
-                    continue
-                if j < 0 or j >= n:
-                    if not periodic[d]:
-                        continue
-                    j %= n
-                flags[c + (j - i) * st] |= stale_bit
+    when ``c`` is in its cross).
 
-
-def _mark_changed_threaded_py(cells, shape, strides, periodic, radius, flags, changed_bit, stale_bit):
-    """:func:`_mark_changed_py` on all cores, in two passes: the cells' own bits first, then
-    ``stale_bit`` on their crosses. In the second pass every thread only ORs ``stale_bit`` into bytes
-    whose other bits no thread changes any more, so two threads racing on a byte write the same value
-    (the same flags as the serial build)."""
+    Two passes, the cells' own bits first, then ``stale_bit`` on their crosses: in the threaded build
+    (``prange``) every thread of the second pass only ORs ``stale_bit`` into bytes whose other bits no
+    thread changes any more, so two threads racing on a byte write the same value, and both builds set
+    the same flags."""
     ndim = shape.size
     for t in prange(cells.size):
         c = cells[t]
@@ -286,12 +266,14 @@ if nb is not None:
     _dilate_threaded = nb.njit(cache=True, parallel=True)(_dilate_threaded_py)
     _any_at_least = nb.njit(cache=True)(_any_at_least_py)
     _mark_changed = nb.njit(cache=True)(_mark_changed_py)
-    _mark_changed_threaded = nb.njit(cache=True, parallel=True)(_mark_changed_threaded_py)
+    # its own name: numba's cache is keyed by the function's name, not by parallel=
+    _mark_changed_threaded = nb.njit(cache=True, parallel=True)(_named_copy(_mark_changed_py,
+                                                                            "_mark_changed_py_threaded"))
     _mark_evaluated = nb.njit(cache=True)(_mark_evaluated_py)
 else:  # pragma: no cover
     _any_at_least = _any_at_least_py
     _mark_changed = _mark_changed_py
-    _mark_changed_threaded = _mark_changed_threaded_py
+    _mark_changed_threaded = _mark_changed_py
     _mark_evaluated = _mark_evaluated_py
     _mark_cross = _mark_cross_py
     _keep = _keep_py

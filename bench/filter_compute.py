@@ -5,7 +5,7 @@ Prints one table row per QP path:
   qpsolvers    qpsolvers.solve_problem(..., solver="osqp", initvals=...) per call (a fresh OSQP setup)
 for three state mixes: all (random states in the refined kernel, random nominal in the force box),
 qp (only calls where the QP had to be solved: reason ok) and fallback (states outside the kernel,
-where the fallback planner runs: lookahead 0.6 s, the default), plus the fallback mix once more with
+where the fallback planner runs with the default lookahead horizon), plus the fallback mix once more with
 ``lookahead_horizon 0`` (one-step bang-bang, the fallback before the planner). Every mix runs with
 ``hold_time`` (default 0.03 s, the node's default: the sampled-data check); the "all" mix runs once
 more with ``hold_time 0`` (continuous-time constraint only), side by side.

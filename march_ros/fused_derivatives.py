@@ -12,7 +12,7 @@ WENO5 with local LF, the setting of the quadcopter configs, has a kernel of its 
 cell, the stencils of one axis gathered into a block buffer, and both reconstructions
 (:func:`_weno5_pair`) in one loop the compiler vectorises. Both its builds give the values of
 the generic kernel's serial build bit for bit (test/engine/test_weno5_llf_kernel.py) in about
-0.55x the time.
+0.56x the time.
 
 A cell's ``f``, ``g``, ``k`` come from a grid-wide table or from per-cell arrays (``dyn_index``); the
 per-cell arrays of a system with a compiled cell function are computed from the cells' coordinates by

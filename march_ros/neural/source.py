@@ -25,6 +25,10 @@ def _as_mlp(mlp_path) -> MLP:
     return MLP.load(mlp_path)
 
 
+#: batches evaluated together on the thread pool (memory: two activation buffers per batch)
+GROUP_BATCHES = 4
+
+
 def mlp_values_on_grid(grid: Grid, mlp_path, batch: int = 200000) -> np.ndarray:
     """``h`` at every grid point (shape ``grid.shape``); ``mlp_path`` is a path or an MLP."""
     if grid.ndim != STATE_DIM:
@@ -43,11 +47,13 @@ def mlp_values_on_grid(grid: Grid, mlp_path, batch: int = 200000) -> np.ndarray:
         for start in starts:
             flat[start:start + batch] = mlp.value(states(start))
         return out
-    # a few batches at a time: the products in this thread, each layer's tanh on the pool
+    # a few batches at a time (at most GROUP_BATCHES, whatever the number of CPUs: two activation
+    # buffers per batch): the products in this thread, each layer's tanh on the pool
     scratch: list = []
+    size = min(2 * workers, GROUP_BATCHES)
     with ThreadPoolExecutor(workers) as pool:
-        for g in range(0, len(starts), 2 * workers):
-            group = starts[g:g + 2 * workers]
+        for g in range(0, len(starts), size):
+            group = starts[g:g + size]
             for start, h in zip(group, mlp.values_of_batches([states(s) for s in group], pool.map, scratch)):
                 flat[start:start + batch] = h
     return out

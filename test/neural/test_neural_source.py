@@ -40,9 +40,10 @@ def test_batches_on_threads_give_the_serial_loop_bit_for_bit(monkeypatch):
     import march_ros.neural.source as source
 
     g = small_grid()
-    assert source._cpu_count() >= 1
     for batch in (1000, 997):
-        threaded = source.mlp_values_on_grid(g, NET, batch=batch)
+        with monkeypatch.context() as m:
+            m.setattr(source, "_cpu_count", lambda: 2)  # the pool, whatever this machine has
+            threaded = source.mlp_values_on_grid(g, NET, batch=batch)
         with monkeypatch.context() as m:
             m.setattr(source, "_cpu_count", lambda: 1)
             serial = source.mlp_values_on_grid(g, NET, batch=batch)

@@ -47,3 +47,36 @@ def test_weno5_llf_kernel_equals_generic_bitwise(threaded, boundary):
         (h0, r0), (h1, r1) = _both(values, cells, grid, boundary, f, g, k, ulo, uhi, dlo, dhi, threaded)
         assert np.array_equal(h0, h1)
         assert np.array_equal(r0, r1)
+
+
+@pytest.mark.parametrize("threaded", [False, True])
+def test_weno5_llf_kernel_per_cell_dynamics_no_disturbance_short_axis(threaded):
+    """The other call shapes: per-cell dynamics arrays (column t for cells[t], as with compiled
+    dynamics), no disturbance, and an axis shorter than the 7-point stencil (both edges inside one
+    stencil, periodic and not)."""
+    for periodic in ([False, True, False], [False, False, False]):
+        grid = Grid([0, -1, -2], [1, 1, 2], [13, 5, 9], periodic=periodic)
+        shape, strides, per, h, _ = fused.grid_arrays(grid)
+        rng = np.random.default_rng(3)
+        n = grid.size
+        values = rng.normal(size=n)
+        cells = rng.permutation(n)[: 2 * n // 3].astype(np.int64)
+        m = cells.size
+        f = rng.normal(size=(3, m))
+        g = rng.normal(size=(3, 1, m))
+        k = np.zeros((3, 0, m))
+        ulo, uhi = np.array([-0.5]), np.array([2.0])
+        dlo = dhi = np.zeros(0)
+        dyn = np.arange(m, dtype=np.int64)
+        out = []
+        for special in (False, True):
+            ham, rate = np.empty(m), np.empty(m)
+            if special:
+                kern = fused._weno5_llf_parallel if threaded else fused._weno5_llf_serial
+                kern(values, cells, shape, strides, per, h, 0, f, g, ulo, uhi, k, dlo, dhi, ham, rate, dyn)
+            else:
+                fused._hamiltonian_serial(values, cells, shape, strides, per, h, 3, 3, 0, f, g, ulo, uhi, k, dlo,
+                                          dhi, ham, rate, 1, dyn)
+            out.append((ham, rate))
+        assert np.isfinite(out[0][0]).all()
+        assert np.array_equal(out[0][0], out[1][0]) and np.array_equal(out[0][1], out[1][1])

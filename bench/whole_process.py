@@ -30,7 +30,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from bench.results import git_commit, run_start, write_results  # noqa: E402
+from bench.results import run_start, write_results  # noqa: E402
 
 
 def extract(commit: str, into: Path) -> Path:
@@ -51,12 +51,12 @@ def refine(tree: Path, config: str, grid: str, out: Path) -> dict:
         proc = subprocess.Popen(cmd, cwd=tree, env=env, stdout=so, stderr=se)
         _, status, usage = os.wait4(proc.pid, 0)
         wall = time.perf_counter() - t0
-        proc.returncode = os.waitstatus_to_exitcode(status)
+        code = os.waitstatus_to_exitcode(status)
         so.seek(0)
         se.seek(0)
         text, err = so.read().decode(), se.read().decode()
-    if proc.returncode != 0:
-        raise SystemExit(f"{tree}: march refine exited {proc.returncode}:\n{err[-2000:]}")
+    if code != 0:
+        raise SystemExit(f"{tree}: march refine exited {code}:\n{err[-2000:]}")
     summary = json.loads(text[text.index("{"):text.rindex("}") + 1])
     return {"wall": wall, "rss_mb": usage.ru_maxrss / 1024.0, "march_wall": float(summary["wall_time"]),
             "hamiltonians": int(summary["hamiltonians"]), "kernel_cells": int(summary["kernel_cells"]),
@@ -75,7 +75,6 @@ def main(argv: list[str] | None = None) -> int:
                     help="write bench/results/NAME.json (default NAME: whole_process)")
     args = ap.parse_args(argv)
     start = run_start()
-    this_commit, dirty = git_commit()
     work = Path(tempfile.mkdtemp(prefix="march_whole_process_"))
     trees = {"before": extract(args.before, work / "before"), "this": ROOT}
     for name, tree in trees.items():
@@ -106,7 +105,7 @@ def main(argv: list[str] | None = None) -> int:
           f"{best['before'] / best['this']:.2f}; march alone {statistics.median(march_ratios):.2f} "
           f"({best_march['before'] / best_march['this']:.2f})")
     if args.results:
-        label = f"this tree ({this_commit}{' with local changes' if dirty else ''})"
+        label = f"this tree ({start['commit']}{' with local changes' if start['dirty'] else ''})"
         rows = []
         for name, title in (("before", args.before), ("this", label)):
             v = runs[name]

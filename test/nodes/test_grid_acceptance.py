@@ -164,11 +164,13 @@ def test_large_grid_never_delays_a_command(ros_env, tmp_path, rclpy_node, good_g
     loop = ClosedLoop(cfg, log_dir=str(tmp_path / "loop"), domain_id=ros_env.domain_id)
     try:
         loop.start(timeout=90)
-        # publish once the loop filters normally (DDS endpoints of a fresh loop match over a few s)
+        # publish once the loop has filtered normally for 4 s: while a fresh loop's DDS endpoints match, one
+        # process can go about 0.33 s without deliveries on a loaded machine (measured up to 2.4 s after the
+        # plant's first command, docs/faults.md), whatever the grid; this test is about the grid
         end = time.monotonic() + 60
-        while sum(s.reason in ("ok", "inactive") for s in status) < 100 and time.monotonic() < end:
+        while sum(s.reason in ("ok", "inactive") for s in status) < 400 and time.monotonic() < end:
             executor.spin_once(timeout_sec=0.01)
-        assert sum(s.reason in ("ok", "inactive") for s in status) >= 100
+        assert sum(s.reason in ("ok", "inactive") for s in status) >= 400
         t_pub_wall = time.time()
         pub.publish(big)  # (serialising it holds this process' GIL for a few tenths of a second)
         t_pub = time.monotonic()
@@ -195,5 +197,7 @@ def test_large_grid_never_delays_a_command(ros_env, tmp_path, rclpy_node, good_g
     # scheduling is in that figure
     late = [float(m) for m in re.findall(r"\[WARN\] \[(\d+\.\d+)\] \[cruise_plant\]: WATCHDOG: no command",
                                          plant_log)]
+    print(f"published at wall time {t_pub_wall:.3f}; plant watchdog episodes at {[round(t - t_pub_wall, 3) for t in late]} "
+          "s from the publish")
     assert not [t for t in late if t > t_pub_wall], plant_log[-2000:]
     assert "Traceback" not in flt_log

@@ -12,7 +12,8 @@ from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
-from scipy import ndimage
+
+from .distance_transform import squared_distance_to
 
 __all__ = ["Grid", "signed_distance"]
 
@@ -140,12 +141,12 @@ def signed_distance(grid: Grid, inside: np.ndarray) -> np.ndarray:
     # ends are no boundary to the transform)
     pad = [(min(n, n // 2 + 1),) * 2 if p else (0, 0) for n, p in zip(grid.shape, grid.periodic)]
     m = np.pad(inside, pad, mode="wrap") if any(grid.periodic) else inside
-    d_in = ndimage.distance_transform_edt(m, sampling=h)
-    d_out = ndimage.distance_transform_edt(~m, sampling=h)
+    d_in = np.sqrt(squared_distance_to(~m, h))
+    d_out = np.sqrt(squared_distance_to(m, h))
     if any(grid.periodic):
         sl = tuple(slice(a, a + n) for (a, _), n in zip(pad, grid.shape))
         d_in, d_out = d_in[sl], d_out[sl]
-    # distance_transform_edt measures to the nearest cell centre of the other
-    # side; move the zero level half a cell towards it.
+    # the transform measures to the nearest cell centre of the other side; move the zero level half a
+    # cell towards it.
     half = 0.5 * float(np.min(h))
     return np.where(inside, d_in - half, -(d_out - half))

@@ -217,12 +217,25 @@ class Solver:
             band &= dilation.near_kernel_mask(self.grid, self.reach, values)
         return band
 
-    def region_mask(self, values: np.ndarray) -> np.ndarray:
+    def region_mask(self, values: np.ndarray, tube: np.ndarray | None = None) -> np.ndarray:
         """Flat mask of the cells a certified result must hold non-leaky: ``V > -below`` (the whole
         superlevel set and the failure side down to the band floor; with ``outside_cells`` that
-        side only within the tube). No upper limit: ``eps`` is never part of it."""
-        shaped = values.reshape(self.grid.shape)
-        return certified_region(self.grid, shaped, self.below, self.reach).reshape(-1)
+        side only within the tube). No upper limit: ``eps`` is never part of it.
+
+        ``tube``: :meth:`kernel_tube` of these values' kernel, when the caller has it (the same mask)."""
+        if tube is None or self.reach is None:
+            shaped = values.reshape(self.grid.shape)
+            return certified_region(self.grid, shaped, self.below, self.reach).reshape(-1)
+        v = values.reshape(-1)
+        return (v >= 0) | ((v < 0) & (v > -self.below) & tube)
+
+    def kernel_tube(self, values: np.ndarray) -> np.ndarray | None:
+        """Flat mask of the cells within ``outside_cells`` of a kernel cell of ``values`` (None when
+        ``outside_cells`` is unset): it depends on the kernel alone, so a caller keeps it while the
+        kernel stays."""
+        if self.reach is None:
+            return None
+        return dilation.near_kernel_mask(self.grid, self.reach, values)
 
     def in_reach(self, cells: np.ndarray, values: np.ndarray) -> np.ndarray:
         """Those of ``cells`` within ``outside_cells`` of a kernel cell (all of them when unset)."""

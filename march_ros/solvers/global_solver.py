@@ -37,12 +37,15 @@ class GlobalReachability(Solver):
         bar = self._bar()
         stop = "max_iterations"
         changed = True  # the kernel changed in the previous step (none taken yet)
+        tube = None  # the outside_cells tube of kernel_mask, kept while the kernel stays
         for it in range(int(s.max_iterations)):
             ti = self.now()
             first = self.rate(v, cells)
-            moving = int(np.count_nonzero(first[self.region_mask(v)] < -s.tol))
+            if tube is None:
+                tube = self.kernel_tube(v)
+            moving = int(np.count_nonzero(first[self.region_mask(v, tube)] < -s.tol))
             if moving == 0 and not changed and self.deepen(v) is not None:
-                moving = int(np.count_nonzero(first[self.region_mask(v)] < -s.tol))  # the floor went down
+                moving = int(np.count_nonzero(first[self.region_mask(v, tube)] < -s.tol))  # the floor went down
             if moving == 0 and not changed:  # the values as they are: no judged cell moves
                 st = IterationStats(it, int(cells.size), 0, int(cells.size), int(kernel_mask.sum()), 0.0,
                                     self.now() - ti, check=True)
@@ -54,6 +57,8 @@ class GlobalReachability(Solver):
             new_kernel = v >= 0
             changed = bool(np.any(new_kernel != kernel_mask))
             kernel_mask = new_kernel
+            if changed:
+                tube = None
             st = IterationStats(it, int(cells.size), moving, int(count), int(kernel_mask.sum()), dt,
                                 self.now() - ti)
             stats.append(st)

@@ -119,3 +119,20 @@ def test_cli_sets_clears_and_verifies_the_tube(tmp_path, capsys):
     assert "--outside-cells" in capsys.readouterr().err
     assert main(["refine", "--grid", "41,41", "--outside-cells", "0"]) == 2
     assert "--outside-cells: must be a number of cells >= 1" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("width", [None, 3])
+def test_region_mask_with_a_kept_tube_is_the_region_mask(width):
+    """The global solver keeps the tube of the kernel while the kernel stays: the region it gives is the
+    region computed afresh, for values whose failure side and kernel both vary."""
+    sysm = Cruise()
+    g = cruise_grid(31)
+    solver = GlobalReachability(g, sysm, replace(BASE, outside_cells=width))
+    rng = np.random.default_rng(5)
+    for _ in range(5):
+        v = rng.normal(0.0, 4.0, g.size)
+        tube = solver.kernel_tube(v)
+        assert (tube is None) == (width is None)
+        assert np.array_equal(solver.region_mask(v, tube), solver.region_mask(v))
+        if width is not None:
+            assert np.array_equal(tube, near_kernel_mask(g, width, v))

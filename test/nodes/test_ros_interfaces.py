@@ -102,6 +102,8 @@ def test_latched_value_grid_across_processes(launch_node, rclpy_node, ros_env):
     assert_loopback(env, ros_env.domain_id, who="grid_publisher")
     assert f"ENV ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST ROS_DOMAIN_ID={ros_env.domain_id}" \
         in pub.log_text()
+    # the loopback-only Fast DDS profile parses (a profile Fast DDS rejects is dropped whole, guard included)
+    assert "XMLPARSER" not in pub.log_text(), pub.log_text()
 
     code = pub.stop()
     assert code == 0, f"publisher exit {code}; log:\n{pub.log_text()}"

@@ -30,13 +30,19 @@ __all__ = ["certify", "certified_region", "failure_side_depth", "certificate_set
            "constraint_margin", "IncrementalCertifier", "certifier_key"]
 
 
-def certified_region(grid: Grid, values: np.ndarray, below: float, outside_cells: int | None = None) -> np.ndarray:
+def certified_region(grid: Grid, values: np.ndarray, below: float, outside_cells: int | None = None,
+                     tube: np.ndarray | None = None) -> np.ndarray:
     """Mask of the cells a certified ``values`` must hold non-leaky: ``V >= 0``, and ``-below < V < 0``
-    (within ``outside_cells`` cells of a kernel cell when that is set)."""
+    (within ``outside_cells`` cells of a kernel cell when that is set).
+
+    ``tube``: ``near_kernel_mask(grid, outside_cells, values)`` when the caller has it already (a solver
+    keeps it while the kernel stays); computed here otherwise."""
     v = np.asarray(values, dtype=np.float64)
     failure_side = (v < 0) & (v > -float(below))
     if outside_cells is not None:
-        failure_side &= near_kernel_mask(grid, int(outside_cells), v).reshape(v.shape)
+        if tube is None:
+            tube = near_kernel_mask(grid, int(outside_cells), v)
+        failure_side &= tube.reshape(v.shape)
     return (v >= 0) | failure_side
 
 

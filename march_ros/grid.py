@@ -141,8 +141,10 @@ def signed_distance(grid: Grid, inside: np.ndarray) -> np.ndarray:
     # ends are no boundary to the transform)
     pad = [(min(n, n // 2 + 1),) * 2 if p else (0, 0) for n, p in zip(grid.shape, grid.periodic)]
     m = np.pad(inside, pad, mode="wrap") if any(grid.periodic) else inside
-    d_in = np.sqrt(squared_distance_to(~m, h))
-    d_out = np.sqrt(squared_distance_to(m, h))
+    d_in = squared_distance_to(~m, h)
+    d_out = squared_distance_to(m, h)
+    np.sqrt(d_in, out=d_in)  # in place: no second grid-sized array per transform
+    np.sqrt(d_out, out=d_out)
     if any(grid.periodic):
         sl = tuple(slice(a, a + n) for (a, _), n in zip(pad, grid.shape))
         d_in, d_out = d_in[sl], d_out[sl]

@@ -214,7 +214,7 @@ class Solver:
         ``outside_cells`` only the failure-side cells within that many cells of the kernel."""
         band = (values < self.settings.eps) & (values > -self.below)
         if self.reach is not None:
-            band &= dilation.near_kernel_mask(self.grid, self.reach, values)
+            band &= self.kernel_tube(values)
         return band
 
     def region_mask(self, values: np.ndarray, tube: np.ndarray | None = None) -> np.ndarray:
@@ -223,11 +223,8 @@ class Solver:
         side only within the tube). No upper limit: ``eps`` is never part of it.
 
         ``tube``: :meth:`kernel_tube` of these values' kernel, when the caller has it (the same mask)."""
-        if tube is None or self.reach is None:
-            shaped = values.reshape(self.grid.shape)
-            return certified_region(self.grid, shaped, self.below, self.reach).reshape(-1)
-        v = values.reshape(-1)
-        return (v >= 0) | ((v < 0) & (v > -self.below) & tube)
+        shaped = values.reshape(self.grid.shape)
+        return certified_region(self.grid, shaped, self.below, self.reach, tube).reshape(-1)
 
     def kernel_tube(self, values: np.ndarray) -> np.ndarray | None:
         """Flat mask of the cells within ``outside_cells`` of a kernel cell of ``values`` (None when

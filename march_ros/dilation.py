@@ -22,7 +22,8 @@ there, and still within a constant factor of the number of cells.
 Two filters walk each given cell's cross and stop at the first hit, so their cost
 is in the number of cells given: ``stale_cells`` (a cell changed since the cell
 was last evaluated) and ``near_kernel`` (a kernel cell within reach: the tube of
-``outside_cells``).
+``outside_cells``). :class:`CellFlags` is the march's compact form of the stamps
+``stale_cells`` reads.
 """
 from __future__ import annotations
 
@@ -215,45 +216,73 @@ def _any_at_least_py(cells, shape, strides, periodic, radius, a, floor, out):
     return k
 
 
-def _mark_changed_py(cells, shape, strides, periodic, radius, flags, changed_bit, stale_bit):
-    """Set ``changed_bit`` and ``stale_bit`` of ``flags`` at each of ``cells`` and ``stale_bit`` on its
-    cross of ``radius`` (the cross of :func:`_any_at_least_py`: a cell is in the cross of ``c`` exactly
-    when ``c`` is in its cross).
-
-    Two passes, the cells' own bits first, then ``stale_bit`` on their crosses: in the threaded build
-    (``prange``) every thread of the second pass only ORs ``stale_bit`` into bytes whose other bits no
-    thread changes any more, so two threads racing on a byte write the same value, and both builds set
-    the same flags."""
-    ndim = shape.size
-    for t in prange(cells.size):
+def _mark_lowered_py(cells, flags, lowered_bits, last_low, stamp):
+    """Set ``lowered_bits`` of ``flags`` and the epoch stamp ``last_low`` at ``cells``."""
+    for t in range(cells.size):
         c = cells[t]
-        flags[c] |= changed_bit | stale_bit
-    for t in prange(cells.size):
-        c = cells[t]
-        rem = c
-        for d in range(ndim - 1, -1, -1):
-            n = shape[d]
-            q = rem // n
-            i = rem - q * n
-            rem = q
-            st = strides[d]
-            for o in range(-radius, radius + 1):
-                j = i + o
-                if o == 0:
-                    continue
-                if j < 0 or j >= n:
-                    if not periodic[d]:
-                        continue
-                    j %= n
-                flags[c + (j - i) * st] |= stale_bit
+        flags[c] |= lowered_bits
+        last_low[c] = stamp
 
 
-def _mark_evaluated_py(cells, flags, evaluated_bit, stale_bit):
-    """Set ``evaluated_bit`` and clear ``stale_bit`` of ``flags`` at ``cells``."""
+def _mark_evaluated_py(cells, flags, evaluated_bit, stale_bit, last_eval, stamp):
+    """Set ``evaluated_bit``, clear ``stale_bit`` of ``flags`` and set the epoch stamp ``last_eval`` at ``cells``."""
     keep = 255 ^ stale_bit
     for t in range(cells.size):
         c = cells[t]
         flags[c] = (flags[c] | evaluated_bit) & keep
+        last_eval[c] = stamp
+
+
+def _lowered_since_py(c, shape, strides, periodic, radius, last_eval, last_low):
+    """Whether a cell of the cross of ``radius`` around ``c`` (``c`` included) was lowered in this epoch at
+    or after ``c``'s last evaluation in it (stamps: 0 = none in this epoch, so any lowering in the epoch
+    counts for a cell last evaluated before it)."""
+    ev = last_eval[c]
+    lo = last_low[c]
+    if lo != 0 and lo >= ev:
+        return True
+    ndim = shape.size
+    rem = c
+    for d in range(ndim - 1, -1, -1):
+        n = shape[d]
+        q = rem // n
+        i = rem - q * n
+        rem = q
+        st = strides[d]
+        for o in range(-radius, radius + 1):
+            j = i + o
+            if o == 0:
+                continue
+            if j < 0 or j >= n:
+                if not periodic[d]:
+                    continue
+                j %= n  # any radius, even one past the axis length
+            lo = last_low[c + (j - i) * st]
+            if lo != 0 and lo >= ev:
+                return True
+    return False
+
+
+def _stale_mask_py(cells, shape, strides, periodic, radius, flags, evaluated_bit, stale_bit, last_eval, last_low,
+                   out):
+    """``out[t]``: cell ``cells[t]`` was never evaluated, or is stale from an earlier epoch (``stale_bit``),
+    or a cell of its cross was lowered in this epoch at or after its last evaluation."""
+    for t in prange(cells.size):
+        c = cells[t]
+        f = flags[c]
+        if (f & evaluated_bit) == 0 or (f & stale_bit) != 0:
+            out[t] = True
+        else:
+            out[t] = _lowered_since(c, shape, strides, periodic, radius, last_eval, last_low)
+
+
+def _fold_epoch_py(cells, shape, strides, periodic, radius, flags, stale_bit, last_eval, last_low):
+    """Set ``stale_bit`` on those of ``cells`` (the cross dilation of the epoch's lowered cells) that a
+    lowering of this epoch made stale; the caller then clears the epoch's stamps."""
+    for t in prange(cells.size):
+        c = cells[t]
+        if _lowered_since(c, shape, strides, periodic, radius, last_eval, last_low):
+            flags[c] |= stale_bit
 
 
 #: below this many input cells the serial build is used (thread start-up is not amortised)
@@ -265,21 +294,25 @@ if nb is not None:
     _dilate = nb.njit(cache=True)(_dilate_py)
     _dilate_threaded = nb.njit(cache=True, parallel=True)(_dilate_threaded_py)
     _any_at_least = nb.njit(cache=True)(_any_at_least_py)
-    _mark_changed = nb.njit(cache=True)(_mark_changed_py)
-    # its own name: numba's cache is keyed by the function's name, not by parallel=
-    _mark_changed_threaded = nb.njit(cache=True, parallel=True)(_named_copy(_mark_changed_py,
-                                                                            "_mark_changed_py_threaded"))
+    _mark_lowered = nb.njit(cache=True)(_mark_lowered_py)
     _mark_evaluated = nb.njit(cache=True)(_mark_evaluated_py)
+    _lowered_since = nb.njit(cache=True, inline="always")(_lowered_since_py)
+    _stale_mask = nb.njit(cache=True)(_stale_mask_py)
+    # their own names: numba's cache is keyed by the function's name, not by parallel=
+    _stale_mask_threaded = nb.njit(cache=True, parallel=True)(_named_copy(_stale_mask_py, "_stale_mask_py_threaded"))
+    _fold_epoch = nb.njit(cache=True)(_fold_epoch_py)
+    _fold_epoch_threaded = nb.njit(cache=True, parallel=True)(_named_copy(_fold_epoch_py, "_fold_epoch_py_threaded"))
 else:  # pragma: no cover
     _any_at_least = _any_at_least_py
-    _mark_changed = _mark_changed_py
-    _mark_changed_threaded = _mark_changed_py
+    _mark_lowered = _mark_lowered_py
     _mark_evaluated = _mark_evaluated_py
+    _lowered_since = _lowered_since_py
+    _stale_mask = _stale_mask_threaded = _stale_mask_py
+    _fold_epoch = _fold_epoch_threaded = _fold_epoch_py
     _mark_cross = _mark_cross_py
     _keep = _keep_py
     _dilate = _dilate_py
     _dilate_threaded = _dilate_threaded_py
-
 
 #: sets of at least grid.size / DENSE_MIN_FRACTION_INV cells are dilated densely
 DENSE_MIN_FRACTION_INV = 8
@@ -361,31 +394,66 @@ def stale_cells(grid, radius: int, cells: np.ndarray, last_change: np.ndarray, l
 
 
 #: bits of the march's per-cell flags (one byte per cell, :class:`CellFlags`)
-EVALUATED, STALE, LOWERED = 1, 2, 4
+EVALUATED, STALE, LOWERED, EPOCH_LOWERED = 1, 2, 4, 8
+
+#: iterations of one epoch of :class:`CellFlags`' one-byte stamps
+EPOCH_ITERATIONS = 255
 
 
 class CellFlags:
-    """The march's per-cell bookkeeping in one byte per cell (instead of two int32 iteration stamps):
-    ``EVALUATED`` (the cell has been evaluated), ``STALE`` (a cell of its cross of ``radius``, itself
-    included, was lowered at or after its last evaluation) and ``LOWERED`` (lowered since the last
-    :meth:`take_lowered`). :meth:`stale` gives the cells :func:`stale_cells` gives with the stamps:
-    never evaluated, or a lowering in the cross at or after the last evaluation."""
+    """The march's per-cell bookkeeping: a flag byte and two one-byte iteration stamps per cell.
 
-    def __init__(self, grid, radius: int):
+    Flags: ``EVALUATED`` (the cell has been evaluated), ``STALE`` (a cell of its cross of ``radius``,
+    itself included, was lowered at or after its last evaluation, as of the end of an earlier epoch),
+    ``LOWERED`` (lowered since the last :meth:`take_lowered`) and ``EPOCH_LOWERED`` (lowered in this
+    epoch). Stamps: the iteration, counted from the start of the epoch (1, 2, ...; 0 = not in this
+    epoch), of each cell's last evaluation and last lowering. Each :meth:`evaluated` call starts an
+    iteration; after ``epoch`` of them the epoch is folded into ``STALE`` (the cells of the crosses of
+    the epoch's lowered cells that a lowering made stale) and the stamps start again from 0.
+
+    Marking costs one write per evaluated or lowered cell; the crosses are read only by :meth:`stale`
+    (a check's candidates) and by the fold (once per ``epoch`` iterations). :meth:`stale` gives the
+    cells :func:`stale_cells` gives with full iteration stamps: never evaluated, or a lowering in the
+    cross at or after the last evaluation."""
+
+    def __init__(self, grid, radius: int, epoch: int = EPOCH_ITERATIONS):
+        if not 1 <= int(epoch) <= 255:
+            raise ValueError(f"epoch: {epoch} iterations do not fit a one-byte stamp; use 1..255")
         self.grid = grid
         self.radius = int(radius)
+        self.epoch = int(epoch)
         self.flags = np.zeros(grid.size, dtype=np.uint8)
+        self.last_eval = np.zeros(grid.size, dtype=np.uint8)
+        self.last_low = np.zeros(grid.size, dtype=np.uint8)
+        self.stamp = 0  # the current iteration within the epoch (0: none yet)
         self._args = (np.asarray(grid.shape, dtype=np.int64), grid.strides, np.asarray(grid.periodic, dtype=np.bool_))
 
     def evaluated(self, cells: np.ndarray) -> None:
-        """``cells`` were evaluated (their stencils read nothing lowered since)."""
-        _mark_evaluated(np.ascontiguousarray(cells, dtype=np.int64), self.flags, EVALUATED, STALE)
+        """An iteration starts: ``cells`` were evaluated (their stencils read nothing lowered since)."""
+        if self.stamp >= self.epoch:
+            self._fold()
+        self.stamp += 1
+        _mark_evaluated(np.ascontiguousarray(cells, dtype=np.int64), self.flags, EVALUATED, STALE, self.last_eval,
+                        self.stamp)
 
     def lowered(self, cells: np.ndarray) -> None:
         """``cells`` were lowered (after this iteration's :meth:`evaluated`): the cells of their crosses are stale."""
-        cells = np.ascontiguousarray(cells, dtype=np.int64)
-        kernel = _mark_changed_threaded if cells.size >= PARALLEL_MIN_CELLS else _mark_changed
-        kernel(cells, *self._args, self.radius, self.flags, LOWERED, STALE)
+        if self.stamp == 0:
+            self.stamp = 1
+        _mark_lowered(np.ascontiguousarray(cells, dtype=np.int64), self.flags, LOWERED | EPOCH_LOWERED,
+                      self.last_low, self.stamp)
+
+    def _fold(self) -> None:
+        """End the epoch: ``STALE`` on the cells its lowerings made stale, then the stamps cleared."""
+        low = np.flatnonzero(self.flags & EPOCH_LOWERED)
+        if low.size:
+            near = dilate(self.grid, self.radius, low)
+            kernel = _fold_epoch_threaded if near.size >= PARALLEL_MIN_CELLS else _fold_epoch
+            kernel(near, *self._args, self.radius, self.flags, STALE, self.last_eval, self.last_low)
+            self.flags[low] &= np.uint8(255 ^ EPOCH_LOWERED)
+            self.last_low[low] = 0
+        self.last_eval.fill(0)
+        self.stamp = 0
 
     def never_evaluated(self) -> np.ndarray:
         """Mask of the cells never evaluated."""
@@ -399,8 +467,11 @@ class CellFlags:
 
     def stale(self, cells: np.ndarray) -> np.ndarray:
         """Those of ``cells`` never evaluated or stale."""
-        f = self.flags[cells]
-        return cells[((f & STALE) != 0) | ((f & EVALUATED) == 0)]
+        cells = np.ascontiguousarray(cells, dtype=np.int64)
+        out = np.empty(cells.size, dtype=np.bool_)
+        kernel = _stale_mask_threaded if cells.size >= PARALLEL_MIN_CELLS else _stale_mask
+        kernel(cells, *self._args, self.radius, self.flags, EVALUATED, STALE, self.last_eval, self.last_low, out)
+        return cells[out]
 
 
 def near_kernel(grid, radius: int, cells: np.ndarray, values: np.ndarray) -> np.ndarray:

@@ -36,9 +36,10 @@ step comes from the CFL bound of Q_k alone (``time_step: local``: each cell's ow
 bound). Every per-iteration cost is in the number of cells of Q_k (the kernel count
 is kept incrementally; the grid-sized passes are the byte scan of the dilation
 mark, or for a set of 1/8 of the grid or more the dense dilation, one scan of the
-per-cell flags per check, and one scan of the grid for the sweep). The bookkeeping is one byte per
-cell (:class:`~march_ros.dilation.CellFlags`: evaluated, stale, lowered since the last check) besides
-the values and the dilation's byte mark.
+per-cell flags per check, and one scan of the grid for the sweep). The bookkeeping is three bytes per
+cell (:class:`~march_ros.dilation.CellFlags`: flags for evaluated, stale, lowered since the last check,
+and one-byte stamps of the last evaluation and lowering within an epoch of iterations) besides the
+values and the dilation's byte mark; an iteration writes one stamp per evaluated and lowered cell.
 """
 from __future__ import annotations
 
@@ -84,8 +85,8 @@ class BoundaryMarch(Solver):
         radius = self.evaluator.radius
         halo = radius if s.halo is None else min(int(s.halo), radius)
         small = halo < radius
-        # one byte per cell: evaluated yet, stale (a lowering in its stencil cross since its last
-        # evaluation), lowered since the last check (dilation.CellFlags)
+        # per cell a flag byte (evaluated yet, stale, lowered since the last check) and the iterations of
+        # its last evaluation and lowering within an epoch (dilation.CellFlags)
         flags = dilation.CellFlags(self.grid, radius)
         if prev is not None:  # the cells certified before count as evaluated; the changed ones as lowered
             flags.evaluated(np.flatnonzero(prev > -(self.below if warm_floor is None else float(warm_floor))))

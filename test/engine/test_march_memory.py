@@ -1,5 +1,6 @@
-"""The march's memory per cell: one flag byte instead of two iteration stamps, no dynamics table with
-compiled dynamics, the failure-side depth without grid-sized copies; the same cells and numbers."""
+"""The march's memory per cell: a flag byte and two one-byte epoch stamps instead of two int32
+iteration stamps, no dynamics table with compiled dynamics, the failure-side depth without grid-sized
+copies; the same cells and numbers."""
 import tracemalloc
 
 import numpy as np
@@ -13,16 +14,18 @@ from march_ros.problem import RefineProblem
 from march_ros.solvers import make_solver
 
 
+@pytest.mark.parametrize("epoch", [255, 5, 1])
 @pytest.mark.parametrize("shape,periodic,radius", [((13, 11), (False, False), 3), ((9, 8, 7), (False, True, False), 2),
                                                    ((6, 5, 7, 4), (False, False, True, False), 3), ((4, 9), (True, True), 5)])
-def test_flags_give_the_stale_cells_of_the_stamps(shape, periodic, radius):
+def test_flags_give_the_stale_cells_of_the_stamps(shape, periodic, radius, epoch):
     """A random history of evaluations and lowerings, kept both ways: after every iteration the
-    flags' stale cells are those of the int32 stamps, and the lowered cells since the last check too."""
+    flags' stale cells are those of full int32 stamps, and the lowered cells since the last check too,
+    across epochs of the one-byte stamps (folded every ``epoch`` iterations)."""
     grid = Grid(lo=[0.0] * len(shape), hi=[1.0] * len(shape), shape=shape, periodic=periodic)
     rng = np.random.default_rng(11)
     last_eval = np.full(grid.size, -1, dtype=np.int32)
     last_change = np.full(grid.size, -1, dtype=np.int32)
-    flags = CellFlags(grid, radius)
+    flags = CellFlags(grid, radius, epoch=epoch)
     last_check = 0
     for it in range(40):
         if it % 7 == 6:  # a check: the cells lowered since the previous check (its own iteration included)

@@ -695,6 +695,9 @@ if AVAILABLE:
 
 #: below this many cells the serial build is used
 PARALLEL_MIN_CELLS = 50_000
+#: the same for the WENO5 ``llf`` kernel with the dynamics table: its two builds give the same bits, and
+#: the threaded one was already 1.2x faster on 5,000 cells and 1.9x on 50,000 (neural quadcopter band)
+WENO5_LLF_PARALLEL_MIN_CELLS = 4_096
 
 
 def fused_derivatives(values, cells, grid, scheme_name: str, radius: int, boundary: str):
@@ -743,10 +746,16 @@ def fused_hamiltonian(values, cells, grid, scheme_name, radius, boundary, f, g, 
     or, with ``table``, from grid-wide ``f (n,N)``, ``g (n,m,N)``, ``k (n,d,N)`` read at the cells, or,
     with ``cell = (number, parameters)`` (:func:`march_ros.cell_dynamics.compiled_dynamics`), from the
     system's compiled cell function at the cells (per-cell arrays made here; ``f``, ``g``, ``k`` are not
-    read, None is fine). ``threaded``: which build runs (None: :func:`threaded_build` of the number of cells).
+    read, None is fine). ``threaded``: which build runs (None: :func:`threaded_build` of the number of cells;
+    for the WENO5 ``llf`` kernel with the table or per-call arrays, ``WENO5_LLF_PARALLEL_MIN_CELLS``).
     ``arrays``: :func:`grid_arrays` of ``grid`` (None: made here)."""
     m = cells.size
-    use_threads = threaded_build(m) if threaded is None else bool(threaded)
+    if threaded is not None:
+        use_threads = bool(threaded)
+    elif scheme_name == "weno5" and dissipation == "llf" and cell is None:
+        use_threads = m >= WENO5_LLF_PARALLEL_MIN_CELLS
+    else:
+        use_threads = threaded_build(m)
     shape, strides, periodic, h, lo = grid_arrays(grid) if arrays is None else arrays
     if cell is not None:
         from .cell_dynamics import cell_arrays

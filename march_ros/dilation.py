@@ -318,30 +318,51 @@ else:  # pragma: no cover
 DENSE_MIN_FRACTION_INV = 8
 
 
+def _or_shifted(out: np.ndarray, m: np.ndarray, shape: tuple, d: int, s: int, periodic: bool) -> None:
+    """``out |= m`` shifted by ``s`` cells each way along axis ``d`` (flat C-order arrays of the grid;
+    periodic: wrapped, else cut at the edge). Every axis but the last is the middle axis of a 3-D view
+    with contiguous inner blocks. The last axis is shifted as the flat array (contiguous) and the
+    columns within ``s`` of either end, where the flat shift crosses into the next line, are redone."""
+    n = shape[d]
+    inner = int(np.prod(shape[d + 1:], dtype=np.int64))
+    if inner > 1:
+        m3 = m.reshape(-1, n, inner)
+        o3 = out.reshape(-1, n, inner)
+        o3[:, s:, :] |= m3[:, :n - s, :]
+        o3[:, :n - s, :] |= m3[:, s:, :]
+        if periodic:
+            o3[:, :s, :] |= m3[:, n - s:, :]
+            o3[:, n - s:, :] |= m3[:, :s, :]
+        return
+    t = np.zeros_like(m)
+    t[s:] = m[:-s]
+    t[:-s] |= m[s:]
+    t2 = t.reshape(-1, n)
+    m2 = m.reshape(-1, n)
+    for x in sorted(set(range(s)) | set(range(n - s, n))):  # the columns the flat shift got wrong
+        col = np.zeros(t2.shape[0], dtype=bool)
+        for j in (x - s, x + s):
+            if 0 <= j < n:
+                col |= m2[:, j]
+            elif periodic:
+                col |= m2[:, j % n]
+        t2[:, x] = col
+    out |= t
+
+
 def _dense_cross(grid, radius: int, cells, mark, values, lo, hi, use_band) -> np.ndarray:
     """The dilation of a large set on the whole grid: mask, OR of its shifts along each axis
-    (``radius`` of them each way; periodic axes wrap, other axes stop at the edge), band test."""
+    (``radius`` of them each way; periodic axes wrap, other axes stop at the edge; :func:`_or_shifted`),
+    band test."""
     shape = tuple(int(n) for n in grid.shape)
     mark[cells] = True
     try:
-        m = mark.reshape(shape)
-        out = m.copy()
+        out = mark.copy()
         for d, n in enumerate(shape):
             for s in range(1, min(radius, n - 1) + 1):
-                hi_part = [slice(None)] * len(shape)
-                lo_part = [slice(None)] * len(shape)
-                hi_part[d] = slice(s, None)
-                lo_part[d] = slice(None, n - s)
-                out[tuple(hi_part)] |= m[tuple(lo_part)]
-                out[tuple(lo_part)] |= m[tuple(hi_part)]
-                if grid.periodic[d]:
-                    hi_part[d] = slice(None, s)
-                    lo_part[d] = slice(n - s, None)
-                    out[tuple(hi_part)] |= m[tuple(lo_part)]
-                    out[tuple(lo_part)] |= m[tuple(hi_part)]
+                _or_shifted(out, mark, shape, d, s, bool(grid.periodic[d]))
     finally:
         mark[cells] = False
-    out = out.reshape(-1)
     if use_band:
         out &= values > lo
         out &= values < hi

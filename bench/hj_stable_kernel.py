@@ -23,7 +23,8 @@ process, one after the other:
   solver makes with uniform steps; ``--hj-update hj``: hj's default alpha and no clamp.
 
 Reported per engine: wall time (hj: the ``hj.step`` calls, without the one-off compile,
-reported apart), Hamiltonians (hj: cells x RK stages x steps), kernel cells, and the kernel
+reported apart; ours: with ``--ours-rounds N``, the median of N runs, half of them before hj's
+run and half after it, all listed), Hamiltonians (hj: cells x RK stages x steps), kernel cells, and the kernel
 IoU between each pair of engines. The numba kernels are compiled first (each of our solvers run
 to its end on an 11x9x15x9 grid).
 """
@@ -64,6 +65,21 @@ def run_ours(problem: RefineProblem, v0: np.ndarray, solver: str) -> dict:
     return {"engine": solver, "stop": r.stop_reason, "iterations": len(r.iterations), "hamiltonians": r.hamiltonians,
             "wall_s": round(r.wall_time, 3), "kernel_cells": r.kernel_cells,
             "certificate_leaky": int(r.certificate.leaky_cells), "kernel": r.kernel}
+
+
+def median_run(runs: list[dict]) -> dict:
+    """One engine's result over its rounds: the first run's counts and kernel (every round must give the
+    same; else a RuntimeError), ``wall_s`` the median of the rounds' wall times, all of them in
+    ``wall_rounds_s``."""
+    first = runs[0]
+    for r in runs[1:]:
+        if (r["hamiltonians"], r["iterations"], r["kernel_cells"]) != (first["hamiltonians"], first["iterations"],
+                                                                       first["kernel_cells"]):
+            raise RuntimeError(f"{first['engine']}: the rounds disagree ({r} vs {first})")
+    out = dict(first)
+    out["wall_rounds_s"] = [r["wall_s"] for r in runs]
+    out["wall_s"] = round(float(np.median(out["wall_rounds_s"])), 3)
+    return out
 
 
 def run_hj(problem: RefineProblem, v0: np.ndarray, args) -> dict:
@@ -137,12 +153,18 @@ def main() -> None:
     ap.add_argument("--hj-update", choices=("ours", "hj"), default="ours")
     ap.add_argument("--hj-max-time", type=float, default=60.0, help="hj: cap in simulated seconds")
     ap.add_argument("--hj-max-wall", type=float, default=1800.0, help="hj: cap in wall seconds")
+    ap.add_argument("--ours-rounds", type=int, default=1,
+                    help="runs of each of our engines, half of them (rounded up) before hj and the rest after it; "
+                         "the wall time reported is their median (our runs take seconds, hj minutes: the median "
+                         "of runs on both sides of hj's is less at the mercy of the machine's speed at one moment)")
     ap.add_argument("--json", help="write the results (without the kernels) to this JSON file")
     ap.add_argument("--kernels-out", help="write every engine's kernel mask to this .npz (keys START_ENGINE)")
     args = ap.parse_args()
     if args.tol is not None and args.tol < 0:
         args.tol = None
     engines = [e for e in args.engines.split(",") if e]
+    if args.ours_rounds < 1:
+        ap.error("--ours-rounds: at least 1")
     from bench.results import git_commit
 
     commit, dirty = git_commit()  # dirty: the files that decide the figures differ from the commit
@@ -166,8 +188,21 @@ def main() -> None:
         v0 = problem.initial_values()
         warm_up(problem, [e for e in engines if e != "hj"])
         res = {}
+        ours = [e for e in engines if e != "hj"]
+        runs = {e: [] for e in ours}
+        before = (args.ours_rounds + 1) // 2  # our rounds before hj; the rest after it
+        for k in range(args.ours_rounds if "hj" not in engines else before):
+            for e in ours:
+                runs[e].append(run_ours(problem, v0, e))
         for e in engines:
-            res[e] = run_hj(problem, v0, args) if e == "hj" else run_ours(problem, v0, e)
+            if e == "hj":
+                res[e] = run_hj(problem, v0, args)
+                for k in range(args.ours_rounds - before):
+                    for o in ours:
+                        runs[o].append(run_ours(problem, v0, o))
+        for e in ours:
+            res[e] = median_run(runs[e])
+        res = {e: res[e] for e in engines}
         kernels.update({f"{start}_{e}": r["kernel"] for e, r in res.items()})
         ious = {}
         names = list(res)

@@ -27,6 +27,8 @@ was last evaluated) and ``near_kernel`` (a kernel cell within reach: the tube of
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .fused_derivatives import _named_copy
@@ -321,11 +323,12 @@ DENSE_MIN_FRACTION_INV = 8
 def _or_shifted(out: np.ndarray, m: np.ndarray, shape: tuple, d: int, s: int, periodic: bool) -> None:
     """``out |= m`` shifted by ``s`` cells each way along axis ``d`` (flat C-order arrays of the grid;
     periodic: wrapped, else cut at the edge). Every axis but the last is the middle axis of a 3-D view
-    with contiguous inner blocks. The last axis is shifted as the flat array (contiguous) and the
-    columns within ``s`` of either end, where the flat shift crosses into the next line, are redone."""
+    with contiguous inner blocks. The last axis (when ``2 s <= n``) is shifted as the flat array
+    (contiguous), and the ``s`` columns at either end, where that shift reads the neighbouring line,
+    are set again from their own line."""
     n = shape[d]
-    inner = int(np.prod(shape[d + 1:], dtype=np.int64))
-    if inner > 1:
+    inner = math.prod(shape[d + 1:])
+    if inner > 1 or 2 * s > n:
         m3 = m.reshape(-1, n, inner)
         o3 = out.reshape(-1, n, inner)
         o3[:, s:, :] |= m3[:, :n - s, :]
@@ -334,19 +337,17 @@ def _or_shifted(out: np.ndarray, m: np.ndarray, shape: tuple, d: int, s: int, pe
             o3[:, :s, :] |= m3[:, n - s:, :]
             o3[:, n - s:, :] |= m3[:, :s, :]
         return
-    t = np.zeros_like(m)
+    t = np.empty_like(m)
     t[s:] = m[:-s]
+    t[:s] = False
     t[:-s] |= m[s:]
     t2 = t.reshape(-1, n)
     m2 = m.reshape(-1, n)
-    for x in sorted(set(range(s)) | set(range(n - s, n))):  # the columns the flat shift got wrong
-        col = np.zeros(t2.shape[0], dtype=bool)
-        for j in (x - s, x + s):
-            if 0 <= j < n:
-                col |= m2[:, j]
-            elif periodic:
-                col |= m2[:, j % n]
-        t2[:, x] = col
+    t2[:, :s] = m2[:, s:2 * s]  # x < s: only x + s is on the line (x - s only when periodic)
+    t2[:, n - s:] = m2[:, n - 2 * s:n - s]  # x >= n - s: only x - s
+    if periodic:
+        t2[:, :s] |= m2[:, n - s:]
+        t2[:, n - s:] |= m2[:, :s]
     out |= t
 
 

@@ -31,8 +31,6 @@ import math
 
 import numpy as np
 
-from .fused_derivatives import _named_copy
-
 try:
     import numba as nb
     from numba import prange
@@ -183,11 +181,22 @@ def _dilate_threaded_py(cells, shape, strides, periodic, radius, mark, values, l
     return out
 
 
-def _any_at_least_py(cells, shape, strides, periodic, radius, a, floor, out):
-    """Write to ``out`` the cells ``c = cells[t]`` with ``a[x] >= floor[t]`` for some ``x`` in the
-    cross around ``c`` (``c`` included); return how many."""
+def _neighbour_py(c, i, o, n, st, periodic):
+    """The cell ``o`` steps from flat cell ``c`` (index ``i`` on an axis of length ``n``, stride ``st``)
+    along that axis: wrapped on a periodic axis (any ``o``, even past the axis length), -1 past the
+    edge of another."""
+    j = i + o
+    if j < 0 or j >= n:
+        if not periodic:
+            return -1
+        j %= n
+    return c + (j - i) * st
+
+
+def _any_at_least_py(cells, shape, strides, periodic, radius, a, floor, hits):
+    """Set ``hits[t]``: ``a[x] >= floor[t]`` for some ``x`` in the cross around ``c = cells[t]``
+    (``c`` included)."""
     ndim = shape.size
-    k = 0
     for t in range(cells.size):
         c = cells[t]
         least = floor[t]
@@ -199,23 +208,15 @@ def _any_at_least_py(cells, shape, strides, periodic, radius, a, floor, out):
             q = rem // n
             i = rem - q * n
             rem = q
-            st = strides[d]
             for o in range(-radius, radius + 1):
-                j = i + o
                 if o == 0:
                     continue
-                if j < 0 or j >= n:
-                    if not periodic[d]:
-                        continue
-                    j %= n  # any radius, even one past the axis length
-                if a[c + (j - i) * st] >= least:
+                x = _neighbour(c, i, o, n, strides[d], periodic[d])
+                if x >= 0 and a[x] >= least:
                     hit = True
                     break
             d -= 1
-        if hit:
-            out[k] = c
-            k += 1
-    return k
+        hits[t] = hit
 
 
 def _mark_lowered_py(cells, flags, lowered_bits, last_low, stamp):
@@ -235,58 +236,6 @@ def _mark_evaluated_py(cells, flags, evaluated_bit, stale_bit, last_eval, stamp)
         last_eval[c] = stamp
 
 
-def _lowered_since_py(c, shape, strides, periodic, radius, last_eval, last_low):
-    """Whether a cell of the cross of ``radius`` around ``c`` (``c`` included) was lowered in this epoch at
-    or after ``c``'s last evaluation in it (stamps: 0 = none in this epoch, so any lowering in the epoch
-    counts for a cell last evaluated before it)."""
-    ev = last_eval[c]
-    lo = last_low[c]
-    if lo != 0 and lo >= ev:
-        return True
-    ndim = shape.size
-    rem = c
-    for d in range(ndim - 1, -1, -1):
-        n = shape[d]
-        q = rem // n
-        i = rem - q * n
-        rem = q
-        st = strides[d]
-        for o in range(-radius, radius + 1):
-            j = i + o
-            if o == 0:
-                continue
-            if j < 0 or j >= n:
-                if not periodic[d]:
-                    continue
-                j %= n  # any radius, even one past the axis length
-            lo = last_low[c + (j - i) * st]
-            if lo != 0 and lo >= ev:
-                return True
-    return False
-
-
-def _stale_mask_py(cells, shape, strides, periodic, radius, flags, evaluated_bit, stale_bit, last_eval, last_low,
-                   out):
-    """``out[t]``: cell ``cells[t]`` was never evaluated, or is stale from an earlier epoch (``stale_bit``),
-    or a cell of its cross was lowered in this epoch at or after its last evaluation."""
-    for t in prange(cells.size):
-        c = cells[t]
-        f = flags[c]
-        if (f & evaluated_bit) == 0 or (f & stale_bit) != 0:
-            out[t] = True
-        else:
-            out[t] = _lowered_since(c, shape, strides, periodic, radius, last_eval, last_low)
-
-
-def _fold_epoch_py(cells, shape, strides, periodic, radius, flags, stale_bit, last_eval, last_low):
-    """Set ``stale_bit`` on those of ``cells`` (the cross dilation of the epoch's lowered cells) that a
-    lowering of this epoch made stale; the caller then clears the epoch's stamps."""
-    for t in prange(cells.size):
-        c = cells[t]
-        if _lowered_since(c, shape, strides, periodic, radius, last_eval, last_low):
-            flags[c] |= stale_bit
-
-
 #: below this many input cells the serial build is used (thread start-up is not amortised)
 PARALLEL_MIN_CELLS = 50_000
 
@@ -295,22 +244,15 @@ if nb is not None:
     _keep = nb.njit(cache=True, inline="always")(_keep_py)
     _dilate = nb.njit(cache=True)(_dilate_py)
     _dilate_threaded = nb.njit(cache=True, parallel=True)(_dilate_threaded_py)
+    _neighbour = nb.njit(cache=True, inline="always")(_neighbour_py)
     _any_at_least = nb.njit(cache=True)(_any_at_least_py)
     _mark_lowered = nb.njit(cache=True)(_mark_lowered_py)
     _mark_evaluated = nb.njit(cache=True)(_mark_evaluated_py)
-    _lowered_since = nb.njit(cache=True, inline="always")(_lowered_since_py)
-    _stale_mask = nb.njit(cache=True)(_stale_mask_py)
-    # their own names: numba's cache is keyed by the function's name, not by parallel=
-    _stale_mask_threaded = nb.njit(cache=True, parallel=True)(_named_copy(_stale_mask_py, "_stale_mask_py_threaded"))
-    _fold_epoch = nb.njit(cache=True)(_fold_epoch_py)
-    _fold_epoch_threaded = nb.njit(cache=True, parallel=True)(_named_copy(_fold_epoch_py, "_fold_epoch_py_threaded"))
 else:  # pragma: no cover
+    _neighbour = _neighbour_py
     _any_at_least = _any_at_least_py
     _mark_lowered = _mark_lowered_py
     _mark_evaluated = _mark_evaluated_py
-    _lowered_since = _lowered_since_py
-    _stale_mask = _stale_mask_threaded = _stale_mask_py
-    _fold_epoch = _fold_epoch_threaded = _fold_epoch_py
     _mark_cross = _mark_cross_py
     _keep = _keep_py
     _dilate = _dilate_py
@@ -399,12 +341,17 @@ def dilate_in_band(grid, radius: int, cells: np.ndarray, values: np.ndarray, lo:
     return _run(grid, radius, cells, mark, values.reshape(-1), lo, hi, True)
 
 
+def _cross_hits(grid, radius: int, cells, a: np.ndarray, floor: np.ndarray) -> np.ndarray:
+    """Mask over ``cells``: ``a >= floor`` (per cell) somewhere in the cell's cross of ``radius``."""
+    hits = np.empty(cells.size, dtype=np.bool_)
+    _any_at_least(cells, np.asarray(grid.shape, dtype=np.int64), grid.strides,
+                  np.asarray(grid.periodic, dtype=np.bool_), int(radius), a, floor, hits)
+    return hits
+
+
 def _any_in_cross_at_least(grid, radius: int, cells, a: np.ndarray, floor: np.ndarray) -> np.ndarray:
     cells = np.ascontiguousarray(cells, dtype=np.int64)
-    out = np.empty(cells.size, dtype=np.int64)
-    k = _any_at_least(cells, np.asarray(grid.shape, dtype=np.int64), grid.strides,
-                      np.asarray(grid.periodic, dtype=np.bool_), int(radius), a, floor, out)
-    return out[:k].copy()
+    return cells[_cross_hits(grid, radius, cells, a, floor)]
 
 
 def stale_cells(grid, radius: int, cells: np.ndarray, last_change: np.ndarray, last_eval: np.ndarray) -> np.ndarray:
@@ -448,7 +395,6 @@ class CellFlags:
         self.last_eval = np.zeros(grid.size, dtype=np.uint8)
         self.last_low = np.zeros(grid.size, dtype=np.uint8)
         self.stamp = 0  # the current iteration within the epoch (0: none yet)
-        self._args = (np.asarray(grid.shape, dtype=np.int64), grid.strides, np.asarray(grid.periodic, dtype=np.bool_))
 
     def evaluated(self, cells: np.ndarray) -> None:
         """An iteration starts: ``cells`` were evaluated (their stencils read nothing lowered since)."""
@@ -470,8 +416,7 @@ class CellFlags:
         low = np.flatnonzero(self.flags & EPOCH_LOWERED)
         if low.size:
             near = dilate(self.grid, self.radius, low)
-            kernel = _fold_epoch_threaded if near.size >= PARALLEL_MIN_CELLS else _fold_epoch
-            kernel(near, *self._args, self.radius, self.flags, STALE, self.last_eval, self.last_low)
+            self.flags[near[self._lowered_since(near)]] |= np.uint8(STALE)
             self.flags[low] &= np.uint8(255 ^ EPOCH_LOWERED)
             self.last_low[low] = 0
         self.last_eval.fill(0)
@@ -487,12 +432,20 @@ class CellFlags:
         self.flags[cells] &= np.uint8(255 ^ LOWERED)
         return cells
 
+    def _lowered_since(self, cells: np.ndarray) -> np.ndarray:
+        """Mask over ``cells``: a cell of the cell's cross (itself included) was lowered in this epoch at
+        or after the cell's last evaluation in it. With stamps counted from 1 and 0 for none in this
+        epoch, that is a lowering stamp of at least ``max(last evaluation, 1)``: any lowering of the
+        epoch counts for a cell last evaluated before it."""
+        return _cross_hits(self.grid, self.radius, cells, self.last_low, np.maximum(self.last_eval[cells], 1))
+
     def stale(self, cells: np.ndarray) -> np.ndarray:
         """Those of ``cells`` never evaluated or stale."""
         cells = np.ascontiguousarray(cells, dtype=np.int64)
-        out = np.empty(cells.size, dtype=np.bool_)
-        kernel = _stale_mask_threaded if cells.size >= PARALLEL_MIN_CELLS else _stale_mask
-        kernel(cells, *self._args, self.radius, self.flags, EVALUATED, STALE, self.last_eval, self.last_low, out)
+        f = self.flags[cells]
+        out = ((f & EVALUATED) == 0) | ((f & STALE) != 0)
+        rest = np.flatnonzero(~out)
+        out[rest[self._lowered_since(cells[rest])]] = True
         return cells[out]
 
 

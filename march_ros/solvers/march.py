@@ -36,10 +36,12 @@ step comes from the CFL bound of Q_k alone (``time_step: local``: each cell's ow
 bound). Every per-iteration cost is in the number of cells of Q_k (the kernel count
 is kept incrementally; the grid-sized passes are the byte scan of the dilation
 mark, or for a set of 1/8 of the grid or more the dense dilation, one scan of the
-per-cell flags per check, and one scan of the grid for the sweep). The bookkeeping is three bytes per
-cell (:class:`~march_ros.dilation.CellFlags`: flags for evaluated, stale, lowered since the last check,
-and one-byte stamps of the last evaluation and lowering within an epoch of iterations) besides the
-values and the dilation's byte mark; an iteration writes one stamp per evaluated and lowered cell.
+per-cell flags per check and per epoch of 255 iterations, and one scan of the grid
+for the sweep). The bookkeeping is three bytes per cell
+(:class:`~march_ros.dilation.CellFlags`: flags for evaluated, stale, lowered since
+the last check, and one-byte stamps of the last evaluation and lowering within an
+epoch of iterations) besides the values and the dilation's byte mark; an iteration
+writes one stamp per evaluated and lowered cell.
 """
 from __future__ import annotations
 

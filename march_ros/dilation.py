@@ -67,12 +67,9 @@ def _mark_cross_py(c, shape, strides, periodic, radius, mark, found, count):
             if mark[c + (n - 1) * st] & 2:
                 start = radius
         for o in range(start, radius + 1):
-            j = i + o
-            if j < 0 or j >= n:
-                if not periodic[d]:
-                    continue
-                j %= n  # any radius, even one past the axis length
-            cc = c + (j - i) * st
+            cc = _neighbour(c, i, o, n, st, periodic[d])
+            if cc < 0:
+                continue
             if listing and not mark[cc] & 1:
                 found[count] = cc
                 count += 1
@@ -280,8 +277,7 @@ def _or_shifted(out: np.ndarray, m: np.ndarray, shape: tuple, d: int, s: int, pe
             o3[:, n - s:, :] |= m3[:, :s, :]
         return
     t = np.empty_like(m)
-    t[s:] = m[:-s]
-    t[:s] = False
+    t[s:] = m[:-s]  # t[:s] is in the first line's end columns, set below
     t[:-s] |= m[s:]
     t2 = t.reshape(-1, n)
     m2 = m.reshape(-1, n)

@@ -731,12 +731,16 @@ def fused_coordinates(cells, grid) -> np.ndarray:
     return x
 
 
-def threaded_build(m: int) -> bool:
-    """Whether a call on ``m`` cells runs the threaded build (else the serial one). The generic
-    kernel's two builds agree to a few ulps, not bitwise (``fastmath``); the WENO5/LLF kernel's agree
-    bitwise. Each computes a cell's values from its stencil and dynamics alone, whatever the other
-    cells of the call (``test/engine/test_incremental_certificate.py``)."""
-    return m >= PARALLEL_MIN_CELLS
+def threaded_build(m: int, weno5_llf_arrays: bool = False) -> bool:
+    """Whether a call on ``m`` cells runs the threaded build (else the serial one): from
+    ``PARALLEL_MIN_CELLS``, or from ``WENO5_LLF_PARALLEL_MIN_CELLS`` for the WENO5/LLF kernel reading
+    the table or per-call arrays (``weno5_llf_arrays``; with the compiled cell function,
+    :meth:`~march_ros.hamiltonian.HamiltonianEvaluator.evaluate` picks the build, and its chunk size, by
+    ``PARALLEL_MIN_CELLS``). The generic kernel's two builds agree to a few ulps, not bitwise
+    (``fastmath``); the WENO5/LLF kernel's agree bitwise. Each computes a cell's values from its
+    stencil and dynamics alone, whatever the other cells of the call
+    (``test/engine/test_incremental_certificate.py``)."""
+    return m >= (WENO5_LLF_PARALLEL_MIN_CELLS if weno5_llf_arrays else PARALLEL_MIN_CELLS)
 
 
 def fused_hamiltonian(values, cells, grid, scheme_name, radius, boundary, f, g, ulo, uhi, k, dlo, dhi,
@@ -746,16 +750,13 @@ def fused_hamiltonian(values, cells, grid, scheme_name, radius, boundary, f, g, 
     or, with ``table``, from grid-wide ``f (n,N)``, ``g (n,m,N)``, ``k (n,d,N)`` read at the cells, or,
     with ``cell = (number, parameters)`` (:func:`march_ros.cell_dynamics.compiled_dynamics`), from the
     system's compiled cell function at the cells (per-cell arrays made here; ``f``, ``g``, ``k`` are not
-    read, None is fine). ``threaded``: which build runs (None: :func:`threaded_build` of the number of cells;
-    for the WENO5 ``llf`` kernel with the table or per-call arrays, ``WENO5_LLF_PARALLEL_MIN_CELLS``).
+    read, None is fine). ``threaded``: which build runs (None: :func:`threaded_build` of the number of cells).
     ``arrays``: :func:`grid_arrays` of ``grid`` (None: made here)."""
     m = cells.size
-    if threaded is not None:
-        use_threads = bool(threaded)
-    elif scheme_name == "weno5" and dissipation == "llf" and cell is None:
-        use_threads = m >= WENO5_LLF_PARALLEL_MIN_CELLS
+    if threaded is None:
+        use_threads = threaded_build(m, scheme_name == "weno5" and dissipation == "llf" and cell is None)
     else:
-        use_threads = threaded_build(m)
+        use_threads = bool(threaded)
     shape, strides, periodic, h, lo = grid_arrays(grid) if arrays is None else arrays
     if cell is not None:
         from .cell_dynamics import cell_arrays

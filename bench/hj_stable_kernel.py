@@ -187,22 +187,19 @@ def main() -> None:
         load0 = os.getloadavg()[0]
         v0 = problem.initial_values()
         warm_up(problem, [e for e in engines if e != "hj"])
-        res = {}
         ours = [e for e in engines if e != "hj"]
         runs = {e: [] for e in ours}
-        before = (args.ours_rounds + 1) // 2  # our rounds before hj; the rest after it
-        for k in range(args.ours_rounds if "hj" not in engines else before):
+        # our rounds before hj's run (rounded up), the rest after it
+        before = (args.ours_rounds + 1) // 2 if "hj" in engines else args.ours_rounds
+        hj_run = None
+        for k in range(args.ours_rounds):
+            if k == before:
+                hj_run = run_hj(problem, v0, args)
             for e in ours:
                 runs[e].append(run_ours(problem, v0, e))
-        for e in engines:
-            if e == "hj":
-                res[e] = run_hj(problem, v0, args)
-                for k in range(args.ours_rounds - before):
-                    for o in ours:
-                        runs[o].append(run_ours(problem, v0, o))
-        for e in ours:
-            res[e] = median_run(runs[e])
-        res = {e: res[e] for e in engines}
+        if "hj" in engines and hj_run is None:  # one round only, or none after hj's
+            hj_run = run_hj(problem, v0, args)
+        res = {e: (hj_run if e == "hj" else median_run(runs[e])) for e in engines}
         kernels.update({f"{start}_{e}": r["kernel"] for e, r in res.items()})
         ious = {}
         names = list(res)

@@ -233,8 +233,18 @@ def _mark_evaluated_py(cells, flags, evaluated_bit, stale_bit, last_eval, stamp)
         last_eval[c] = stamp
 
 
-#: below this many input cells the serial build is used (thread start-up is not amortised)
+#: from this many input cells the threaded build is used whatever the span it scans
 PARALLEL_MIN_CELLS = 50_000
+
+#: from this many input cells the threaded build is used when the span it scans is short:
+#: :func:`_threaded_pays`
+SPAN_PARALLEL_MIN_CELLS = 4_096
+
+#: the threaded build's scan of the marked span is taken for a set of ``n`` cells whose span holds at
+#: most this many bytes per cell of its crosses (``n (2 r ndim + 1)``). Measured on the 2-core
+#: machine: the scan costs about 1 ns a byte, the serial build 7-40 ns per cell of a cross (4-D to
+#: 6-D, its sort included)
+_SPAN_BYTES_PER_CROSS_CELL = 8
 
 if nb is not None:
     _mark_cross = nb.njit(cache=True, inline="always")(_mark_cross_py)
@@ -308,6 +318,23 @@ def _dense_cross(grid, radius: int, cells, mark, values, lo, hi, use_band) -> np
     return np.flatnonzero(out)
 
 
+def _threaded_pays(grid, radius: int, cells: np.ndarray) -> bool:
+    """Whether the threaded build dilates ``cells`` faster: a large set (``PARALLEL_MIN_CELLS``), or
+    one of ``SPAN_PARALLEL_MIN_CELLS`` whose marked span is short. The span is bounded by that of
+    the cells widened by the longest step of a cross (``radius`` strides; a periodic axis's wrap is
+    up to its length), so a thin slab of a 6-D grid, whose span holds two whole strides of the
+    first axis, stays serial. Both builds give the same list."""
+    n = cells.size
+    if n >= PARALLEL_MIN_CELLS:
+        return True
+    if n < SPAN_PARALLEL_MIN_CELLS:
+        return False
+    reach = max((int(m) - 1 if p else radius) * int(st)
+                for m, p, st in zip(grid.shape, grid.periodic, grid.strides))
+    span = int(cells.max()) - int(cells.min()) + 2 * reach + 1
+    return span <= _SPAN_BYTES_PER_CROSS_CELL * n * (2 * radius * len(grid.shape) + 1)
+
+
 def _run(grid, radius: int, cells, mark, values, lo, hi, use_band) -> np.ndarray:
     cells = np.ascontiguousarray(cells, dtype=np.int64)
     if cells.size == 0:
@@ -317,7 +344,7 @@ def _run(grid, radius: int, cells, mark, values, lo, hi, use_band) -> np.ndarray
     if cells.size * DENSE_MIN_FRACTION_INV >= grid.size:
         return _dense_cross(grid, radius, cells, mark, values, lo, hi, use_band)
     vals = values if values is not None else np.zeros(1)
-    kernel = _dilate_threaded if cells.size >= PARALLEL_MIN_CELLS else _dilate
+    kernel = _dilate_threaded if _threaded_pays(grid, radius, cells) else _dilate
     return kernel(cells, np.asarray(grid.shape, dtype=np.int64), grid.strides,
                   np.asarray(grid.periodic, dtype=np.bool_), int(radius), mark.view(np.uint8), vals, float(lo),
                   float(hi), bool(use_band))

@@ -84,7 +84,10 @@ def test_threaded_dilation_matches_serial(use_band, monkeypatch):
     """Above PARALLEL_MIN_CELLS the threaded build runs: same sorted cells, mark left clear."""
     from march_ros import dilation
 
-    monkeypatch.setattr(dilation, "DENSE_MIN_FRACTION_INV", 10 ** 9)  # keep this set on the sparse build
+    monkeypatch.setattr(dilation, "DENSE_MIN_FRACTION_INV", 1)  # the sparse build unless the set is the whole grid
+    ran = []
+    threaded = dilation._dilate_threaded
+    monkeypatch.setattr(dilation, "_dilate_threaded", lambda *a: ran.append(1) or threaded(*a))
     grid = Grid(lo=[0.0] * 4, hi=[1.0] * 4, shape=(23, 17, 25, 19), periodic=(False, False, True, False))
     rng = np.random.default_rng(7)
     cells = np.unique(rng.integers(0, grid.size, size=3 * dilation.PARALLEL_MIN_CELLS))
@@ -100,6 +103,30 @@ def test_threaded_dilation_matches_serial(use_band, monkeypatch):
         ref = brute_force(grid.shape, grid.periodic, 3, cells)
     np.testing.assert_array_equal(got, ref)
     assert not mark.any()
+    assert ran == [1], "the threaded build must have run"
+
+
+def test_threaded_build_takes_sets_of_a_short_span(monkeypatch):
+    """From SPAN_PARALLEL_MIN_CELLS cells the threaded build runs when the span it scans is short: a
+    compact 4-D slab does (and gives the brute-force list), a thin slab of a 6-D grid (whose span
+    holds two strides of the first axis) and a scattered 4-D set stay serial."""
+    from march_ros import dilation
+
+    monkeypatch.setattr(dilation, "DENSE_MIN_FRACTION_INV", 1)  # the sparse builds
+    calls = []
+    for name in ("_dilate", "_dilate_threaded"):
+        build = getattr(dilation, name)
+        monkeypatch.setattr(dilation, name, lambda *a, _b=build, _n=name: calls.append(_n) or _b(*a))
+    grid4 = Grid(lo=[0.0] * 4, hi=[1.0] * 4, shape=(31, 25, 41, 25), periodic=(False, False, True, False))
+    slab = np.arange(grid4.size // 3, grid4.size // 3 + dilation.SPAN_PARALLEL_MIN_CELLS)
+    np.testing.assert_array_equal(dilate(grid4, 1, slab), brute_force(grid4.shape, grid4.periodic, 1, slab))
+    assert calls == ["_dilate_threaded"]
+    assert not dilation._threaded_pays(grid4, 1, slab[:-1])  # below SPAN_PARALLEL_MIN_CELLS
+    scattered = np.unique(np.random.default_rng(3).integers(0, grid4.size, size=2 * slab.size))
+    assert not dilation._threaded_pays(grid4, 1, scattered)
+    grid6 = Grid(lo=[0.0] * 6, hi=[1.0] * 6, shape=(21,) * 6, periodic=(False,) * 4 + (True, False))
+    assert not dilation._threaded_pays(grid6, 1, np.arange(10**6, 10**6 + 40_000))
+    assert dilation._threaded_pays(grid6, 1, np.arange(10**6, 10**6 + dilation.PARALLEL_MIN_CELLS))
 
 
 @pytest.mark.parametrize("shape,periodic", [((6, 5, 7, 4), (False, False, True, True)), ((3, 9), (True, False)),

@@ -11,6 +11,13 @@ when that fits in ``max_bytes`` (see :meth:`fits`). A grid of at most
 system's ``f``, ``g``, ``k`` instead of one per iteration (a warm-started march on
 101x101x64 spent 0.3 s in about 300 small fills). The values are the same either
 way: the systems' ``f``, ``g``, ``k`` are elementwise in the states.
+
+A table made ``with_llf_rates`` also keeps, per cell, what the WENO5 ``llf`` kernel derives from
+``f``, ``g``, ``k`` alone: the local Lax-Friedrichs coefficients ``alpha_i`` (the largest speed along
+each axis over the control and disturbance box) and the CFL rate ``sum_i alpha_i / h_i``, computed
+when the cell's dynamics are, with the kernel's arithmetic (the same bits). The kernel then reads
+``n + 1`` numbers per cell in place of ``n (1 + 2 m + 2 d)`` multiply-adds and ``n`` divisions; the
+table grows by ``8 (n + 1)`` bytes per cell (:meth:`DynamicsTable.nbytes`).
 """
 from __future__ import annotations
 
@@ -65,10 +72,18 @@ def _unknown_py(cells, known, out):
 _unknown = nb.njit(cache=True)(_unknown_py) if nb is not None else None
 
 
-class DynamicsTable:
-    """Grid-sized ``f (n, N)``, ``g (n, m, N)``, ``k (n, d, N)``, filled cell by cell on first use."""
+def _bounds(dynamics: ControlAffineDynamics) -> tuple[np.ndarray, ...]:
+    """The control and disturbance bounds as the kernels take them (float64, at least 1-D)."""
+    return tuple(np.atleast_1d(np.asarray(b, dtype=np.float64)) for b in
+                 (dynamics.control_lo, dynamics.control_hi, dynamics.disturbance_lo, dynamics.disturbance_hi))
 
-    def __init__(self, grid: Grid, dynamics: ControlAffineDynamics):
+
+class DynamicsTable:
+    """Grid-sized ``f (n, N)``, ``g (n, m, N)``, ``k (n, d, N)``, filled cell by cell on first use;
+    ``with_llf_rates``: also ``alpha (n, N)`` and ``rate (N,)``, the WENO5 ``llf`` kernel's local LF
+    coefficients and CFL rates for the bounds the dynamics had when the table was made."""
+
+    def __init__(self, grid: Grid, dynamics: ControlAffineDynamics, with_llf_rates: bool = False):
         n, nu, nd = dynamics.state_dim, dynamics.control_dim, dynamics.disturbance_dim
         self.grid = grid
         self.dynamics = dynamics
@@ -78,17 +93,43 @@ class DynamicsTable:
         self.known = np.zeros(grid.size, dtype=bool)
         #: cells whose dynamics were computed so far
         self.computed = 0
+        self.alpha = np.empty((n, grid.size)) if with_llf_rates else None
+        self.rate = np.empty(grid.size) if with_llf_rates else None
+        self._rate_bounds = _bounds(dynamics) if with_llf_rates else None
+        self._spacing = np.ascontiguousarray(grid.spacing, dtype=np.float64)
 
     @staticmethod
-    def nbytes(grid: Grid, dynamics: ControlAffineDynamics) -> int:
+    def nbytes(grid: Grid, dynamics: ControlAffineDynamics, with_llf_rates: bool = False) -> int:
         """Memory the table of ``dynamics`` on ``grid`` takes."""
         n = dynamics.state_dim
-        return int(grid.size) * (8 * n * (1 + dynamics.control_dim + dynamics.disturbance_dim) + 1)
+        per_cell = 8 * n * (1 + dynamics.control_dim + dynamics.disturbance_dim) + 1
+        return int(grid.size) * (per_cell + (8 * (n + 1) if with_llf_rates else 0))
 
     @classmethod
-    def fits(cls, grid: Grid, dynamics: ControlAffineDynamics, max_bytes: int = DEFAULT_MAX_BYTES) -> bool:
+    def fits(cls, grid: Grid, dynamics: ControlAffineDynamics, max_bytes: int = DEFAULT_MAX_BYTES,
+             with_llf_rates: bool = False) -> bool:
         """Whether the table is at most ``max_bytes``."""
-        return cls.nbytes(grid, dynamics) <= max_bytes
+        return cls.nbytes(grid, dynamics, with_llf_rates) <= max_bytes
+
+    def llf_rates(self, ulo: np.ndarray, uhi: np.ndarray, dlo: np.ndarray,
+                  dhi: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """``(alpha, rate)`` when the table keeps them and they are those of these bounds (the ones
+        the kernel is given), else None: the kernel then computes them itself."""
+        if self._rate_bounds is None:
+            return None
+        for kept, given in zip(self._rate_bounds, (ulo, uhi, dlo, dhi)):
+            if kept.shape != np.shape(given) or not np.array_equal(kept, given):
+                return None
+        return self.alpha, self.rate
+
+    def _fill_rates(self, cells: np.ndarray) -> None:
+        if self.alpha is None:
+            return
+        from . import fused_derivatives as fused
+
+        ulo, uhi, dlo, dhi = self._rate_bounds
+        fused.fill_llf_rates(cells, self.f, self.g, self.k, ulo, uhi, dlo, dhi, self._spacing, self.alpha,
+                             self.rate)
 
     def ensure(self, cells: np.ndarray, coordinates) -> None:
         """Compute the dynamics of those ``cells`` not seen before; ``coordinates(cells) -> (n, M)``."""
@@ -104,6 +145,7 @@ class DynamicsTable:
         if self.computed == 0 and self.known.size <= FILL_ALL_CELLS:  # the whole table, written in place
             every = np.arange(self.known.size, dtype=np.int64)
             dynamics_arrays(self.dynamics, list(coordinates(every)), every.size, out=(self.f, self.g, self.k))
+            self._fill_rates(every)
             self.known[:] = True
             self.computed = int(self.known.size)
             return
@@ -111,5 +153,6 @@ class DynamicsTable:
         self.f[:, new] = f
         self.g[:, :, new] = g
         self.k[:, :, new] = k
+        self._fill_rates(new)
         self.known[new] = True
         self.computed += int(new.size)

@@ -583,9 +583,13 @@ if AVAILABLE:
                     buf[o, j] = s[o]
 
     @nb.njit(cache=True, fastmath=True, error_model="numpy")
-    def _llf_block(t0, nc, dyn_index, pbar, jump, f, g, ulo, uhi, k, dlo, dhi, h, ham, rate):
+    def _llf_block(t0, nc, dyn_index, pbar, jump, f, g, ulo, uhi, k, dlo, dhi, h, ham, rate, alpha_t, rate_t,
+                   stored):
         """H(x, p_bar) + local LF dissipation and the CFL rate of cells[t0:t0 + nc] from the columns
-        of pbar, jump (ndim, _WB): the arithmetic of the ``dissipation != 0`` path of _hamiltonian_py."""
+        of pbar, jump (ndim, _WB): the arithmetic of the ``dissipation != 0`` path of _hamiltonian_py.
+        ``stored``: each cell's coefficients alpha and CFL rate are read from column ``dyn_index[t]`` of
+        ``alpha_t (ndim, N)`` and ``rate_t (N)`` (:func:`_llf_rates`: the same arithmetic, the same bits)
+        instead of computed from f, g, k."""
         ndim = h.size
         nu = ulo.size
         nd = dlo.size
@@ -609,6 +613,37 @@ if AVAILABLE:
                 for d in range(ndim):
                     cj += pb[d] * k[d, j, ti]
                 hv += min(cj * dlo[j], cj * dhi[j])
+            if stored:
+                for d in range(ndim):
+                    hv += alpha_t[d, ti] * jump[d, jc]
+                rt = rate_t[ti]
+            else:
+                for d in range(ndim):
+                    centre = f[d, ti]
+                    radius_ = 0.0
+                    for j in range(nu):
+                        centre += g[d, j, ti] * 0.5 * (ulo[j] + uhi[j])
+                        radius_ += abs(g[d, j, ti]) * 0.5 * (uhi[j] - ulo[j])
+                    for j in range(nd):
+                        centre += k[d, j, ti] * 0.5 * (dlo[j] + dhi[j])
+                        radius_ += abs(k[d, j, ti]) * 0.5 * (dhi[j] - dlo[j])
+                    alpha = abs(centre) + radius_
+                    hv += alpha * jump[d, jc]
+                    rt += alpha / h[d]
+            ham[t] = hv
+            rate[t] = rt
+
+    @nb.njit(cache=True, fastmath=True, error_model="numpy")
+    def _llf_rates(cells, f, g, ulo, uhi, k, dlo, dhi, h, alpha_t, rate_t):
+        """The local LF coefficients ``alpha_t[:, c]`` and CFL rates ``rate_t[c]`` of the table columns
+        ``c`` in ``cells``: the arithmetic of :func:`_llf_block` in the same order (its ``stored``
+        branch reads these, bit for bit what it would compute)."""
+        ndim = h.size
+        nu = ulo.size
+        nd = dlo.size
+        for t in range(cells.size):
+            ti = cells[t]
+            rt = 0.0
             for d in range(ndim):
                 centre = f[d, ti]
                 radius_ = 0.0
@@ -619,17 +654,17 @@ if AVAILABLE:
                     centre += k[d, j, ti] * 0.5 * (dlo[j] + dhi[j])
                     radius_ += abs(k[d, j, ti]) * 0.5 * (dhi[j] - dlo[j])
                 alpha = abs(centre) + radius_
-                hv += alpha * jump[d, jc]
+                alpha_t[d, ti] = alpha
                 rt += alpha / h[d]
-            ham[t] = hv
-            rate[t] = rt
+            rate_t[ti] = rt
 
     def _hamiltonian_weno5_llf_py(values, cells, shape, strides, periodic, h, boundary,
-                                  f, g, ulo, uhi, k, dlo, dhi, ham, rate, dyn_index):
+                                  f, g, ulo, uhi, k, dlo, dhi, ham, rate, dyn_index, alpha_t, rate_t, stored):
         """:func:`_hamiltonian_py` for WENO5 with local LF, the same values bit for bit, by blocks of
         _WB cells: the multi-indices (:func:`_next_index`), then per axis the stencils
         (:func:`_gather_block`) and both reconstructions in one loop over the block
-        (:func:`_weno5_pair`, vectorised), then the Hamiltonian (:func:`_llf_block`)."""
+        (:func:`_weno5_pair`, vectorised), then the Hamiltonian (:func:`_llf_block`; ``stored``: with
+        the table's coefficients and rates ``alpha_t``, ``rate_t``)."""
         ndim = shape.size
         m = cells.size
         for blk in nb.prange((m + _WB - 1) // _WB):
@@ -656,7 +691,8 @@ if AVAILABLE:
                                        buf[6, j], hd)
                     pbar[d, j] = 0.5 * (a + b)
                     jump[d, j] = 0.5 * (b - a)
-            _llf_block(t0, nc, dyn_index, pbar, jump, f, g, ulo, uhi, k, dlo, dhi, h, ham, rate)
+            _llf_block(t0, nc, dyn_index, pbar, jump, f, g, ulo, uhi, k, dlo, dhi, h, ham, rate, alpha_t, rate_t,
+                       stored)
 
     def _coordinates_py(cells, shape, strides, lo, h, x):
         """State coordinates of flat cells into x (ndim, M); serial only (cheaper than starting threads)."""
@@ -743,15 +779,25 @@ def threaded_build(m: int, weno5_llf_arrays: bool = False) -> bool:
     return m >= (WENO5_LLF_PARALLEL_MIN_CELLS if weno5_llf_arrays else PARALLEL_MIN_CELLS)
 
 
+def fill_llf_rates(cells, f, g, k, ulo, uhi, dlo, dhi, h, alpha_t, rate_t) -> None:
+    """Write the local LF coefficients ``alpha_t[:, c]`` (``(n, N)``) and CFL rates ``rate_t[c]`` of
+    the dynamics table columns ``c`` in ``cells`` (table ``f``, ``g``, ``k``; control and disturbance
+    bounds; grid spacing ``h``): what the WENO5 ``llf`` kernel would compute at those cells, to the bit."""
+    _llf_rates(np.ascontiguousarray(cells, dtype=np.int64), f, g, ulo, uhi, k, dlo, dhi, h, alpha_t, rate_t)
+
+
 def fused_hamiltonian(values, cells, grid, scheme_name, radius, boundary, f, g, ulo, uhi, k, dlo, dhi,
                       dissipation="upwind", table: bool = False, threaded: bool | None = None, cell=None,
-                      arrays: tuple | None = None):
+                      arrays: tuple | None = None, llf_rates: tuple | None = None):
     """Numerical Hamiltonian and CFL rate at cells, from per-cell ``f (n,M)``, ``g (n,m,M)``, ``k (n,d,M)``
     or, with ``table``, from grid-wide ``f (n,N)``, ``g (n,m,N)``, ``k (n,d,N)`` read at the cells, or,
     with ``cell = (number, parameters)`` (:func:`march_ros.cell_dynamics.compiled_dynamics`), from the
     system's compiled cell function at the cells (per-cell arrays made here; ``f``, ``g``, ``k`` are not
     read, None is fine). ``threaded``: which build runs (None: :func:`threaded_build` of the number of cells).
-    ``arrays``: :func:`grid_arrays` of ``grid`` (None: made here)."""
+    ``arrays``: :func:`grid_arrays` of ``grid`` (None: made here). ``llf_rates``: with ``table``, the
+    table's local LF coefficients ``(n, N)`` and CFL rates ``(N,)`` for these bounds
+    (:meth:`~march_ros.dynamics_table.DynamicsTable.llf_rates`), read by the WENO5 ``llf`` kernel
+    instead of computed (the same bits)."""
     m = cells.size
     if threaded is None:
         use_threads = threaded_build(m, scheme_name == "weno5" and dissipation == "llf" and cell is None)
@@ -769,8 +815,10 @@ def fused_hamiltonian(values, cells, grid, scheme_name, radius, boundary, f, g, 
     rate = np.empty(m)
     if scheme_name == "weno5" and dissipation == "llf":
         kernel = _weno5_llf_parallel if use_threads else _weno5_llf_serial
+        stored = table and llf_rates is not None
+        alpha_t, rate_t = llf_rates if stored else (np.empty((h.size, 0)), np.empty(0))
         kernel(values, cells, shape, strides, periodic, h, BOUNDARY_IDS[boundary], f, g, ulo, uhi, k, dlo, dhi,
-               ham, rate, dyn_index)
+               ham, rate, dyn_index, alpha_t, rate_t, stored)
         return ham, rate
     kernel = _hamiltonian_parallel if use_threads else _hamiltonian_serial
     kernel(values, cells, shape, strides, periodic, h, SCHEME_IDS[scheme_name], radius, BOUNDARY_IDS[boundary],

@@ -274,7 +274,11 @@ class HamiltonianEvaluator:
         (compiled dynamics)."""
         if self._table is None and self.backend == "numba" and not self.compiled_dynamics and DynamicsTable.fits(
                 self.grid, self.dynamics, self._table_bytes):
-            self._table = DynamicsTable(self.grid, self.dynamics)
+            # the WENO5 llf kernel reads each cell's LF coefficients and CFL rate from the table when the
+            # table fits with them as well (dynamics_table)
+            rates = (self.scheme.name == "weno5" and self.dissipation == "llf"
+                     and DynamicsTable.fits(self.grid, self.dynamics, self._table_bytes, with_llf_rates=True))
+            self._table = DynamicsTable(self.grid, self.dynamics, with_llf_rates=rates)
         return self._table
 
     def adopt_table(self, other: "HamiltonianEvaluator") -> None:
@@ -391,12 +395,12 @@ class HamiltonianEvaluator:
             f, g, k = table.f, table.g, table.k
         else:
             f, g, k = dynamics_arrays(self.dynamics, list(fused.fused_coordinates(cells, self.grid)), cells.size)
+        ulo, uhi, dlo, dhi = (np.atleast_1d(np.asarray(b, dtype=float)) for b in
+                              (dyn.control_lo, dyn.control_hi, dyn.disturbance_lo, dyn.disturbance_hi))
         return fused.fused_hamiltonian(
-            values, cells, self.grid, self.scheme.name, self.scheme.radius, self.boundary, f, g,
-            np.atleast_1d(np.asarray(dyn.control_lo, dtype=float)), np.atleast_1d(np.asarray(dyn.control_hi, dtype=float)),
-            k, np.atleast_1d(np.asarray(dyn.disturbance_lo, dtype=float)),
-            np.atleast_1d(np.asarray(dyn.disturbance_hi, dtype=float)), self.dissipation, table is not None,
-            threaded, cell, self._grid_arrays)
+            values, cells, self.grid, self.scheme.name, self.scheme.radius, self.boundary, f, g, ulo, uhi, k, dlo,
+            dhi, self.dissipation, table is not None, threaded, cell, self._grid_arrays,
+            None if table is None else table.llf_rates(ulo, uhi, dlo, dhi))
 
     def evaluate(self, values: np.ndarray, cells: np.ndarray, threaded: bool | None = None) -> Evaluation:
         """Numerical Hamiltonian and CFL rate at flat ``cells`` of the flat ``values``.

@@ -1,5 +1,6 @@
 """The WENO5 + local LF kernel (``_hamiltonian_weno5_llf_py``) gives the serial generic kernel's
-(``_hamiltonian_py``) Hamiltonians and rates bit for bit, in both its builds, at edge and interior
+(``_hamiltonian_py``) Hamiltonians and rates bit for bit, in both its builds, with the LF
+coefficients and CFL rates computed in the kernel or read from a table (``fill_llf_rates``), at edge and interior
 cells, periodic axes, both boundary extrapolations, sorted and unsorted cells. (The generic kernel's
 threaded build is not the reference: under fastmath its rounding can differ from the serial build's.)"""
 import numpy as np
@@ -20,7 +21,8 @@ def _both(values, cells, grid, boundary, f, g, k, ulo, uhi, dlo, dhi, threaded):
         b = fused.BOUNDARY_IDS[boundary]
         if special:
             kern = fused._weno5_llf_parallel if threaded else fused._weno5_llf_serial
-            kern(values, cells, shape, strides, periodic, h, b, f, g, ulo, uhi, k, dlo, dhi, ham, rate, cells)
+            kern(values, cells, shape, strides, periodic, h, b, f, g, ulo, uhi, k, dlo, dhi, ham, rate, cells,
+                 np.empty((4, 0)), np.empty(0), False)
         else:
             kern = fused._hamiltonian_serial
             kern(values, cells, shape, strides, periodic, h, 3, 3, b, f, g, ulo, uhi, k, dlo, dhi, ham, rate, 1,
@@ -47,6 +49,23 @@ def test_weno5_llf_kernel_equals_generic_bitwise(threaded, boundary):
         (h0, r0), (h1, r1) = _both(values, cells, grid, boundary, f, g, k, ulo, uhi, dlo, dhi, threaded)
         assert np.array_equal(h0, h1)
         assert np.array_equal(r0, r1)
+        h2, r2 = _with_table_rates(values, cells, grid, boundary, f, g, k, ulo, uhi, dlo, dhi, threaded)
+        assert np.array_equal(h0, h2)
+        assert np.array_equal(r0, r2)
+
+
+def _with_table_rates(values, cells, grid, boundary, f, g, k, ulo, uhi, dlo, dhi, threaded):
+    """The kernel reading each cell's LF coefficients and CFL rate from table columns written by
+    fill_llf_rates (only the columns of ``cells``: the others hold NaN, which must not be read)."""
+    shape, strides, periodic, h, _ = fused.grid_arrays(grid)
+    alpha_t = np.full((grid.ndim, grid.size), np.nan)
+    rate_t = np.full(grid.size, np.nan)
+    fused.fill_llf_rates(cells, f, g, k, ulo, uhi, dlo, dhi, h, alpha_t, rate_t)
+    ham, rate = np.empty(cells.size), np.empty(cells.size)
+    kern = fused._weno5_llf_parallel if threaded else fused._weno5_llf_serial
+    kern(values, cells, shape, strides, periodic, h, fused.BOUNDARY_IDS[boundary], f, g, ulo, uhi, k, dlo, dhi,
+         ham, rate, cells, alpha_t, rate_t, True)
+    return ham, rate
 
 
 @pytest.mark.parametrize("threaded", [False, True])
@@ -73,7 +92,8 @@ def test_weno5_llf_kernel_per_cell_dynamics_no_disturbance_short_axis(threaded):
             ham, rate = np.empty(m), np.empty(m)
             if special:
                 kern = fused._weno5_llf_parallel if threaded else fused._weno5_llf_serial
-                kern(values, cells, shape, strides, per, h, 0, f, g, ulo, uhi, k, dlo, dhi, ham, rate, dyn)
+                kern(values, cells, shape, strides, per, h, 0, f, g, ulo, uhi, k, dlo, dhi, ham, rate, dyn,
+                     np.empty((3, 0)), np.empty(0), False)
             else:
                 fused._hamiltonian_serial(values, cells, shape, strides, per, h, 3, 3, 0, f, g, ulo, uhi, k, dlo,
                                           dhi, ham, rate, 1, dyn)

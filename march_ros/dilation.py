@@ -269,6 +269,46 @@ else:  # pragma: no cover
 DENSE_MIN_FRACTION_INV = 8
 
 
+def _near_mask_py(kern, shape, periodic, radius, out):
+    """``out[c] = 1`` where a cell with ``kern`` set lies within ``radius`` of ``c`` along some axis
+    (flat C-order uint8 arrays of the grid; ``out`` all-zero on entry). Per axis, each line is swept
+    forward and backward, counting the steps since the last ``kern`` cell (capped past ``radius``),
+    the lines of an axis side by side (the contiguous inner index innermost); a periodic line is
+    swept twice around, the first time only to carry the count across the wrap. The cost is in the
+    grid's cells times the axes, whatever the radius."""
+    ndim = shape.size
+    cap = radius + 1
+    for d in range(ndim):
+        n = shape[d]
+        inner = 1
+        for e in range(d + 1, ndim):
+            inner *= shape[e]
+        outer = 1
+        for e in range(d):
+            outer *= shape[e]
+        laps = 2 if periodic[d] else 1
+        dist = np.empty(inner, dtype=np.int64)
+        for o in range(outer):
+            for direction in range(2):
+                for i in range(inner):
+                    dist[i] = cap
+                for lap in range(laps):
+                    write = lap == laps - 1
+                    for jj in range(n):
+                        j = jj if direction == 0 else n - 1 - jj
+                        base = (o * n + j) * inner
+                        for i in range(inner):
+                            if kern[base + i]:
+                                dist[i] = 0
+                            elif dist[i] < cap:
+                                dist[i] += 1
+                            if write and dist[i] <= radius:
+                                out[base + i] = 1
+
+
+_near_mask = nb.njit(cache=True)(_near_mask_py) if nb is not None else _near_mask_py
+
+
 def _or_shifted(out: np.ndarray, m: np.ndarray, shape: tuple, d: int, s: int, periodic: bool) -> None:
     """``out |= m`` shifted by ``s`` cells each way along axis ``d`` (flat C-order arrays of the grid;
     periodic: wrapped, else cut at the edge). Every axis but the last is the middle axis of a 3-D view
@@ -481,7 +521,12 @@ def near_kernel(grid, radius: int, cells: np.ndarray, values: np.ndarray) -> np.
 
 
 def near_kernel_mask(grid, radius: int, values: np.ndarray) -> np.ndarray:
-    """Flat mask of every cell within the cross of ``radius`` of a kernel cell (``values >= 0``)."""
+    """Flat mask of every cell within the cross of ``radius`` of a kernel cell (``values >= 0``): the
+    dilation of the kernel, by a sweep of each axis's lines (:func:`_near_mask`), whose cost does not
+    grow with ``radius`` (the tube of ``outside_cells``, e.g. 9 cells, is recomputed whenever the
+    kernel changes)."""
     mask = np.zeros(grid.size, dtype=bool)
-    mask[dilate(grid, radius, np.flatnonzero(values.reshape(-1) >= 0))] = True
+    kern = np.ascontiguousarray(values.reshape(-1) >= 0)
+    _near_mask(kern.view(np.uint8), np.asarray(grid.shape, dtype=np.int64), np.asarray(grid.periodic, dtype=np.bool_),
+               int(radius), mask.view(np.uint8))
     return mask

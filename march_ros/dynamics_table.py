@@ -96,6 +96,8 @@ class DynamicsTable:
         self.alpha = np.empty((n, grid.size)) if with_llf_rates else None
         self.rate = np.empty(grid.size) if with_llf_rates else None
         self._rate_bounds = _bounds(dynamics) if with_llf_rates else None
+        #: the bounds as nested tuples of floats: compared at every call (cheaper than four array_equal)
+        self._rate_key = None if self._rate_bounds is None else tuple(b.tolist() for b in self._rate_bounds)
         self._spacing = np.ascontiguousarray(grid.spacing, dtype=np.float64)
 
     @staticmethod
@@ -117,9 +119,8 @@ class DynamicsTable:
         the kernel is given), else None: the kernel then computes them itself."""
         if self._rate_bounds is None:
             return None
-        for kept, given in zip(self._rate_bounds, (ulo, uhi, dlo, dhi)):
-            if kept.shape != np.shape(given) or not np.array_equal(kept, given):
-                return None
+        if self._rate_key != tuple(np.asarray(b, dtype=np.float64).tolist() for b in (ulo, uhi, dlo, dhi)):
+            return None
         return self.alpha, self.rate
 
     def _fill_rates(self, cells: np.ndarray) -> None:

@@ -178,6 +178,25 @@ def test_stale_cells_matches_brute_force(shape, periodic, radius):
     assert 0 < len(want) < cells.size  # both outcomes occur
 
 
+@pytest.mark.parametrize("shape,periodic", [((75, 75), (False, False)), ((13, 9), (True, False)),
+                                            ((6, 11, 7), (False, True, True)), ((5, 4, 9, 6), (True, False, True, False))])
+@pytest.mark.parametrize("radius", [1, 2, 4, 9, 15])  # 9: cruise's outside_cells; 15: past every axis's length
+@pytest.mark.parametrize("density", [0.01, 0.2, 0.7])
+def test_near_kernel_mask_sweeps_give_the_dilation(shape, periodic, radius, density):
+    """The line sweeps of near_kernel_mask give the brute-force cross dilation of the kernel, for
+    sparse and dense kernels, periodic axes and radii past the axis lengths."""
+    from march_ros.dilation import near_kernel_mask
+
+    grid = Grid(lo=[0.0] * len(shape), hi=[1.0] * len(shape), shape=shape, periodic=periodic)
+    rng = np.random.default_rng(radius + int(100 * density))
+    values = np.where(rng.random(grid.size) < density, rng.random(grid.size), -0.5 - rng.random(grid.size))
+    reach = np.zeros(grid.size, dtype=bool)
+    reach[brute_force(shape, periodic, radius, np.flatnonzero(values >= 0))] = True
+    np.testing.assert_array_equal(near_kernel_mask(grid, radius, values), reach)
+    if 0 < (values >= 0).sum():
+        assert reach.sum() > (values >= 0).sum() or reach.all()
+
+
 @pytest.mark.parametrize("shape,periodic", [((7, 9), (False, True)), ((6, 5, 7, 4), (False, False, True, True))])
 @pytest.mark.parametrize("radius", [1, 3, 6])
 def test_near_kernel_matches_brute_force(shape, periodic, radius):

@@ -47,33 +47,37 @@ def local_time_steps(cfl: float, cfl_rate: np.ndarray, max_dt: float | None = No
 
 
 def tvd_rk_update(values: np.ndarray, cells: np.ndarray, rate: Rate, dt, order: int,
-                  first_rate: np.ndarray | None = None) -> int:
+                  first_rate: np.ndarray | None = None, whole_grid: bool = False) -> int:
     """Advance ``values`` (flat, in place) at ``cells`` by one TVD-RK step of ``order``.
 
     ``rate(values, cells)`` returns the time derivative at ``cells``; pass
     ``first_rate`` when the first stage was already evaluated. ``dt`` is a
-    number or one step per cell (local time stepping). Returns the
-    number of Hamiltonians evaluated here.
+    number or one step per cell (local time stepping). ``whole_grid``: ``cells``
+    is ``arange(values.size)`` (the global solver), so the values are read and
+    written whole instead of through the index (the same numbers; an indexed
+    store of every cell of a 75x75 grid took 30 us). Returns the number of
+    Hamiltonians evaluated here.
     """
     if order not in RK_ORDERS:
         raise ValueError(f"rk_order: must be one of {RK_ORDERS}, got {order!r}")
+    at = slice(None) if whole_grid else cells
     count = 0
     if first_rate is None:
         first_rate = rate(values, cells)
         count += cells.size
-    v0 = values[cells]
-    values[cells] = v0 + dt * first_rate
+    v0 = values[at].copy() if whole_grid else values[at]
+    values[at] = v0 + dt * first_rate
     if order == 1:
         return count
     k = rate(values, cells)
     count += cells.size
     if order == 2:
-        values[cells] = 0.5 * v0 + 0.5 * (values[cells] + dt * k)
+        values[at] = 0.5 * v0 + 0.5 * (values[at] + dt * k)
         return count
-    values[cells] = 0.75 * v0 + 0.25 * (values[cells] + dt * k)
+    values[at] = 0.75 * v0 + 0.25 * (values[at] + dt * k)
     k = rate(values, cells)
     count += cells.size
-    values[cells] = v0 / 3.0 + (2.0 / 3.0) * (values[cells] + dt * k)
+    values[at] = v0 / 3.0 + (2.0 / 3.0) * (values[at] + dt * k)
     return count
 
 

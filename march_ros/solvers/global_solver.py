@@ -43,9 +43,9 @@ class GlobalReachability(Solver):
             first = self.rate(v, cells)
             if tube is None:
                 tube = self.kernel_tube(v)
-            moving = int(np.count_nonzero(first[self.region_mask(v, tube)] < -s.tol))
+            moving = self._moving(v, first, tube)
             if moving == 0 and not changed and self.deepen(v) is not None:
-                moving = int(np.count_nonzero(first[self.region_mask(v, tube)] < -s.tol))  # the floor went down
+                moving = self._moving(v, first, tube)  # the floor went down
             if moving == 0 and not changed:  # the values as they are: no judged cell moves
                 st = IterationStats(it, int(cells.size), 0, int(cells.size), int(kernel_mask.sum()), 0.0,
                                     self.now() - ti, check=True)
@@ -53,7 +53,7 @@ class GlobalReachability(Solver):
                 self._report(st, bar)
                 stop = "converged"
                 break
-            count = tvd_rk_update(v, cells, self.rate, step, s.rk_order, first_rate=first) + cells.size
+            count = tvd_rk_update(v, cells, self.rate, step, s.rk_order, first_rate=first, whole_grid=True) + cells.size
             new_kernel = v >= 0
             changed = bool(np.any(new_kernel != kernel_mask))
             kernel_mask = new_kernel
@@ -66,3 +66,9 @@ class GlobalReachability(Solver):
         if not kernel_mask.any():
             stop = "empty_kernel"
         return self._finish(v, stop, stats, t0, bar)
+
+    def _moving(self, v: np.ndarray, first: np.ndarray, tube: np.ndarray | None) -> int:
+        """How many cells of the certified region (:meth:`region_mask`) move faster than ``tol``."""
+        fast = first < -self.settings.tol
+        fast &= self.region_mask(v, tube)
+        return int(np.count_nonzero(fast))

@@ -7,12 +7,12 @@ numerical Hamiltonian (upwind: ``_upwind_hamiltonian``, specialised for one or
 two controls without disturbance in ``_upwind_hamiltonian2``; or local LF). The
 numpy path stays as the reference; tests check the two agree to rounding.
 
-WENO5 with local LF, the setting of the quadcopter configs, has a kernel of its own
-(``_hamiltonian_weno5_llf_py``): blocks of 256 cells, the multi-index stepped from cell to
-cell, the stencils of one axis gathered into a block buffer, and both reconstructions
-(:func:`_weno5_pair`) in one loop the compiler vectorises. Both its builds give the values of
-the generic kernel's serial build bit for bit (test/engine/test_weno5_llf_kernel.py) in about
-0.56x the time.
+WENO5 and the first-order scheme with local LF (WENO5 + LF is the setting of the quadcopter configs)
+have a kernel of their own (``_llf_blocks_py``): blocks of 256 cells, the multi-index stepped from
+cell to cell, the stencils of one axis gathered into a block buffer, and both one-sided derivatives
+(:func:`_weno5_pair`, :func:`_first_pair`) in one loop the compiler vectorises. Both its builds give
+the values of the generic kernel's serial build bit for bit (test/engine/test_llf_block_kernel.py),
+WENO5 in about 0.56x the time.
 
 A cell's ``f``, ``g``, ``k`` come from a grid-wide table or from per-cell arrays (``dyn_index``); the
 per-cell arrays of a system with a compiled cell function are computed from the cells' coordinates by
@@ -510,7 +510,7 @@ if AVAILABLE:
         with this numba: ``x * (1 / hd)``, the terms the two sides share computed once, and fused
         multiply-adds (:func:`_fma`) where that build fuses. Compiled without ``fastmath``, the
         order stays as written, so the function vectorises across cells with the same bits in the
-        serial and the threaded build; test/engine/test_weno5_llf_kernel.py checks it against the
+        serial and the threaded build; test/engine/test_llf_block_kernel.py checks it against the
         generic kernel bit for bit. Each side's candidates are named by the differences they use
         (``phi_012`` from ``q0, q1, q2``), with their smoothness ``s`` plus the regularisation ``eps``
         (``e_012``) and weight ``w``."""
@@ -566,21 +566,32 @@ if AVAILABLE:
         right = _fma(w_321, phi_123, _fma(w_432, phi_234, phi_543 * w_543)) / ((w_432 + w_543) + w_321)
         return left, right
 
-    _WB = 256  # cells per block of the WENO5/LLF kernel
+    _WB = 256  # cells per block of the LF block kernel
 
     @nb.njit(cache=True, fastmath=True, error_model="numpy")
-    def _gather_block(values, cells, t0, nc, idx, d, n, st, periodic, boundary, buf, s):
-        """The 7-point stencils along axis d of cells[t0:t0 + nc] into the columns of buf (7, _WB)."""
+    def _gather_block(values, cells, t0, nc, idx, d, n, st, periodic, boundary, buf, s, r):
+        """The (2 r + 1)-point stencils along axis d of cells[t0:t0 + nc] into the columns of buf
+        (at least 2 r + 1 rows, _WB columns)."""
+        w = 2 * r + 1
         for j in range(nc):
             c = cells[t0 + j]
             i = idx[d, j]
-            if i >= 3 and i < n - 3:
-                for o in range(7):
-                    buf[o, j] = values[c + (o - 3) * st]
+            if i >= r and i < n - r:
+                for o in range(w):
+                    buf[o, j] = values[c + (o - r) * st]
             else:
-                _gather_axis(values, c, i, n, st, periodic, 3, boundary, s)
-                for o in range(7):
+                _gather_axis(values, c, i, n, st, periodic, r, boundary, s)
+                for o in range(w):
                     buf[o, j] = s[o]
+
+    @nb.njit(cache=True, inline="always", error_model="numpy")
+    def _first_pair(v0, v1, v2, hd):
+        """Left and right first-order derivatives from the 3-point stencil v0..v2: what
+        ``_stencil_derivatives`` (scheme 0) compiles to under ``fastmath`` with this numba (the
+        reciprocal of ``hd`` times the difference), written out so that it vectorises across cells
+        with the same bits (test/engine/test_llf_block_kernel.py)."""
+        ih = 1.0 / hd
+        return (v1 - v0) * ih, (v2 - v1) * ih
 
     @nb.njit(cache=True, fastmath=True, error_model="numpy")
     def _llf_block(t0, nc, dyn_index, pbar, jump, f, g, ulo, uhi, k, dlo, dhi, h, ham, rate, alpha_t, rate_t,
@@ -658,13 +669,14 @@ if AVAILABLE:
                 rt += alpha / h[d]
             rate_t[ti] = rt
 
-    def _hamiltonian_weno5_llf_py(values, cells, shape, strides, periodic, h, boundary,
-                                  f, g, ulo, uhi, k, dlo, dhi, ham, rate, dyn_index, alpha_t, rate_t, stored):
-        """:func:`_hamiltonian_py` for WENO5 with local LF, the same values bit for bit, by blocks of
-        _WB cells: the multi-indices (:func:`_next_index`), then per axis the stencils
-        (:func:`_gather_block`) and both reconstructions in one loop over the block
-        (:func:`_weno5_pair`, vectorised), then the Hamiltonian (:func:`_llf_block`; ``stored``: with
-        the table's coefficients and rates ``alpha_t``, ``rate_t``)."""
+    def _llf_blocks_py(values, cells, shape, strides, periodic, h, boundary, radius,
+                       f, g, ulo, uhi, k, dlo, dhi, ham, rate, dyn_index, alpha_t, rate_t, stored):
+        """:func:`_hamiltonian_py` for WENO5 (``radius`` 3) or the first-order scheme (``radius`` 1)
+        with local LF, the same values bit for bit, by blocks of _WB cells: the multi-indices
+        (:func:`_next_index`), then per axis the stencils (:func:`_gather_block`) and both one-sided
+        derivatives in one loop over the block (:func:`_weno5_pair` or :func:`_first_pair`,
+        vectorised), then the Hamiltonian (:func:`_llf_block`; ``stored``: with the table's
+        coefficients and rates ``alpha_t``, ``rate_t``)."""
         ndim = shape.size
         m = cells.size
         for blk in nb.prange((m + _WB - 1) // _WB):
@@ -684,13 +696,20 @@ if AVAILABLE:
                 for d in range(ndim):
                     idx[d, j] = cur[d]
             for d in range(ndim):
-                _gather_block(values, cells, t0, nc, idx, d, shape[d], strides[d], periodic[d], boundary, buf, s)
+                _gather_block(values, cells, t0, nc, idx, d, shape[d], strides[d], periodic[d], boundary, buf, s,
+                              radius)
                 hd = h[d]
-                for j in range(nc):
-                    a, b = _weno5_pair(buf[0, j], buf[1, j], buf[2, j], buf[3, j], buf[4, j], buf[5, j],
-                                       buf[6, j], hd)
-                    pbar[d, j] = 0.5 * (a + b)
-                    jump[d, j] = 0.5 * (b - a)
+                if radius == 3:
+                    for j in range(nc):
+                        a, b = _weno5_pair(buf[0, j], buf[1, j], buf[2, j], buf[3, j], buf[4, j], buf[5, j],
+                                           buf[6, j], hd)
+                        pbar[d, j] = 0.5 * (a + b)
+                        jump[d, j] = 0.5 * (b - a)
+                else:
+                    for j in range(nc):
+                        a, b = _first_pair(buf[0, j], buf[1, j], buf[2, j], hd)
+                        pbar[d, j] = 0.5 * (a + b)
+                        jump[d, j] = 0.5 * (b - a)
             _llf_block(t0, nc, dyn_index, pbar, jump, f, g, ulo, uhi, k, dlo, dhi, h, ham, rate, alpha_t, rate_t,
                        stored)
 
@@ -723,17 +742,20 @@ if AVAILABLE:
     _hamiltonian_serial = nb.njit(cache=True, fastmath=True, error_model="numpy")(_hamiltonian_py)
     _hamiltonian_parallel = nb.njit(cache=True, parallel=True, fastmath=True, error_model="numpy")(
         _named_copy(_hamiltonian_py, "_hamiltonian_py_threaded"))
-    # without fastmath: the arithmetic of _weno5_pair is already the one to keep
-    _weno5_llf_serial = nb.njit(cache=True, error_model="numpy")(_hamiltonian_weno5_llf_py)
-    _weno5_llf_parallel = nb.njit(cache=True, parallel=True, error_model="numpy")(
-        _named_copy(_hamiltonian_weno5_llf_py, "_hamiltonian_weno5_llf_py_threaded"))
+    # without fastmath: the arithmetic of _weno5_pair and _first_pair is already the one to keep
+    _llf_blocks_serial = nb.njit(cache=True, error_model="numpy")(_llf_blocks_py)
+    _llf_blocks_parallel = nb.njit(cache=True, parallel=True, error_model="numpy")(
+        _named_copy(_llf_blocks_py, "_llf_blocks_py_threaded"))
     _coordinates_serial = nb.njit(cache=True)(_coordinates_py)
 
 #: below this many cells the serial build is used
 PARALLEL_MIN_CELLS = 50_000
-#: the same for the WENO5 ``llf`` kernel with the dynamics table: its two builds give the same bits, and
+#: the same for the LF block kernel (WENO5 or first order, ``llf``) reading the table or per-call arrays: its two builds give the same bits, and
 #: the threaded one was already 1.2x faster on 5,000 cells and 1.9x on 50,000 (neural quadcopter band)
-WENO5_LLF_PARALLEL_MIN_CELLS = 4_096
+LLF_BLOCKS_PARALLEL_MIN_CELLS = 4_096
+
+#: the schemes the LF block kernel (``_llf_blocks_py``) runs with ``llf``, and their stencil radius
+LLF_BLOCK_SCHEMES = {"weno5": 3, "first": 1}
 
 
 def fused_derivatives(values, cells, grid, scheme_name: str, radius: int, boundary: str):
@@ -767,22 +789,22 @@ def fused_coordinates(cells, grid) -> np.ndarray:
     return x
 
 
-def threaded_build(m: int, weno5_llf_arrays: bool = False) -> bool:
+def threaded_build(m: int, llf_blocks_arrays: bool = False) -> bool:
     """Whether a call on ``m`` cells runs the threaded build (else the serial one): from
-    ``PARALLEL_MIN_CELLS``, or from ``WENO5_LLF_PARALLEL_MIN_CELLS`` for the WENO5/LLF kernel reading
-    the table or per-call arrays (``weno5_llf_arrays``; with the compiled cell function,
+    ``PARALLEL_MIN_CELLS``, or from ``LLF_BLOCKS_PARALLEL_MIN_CELLS`` for the LF block kernel reading
+    the table or per-call arrays (``llf_blocks_arrays``; with the compiled cell function,
     :meth:`~march_ros.hamiltonian.HamiltonianEvaluator.evaluate` picks the build, and its chunk size, by
     ``PARALLEL_MIN_CELLS``). The generic kernel's two builds agree to a few ulps, not bitwise
-    (``fastmath``); the WENO5/LLF kernel's agree bitwise. Each computes a cell's values from its
+    (``fastmath``); the LF block kernel's agree bitwise. Each computes a cell's values from its
     stencil and dynamics alone, whatever the other cells of the call
     (``test/engine/test_incremental_certificate.py``)."""
-    return m >= (WENO5_LLF_PARALLEL_MIN_CELLS if weno5_llf_arrays else PARALLEL_MIN_CELLS)
+    return m >= (LLF_BLOCKS_PARALLEL_MIN_CELLS if llf_blocks_arrays else PARALLEL_MIN_CELLS)
 
 
 def fill_llf_rates(cells, f, g, k, ulo, uhi, dlo, dhi, h, alpha_t, rate_t) -> None:
     """Write the local LF coefficients ``alpha_t[:, c]`` (``(n, N)``) and CFL rates ``rate_t[c]`` of
     the dynamics table columns ``c`` in ``cells`` (table ``f``, ``g``, ``k``; control and disturbance
-    bounds; grid spacing ``h``): what the WENO5 ``llf`` kernel would compute at those cells, to the bit."""
+    bounds; grid spacing ``h``): what the LF block kernel would compute at those cells, to the bit."""
     _llf_rates(np.ascontiguousarray(cells, dtype=np.int64), f, g, ulo, uhi, k, dlo, dhi, h, alpha_t, rate_t)
 
 
@@ -796,11 +818,11 @@ def fused_hamiltonian(values, cells, grid, scheme_name, radius, boundary, f, g, 
     read, None is fine). ``threaded``: which build runs (None: :func:`threaded_build` of the number of cells).
     ``arrays``: :func:`grid_arrays` of ``grid`` (None: made here). ``llf_rates``: with ``table``, the
     table's local LF coefficients ``(n, N)`` and CFL rates ``(N,)`` for these bounds
-    (:meth:`~march_ros.dynamics_table.DynamicsTable.llf_rates`), read by the WENO5 ``llf`` kernel
+    (:meth:`~march_ros.dynamics_table.DynamicsTable.llf_rates`), read by the LF block kernel
     instead of computed (the same bits)."""
     m = cells.size
     if threaded is None:
-        use_threads = threaded_build(m, scheme_name == "weno5" and dissipation == "llf" and cell is None)
+        use_threads = threaded_build(m, scheme_name in LLF_BLOCK_SCHEMES and dissipation == "llf" and cell is None)
     else:
         use_threads = bool(threaded)
     shape, strides, periodic, h, lo = grid_arrays(grid) if arrays is None else arrays
@@ -813,12 +835,12 @@ def fused_hamiltonian(values, cells, grid, scheme_name, radius, boundary, f, g, 
     dyn_index = cells if table else np.arange(m, dtype=np.int64)
     ham = np.empty(m)
     rate = np.empty(m)
-    if scheme_name == "weno5" and dissipation == "llf":
-        kernel = _weno5_llf_parallel if use_threads else _weno5_llf_serial
+    if scheme_name in LLF_BLOCK_SCHEMES and dissipation == "llf":
+        kernel = _llf_blocks_parallel if use_threads else _llf_blocks_serial
         stored = table and llf_rates is not None
         alpha_t, rate_t = llf_rates if stored else (np.empty((h.size, 0)), np.empty(0))
-        kernel(values, cells, shape, strides, periodic, h, BOUNDARY_IDS[boundary], f, g, ulo, uhi, k, dlo, dhi,
-               ham, rate, dyn_index, alpha_t, rate_t, stored)
+        kernel(values, cells, shape, strides, periodic, h, BOUNDARY_IDS[boundary], LLF_BLOCK_SCHEMES[scheme_name],
+               f, g, ulo, uhi, k, dlo, dhi, ham, rate, dyn_index, alpha_t, rate_t, stored)
         return ham, rate
     kernel = _hamiltonian_parallel if use_threads else _hamiltonian_serial
     kernel(values, cells, shape, strides, periodic, h, SCHEME_IDS[scheme_name], radius, BOUNDARY_IDS[boundary],

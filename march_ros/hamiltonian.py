@@ -274,9 +274,9 @@ class HamiltonianEvaluator:
         (compiled dynamics)."""
         if self._table is None and self.backend == "numba" and not self.compiled_dynamics and DynamicsTable.fits(
                 self.grid, self.dynamics, self._table_bytes):
-            # the WENO5 llf kernel reads each cell's LF coefficients and CFL rate from the table when the
+            # the LF block kernel reads each cell's LF coefficients and CFL rate from the table when the
             # table fits with them as well (dynamics_table)
-            rates = (self.scheme.name == "weno5" and self.dissipation == "llf"
+            rates = (self.scheme.name in fused.LLF_BLOCK_SCHEMES and self.dissipation == "llf"
                      and DynamicsTable.fits(self.grid, self.dynamics, self._table_bytes, with_llf_rates=True))
             self._table = DynamicsTable(self.grid, self.dynamics, with_llf_rates=rates)
         return self._table

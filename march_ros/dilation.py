@@ -31,6 +31,8 @@ import math
 
 import numpy as np
 
+from .cell_index import next_index as _next_index
+
 try:
     import numba as nb
     from numba import prange
@@ -41,23 +43,21 @@ except ImportError:  # pragma: no cover
 __all__ = ["dilate", "dilate_in_band", "stale_cells", "near_kernel", "near_kernel_mask", "CellFlags"]
 
 
-def _mark_cross_py(c, shape, strides, periodic, radius, mark, found, count):
-    """Set bit 1 of ``mark`` on the cross around cell ``c``; return the lowest and highest cell set
-    and ``count`` (when ``found`` is not empty, each newly marked cell is appended to it there).
+def _mark_cross_py(c, idx, shape, strides, periodic, radius, mark, found, count):
+    """Set bit 1 of ``mark`` on the cross around cell ``c`` (multi-index ``idx``); return the lowest
+    and highest cell set and ``count`` (when ``found`` is not empty, each newly marked cell is
+    appended to it there).
 
     Along an axis where the previous cell is also an input cell (bit 2), that cell's segment
     already covers ``i - r .. i + r - 1``, so only ``i + r`` is written: a thick set costs about
     one write per axis and cell instead of ``2 r + 1``."""
     ndim = shape.size
     listing = found.size > 0
-    rem = c
     lo_c = c
     hi_c = c
     for d in range(ndim - 1, -1, -1):
         n = shape[d]
-        q = rem // n
-        i = rem - q * n
-        rem = q
+        i = idx[d]
         st = strides[d]
         start = -radius
         if i > 0:
@@ -101,8 +101,13 @@ def _dilate_py(cells, shape, strides, periodic, radius, mark, values, lo, hi, us
     count = 0
     first = mark.size
     last = -1
+    idx = np.empty(shape.size, dtype=np.int64)
+    prev = -1
     for t in range(cells.size):
-        lo_c, hi_c, count = _mark_cross(cells[t], shape, strides, periodic, radius, mark, found, count)
+        c = cells[t]
+        _next_index(c, prev, shape, idx)
+        prev = c
+        lo_c, hi_c, count = _mark_cross(c, idx, shape, strides, periodic, radius, mark, found, count)
         first = min(first, lo_c)
         last = max(last, hi_c)
     kept = 0
@@ -135,6 +140,9 @@ _SCAN_PER_SORTED = 4
 #: block of the mark scanned by one thread in the threaded build
 _SCAN_BLOCK = 1 << 16
 
+#: input cells marked by one thread at a time in the threaded build (its multi-index stepped within)
+_MARK_BLOCK = 1024
+
 
 def _dilate_threaded_py(cells, shape, strides, periodic, radius, mark, values, lo, hi, use_band):
     """:func:`_dilate_py` on all cores: input flags, then marking in parallel (bit 2 is only read
@@ -143,13 +151,29 @@ def _dilate_threaded_py(cells, shape, strides, periodic, radius, mark, values, l
     size = mark.size
     for t in prange(cells.size):
         mark[cells[t]] = 2
+    nolist = np.empty(0, dtype=np.int64)
+    nmb = (cells.size + _MARK_BLOCK - 1) // _MARK_BLOCK
+    lows = np.empty(nmb, dtype=np.int64)
+    highs = np.empty(nmb, dtype=np.int64)
+    for b in prange(nmb):  # blocks of cells, each stepping its multi-index from cell to cell
+        idx = np.empty(shape.size, dtype=np.int64)
+        prev = -1
+        lo_b = size
+        hi_b = -1
+        for t in range(b * _MARK_BLOCK, min(cells.size, (b + 1) * _MARK_BLOCK)):
+            c = cells[t]
+            _next_index(c, prev, shape, idx)
+            prev = c
+            lo_c, hi_c, _ = _mark_cross(c, idx, shape, strides, periodic, radius, mark, nolist, 0)
+            lo_b = min(lo_b, lo_c)
+            hi_b = max(hi_b, hi_c)
+        lows[b] = lo_b
+        highs[b] = hi_b
     first = size
     last = -1
-    nolist = np.empty(0, dtype=np.int64)
-    for t in prange(cells.size):
-        lo_c, hi_c, _ = _mark_cross(cells[t], shape, strides, periodic, radius, mark, nolist, 0)
-        first = min(first, lo_c)
-        last = max(last, hi_c)
+    for b in range(nmb):
+        first = min(first, lows[b])
+        last = max(last, highs[b])
     if last < first:
         return np.empty(0, dtype=np.int64)
     nblk = (last - first + _SCAN_BLOCK) // _SCAN_BLOCK

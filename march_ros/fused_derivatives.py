@@ -22,6 +22,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from .cell_index import next_index as _next_index
+from .cell_index import unravel as _unravel
+
 try:  # numba is a dependency, but the core still works without it
     import numba as nb
     from numba.extending import intrinsic
@@ -131,15 +134,6 @@ if AVAILABLE:
             q4 = (s[5] - s[4]) / hd
             q5 = (s[6] - s[5]) / hd
             return _weno5_side(q0, q1, q2, q3, q4), _weno5_side(q5, q4, q3, q2, q1)
-
-    @nb.njit(cache=True, inline="always", fastmath=True, error_model="numpy")
-    def _unravel(c, shape, idx):
-        """Multi-index of flat cell c (C order) into idx: one division per axis."""
-        rem = c
-        for d in range(shape.size - 1, -1, -1):
-            q = rem // shape[d]
-            idx[d] = rem - q * shape[d]
-            rem = q
 
     def _kernel_py(values, cells, shape, strides, periodic, h, scheme, radius, boundary, pm, pp):
         ndim = shape.size
@@ -471,20 +465,6 @@ if AVAILABLE:
                     rt += alpha / h[d]
                 ham[t] = hv
                 rate[t] = rt
-
-    @nb.njit(cache=True, inline="always", fastmath=True, error_model="numpy")
-    def _next_index(c, prev, shape, idx):
-        """Multi-index of flat cell c into idx, which holds that of cell prev: c = prev + 1 (the
-        common case, sorted cells) is a carry from the last axis, anything else :func:`_unravel`."""
-        if c == prev + 1:
-            d = shape.size - 1
-            idx[d] += 1
-            while d > 0 and idx[d] == shape[d]:
-                idx[d] = 0
-                d -= 1
-                idx[d] += 1
-        else:
-            _unravel(c, shape, idx)
 
     @intrinsic
     def _fma(typingctx, a, b, c):

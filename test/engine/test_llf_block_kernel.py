@@ -92,3 +92,4 @@ def test_llf_block_kernel_per_cell_dynamics_no_disturbance_short_axis(scheme, th
         h1, r1 = _blocks(values, cells, grid, scheme, "linear", f, g, k, ulo, uhi, dlo, dhi, dyn, threaded)
         assert np.isfinite(h0).all()
         assert np.array_equal(h0, h1) and np.array_equal(r0, r1)
+

@@ -12,12 +12,13 @@ system's ``f``, ``g``, ``k`` instead of one per iteration (a warm-started march 
 101x101x64 spent 0.3 s in about 300 small fills). The values are the same either
 way: the systems' ``f``, ``g``, ``k`` are elementwise in the states.
 
-A table made ``with_llf_rates`` also keeps, per cell, what the WENO5 ``llf`` kernel derives from
-``f``, ``g``, ``k`` alone: the local Lax-Friedrichs coefficients ``alpha_i`` (the largest speed along
-each axis over the control and disturbance box) and the CFL rate ``sum_i alpha_i / h_i``, computed
-when the cell's dynamics are, with the kernel's arithmetic (the same bits). The kernel then reads
-``n + 1`` numbers per cell in place of ``n (1 + 2 m + 2 d)`` multiply-adds and ``n`` divisions; the
-table grows by ``8 (n + 1)`` bytes per cell (:meth:`DynamicsTable.nbytes`).
+A table made ``with_llf_rates`` also keeps, per cell, what the LF block kernel (WENO5 or first
+order with ``llf``) derives from ``f``, ``g``, ``k`` alone: the local Lax-Friedrichs coefficients
+``alpha_i`` (the largest speed along each axis over the control and disturbance box) and the CFL
+rate ``sum_i alpha_i / h_i``, computed when the cell's dynamics are, with the kernel's arithmetic
+(the same bits). The kernel then reads ``n + 1`` numbers per cell in place of ``n (1 + 2 m + 2 d)``
+multiply-adds and ``n`` divisions; the table grows by ``8 (n + 1)`` bytes per cell
+(:meth:`DynamicsTable.nbytes`).
 """
 from __future__ import annotations
 
@@ -80,7 +81,7 @@ def _bounds(dynamics: ControlAffineDynamics) -> tuple[np.ndarray, ...]:
 
 class DynamicsTable:
     """Grid-sized ``f (n, N)``, ``g (n, m, N)``, ``k (n, d, N)``, filled cell by cell on first use;
-    ``with_llf_rates``: also ``alpha (n, N)`` and ``rate (N,)``, the WENO5 ``llf`` kernel's local LF
+    ``with_llf_rates``: also ``alpha (n, N)`` and ``rate (N,)``, the LF block kernel's local LF
     coefficients and CFL rates for the bounds the dynamics had when the table was made."""
 
     def __init__(self, grid: Grid, dynamics: ControlAffineDynamics, with_llf_rates: bool = False):

@@ -549,19 +549,32 @@ if AVAILABLE:
     _WB = 256  # cells per block of the LF block kernel
 
     @nb.njit(cache=True, fastmath=True, error_model="numpy")
-    def _gather_block(values, cells, t0, nc, idx, d, n, st, periodic, boundary, buf, s, r):
-        """The (2 r + 1)-point stencils along axis d of cells[t0:t0 + nc] into the columns of buf
-        (at least 2 r + 1 rows, _WB columns)."""
-        w = 2 * r + 1
+    def _gather_block(values, cells, t0, nc, idx, d, n, st, periodic, boundary, buf, s):
+        """The 7-point stencils along axis d of cells[t0:t0 + nc] into the columns of buf (7, _WB)."""
         for j in range(nc):
             c = cells[t0 + j]
             i = idx[d, j]
-            if i >= r and i < n - r:
-                for o in range(w):
-                    buf[o, j] = values[c + (o - r) * st]
+            if i >= 3 and i < n - 3:
+                for o in range(7):
+                    buf[o, j] = values[c + (o - 3) * st]
             else:
-                _gather_axis(values, c, i, n, st, periodic, r, boundary, s)
-                for o in range(w):
+                _gather_axis(values, c, i, n, st, periodic, 3, boundary, s)
+                for o in range(7):
+                    buf[o, j] = s[o]
+
+    @nb.njit(cache=True, fastmath=True, error_model="numpy")
+    def _gather_block3(values, cells, t0, nc, idx, d, n, st, periodic, boundary, buf, s):
+        """The 3-point stencils along axis d of cells[t0:t0 + nc] into rows 0..2 of buf: the loops of
+        :func:`_gather_block` with their length fixed at compile time, as there."""
+        for j in range(nc):
+            c = cells[t0 + j]
+            i = idx[d, j]
+            if i >= 1 and i < n - 1:
+                for o in range(3):
+                    buf[o, j] = values[c + (o - 1) * st]
+            else:
+                _gather_axis(values, c, i, n, st, periodic, 1, boundary, s)
+                for o in range(3):
                     buf[o, j] = s[o]
 
     @nb.njit(cache=True, inline="always", error_model="numpy")
@@ -676,16 +689,16 @@ if AVAILABLE:
                 for d in range(ndim):
                     idx[d, j] = cur[d]
             for d in range(ndim):
-                _gather_block(values, cells, t0, nc, idx, d, shape[d], strides[d], periodic[d], boundary, buf, s,
-                              radius)
                 hd = h[d]
                 if radius == 3:
+                    _gather_block(values, cells, t0, nc, idx, d, shape[d], strides[d], periodic[d], boundary, buf, s)
                     for j in range(nc):
                         a, b = _weno5_pair(buf[0, j], buf[1, j], buf[2, j], buf[3, j], buf[4, j], buf[5, j],
                                            buf[6, j], hd)
                         pbar[d, j] = 0.5 * (a + b)
                         jump[d, j] = 0.5 * (b - a)
                 else:
+                    _gather_block3(values, cells, t0, nc, idx, d, shape[d], strides[d], periodic[d], boundary, buf, s)
                     for j in range(nc):
                         a, b = _first_pair(buf[0, j], buf[1, j], buf[2, j], hd)
                         pbar[d, j] = 0.5 * (a + b)

@@ -32,7 +32,7 @@ try:
 except ImportError:  # pragma: no cover
     nb = None
 
-__all__ = ["DynamicsTable", "dynamics_arrays", "DEFAULT_MAX_BYTES"]
+__all__ = ["DynamicsTable", "dynamics_arrays", "kernel_bounds", "DEFAULT_MAX_BYTES"]
 
 #: grids of at most this many cells are filled whole at the first miss
 FILL_ALL_CELLS = 1 << 21
@@ -73,8 +73,9 @@ def _unknown_py(cells, known, out):
 _unknown = nb.njit(cache=True)(_unknown_py) if nb is not None else None
 
 
-def _bounds(dynamics: ControlAffineDynamics) -> tuple[np.ndarray, ...]:
-    """The control and disturbance bounds as the kernels take them (float64, at least 1-D)."""
+def kernel_bounds(dynamics: ControlAffineDynamics) -> tuple[np.ndarray, ...]:
+    """``(control_lo, control_hi, disturbance_lo, disturbance_hi)`` as the kernels take them (float64,
+    at least 1-D)."""
     return tuple(np.atleast_1d(np.asarray(b, dtype=np.float64)) for b in
                  (dynamics.control_lo, dynamics.control_hi, dynamics.disturbance_lo, dynamics.disturbance_hi))
 
@@ -96,7 +97,7 @@ class DynamicsTable:
         self.computed = 0
         self.alpha = np.empty((n, grid.size)) if with_llf_rates else None
         self.rate = np.empty(grid.size) if with_llf_rates else None
-        self._rate_bounds = _bounds(dynamics) if with_llf_rates else None
+        self._rate_bounds = kernel_bounds(dynamics) if with_llf_rates else None
         #: the bounds as nested tuples of floats: compared at every call (cheaper than four array_equal)
         self._rate_key = None if self._rate_bounds is None else tuple(b.tolist() for b in self._rate_bounds)
         self._spacing = np.ascontiguousarray(grid.spacing, dtype=np.float64)

@@ -40,7 +40,7 @@ import numpy as np
 
 from .cell_dynamics import compiled_dynamics
 from .dynamics import ControlAffineDynamics
-from .dynamics_table import DEFAULT_MAX_BYTES, DynamicsTable, dynamics_arrays
+from .dynamics_table import DEFAULT_MAX_BYTES, DynamicsTable, dynamics_arrays, kernel_bounds
 from .finite_differences import Scheme, get_scheme
 from .grid import Grid
 from . import dilation
@@ -395,8 +395,7 @@ class HamiltonianEvaluator:
             f, g, k = table.f, table.g, table.k
         else:
             f, g, k = dynamics_arrays(self.dynamics, list(fused.fused_coordinates(cells, self.grid)), cells.size)
-        ulo, uhi, dlo, dhi = (np.atleast_1d(np.asarray(b, dtype=float)) for b in
-                              (dyn.control_lo, dyn.control_hi, dyn.disturbance_lo, dyn.disturbance_hi))
+        ulo, uhi, dlo, dhi = kernel_bounds(dyn)
         return fused.fused_hamiltonian(
             values, cells, self.grid, self.scheme.name, self.scheme.radius, self.boundary, f, g, ulo, uhi, k, dlo,
             dhi, self.dissipation, table is not None, threaded, cell, self._grid_arrays,

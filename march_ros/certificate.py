@@ -26,7 +26,7 @@ try:
 except ImportError:  # pragma: no cover
     nb = None
 
-__all__ = ["certify", "certified_region", "failure_side_depth", "certificate_settings", "certify_value_grid",
+__all__ = ["certify", "certified_region", "fast_cells", "failure_side_depth", "certificate_settings", "certify_value_grid",
            "constraint_margin", "IncrementalCertifier", "certifier_key"]
 
 
@@ -44,6 +44,42 @@ def certified_region(grid: Grid, values: np.ndarray, below: float, outside_cells
             tube = near_kernel_mask(grid, int(outside_cells), v)
         failure_side &= tube.reshape(v.shape)
     return (v >= 0) | failure_side
+
+
+def _fast_cells_py(rate, v, tol, below, side):
+    """Count the cells with ``rate < -tol`` and ``V >= 0``; write those with ``-below < V < 0`` to ``side``
+    and return how many."""
+    inside = 0
+    k = 0
+    for c in range(v.size):
+        if rate[c] < -tol:
+            x = v[c]
+            if x >= 0:
+                inside += 1
+            elif x > -below:
+                side[k] = c
+                k += 1
+    return inside, k
+
+
+_fast_cells = nb.njit(cache=True)(_fast_cells_py) if nb is not None else None
+
+
+def fast_cells(rate: np.ndarray, values: np.ndarray, tol: float, below: float) -> tuple[int, np.ndarray]:
+    """The cells of the whole grid that move faster than ``tol`` (``rate < -tol``; flat ``rate`` and
+    ``values`` of every cell), split as :func:`certified_region` splits the region: how many lie in
+    the kernel (``V >= 0``), and which lie on the failure side above the floor (``-below < V < 0``;
+    sorted flat indices). The ``outside_cells`` test of the latter is the caller's, so that a few of
+    them cost a few cross tests instead of the tube of the whole kernel."""
+    rate = np.ascontiguousarray(rate, dtype=np.float64).reshape(-1)
+    v = np.ascontiguousarray(values, dtype=np.float64).reshape(-1)
+    if _fast_cells is None:  # pragma: no cover
+        fast = rate < -tol
+        side = np.flatnonzero(fast & (v < 0) & (v > -below))
+        return int(np.count_nonzero(fast & (v >= 0))), side
+    side = np.empty(v.size, dtype=np.int64)
+    inside, k = _fast_cells(rate, v, float(tol), float(below), side)
+    return int(inside), side[:k]
 
 
 def certify(grid: Grid, dynamics: ControlAffineDynamics, values: np.ndarray, scheme: str = "weno5",

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..certificate import fast_cells
 from ..result import IterationStats, RefineResult
 from ..time_integration import tvd_rk_update
 from .base import Solver
@@ -37,15 +38,13 @@ class GlobalReachability(Solver):
         bar = self._bar()
         stop = "max_iterations"
         changed = True  # the kernel changed in the previous step (none taken yet)
-        tube = None  # the outside_cells tube of kernel_mask, kept while the kernel stays
+        tube = None  # the outside_cells tube of kernel_mask when made (_moving), kept while the kernel stays
         for it in range(int(s.max_iterations)):
             ti = self.now()
             first = self.rate(v, cells)
-            if tube is None:
-                tube = self.kernel_tube(v)
-            moving = self._moving(v, first, tube)
+            moving, tube = self._moving(v, first, tube)
             if moving == 0 and not changed and self.deepen(v) is not None:
-                moving = self._moving(v, first, tube)  # the floor went down
+                moving, tube = self._moving(v, first, tube)  # the floor went down
             if moving == 0 and not changed:  # the values as they are: no judged cell moves
                 st = IterationStats(it, int(cells.size), 0, int(cells.size), int(kernel_mask.sum()), 0.0,
                                     self.now() - ti, check=True)
@@ -67,8 +66,18 @@ class GlobalReachability(Solver):
             stop = "empty_kernel"
         return self._finish(v, stop, stats, t0, bar)
 
-    def _moving(self, v: np.ndarray, first: np.ndarray, tube: np.ndarray | None) -> int:
-        """How many cells of the certified region (:meth:`region_mask`) move faster than ``tol``."""
-        fast = first < -self.settings.tol
-        fast &= self.region_mask(v, tube)
-        return int(np.count_nonzero(fast))
+    def _moving(self, v: np.ndarray, first: np.ndarray, tube: np.ndarray | None) -> tuple[int, np.ndarray | None]:
+        """How many cells of the certified region (:meth:`region_mask`) move faster than ``tol``, and the
+        :meth:`kernel_tube` of ``v`` (``tube``: the one kept for this kernel, or None).
+
+        With ``outside_cells``, the failure-side cells among them are tested against the kernel one
+        by one (:meth:`in_reach`) while that reads fewer cells than the grid has; only more of them
+        make the tube, which is then kept while the kernel stays. The count is the same either way."""
+        inside, side = fast_cells(first, v, self.settings.tol, self.below)
+        if self.reach is None or side.size == 0:
+            return inside + int(side.size), tube
+        if tube is None and side.size * (2 * self.reach + 1) < self.grid.size:
+            return inside + int(self.in_reach(side, v).size), None
+        if tube is None:
+            tube = self.kernel_tube(v)
+        return inside + int(np.count_nonzero(tube[side])), tube

@@ -136,3 +136,32 @@ def test_region_mask_with_a_kept_tube_is_the_region_mask(width):
         assert np.array_equal(solver.region_mask(v, tube), solver.region_mask(v))
         if width is not None:
             assert np.array_equal(tube, near_kernel_mask(g, width, v))
+
+
+@pytest.mark.parametrize("width", [None, 2, 5])
+@pytest.mark.parametrize("moving_fraction", [0.02, 1.0])
+def test_global_moving_count_is_the_region_count(width, moving_fraction):
+    """The global solver counts the cells of the region that move faster than ``tol`` by testing a few
+    failure-side cells one by one and many through the tube: the count is the region's either way, and
+    the tube it hands back (to keep while the kernel stays) is the kernel's."""
+    sysm = Cruise()
+    g = cruise_grid(41)
+    solver = GlobalReachability(g, sysm, replace(BASE, outside_cells=width))
+    rng = np.random.default_rng(7)
+    made = set()
+    counted = unrestricted = 0
+    for _ in range(4):
+        v = rng.normal(-2.0, 1.5, g.size)  # a sparse kernel: its tube leaves out many failure-side cells
+        first = np.where(rng.random(g.size) < moving_fraction, -1.0, -0.5 * BASE.tol)
+        expected = int(np.count_nonzero((first < -BASE.tol) & solver.region_mask(v)))
+        count, tube = solver._moving(v, first, None)
+        assert count == expected
+        if tube is not None:
+            assert width is not None and np.array_equal(tube, near_kernel_mask(g, width, v))
+            assert solver._moving(v, first, tube) == (expected, tube)
+        made.add(tube is not None)
+        counted += count
+        unrestricted += int(np.count_nonzero((first < -BASE.tol) & (v > -BASE.band_below)))
+    assert (counted < unrestricted) == (width is not None)  # the tube leaves fast failure-side cells out
+    # a few fast failure-side cells are tested one by one; the whole grid moving makes the tube
+    assert made == ({False} if width is None or moving_fraction < 0.1 else {True})

@@ -547,6 +547,9 @@ if AVAILABLE:
         return left, right
 
     _WB = 256  # cells per block of the LF block kernel
+    #: the LF block kernel with the table's coefficients runs its Hamiltonian across the cells of a block
+    #: (:func:`_llf_block_across`) on grids of at most this many axes, cell by cell (:func:`_llf_block`) on more
+    LLF_ACROSS_MAX_DIM = 4
 
     @nb.njit(cache=True, fastmath=True, error_model="numpy")
     def _gather_block(values, cells, t0, nc, idx, d, n, st, periodic, boundary, buf, s):
@@ -637,6 +640,59 @@ if AVAILABLE:
             ham[t] = hv
             rate[t] = rt
 
+    @nb.njit(cache=True, error_model="numpy")
+    def _llf_block_across(t0, nc, dyn_index, pbar, jump, f, g, ulo, uhi, k, dlo, dhi, ham, rate, alpha_t, rate_t,
+                          acc):
+        """:func:`_llf_block` with the table's coefficients and rates (``stored``) for grids of at most
+        ``LLF_ACROSS_MAX_DIM`` axes, each loop running across the cells of the block (so that it
+        vectorises): every sum (``p_bar . f``, each ``p_bar . g_j`` and ``p_bar . k_j``, then the
+        dissipation ``alpha_i jump_i`` added to the Hamiltonian) is a chain of fused multiply-adds in
+        axis order, the control term ``max(b u_lo, b u_hi)`` and the disturbance term
+        ``min(c d_lo, c d_hi)`` added in between, the order of :func:`_llf_block`. Compiled without
+        ``fastmath``, so that order is the one computed, in either build. ``acc (2, _WB)``: scratch."""
+        ndim = pbar.shape[0]
+        nu = ulo.size
+        nd = dlo.size
+        hv = acc[0]
+        bj = acc[1]
+        for jc in range(nc):
+            ti = dyn_index[t0 + jc]
+            x = pbar[0, jc] * f[0, ti]
+            for d in range(1, ndim):
+                x = _fma(pbar[d, jc], f[d, ti], x)
+            hv[jc] = x
+        for j in range(nu):
+            lo_j = ulo[j]
+            hi_j = uhi[j]
+            for jc in range(nc):
+                ti = dyn_index[t0 + jc]
+                b = pbar[0, jc] * g[0, j, ti]
+                for d in range(1, ndim):
+                    b = _fma(pbar[d, jc], g[d, j, ti], b)
+                bj[jc] = b
+            for jc in range(nc):
+                b = bj[jc]
+                hv[jc] += max(b * lo_j, b * hi_j)
+        for j in range(nd):
+            lo_j = dlo[j]
+            hi_j = dhi[j]
+            for jc in range(nc):
+                ti = dyn_index[t0 + jc]
+                c = pbar[0, jc] * k[0, j, ti]
+                for d in range(1, ndim):
+                    c = _fma(pbar[d, jc], k[d, j, ti], c)
+                bj[jc] = c
+            for jc in range(nc):
+                c = bj[jc]
+                hv[jc] += min(c * lo_j, c * hi_j)
+        for jc in range(nc):
+            ti = dyn_index[t0 + jc]
+            x = hv[jc]
+            for d in range(ndim):
+                x = _fma(alpha_t[d, ti], jump[d, jc], x)
+            ham[t0 + jc] = x
+            rate[t0 + jc] = rate_t[ti]
+
     @nb.njit(cache=True, fastmath=True, error_model="numpy")
     def _llf_rates(cells, f, g, ulo, uhi, k, dlo, dhi, h, alpha_t, rate_t):
         """The local LF coefficients ``alpha_t[:, c]`` and CFL rates ``rate_t[c]`` of the table columns
@@ -679,6 +735,7 @@ if AVAILABLE:
             jump = np.empty((ndim, _WB))
             idx = np.empty((ndim, _WB), dtype=np.int64)
             cur = np.empty(ndim, dtype=np.int64)
+            acc = np.empty((2, _WB))
             t0 = blk * _WB
             nc = min(m, t0 + _WB) - t0
             prev = -2
@@ -703,8 +760,12 @@ if AVAILABLE:
                         a, b = _first_pair(buf[0, j], buf[1, j], buf[2, j], hd)
                         pbar[d, j] = 0.5 * (a + b)
                         jump[d, j] = 0.5 * (b - a)
-            _llf_block(t0, nc, dyn_index, pbar, jump, f, g, ulo, uhi, k, dlo, dhi, h, ham, rate, alpha_t, rate_t,
-                       stored)
+            if stored and ndim <= LLF_ACROSS_MAX_DIM:
+                _llf_block_across(t0, nc, dyn_index, pbar, jump, f, g, ulo, uhi, k, dlo, dhi, ham, rate, alpha_t,
+                                  rate_t, acc)
+            else:
+                _llf_block(t0, nc, dyn_index, pbar, jump, f, g, ulo, uhi, k, dlo, dhi, h, ham, rate, alpha_t, rate_t,
+                           stored)
 
     def _coordinates_py(cells, shape, strides, lo, h, x):
         """State coordinates of flat cells into x (ndim, M); serial only (cheaper than starting threads)."""

@@ -24,6 +24,7 @@ import sys
 
 import numpy as np
 
+from .cell_index import named_copy as _named_copy
 from .dynamics import ControlAffineDynamics
 from .systems import (cruise, double_integrator, double_integrator_unstable, planar_quadrotor, quadcopter,
                       rotating_drift, unicycle)
@@ -48,16 +49,6 @@ CELL_FUNCTIONS = (cruise.cruise_cell, quadcopter.quadcopter_cell, unicycle.unicy
 #: the files the machine code of this module's compiled functions depends on besides this one
 DEPENDENCIES = tuple(os.path.abspath(m.__file__) for m in _MODULES) + (os.path.abspath(sys.modules[
     ControlAffineDynamics.__module__].__file__),)
-
-
-def _named_copy(fn, name: str):
-    """The same function under another name (numba's cache is keyed by the qualified name, not by
-    ``parallel=``; see :func:`march_ros.fused_derivatives._named_copy`)."""
-    import types
-
-    copy = types.FunctionType(fn.__code__, fn.__globals__, name, fn.__defaults__, fn.__closure__)
-    copy.__qualname__ = name
-    return copy
 
 
 def _file_hash(path: str) -> bytes:

@@ -3,7 +3,8 @@
 ``unravel`` divides once per axis; ``next_index`` steps from the previous cell of a sorted list
 (the common case: the next cell of a line, or a few further) with an addition and at most one
 carry, and falls back to ``unravel`` for anything else. Integer arithmetic only: the kernels'
-values do not depend on which of the two ran.
+values do not depend on which of the two ran. ``named_copy`` gives a loop a second name for its
+threaded build.
 """
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ try:
 except ImportError:  # pragma: no cover
     nb = None
 
-__all__ = ["unravel", "next_index"]
+__all__ = ["unravel", "next_index", "named_copy"]
 
 
 def _unravel_py(c, shape, idx):
@@ -48,3 +49,16 @@ def _next_index_py(c, prev, shape, idx):
 
 
 next_index = nb.njit(cache=True, inline="always")(_next_index_py) if nb is not None else _next_index_py
+
+
+def named_copy(fn, name: str):
+    """The same Python function under another name, for a second (threaded) build of one loop: numba's
+    on-disk cache is keyed by the function's qualified name, not by ``parallel=``, so two builds of
+    one function would load each other's machine code (the threaded build then silently ran the
+    serial loop)."""
+    import types
+
+    copy = types.FunctionType(fn.__code__, fn.__globals__, name, fn.__defaults__, fn.__closure__)
+    copy.__qualname__ = name
+    copy.__doc__ = fn.__doc__
+    return copy

@@ -32,6 +32,7 @@ import math
 import numpy as np
 
 from .cell_index import next_index as _next_index
+from .cell_index import named_copy as _named_copy
 
 try:
     import numba as nb
@@ -241,17 +242,19 @@ def _any_at_least_py(cells, shape, strides, periodic, radius, a, floor, hits):
 
 
 def _mark_lowered_py(cells, flags, lowered_bits, last_low, stamp):
-    """Set ``lowered_bits`` of ``flags`` and the epoch stamp ``last_low`` at ``cells``."""
-    for t in range(cells.size):
+    """Set ``lowered_bits`` of ``flags`` and the epoch stamp ``last_low`` at ``cells`` (distinct cells:
+    the threaded build writes each from one thread)."""
+    for t in prange(cells.size):
         c = cells[t]
         flags[c] |= lowered_bits
         last_low[c] = stamp
 
 
 def _mark_evaluated_py(cells, flags, evaluated_bit, stale_bit, last_eval, stamp):
-    """Set ``evaluated_bit``, clear ``stale_bit`` of ``flags`` and set the epoch stamp ``last_eval`` at ``cells``."""
+    """Set ``evaluated_bit``, clear ``stale_bit`` of ``flags`` and set the epoch stamp ``last_eval`` at ``cells``
+    (distinct cells, as :func:`_mark_lowered_py`)."""
     keep = 255 ^ stale_bit
-    for t in range(cells.size):
+    for t in prange(cells.size):
         c = cells[t]
         flags[c] = (flags[c] | evaluated_bit) & keep
         last_eval[c] = stamp
@@ -279,11 +282,14 @@ if nb is not None:
     _any_at_least = nb.njit(cache=True)(_any_at_least_py)
     _mark_lowered = nb.njit(cache=True)(_mark_lowered_py)
     _mark_evaluated = nb.njit(cache=True)(_mark_evaluated_py)
+    _mark_lowered_threaded = nb.njit(cache=True, parallel=True)(_named_copy(_mark_lowered_py, "_mark_lowered_threaded_py"))
+    _mark_evaluated_threaded = nb.njit(cache=True, parallel=True)(
+        _named_copy(_mark_evaluated_py, "_mark_evaluated_threaded_py"))
 else:  # pragma: no cover
     _neighbour = _neighbour_py
     _any_at_least = _any_at_least_py
-    _mark_lowered = _mark_lowered_py
-    _mark_evaluated = _mark_evaluated_py
+    _mark_lowered = _mark_lowered_threaded = _mark_lowered_py
+    _mark_evaluated = _mark_evaluated_threaded = _mark_evaluated_py
     _mark_cross = _mark_cross_py
     _keep = _keep_py
     _dilate = _dilate_py
@@ -488,15 +494,16 @@ class CellFlags:
         if self.stamp >= self.epoch:
             self._fold()
         self.stamp += 1
-        _mark_evaluated(np.ascontiguousarray(cells, dtype=np.int64), self.flags, EVALUATED, STALE, self.last_eval,
-                        self.stamp)
+        mark = _mark_evaluated_threaded if cells.size >= PARALLEL_MIN_CELLS else _mark_evaluated
+        mark(np.ascontiguousarray(cells, dtype=np.int64), self.flags, EVALUATED, STALE, self.last_eval, self.stamp)
 
     def lowered(self, cells: np.ndarray) -> None:
         """``cells`` were lowered (after this iteration's :meth:`evaluated`): the cells of their crosses are stale."""
         if self.stamp == 0:
             self.stamp = 1
-        _mark_lowered(np.ascontiguousarray(cells, dtype=np.int64), self.flags, LOWERED | EPOCH_LOWERED,
-                      self.last_low, self.stamp)
+        mark = _mark_lowered_threaded if cells.size >= PARALLEL_MIN_CELLS else _mark_lowered
+        mark(np.ascontiguousarray(cells, dtype=np.int64), self.flags, LOWERED | EPOCH_LOWERED, self.last_low,
+             self.stamp)
 
     def _fold(self) -> None:
         """End the epoch: ``STALE`` on the cells its lowerings made stale, then the stamps cleared."""

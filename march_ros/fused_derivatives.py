@@ -23,6 +23,7 @@ from __future__ import annotations
 import numpy as np
 
 from .cell_index import next_index as _next_index
+from .cell_index import named_copy as _named_copy
 from .cell_index import unravel as _unravel
 
 try:  # numba is a dependency, but the core still works without it
@@ -774,18 +775,6 @@ if AVAILABLE:
             _unravel(cells[t], shape, idx)
             for d in range(shape.size):
                 x[d, t] = lo[d] + h[d] * idx[d]
-
-
-def _named_copy(fn, name: str):
-    """The same Python function under another name: numba's on-disk cache is keyed by the
-    function's qualified name, not by ``parallel=``, so two builds of one function would load
-    each other's machine code (the threaded build then silently ran the serial loop)."""
-    import types
-
-    copy = types.FunctionType(fn.__code__, fn.__globals__, name, fn.__defaults__, fn.__closure__)
-    copy.__qualname__ = name
-    copy.__doc__ = fn.__doc__
-    return copy
 
 
 if AVAILABLE:

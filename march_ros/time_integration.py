@@ -118,7 +118,83 @@ def _euler_leaky_py(values, cells, ham, cfl_rate, tol, cfl, max_dt, local, leaky
     return k, gained, dt_min
 
 
+#: cells per block of the threaded build of the march's RK1 pass
+_EULER_BLOCK = 4096
+
+
+def _euler_leaky_threaded_py(values, cells, ham, cfl_rate, tol, cfl, max_dt, local, leaky_out):
+    """:func:`_euler_leaky_py` by blocks of cells on threads, the same numbers: the largest CFL rate
+    and the count of leaky cells per block, then each block's updates written from its offset in
+    ``leaky_out`` (the leaky cells in the order of ``cells``, as the serial pass lists them)."""
+    m = cells.size
+    nblk = (m + _EULER_BLOCK - 1) // _EULER_BLOCK
+    tops = np.zeros(nblk)
+    counts = np.zeros(nblk, dtype=np.int64)
+    for b in nb.prange(nblk):
+        t0 = b * _EULER_BLOCK
+        t1 = min(m, t0 + _EULER_BLOCK)
+        top = 0.0
+        k = 0
+        for t in range(t0, t1):
+            if cfl_rate[t] > top:
+                top = cfl_rate[t]
+            if ham[t] < -tol:
+                k += 1
+        tops[b] = top
+        counts[b] = k
+    dt_uniform = 0.0
+    if not local:
+        top = 0.0
+        for b in range(nblk):
+            if tops[b] > top:
+                top = tops[b]
+        dt_uniform = cfl / top if top > 0 else np.inf
+        if max_dt > 0:
+            dt_uniform = min(dt_uniform, max_dt)
+    offsets = np.zeros(nblk, dtype=np.int64)
+    for b in range(1, nblk):
+        offsets[b] = offsets[b - 1] + counts[b - 1]
+    gains = np.zeros(nblk, dtype=np.int64)
+    dt_mins = np.full(nblk, np.inf)
+    for b in nb.prange(nblk):
+        t0 = b * _EULER_BLOCK
+        t1 = min(m, t0 + _EULER_BLOCK)
+        k = offsets[b]
+        gained = 0
+        dt_min = np.inf
+        for t in range(t0, t1):
+            h = ham[t]
+            if not h < -tol:
+                continue
+            c = cells[t]
+            if local:
+                r = cfl_rate[t]
+                dt = cfl / r if r > 0 else 0.0
+                if max_dt > 0:
+                    dt = min(dt, max_dt)
+            else:
+                dt = dt_uniform
+            v0 = values[c]
+            v1 = v0 + dt * h
+            values[c] = v1
+            gained += (1 if v1 >= 0 else 0) - (1 if v0 >= 0 else 0)
+            dt_min = min(dt_min, dt)
+            leaky_out[k] = c
+            k += 1
+        gains[b] = gained
+        dt_mins[b] = dt_min
+    k = 0
+    for b in range(nblk):
+        k += counts[b]
+    return k, gains.sum(), dt_mins.min() if nblk else np.inf
+
+
 _euler_leaky = nb.njit(cache=True)(_euler_leaky_py) if nb is not None else _euler_leaky_py
+_euler_leaky_threaded = (nb.njit(cache=True, parallel=True)(_euler_leaky_threaded_py) if nb is not None
+                         else _euler_leaky_threaded_py)
+
+#: from this many evaluated cells the march's RK1 pass runs on threads (the same numbers)
+EULER_PARALLEL_MIN_CELLS = 50_000
 
 
 def euler_update_leaky(values: np.ndarray, cells: np.ndarray, ham: np.ndarray, cfl_rate: np.ndarray, tol: float,
@@ -127,11 +203,13 @@ def euler_update_leaky(values: np.ndarray, cells: np.ndarray, ham: np.ndarray, c
 
     The leaky cells (``ham < -tol``) get ``V += dt * ham`` with ``dt`` from
     :func:`local_time_steps` (``local``) or :func:`cfl_time_step` over all the
-    evaluated cells, the same arithmetic as :func:`tvd_rk_update` of order 1.
+    evaluated cells, the same arithmetic as :func:`tvd_rk_update` of order 1; from
+    ``EULER_PARALLEL_MIN_CELLS`` cells on threads, block by block (the same numbers).
     Returns ``(leaky cells, change of the kernel count, smallest dt used)``.
     """
     out = np.empty(cells.size, dtype=np.int64)
-    k, gained, dt_min = _euler_leaky(values, np.ascontiguousarray(cells, dtype=np.int64), ham, cfl_rate,
+    kernel = _euler_leaky_threaded if cells.size >= EULER_PARALLEL_MIN_CELLS else _euler_leaky
+    k, gained, dt_min = kernel(values, np.ascontiguousarray(cells, dtype=np.int64), ham, cfl_rate,
                                      float(tol), float(cfl), float(max_dt) if max_dt is not None else 0.0,
                                      bool(local), out)
     if k and not np.isfinite(dt_min):

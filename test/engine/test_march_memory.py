@@ -17,10 +17,15 @@ from march_ros.solvers import make_solver
 @pytest.mark.parametrize("epoch", [255, 5, 1])
 @pytest.mark.parametrize("shape,periodic,radius", [((13, 11), (False, False), 3), ((9, 8, 7), (False, True, False), 2),
                                                    ((6, 5, 7, 4), (False, False, True, False), 3), ((4, 9), (True, True), 5)])
-def test_flags_give_the_stale_cells_of_the_stamps(shape, periodic, radius, epoch):
+@pytest.mark.parametrize("threaded", [False, True])
+def test_flags_give_the_stale_cells_of_the_stamps(shape, periodic, radius, epoch, threaded, monkeypatch):
     """A random history of evaluations and lowerings, kept both ways: after every iteration the
     flags' stale cells are those of full int32 stamps, and the lowered cells since the last check too,
-    across epochs of the one-byte stamps (folded every ``epoch`` iterations)."""
+    across epochs of the one-byte stamps (folded every ``epoch`` iterations); ``threaded``: the flags
+    marked (and the dilations run) by the threaded builds."""
+    from march_ros import dilation
+
+    monkeypatch.setattr(dilation, "PARALLEL_MIN_CELLS", 1 if threaded else 10**9)
     grid = Grid(lo=[0.0] * len(shape), hi=[1.0] * len(shape), shape=shape, periodic=periodic)
     rng = np.random.default_rng(11)
     last_eval = np.full(grid.size, -1, dtype=np.int32)

@@ -369,23 +369,81 @@ def _or_shifted(out: np.ndarray, m: np.ndarray, shape: tuple, d: int, s: int, pe
     out |= t
 
 
+#: cells per block of the dense dilation's compiled passes
+_DENSE_BLOCK = 16384
+
+
+def _set_cells_py(cells, mask):
+    """``mask[c] = 1`` for every ``c`` in ``cells`` (threaded build: each cell written by one thread)."""
+    for t in prange(cells.size):
+        mask[cells[t]] = 1
+
+
+def _band_count_py(out, values, lo, hi, use_band, counts):
+    """Pass 1 of the dense dilation's collection: ``out[c] = 0`` where ``c`` fails the band test
+    (``use_band``: ``lo < values[c] < hi``), and ``counts[b]`` the cells left in block ``b``."""
+    n = out.size
+    for b in prange(counts.size):
+        c0 = b * _DENSE_BLOCK
+        c1 = min(n, c0 + _DENSE_BLOCK)
+        k = 0
+        for c in range(c0, c1):
+            if out[c]:
+                if use_band and not (values[c] > lo and values[c] < hi):
+                    out[c] = 0
+                else:
+                    k += 1
+        counts[b] = k
+
+
+def _band_collect_py(out, offsets, cells):
+    """Pass 2: the set cells of block ``b`` written, in order, from ``cells[offsets[b]]``."""
+    n = out.size
+    for b in prange(offsets.size):
+        c0 = b * _DENSE_BLOCK
+        c1 = min(n, c0 + _DENSE_BLOCK)
+        k = offsets[b]
+        for c in range(c0, c1):
+            if out[c]:
+                cells[k] = c
+                k += 1
+
+
+if nb is not None:
+    _set_cells = nb.njit(cache=True, parallel=True)(_set_cells_py)
+    _band_count = nb.njit(cache=True, parallel=True)(_band_count_py)
+    _band_collect = nb.njit(cache=True, parallel=True)(_band_collect_py)
+
+
 def _dense_cross(grid, radius: int, cells, mark, values, lo, hi, use_band) -> np.ndarray:
-    """The dilation of a large set on the whole grid: mask, OR of its shifts along each axis
-    (``radius`` of them each way; periodic axes wrap, other axes stop at the edge; :func:`_or_shifted`),
-    band test."""
+    """The dilation of a large set on the whole grid: the set as a fresh grid-sized mask (``mark`` is
+    not used, so nothing is cleared afterwards), OR-ed with its shifts along each axis (``radius`` of
+    them each way; periodic axes wrap, other axes stop at the edge; :func:`_or_shifted`), then the band
+    test and the listing in two threaded passes by blocks (:func:`_band_count`, :func:`_band_collect`;
+    numpy's comparisons and ``flatnonzero`` without numba)."""
     shape = tuple(int(n) for n in grid.shape)
-    mark[cells] = True
-    try:
-        out = mark.copy()
-        for d, n in enumerate(shape):
-            for s in range(1, min(radius, n - 1) + 1):
-                _or_shifted(out, mark, shape, d, s, bool(grid.periodic[d]))
-    finally:
-        mark[cells] = False
-    if use_band:
-        out &= values > lo
-        out &= values < hi
-    return np.flatnonzero(out)
+    m = np.zeros(grid.size, dtype=bool)
+    if nb is not None:
+        _set_cells(cells, m.view(np.uint8))
+    else:  # pragma: no cover
+        m[cells] = True
+    out = m.copy()
+    for d, n in enumerate(shape):
+        for s in range(1, min(radius, n - 1) + 1):
+            _or_shifted(out, m, shape, d, s, bool(grid.periodic[d]))
+    if nb is None:  # pragma: no cover
+        if use_band:
+            out &= values > lo
+            out &= values < hi
+        return np.flatnonzero(out)
+    counts = np.empty((out.size + _DENSE_BLOCK - 1) // _DENSE_BLOCK, dtype=np.int64)
+    vals = values if use_band else np.zeros(1)
+    _band_count(out.view(np.uint8), vals, float(lo), float(hi), bool(use_band), counts)
+    offsets = np.zeros(counts.size, dtype=np.int64)
+    np.cumsum(counts[:-1], out=offsets[1:])
+    found = np.empty(int(counts.sum()), dtype=np.int64)
+    _band_collect(out.view(np.uint8), offsets, found)
+    return found
 
 
 def _threaded_pays(grid, radius: int, cells: np.ndarray) -> bool:

@@ -130,13 +130,14 @@ def test_threaded_build_takes_sets_of_a_short_span(monkeypatch):
 
 
 @pytest.mark.parametrize("shape,periodic", [((6, 5, 7, 4), (False, False, True, True)), ((3, 9), (True, False)),
-                                            ((2, 11, 5), (False, True, True))])
+                                            ((2, 11, 5), (False, True, True)), ((40, 30, 50), (False, True, False))])
 @pytest.mark.parametrize("radius", [1, 2, 3])
 @pytest.mark.parametrize("use_band", [False, True])
 def test_dense_dilation_of_large_sets_matches_brute_force(shape, periodic, radius, use_band):
     """A set of at least 1/DENSE_MIN_FRACTION_INV of the grid takes the dense path (shifted masks):
     the same sorted cells as the brute force and as the sparse builds, the scratch mark left clear.
-    The shapes include axes shorter than the stencil, periodic and not."""
+    The shapes include axes shorter than the stencil, periodic and not, and a grid of several blocks
+    of the threaded band test and listing."""
     from march_ros import dilation
 
     grid = Grid(lo=[0.0] * len(shape), hi=[1.0] * len(shape), shape=shape, periodic=periodic)

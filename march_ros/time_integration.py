@@ -15,7 +15,7 @@ try:
 except ImportError:  # pragma: no cover
     nb = None
 
-__all__ = ["tvd_rk_update", "euler_update_leaky", "RK_ORDERS", "TIME_STEPS", "cfl_time_step", "local_time_steps"]
+__all__ = ["tvd_rk_update", "euler_update_leaky", "euler_update_all", "kernel_update", "RK_ORDERS", "TIME_STEPS", "cfl_time_step", "local_time_steps"]
 
 RK_ORDERS = (1, 2, 3)
 
@@ -215,3 +215,60 @@ def euler_update_leaky(values: np.ndarray, cells: np.ndarray, ham: np.ndarray, c
     if k and not np.isfinite(dt_min):
         raise ValueError("time step: the dynamics are zero everywhere active; set max_dt")
     return out[:k].copy(), int(gained), float(dt_min) if k else 0.0
+
+
+def _euler_all_py(values, rate, dt, per_cell, kernel):
+    """``values += dt * rate`` at every cell (``per_cell``: ``dt[c]``, else ``dt[0]``), and ``kernel``
+    (``values >= 0``, bool) brought up to date; returns whether it changed and the new count."""
+    changed = False
+    count = 0
+    for c in range(values.size):
+        v1 = values[c] + (dt[c] if per_cell else dt[0]) * rate[c]
+        values[c] = v1
+        k = v1 >= 0
+        if k != kernel[c]:
+            changed = True
+            kernel[c] = k
+        count += 1 if k else 0
+    return changed, count
+
+
+def _kernel_update_py(values, kernel):
+    """``kernel`` (bool) set to ``values >= 0``; returns whether it changed and the new count."""
+    changed = False
+    count = 0
+    for c in range(values.size):
+        k = values[c] >= 0
+        if k != kernel[c]:
+            changed = True
+            kernel[c] = k
+        count += 1 if k else 0
+    return changed, count
+
+
+_euler_all = nb.njit(cache=True)(_euler_all_py) if nb is not None else None
+_kernel_update = nb.njit(cache=True)(_kernel_update_py) if nb is not None else None
+
+
+def euler_update_all(values: np.ndarray, rate: np.ndarray, dt, kernel: np.ndarray) -> tuple[bool, int]:
+    """The global solver's TVD-RK1 step on every cell of the flat ``values`` in one compiled pass:
+    ``values + dt * rate`` (``dt`` a number or one step per cell), the arithmetic of
+    :func:`tvd_rk_update` of order 1, with the kernel mask ``kernel`` (``values >= 0``) updated in
+    the same pass. Returns ``(the kernel changed, kernel cells)``."""
+    step = np.ascontiguousarray(np.atleast_1d(np.asarray(dt, dtype=np.float64)))
+    if _euler_all is None:  # pragma: no cover
+        values[:] = values + dt * rate
+        return kernel_update(values, kernel)
+    changed, count = _euler_all(values, np.ascontiguousarray(rate, dtype=np.float64), step, step.size > 1, kernel)
+    return bool(changed), int(count)
+
+
+def kernel_update(values: np.ndarray, kernel: np.ndarray) -> tuple[bool, int]:
+    """Set the bool mask ``kernel`` to ``values >= 0`` (flat); returns ``(it changed, kernel cells)``."""
+    if _kernel_update is None:  # pragma: no cover
+        new = values >= 0
+        changed = bool(np.any(new != kernel))
+        kernel[:] = new
+        return changed, int(np.count_nonzero(new))
+    changed, count = _kernel_update(values, kernel)
+    return bool(changed), int(count)

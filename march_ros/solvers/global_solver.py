@@ -5,7 +5,7 @@ import numpy as np
 
 from ..certificate import fast_cells
 from ..result import IterationStats, RefineResult
-from ..time_integration import tvd_rk_update
+from ..time_integration import euler_update_all, kernel_update, tvd_rk_update
 from .base import Solver
 
 __all__ = ["GlobalReachability"]
@@ -52,14 +52,16 @@ class GlobalReachability(Solver):
                 self._report(st, bar)
                 stop = "converged"
                 break
-            count = tvd_rk_update(v, cells, self.rate, step, s.rk_order, first_rate=first, whole_grid=True) + cells.size
-            new_kernel = v >= 0
-            changed = bool(np.any(new_kernel != kernel_mask))
-            kernel_mask = new_kernel
+            if s.rk_order == 1:  # one compiled pass: the update, the kernel mask and its count
+                changed, kernel = euler_update_all(v, first, step, kernel_mask)
+                count = cells.size
+            else:
+                count = tvd_rk_update(v, cells, self.rate, step, s.rk_order, first_rate=first,
+                                      whole_grid=True) + cells.size
+                changed, kernel = kernel_update(v, kernel_mask)
             if changed:
                 tube = None
-            st = IterationStats(it, int(cells.size), moving, int(count), int(kernel_mask.sum()), dt,
-                                self.now() - ti)
+            st = IterationStats(it, int(cells.size), moving, int(count), kernel, dt, self.now() - ti)
             stats.append(st)
             self._report(st, bar)
         if not kernel_mask.any():

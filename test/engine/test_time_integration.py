@@ -52,3 +52,29 @@ def test_march_rk1_step_matches_the_generic_rk_step(time_step):
     np.testing.assert_array_equal(qm_a, qm_b)
     np.testing.assert_array_equal(v, w)
     assert gained_a == gained_b and dt_a == dt_b
+
+
+@pytest.mark.parametrize("per_cell", [False, True])
+def test_euler_update_all_is_the_whole_grid_order_1_update(per_cell):
+    """The global solver's fused RK1 pass: the values of tvd_rk_update (order 1, whole grid), the kernel
+    mask brought up to date, whether it changed and its count; kernel_update alone for the other orders."""
+    from march_ros.time_integration import euler_update_all, kernel_update
+
+    rng = np.random.default_rng(9)
+    n = 2000
+    v = rng.normal(size=n)
+    rate = np.minimum(rng.normal(size=n), 0.0)
+    dt = rng.uniform(0.01, 0.5, size=n) if per_cell else 0.3
+    ref = v.copy()
+    cells = np.arange(n, dtype=np.int64)
+    tvd_rk_update(ref, cells, None, dt, 1, first_rate=rate, whole_grid=True)
+    got = v.copy()
+    kernel = v >= 0
+    changed, count = euler_update_all(got, rate, dt, kernel)
+    np.testing.assert_array_equal(got, ref)
+    np.testing.assert_array_equal(kernel, ref >= 0)
+    assert changed and count == int(np.count_nonzero(ref >= 0)) and count < int(np.count_nonzero(v >= 0))
+    assert euler_update_all(got, np.zeros(n), dt, kernel) == (False, count)  # nothing moves
+    mask = np.zeros(n, dtype=bool)
+    assert kernel_update(ref, mask) == (True, count) and np.array_equal(mask, ref >= 0)
+    assert kernel_update(ref, mask) == (False, count)

@@ -210,13 +210,14 @@ else:  # pragma: no cover
 
 
 def cell_arrays(sid: int, params: np.ndarray, cells: np.ndarray, grid, nu: int, nd: int, threaded: bool = False,
-                arrays: tuple | None = None):
+                arrays: tuple | None = None, out: tuple | None = None):
     """Per-cell ``f (n, M)``, ``g (n, m, M)``, ``k (n, d, M)`` of system number ``sid`` (parameters
     ``params``) at flat ``cells`` of ``grid``: what :func:`~march_ros.dynamics_table.dynamics_arrays` gives
     at the cells' coordinates, to the bit, from the compiled cell function. ``arrays``: the grid's
-    ``(shape, lo, spacing)`` as int64 and float64 arrays (None: made here)."""
+    ``(shape, lo, spacing)`` as int64 and float64 arrays (None: made here). ``out``: the three arrays
+    to write them into (column ``t`` for ``cells[t]``; else new ones)."""
     n, m = grid.ndim, cells.size
-    f, g, k = np.empty((n, m)), np.empty((n, nu, m)), np.empty((n, nd, m))
+    f, g, k = (np.empty((n, m)), np.empty((n, nu, m)), np.empty((n, nd, m))) if out is None else out
     if arrays is None:
         arrays = (np.asarray(grid.shape, dtype=np.int64), np.asarray(grid.lo, dtype=np.float64), grid.spacing)
     shape, lo, h = arrays

@@ -37,6 +37,9 @@ __all__ = ["DynamicsTable", "dynamics_arrays", "kernel_bounds", "DEFAULT_MAX_BYT
 #: grids of at most this many cells are filled whole at the first miss
 FILL_ALL_CELLS = 1 << 21
 
+#: from this many cells the compiled cell function fills the table on threads
+_COMPILED_FILL_THREADED_CELLS = 50_000
+
 #: largest table the evaluator builds by default (1 GiB: the 75x41x75x41 quadcopter needs 0.91 GB)
 DEFAULT_MAX_BYTES = 1 << 30
 
@@ -81,7 +84,8 @@ def kernel_bounds(dynamics: ControlAffineDynamics) -> tuple[np.ndarray, ...]:
 
 
 class DynamicsTable:
-    """Grid-sized ``f (n, N)``, ``g (n, m, N)``, ``k (n, d, N)``, filled cell by cell on first use;
+    """Grid-sized ``f (n, N)``, ``g (n, m, N)``, ``k (n, d, N)``, filled cell by cell on first use (by the
+    system's compiled cell function when it has one, else by its numpy ``f``, ``g``, ``k``);
     ``with_llf_rates``: also ``alpha (n, N)`` and ``rate (N,)``, the LF block kernel's local LF
     coefficients and CFL rates for the bounds the dynamics had when the table was made."""
 
@@ -134,6 +138,21 @@ class DynamicsTable:
         fused.fill_llf_rates(cells, self.f, self.g, self.k, ulo, uhi, dlo, dhi, self._spacing, self.alpha,
                              self.rate)
 
+    def _compute(self, cells: np.ndarray, coordinates, out: tuple | None = None) -> tuple:
+        """``f``, ``g``, ``k`` of ``cells`` (into ``out`` when given): from the system's compiled cell
+        function when it has one (threaded for large sets; numpy's values to the bit,
+        ``test/engine/test_cell_dynamics.py``), else from its numpy ``f``, ``g``, ``k`` at
+        ``coordinates(cells)``."""
+        from .cell_dynamics import cell_arrays, compiled_dynamics
+
+        dyn = self.dynamics
+        cell = compiled_dynamics(dyn)
+        if cell is None:
+            return dynamics_arrays(dyn, list(coordinates(cells)), cells.size, out=out)
+        params = np.ascontiguousarray(dyn.cell_parameters(), dtype=np.float64).reshape(-1)
+        return cell_arrays(cell[0], params, cells, self.grid, dyn.control_dim, dyn.disturbance_dim,
+                           threaded=cells.size >= _COMPILED_FILL_THREADED_CELLS, out=out)
+
     def ensure(self, cells: np.ndarray, coordinates) -> None:
         """Compute the dynamics of those ``cells`` not seen before; ``coordinates(cells) -> (n, M)``."""
         if self.computed == self.known.size:  # every cell known (the band is the whole grid): no scan
@@ -147,12 +166,12 @@ class DynamicsTable:
             return
         if self.computed == 0 and self.known.size <= FILL_ALL_CELLS:  # the whole table, written in place
             every = np.arange(self.known.size, dtype=np.int64)
-            dynamics_arrays(self.dynamics, list(coordinates(every)), every.size, out=(self.f, self.g, self.k))
+            self._compute(every, coordinates, out=(self.f, self.g, self.k))
             self._fill_rates(every)
             self.known[:] = True
             self.computed = int(self.known.size)
             return
-        f, g, k = dynamics_arrays(self.dynamics, list(coordinates(new)), new.size)
+        f, g, k = self._compute(new, coordinates)
         self.f[:, new] = f
         self.g[:, :, new] = g
         self.k[:, :, new] = k

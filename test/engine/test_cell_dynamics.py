@@ -59,6 +59,30 @@ def test_cell_function_gives_the_numpy_f_g_k_to_the_bit(name):
 
 
 @pytest.mark.parametrize("name", sorted(BUILTIN_SYSTEMS))
+@pytest.mark.parametrize("whole,threaded", [(True, False), (True, True), (False, False), (False, True)])
+def test_the_table_filled_by_the_cell_function_holds_numpys_f_g_k(name, whole, threaded, monkeypatch):
+    """The dynamics table is filled by the compiled cell function (the whole grid at the first miss, or
+    the new cells of each call; serial or threaded): numpy's f, g, k at the cells' coordinates to the
+    bit, so the table and the compiled path read the same numbers as numpy's fill would give."""
+    from march_ros import dynamics_table, fused_derivatives
+
+    grid, dyn = _grid(name)
+    if not whole:
+        monkeypatch.setattr(dynamics_table, "FILL_ALL_CELLS", 0)
+    monkeypatch.setattr(dynamics_table, "_COMPILED_FILL_THREADED_CELLS", 1 if threaded else 10**9)
+    table = dynamics_table.DynamicsTable(grid, dyn)
+    rng = np.random.default_rng(13)
+    cells = np.unique(rng.integers(0, grid.size, size=grid.size // 2))
+    table.ensure(cells, lambda c: fused_derivatives.fused_coordinates(c, grid))
+    filled = np.arange(grid.size) if whole else cells
+    assert table.known[filled].all() and table.computed == filled.size
+    f, g, k = dynamics_arrays(dyn, list(fused_derivatives.fused_coordinates(filled, grid)), filled.size)
+    np.testing.assert_array_equal(table.f[:, filled], f)
+    np.testing.assert_array_equal(table.g[:, :, filled], g)
+    np.testing.assert_array_equal(table.k[:, :, filled], k)
+
+
+@pytest.mark.parametrize("name", sorted(BUILTIN_SYSTEMS))
 @pytest.mark.parametrize("scheme,dissipation", SCHEMES)
 def test_compiled_dynamics_match_the_table_and_numpy(name, scheme, dissipation):
     """Random cells (edges and periodic wraps included) of random values: the compiled cell function and

@@ -4,8 +4,8 @@
     .venv/bin/python scripts/compile_kernels.py --installed  # the copy installed in the venv (what `march` runs)
 
 Every shipped problem file is refined on two small grids: one below and one above the size where the
-threaded builds take over (``PARALLEL_MIN_CELLS``), each with its certificate, and the filter answers one
-state of each. The kernels are compiled with ``cache=True`` (next to their modules), so this runs once per
+threaded builds take over (``PARALLEL_MIN_CELLS``), each with its certificate, then by the global solver
+on the small one, and the filter answers one state of each. The kernels are compiled with ``cache=True`` (next to their modules), so this runs once per
 installed copy; ``scripts/setup.sh`` calls it for the installed copy and for the source tree. A second run
 finds every kernel in the cache and takes a few seconds.
 """
@@ -48,6 +48,8 @@ def compile_all() -> None:
             result = problem.solve()
             vg = problem.value_grid(result)
             print(f"  {name} {list(problem.grid.shape)}: {time.perf_counter() - t:.1f} s", flush=True)
+        # the global solver's own passes (its RK1 step or, with the config's RK order, the kernel update)
+        base.with_overrides(solver="global", grid_shape=_shape(n, 4 ** n), max_iterations=3).solve()
         sf = SafetyFilter(FilterConfig(system=base.dynamics.name, system_params=dict(base.dynamics.params)))
         try:
             sf.set_grid(vg)

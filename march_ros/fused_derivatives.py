@@ -641,6 +641,18 @@ if AVAILABLE:
             ham[t] = hv
             rate[t] = rt
 
+    @nb.njit(cache=True, inline="always", error_model="numpy")
+    def _column_dots(t0, nc, dyn_index, pbar, a, j, out):
+        """``out[jc] = p_bar . a[:, j]`` for the cells of the block, the fused multiply-adds in axis order
+        (:func:`_llf_block_across`'s control and disturbance sums)."""
+        ndim = pbar.shape[0]
+        for jc in range(nc):
+            ti = dyn_index[t0 + jc]
+            x = pbar[0, jc] * a[0, j, ti]
+            for d in range(1, ndim):
+                x = _fma(pbar[d, jc], a[d, j, ti], x)
+            out[jc] = x
+
     @nb.njit(cache=True, error_model="numpy")
     def _llf_block_across(t0, nc, dyn_index, pbar, jump, f, g, ulo, uhi, k, dlo, dhi, ham, rate, alpha_t, rate_t,
                           acc):
@@ -663,26 +675,16 @@ if AVAILABLE:
                 x = _fma(pbar[d, jc], f[d, ti], x)
             hv[jc] = x
         for j in range(nu):
+            _column_dots(t0, nc, dyn_index, pbar, g, j, bj)
             lo_j = ulo[j]
             hi_j = uhi[j]
-            for jc in range(nc):
-                ti = dyn_index[t0 + jc]
-                b = pbar[0, jc] * g[0, j, ti]
-                for d in range(1, ndim):
-                    b = _fma(pbar[d, jc], g[d, j, ti], b)
-                bj[jc] = b
             for jc in range(nc):
                 b = bj[jc]
                 hv[jc] += max(b * lo_j, b * hi_j)
         for j in range(nd):
+            _column_dots(t0, nc, dyn_index, pbar, k, j, bj)
             lo_j = dlo[j]
             hi_j = dhi[j]
-            for jc in range(nc):
-                ti = dyn_index[t0 + jc]
-                c = pbar[0, jc] * k[0, j, ti]
-                for d in range(1, ndim):
-                    c = _fma(pbar[d, jc], k[d, j, ti], c)
-                bj[jc] = c
             for jc in range(nc):
                 c = bj[jc]
                 hv[jc] += min(c * lo_j, c * hi_j)

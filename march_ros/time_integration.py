@@ -10,10 +10,14 @@ from typing import Callable
 
 import numpy as np
 
+from .cell_index import named_copy
+
 try:
     import numba as nb
+    from numba import prange
 except ImportError:  # pragma: no cover
     nb = None
+    prange = range
 
 __all__ = ["tvd_rk_update", "euler_update_leaky", "euler_update_all", "kernel_update", "RK_ORDERS", "TIME_STEPS", "cfl_time_step", "local_time_steps"]
 
@@ -81,56 +85,20 @@ def tvd_rk_update(values: np.ndarray, cells: np.ndarray, rate: Rate, dt, order: 
     return count
 
 
-def _euler_leaky_py(values, cells, ham, cfl_rate, tol, cfl, max_dt, local, leaky_out):
-    """One pass of the march's RK1 step; see :func:`euler_update_leaky`."""
-    m = cells.size
-    dt_uniform = 0.0
-    if not local:
-        top = 0.0
-        for t in range(m):
-            if cfl_rate[t] > top:
-                top = cfl_rate[t]
-        dt_uniform = cfl / top if top > 0 else np.inf
-        if max_dt > 0:
-            dt_uniform = min(dt_uniform, max_dt)
-    k = 0
-    gained = 0
-    dt_min = np.inf
-    for t in range(m):
-        h = ham[t]
-        if not h < -tol:
-            continue
-        c = cells[t]
-        if local:
-            r = cfl_rate[t]
-            dt = cfl / r if r > 0 else 0.0
-            if max_dt > 0:
-                dt = min(dt, max_dt)
-        else:
-            dt = dt_uniform
-        v0 = values[c]
-        v1 = v0 + dt * h
-        values[c] = v1
-        gained += (1 if v1 >= 0 else 0) - (1 if v0 >= 0 else 0)
-        dt_min = min(dt_min, dt)
-        leaky_out[k] = c
-        k += 1
-    return k, gained, dt_min
-
-
-#: cells per block of the threaded build of the march's RK1 pass
+#: cells per block of the march's RK1 pass
 _EULER_BLOCK = 4096
 
 
-def _euler_leaky_threaded_py(values, cells, ham, cfl_rate, tol, cfl, max_dt, local, leaky_out):
-    """:func:`_euler_leaky_py` by blocks of cells on threads, the same numbers: the largest CFL rate
-    and the count of leaky cells per block, then each block's updates written from its offset in
-    ``leaky_out`` (the leaky cells in the order of ``cells``, as the serial pass lists them)."""
+def _euler_leaky_py(values, cells, ham, cfl_rate, tol, cfl, max_dt, local, leaky_out):
+    """The march's RK1 pass (:func:`euler_update_leaky`) by blocks of cells: the largest CFL rate and
+    the count of leaky cells per block, then each block's updates written from its offset in
+    ``leaky_out`` (the leaky cells in the order of ``cells``). The serial build runs the blocks in
+    turn, the threaded one on threads: the same numbers."""
     m = cells.size
     nblk = (m + _EULER_BLOCK - 1) // _EULER_BLOCK
     tops = np.zeros(nblk)
     counts = np.zeros(nblk, dtype=np.int64)
-    for b in nb.prange(nblk):
+    for b in prange(nblk):
         t0 = b * _EULER_BLOCK
         t1 = min(m, t0 + _EULER_BLOCK)
         top = 0.0
@@ -156,7 +124,7 @@ def _euler_leaky_threaded_py(values, cells, ham, cfl_rate, tol, cfl, max_dt, loc
         offsets[b] = offsets[b - 1] + counts[b - 1]
     gains = np.zeros(nblk, dtype=np.int64)
     dt_mins = np.full(nblk, np.inf)
-    for b in nb.prange(nblk):
+    for b in prange(nblk):
         t0 = b * _EULER_BLOCK
         t1 = min(m, t0 + _EULER_BLOCK)
         k = offsets[b]
@@ -189,9 +157,11 @@ def _euler_leaky_threaded_py(values, cells, ham, cfl_rate, tol, cfl, max_dt, loc
     return k, gains.sum(), dt_mins.min() if nblk else np.inf
 
 
-_euler_leaky = nb.njit(cache=True)(_euler_leaky_py) if nb is not None else _euler_leaky_py
-_euler_leaky_threaded = (nb.njit(cache=True, parallel=True)(_euler_leaky_threaded_py) if nb is not None
-                         else _euler_leaky_threaded_py)
+if nb is not None:
+    _euler_leaky = nb.njit(cache=True)(_euler_leaky_py)
+    _euler_leaky_threaded = nb.njit(cache=True, parallel=True)(named_copy(_euler_leaky_py, "_euler_leaky_threaded_py"))
+else:  # pragma: no cover
+    _euler_leaky = _euler_leaky_threaded = _euler_leaky_py
 
 #: from this many evaluated cells the march's RK1 pass runs on threads (the same numbers)
 EULER_PARALLEL_MIN_CELLS = 50_000

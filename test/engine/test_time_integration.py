@@ -9,12 +9,12 @@ from march_ros.time_integration import cfl_time_step, euler_update_leaky, local_
 @pytest.mark.parametrize("threaded", [False, True])
 @pytest.mark.parametrize("local", [False, True])
 def test_euler_update_leaky_is_the_order_1_update(local, threaded, monkeypatch):
-    """Both builds (threaded: by blocks, several of them here) give the generic order-1 update."""
+    """Both builds (by blocks, several of them here, in turn or on threads) give the generic order-1 update."""
     import march_ros.time_integration as ti
 
     monkeypatch.setattr(ti, "EULER_PARALLEL_MIN_CELLS", 1 if threaded else 10**9)
     rng = np.random.default_rng(5)
-    n = 3 * ti._EULER_BLOCK + 500 if threaded else 500
+    n = 3 * ti._EULER_BLOCK + 500
     v = rng.normal(size=n)
     cells = np.unique(rng.integers(0, n, size=2 * n // 5))
     ham = rng.normal(size=cells.size)

@@ -26,7 +26,7 @@ try:
 except ImportError:  # pragma: no cover
     nb = None
 
-__all__ = ["certify", "certified_region", "fast_cells", "failure_side_depth", "certificate_settings", "certify_value_grid",
+__all__ = ["certify", "certified_region", "fast_cells", "clamped_fast_cells", "failure_side_depth", "certificate_settings", "certify_value_grid",
            "constraint_margin", "IncrementalCertifier", "certifier_key"]
 
 
@@ -80,6 +80,50 @@ def fast_cells(rate: np.ndarray, values: np.ndarray, tol: float, below: float) -
     side = np.empty(v.size, dtype=np.int64)
     inside, k = _fast_cells(rate, v, float(tol), float(below), side)
     return int(inside), side[:k]
+
+
+def _clamped_fast_cells_py(ham, v, tol, below, first, side):
+    """:func:`_fast_cells_py` on ``first = min(ham, 0)``, written as it goes (numpy's ``minimum``: ``+0``
+    for ``-0``); returns the two counts and how many ``ham`` are not finite."""
+    inside = 0
+    k = 0
+    bad = 0
+    for c in range(v.size):
+        h = ham[c]
+        if not np.isfinite(h):
+            bad += 1
+            first[c] = h
+            continue
+        r = h if h < 0.0 else 0.0
+        first[c] = r
+        if r < -tol:
+            x = v[c]
+            if x >= 0:
+                inside += 1
+            elif x > -below:
+                side[k] = c
+                k += 1
+    return inside, k, bad
+
+
+_clamped_fast_cells = nb.njit(cache=True)(_clamped_fast_cells_py) if nb is not None else None
+
+
+def clamped_fast_cells(hamiltonian: np.ndarray, values: np.ndarray, tol: float,
+                       below: float) -> tuple[np.ndarray, int, np.ndarray, int]:
+    """:func:`fast_cells` of ``min(0, H)`` in the same pass that computes it, for the global solver's
+    step: ``(min(0, H), cells in the kernel, failure-side cells, non-finite H)``. With any non-finite H
+    the caller raises (the other results are then not to be used)."""
+    ham = np.ascontiguousarray(hamiltonian, dtype=np.float64).reshape(-1)
+    v = np.ascontiguousarray(values, dtype=np.float64).reshape(-1)
+    if _clamped_fast_cells is None:  # pragma: no cover
+        first = np.minimum(ham, 0.0)
+        inside, side = fast_cells(first, v, tol, below)
+        return first, inside, side, int(np.count_nonzero(~np.isfinite(ham)))
+    first = np.empty(v.size)
+    side = np.empty(v.size, dtype=np.int64)
+    inside, k, bad = _clamped_fast_cells(ham, v, float(tol), float(below), first, side)
+    return first, int(inside), side[:k], int(bad)
 
 
 def certify(grid: Grid, dynamics: ControlAffineDynamics, values: np.ndarray, scheme: str = "weno5",

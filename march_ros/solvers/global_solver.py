@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..certificate import fast_cells
+from ..certificate import clamped_fast_cells, fast_cells
 from ..result import IterationStats, RefineResult
 from ..time_integration import euler_update_all, kernel_update, tvd_rk_update
 from .base import Solver
@@ -41,8 +41,11 @@ class GlobalReachability(Solver):
         tube = None  # the outside_cells tube of kernel_mask when made (_moving), kept while the kernel stays
         for it in range(int(s.max_iterations)):
             ti = self.now()
-            first = self.rate(v, cells)
-            moving, tube = self._moving(v, first, tube)
+            ham = self.evaluator.evaluate(v, cells).hamiltonian
+            first, inside, side, bad = clamped_fast_cells(ham, v, s.tol, self.below)  # min(0, H) and its split
+            if bad:
+                self.require_finite(ham, cells)
+            moving, tube = self._count_moving(v, inside, side, tube)
             if moving == 0 and not changed and self.deepen(v) is not None:
                 moving, tube = self._moving(v, first, tube)  # the floor went down
             if moving == 0 and not changed:  # the values as they are: no judged cell moves
@@ -76,6 +79,12 @@ class GlobalReachability(Solver):
         by one (:meth:`in_reach`) while that reads fewer cells than the grid has; only more of them
         make the tube, which is then kept while the kernel stays. The count is the same either way."""
         inside, side = fast_cells(first, v, self.settings.tol, self.below)
+        return self._count_moving(v, inside, side, tube)
+
+    def _count_moving(self, v: np.ndarray, inside: int, side: np.ndarray,
+                      tube: np.ndarray | None) -> tuple[int, np.ndarray | None]:
+        """:meth:`_moving` from the split of the fast cells: ``inside`` of them in the kernel, ``side`` the
+        failure-side ones above the floor."""
         if self.reach is None or side.size == 0:
             return inside + int(side.size), tube
         if tube is None and side.size * (2 * self.reach + 1) < self.grid.size:

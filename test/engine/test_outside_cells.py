@@ -165,3 +165,24 @@ def test_global_moving_count_is_the_region_count(width, moving_fraction):
     assert (counted < unrestricted) == (width is not None)  # the tube leaves fast failure-side cells out
     # a few fast failure-side cells are tested one by one; the whole grid moving makes the tube
     assert made == ({False} if width is None or moving_fraction < 0.1 else {True})
+
+
+def test_clamped_fast_cells_is_numpys_minimum_and_the_split():
+    """The global solver's one pass over H: numpy's ``minimum(H, 0)`` (``+0`` for ``-0``), the split of
+    :func:`fast_cells` of it, and a count of the non-finite Hamiltonians."""
+    from march_ros.certificate import clamped_fast_cells, fast_cells
+
+    rng = np.random.default_rng(3)
+    n = 5000
+    ham = rng.normal(size=n)
+    ham[:10] = -0.0
+    ham[10:20] = 0.0
+    v = rng.normal(0.0, 2.0, size=n)
+    first, inside, side, bad = clamped_fast_cells(ham, v, 0.1, 1.5)
+    ref = np.minimum(ham, 0.0)
+    np.testing.assert_array_equal(first, ref)
+    assert np.array_equal(np.signbit(first), np.signbit(ref)) and bad == 0
+    ref_inside, ref_side = fast_cells(ref, v, 0.1, 1.5)
+    assert inside == ref_inside > 0 and np.array_equal(side, ref_side) and side.size > 0
+    ham[[5, 70, 900]] = [np.nan, np.inf, -np.inf]
+    assert clamped_fast_cells(ham, v, 0.1, 1.5)[3] == 3

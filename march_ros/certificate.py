@@ -46,45 +46,20 @@ def certified_region(grid: Grid, values: np.ndarray, below: float, outside_cells
     return (v >= 0) | failure_side
 
 
-def _fast_cells_py(rate, v, tol, below, side):
-    """Count the cells with ``rate < -tol`` and ``V >= 0``; write those with ``-below < V < 0`` to ``side``
-    and return how many."""
-    inside = 0
-    k = 0
-    for c in range(v.size):
-        if rate[c] < -tol:
-            x = v[c]
-            if x >= 0:
-                inside += 1
-            elif x > -below:
-                side[k] = c
-                k += 1
-    return inside, k
-
-
-_fast_cells = nb.njit(cache=True)(_fast_cells_py) if nb is not None else None
-
-
 def fast_cells(rate: np.ndarray, values: np.ndarray, tol: float, below: float) -> tuple[int, np.ndarray]:
     """The cells of the whole grid that move faster than ``tol`` (``rate < -tol``; flat ``rate`` and
     ``values`` of every cell), split as :func:`certified_region` splits the region: how many lie in
     the kernel (``V >= 0``), and which lie on the failure side above the floor (``-below < V < 0``;
     sorted flat indices). The ``outside_cells`` test of the latter is the caller's, so that a few of
     them cost a few cross tests instead of the tube of the whole kernel."""
-    rate = np.ascontiguousarray(rate, dtype=np.float64).reshape(-1)
-    v = np.ascontiguousarray(values, dtype=np.float64).reshape(-1)
-    if _fast_cells is None:  # pragma: no cover
-        fast = rate < -tol
-        side = np.flatnonzero(fast & (v < 0) & (v > -below))
-        return int(np.count_nonzero(fast & (v >= 0))), side
-    side = np.empty(v.size, dtype=np.int64)
-    inside, k = _fast_cells(rate, v, float(tol), float(below), side)
-    return int(inside), side[:k]
+    _, inside, side, _ = clamped_fast_cells(rate, values, tol, below)
+    return inside, side
 
 
 def _clamped_fast_cells_py(ham, v, tol, below, first, side):
-    """:func:`_fast_cells_py` on ``first = min(ham, 0)``, written as it goes (numpy's ``minimum``: ``+0``
-    for ``-0``); returns the two counts and how many ``ham`` are not finite."""
+    """``first = min(ham, 0)`` written as it goes (numpy's ``minimum``: ``+0`` for ``-0``); the cells
+    with ``first < -tol`` counted where ``V >= 0`` and written to ``side`` where ``-below < V < 0``.
+    Returns the two counts and how many ``ham`` are not finite (those count as not moving)."""
     inside = 0
     k = 0
     bad = 0
@@ -118,8 +93,9 @@ def clamped_fast_cells(hamiltonian: np.ndarray, values: np.ndarray, tol: float,
     v = np.ascontiguousarray(values, dtype=np.float64).reshape(-1)
     if _clamped_fast_cells is None:  # pragma: no cover
         first = np.minimum(ham, 0.0)
-        inside, side = fast_cells(first, v, tol, below)
-        return first, inside, side, int(np.count_nonzero(~np.isfinite(ham)))
+        fast = np.isfinite(ham) & (first < -tol)
+        side = np.flatnonzero(fast & (v < 0) & (v > -below))
+        return first, int(np.count_nonzero(fast & (v >= 0))), side, int(np.count_nonzero(~np.isfinite(ham)))
     first = np.empty(v.size)
     side = np.empty(v.size, dtype=np.int64)
     inside, k, bad = _clamped_fast_cells(ham, v, float(tol), float(below), first, side)

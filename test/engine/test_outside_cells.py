@@ -168,8 +168,9 @@ def test_global_moving_count_is_the_region_count(width, moving_fraction):
 
 
 def test_clamped_fast_cells_is_numpys_minimum_and_the_split():
-    """The global solver's one pass over H: numpy's ``minimum(H, 0)`` (``+0`` for ``-0``), the split of
-    :func:`fast_cells` of it, and a count of the non-finite Hamiltonians."""
+    """The global solver's one pass over H: numpy's ``minimum(H, 0)`` (``+0`` for ``-0``), the fast cells
+    of it split into kernel and failure side (numpy masks as the reference), and a count of the
+    non-finite Hamiltonians; :func:`fast_cells` of ``min(H, 0)`` gives the same split."""
     from march_ros.certificate import clamped_fast_cells, fast_cells
 
     rng = np.random.default_rng(3)
@@ -182,7 +183,9 @@ def test_clamped_fast_cells_is_numpys_minimum_and_the_split():
     ref = np.minimum(ham, 0.0)
     np.testing.assert_array_equal(first, ref)
     assert np.array_equal(np.signbit(first), np.signbit(ref)) and bad == 0
-    ref_inside, ref_side = fast_cells(ref, v, 0.1, 1.5)
+    fast = ref < -0.1
+    ref_inside, ref_side = int(np.count_nonzero(fast & (v >= 0))), np.flatnonzero(fast & (v < 0) & (v > -1.5))
     assert inside == ref_inside > 0 and np.array_equal(side, ref_side) and side.size > 0
+    assert fast_cells(ref, v, 0.1, 1.5)[0] == inside and np.array_equal(fast_cells(ref, v, 0.1, 1.5)[1], side)
     ham[[5, 70, 900]] = [np.nan, np.inf, -np.inf]
     assert clamped_fast_cells(ham, v, 0.1, 1.5)[3] == 3

@@ -11,8 +11,10 @@ WENO5 and the first-order scheme with local LF (WENO5 + LF is the setting of the
 have a kernel of their own (``_llf_blocks_py``): blocks of 256 cells, the multi-index stepped from
 cell to cell, the stencils of one axis gathered into a block buffer, and both one-sided derivatives
 (:func:`_weno5_pair`, :func:`_first_pair`) in one loop the compiler vectorises. Both its builds give
-the values of the generic kernel's serial build bit for bit (test/engine/test_llf_block_kernel.py),
-WENO5 in about 0.56x the time.
+the same bits, and those of the generic kernel's serial build (test/engine/test_llf_block_kernel.py),
+except where the Hamiltonians run across cells (:func:`_llf_block_across`: the table's LF rates, at
+most ``LLF_ACROSS_MAX_DIM`` axes): there the sums are added in axis order, which gives the generic
+bits on the shipped systems and equals them to rounding on dense 4-D dynamics.
 
 A cell's ``f``, ``g``, ``k`` come from a grid-wide table or from per-cell arrays (``dyn_index``); the
 per-cell arrays of a system with a compiled cell function are computed from the cells' coordinates by
@@ -724,11 +726,13 @@ if AVAILABLE:
     def _llf_blocks_py(values, cells, shape, strides, periodic, h, boundary, radius,
                        f, g, ulo, uhi, k, dlo, dhi, ham, rate, dyn_index, alpha_t, rate_t, stored):
         """:func:`_hamiltonian_py` for WENO5 (``radius`` 3) or the first-order scheme (``radius`` 1)
-        with local LF, the same values bit for bit, by blocks of _WB cells: the multi-indices
+        with local LF (the same values bit for bit, but for :func:`_llf_block_across`, module
+        docstring), by blocks of _WB cells: the multi-indices
         (:func:`_next_index`), then per axis the stencils (:func:`_gather_block`) and both one-sided
         derivatives in one loop over the block (:func:`_weno5_pair` or :func:`_first_pair`,
         vectorised), then the Hamiltonian (:func:`_llf_block`; ``stored``: with the table's
-        coefficients and rates ``alpha_t``, ``rate_t``)."""
+        coefficients and rates ``alpha_t``, ``rate_t``, and across the cells,
+        :func:`_llf_block_across`, on at most ``LLF_ACROSS_MAX_DIM`` axes)."""
         ndim = shape.size
         m = cells.size
         for blk in nb.prange((m + _WB - 1) // _WB):

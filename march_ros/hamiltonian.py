@@ -229,7 +229,10 @@ class HamiltonianEvaluator:
             (:mod:`march_ros.cell_dynamics`), the numba backend computes the evaluated cells' ``f, g, k``
             from their coordinates, :data:`COMPILED_CHUNK` cells a call, and builds no table. ``auto``
             takes the table when it fits in ``table_bytes`` (faster per Hamiltonian) and the compiled
-            cell function otherwise. The Hamiltonians are the same to the bit either way.
+            cell function otherwise. The Hamiltonians are the same to the bit either way on the
+            built-in systems (test/engine/test_cell_dynamics.py); with the table's LF rates on at most
+            4 axes the LF block kernel sums across cells in axis order, so a user system with dense
+            4-D dynamics can differ between the two in the last bits.
     """
 
     def __init__(self, grid: Grid, dynamics: ControlAffineDynamics, scheme: str | Scheme = "weno5",

@@ -84,7 +84,8 @@ class SolverSettings:
         dynamics: where the compiled kernel gets each cell's ``f``, ``g``, ``k``: ``auto`` (default:
             the grid-sized dynamics table when it fits in 1 GiB, else the system's compiled cell
             function when it has one), ``compiled`` or ``table``
-            (:data:`~march_ros.hamiltonian.DYNAMICS_SOURCES`). The same Hamiltonians to the bit; the
+            (:data:`~march_ros.hamiltonian.DYNAMICS_SOURCES`). The same Hamiltonians to the bit on the
+            built-in systems (to rounding otherwise, :class:`~march_ros.hamiltonian.HamiltonianEvaluator`); the
             table takes ``grid.size * n * (1 + m + d)`` floats more memory and is faster per
             Hamiltonian (docs/numerics.md).
     """

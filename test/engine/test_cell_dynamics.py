@@ -67,6 +67,7 @@ def test_the_table_filled_by_the_cell_function_holds_numpys_f_g_k(name, whole, t
     from march_ros import dynamics_table, fused_derivatives
 
     grid, dyn = _grid(name)
+    assert cell_dynamics.compiled_dynamics(dyn) is not None  # the fill below runs the cell function
     if not whole:
         monkeypatch.setattr(dynamics_table, "FILL_ALL_CELLS", 0)
     monkeypatch.setattr(dynamics_table, "_COMPILED_FILL_THREADED_CELLS", 1 if threaded else 10**9)

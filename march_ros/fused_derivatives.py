@@ -554,34 +554,29 @@ if AVAILABLE:
     #: (:func:`_llf_block_across`) on grids of at most this many axes, cell by cell (:func:`_llf_block`) on more
     LLF_ACROSS_MAX_DIM = 4
 
-    @nb.njit(cache=True, fastmath=True, error_model="numpy")
-    def _gather_block(values, cells, t0, nc, idx, d, n, st, periodic, boundary, buf, s):
-        """The 7-point stencils along axis d of cells[t0:t0 + nc] into the columns of buf (7, _WB)."""
-        for j in range(nc):
-            c = cells[t0 + j]
-            i = idx[d, j]
-            if i >= 3 and i < n - 3:
-                for o in range(7):
-                    buf[o, j] = values[c + (o - 3) * st]
-            else:
-                _gather_axis(values, c, i, n, st, periodic, 3, boundary, s)
-                for o in range(7):
-                    buf[o, j] = s[o]
+    def _gather_block_of(r: int):
+        """The ``2 r + 1``-point stencils along axis d of cells[t0:t0 + nc] into rows ``0 .. 2 r`` of buf
+        (an interior cell's values read directly, an edge cell's through :func:`_gather_axis`), built
+        once per radius so that the loops' length is a compile-time constant (a run-time radius cost the
+        block kernel its speed)."""
+        w = 2 * r + 1
 
-    @nb.njit(cache=True, fastmath=True, error_model="numpy")
-    def _gather_block3(values, cells, t0, nc, idx, d, n, st, periodic, boundary, buf, s):
-        """The 3-point stencils along axis d of cells[t0:t0 + nc] into rows 0..2 of buf: the loops of
-        :func:`_gather_block` with their length fixed at compile time, as there."""
-        for j in range(nc):
-            c = cells[t0 + j]
-            i = idx[d, j]
-            if i >= 1 and i < n - 1:
-                for o in range(3):
-                    buf[o, j] = values[c + (o - 1) * st]
-            else:
-                _gather_axis(values, c, i, n, st, periodic, 1, boundary, s)
-                for o in range(3):
-                    buf[o, j] = s[o]
+        def gather(values, cells, t0, nc, idx, d, n, st, periodic, boundary, buf, s):
+            for j in range(nc):
+                c = cells[t0 + j]
+                i = idx[d, j]
+                if i >= r and i < n - r:
+                    for o in range(w):
+                        buf[o, j] = values[c + (o - r) * st]
+                else:
+                    _gather_axis(values, c, i, n, st, periodic, r, boundary, s)
+                    for o in range(w):
+                        buf[o, j] = s[o]
+
+        return nb.njit(cache=True, fastmath=True, error_model="numpy")(_named_copy(gather, f"_gather_block_{w}"))
+
+    _gather_block = _gather_block_of(3)
+    _gather_block3 = _gather_block_of(1)
 
     @nb.njit(cache=True, inline="always", error_model="numpy")
     def _first_pair(v0, v1, v2, hd):

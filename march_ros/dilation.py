@@ -555,6 +555,18 @@ class CellFlags:
         mark = _mark_evaluated_threaded if cells.size >= PARALLEL_MIN_CELLS else _mark_evaluated
         mark(np.ascontiguousarray(cells, dtype=np.int64), self.flags, EVALUATED, STALE, self.last_eval, self.stamp)
 
+    def iteration_marks(self, lowered: bool) -> tuple:
+        """Start an iteration as :meth:`evaluated` does, for a compiled pass that marks the cells itself
+        (:func:`~march_ros.time_integration.euler_update_leaky`): ``(marking, flags, evaluated bits,
+        mask kept at evaluation, evaluation stamps, lowered bits, lowering stamps, stamp)``, with
+        ``marking`` 2 when the pass also marks the cells it lowers as :meth:`lowered` does
+        (``lowered``), else 1. The pass writes exactly what :meth:`evaluated` and :meth:`lowered` write."""
+        if self.stamp >= self.epoch:
+            self._fold()
+        self.stamp += 1
+        return (2 if lowered else 1, self.flags, EVALUATED, 255 ^ STALE, self.last_eval, LOWERED | EPOCH_LOWERED,
+                self.last_low, self.stamp)
+
     def lowered(self, cells: np.ndarray) -> None:
         """``cells`` were lowered (after this iteration's :meth:`evaluated`): the cells of their crosses are stale."""
         if self.stamp == 0:

@@ -89,27 +89,44 @@ def tvd_rk_update(values: np.ndarray, cells: np.ndarray, rate: Rate, dt, order: 
 _EULER_BLOCK = 4096
 
 
-def _euler_leaky_py(values, cells, ham, cfl_rate, tol, cfl, max_dt, local, leaky_out):
-    """The march's RK1 pass (:func:`euler_update_leaky`) by blocks of cells: the largest CFL rate and
-    the count of leaky cells per block, then each block's updates written from its offset in
-    ``leaky_out`` (the leaky cells in the order of ``cells``). The serial build runs the blocks in
-    turn, the threaded one on threads: the same numbers."""
+def _euler_leaky_py(values, cells, ham, cfl_rate, tol, cfl, max_dt, local, leaky_out, marking, flags, eval_set,
+                    eval_keep, last_eval, low_set, last_low, stamp):
+    """The march's RK1 pass (:func:`euler_update_leaky`) by blocks of cells: the largest CFL rate, the
+    count of leaky cells and of non-finite Hamiltonians per block; then, when every Hamiltonian is
+    finite, each block's updates written from its offset in ``leaky_out`` (the leaky cells in the
+    order of ``cells``) and, with ``marking``, the march's per-cell marks (:class:`~march_ros.dilation.CellFlags`)
+    of its cells: at every evaluated cell ``flags = (flags | eval_set) & eval_keep`` and
+    ``last_eval = stamp``; with ``marking == 2`` at every leaky cell also ``flags |= low_set`` and
+    ``last_low = stamp``. The serial build runs the blocks in turn, the threaded one on threads: the
+    same numbers. Returns ``(leaky cells, change of the kernel count, smallest dt, non-finite
+    Hamiltonians)``; with any non-finite Hamiltonian nothing is written."""
     m = cells.size
     nblk = (m + _EULER_BLOCK - 1) // _EULER_BLOCK
     tops = np.zeros(nblk)
     counts = np.zeros(nblk, dtype=np.int64)
+    bads = np.zeros(nblk, dtype=np.int64)
     for b in prange(nblk):
         t0 = b * _EULER_BLOCK
         t1 = min(m, t0 + _EULER_BLOCK)
         top = 0.0
         k = 0
+        bad = 0
         for t in range(t0, t1):
             if cfl_rate[t] > top:
                 top = cfl_rate[t]
-            if ham[t] < -tol:
+            h = ham[t]
+            if h < -tol:
                 k += 1
+            if not np.isfinite(h):
+                bad += 1
         tops[b] = top
         counts[b] = k
+        bads[b] = bad
+    nbad = 0
+    for b in range(nblk):
+        nbad += bads[b]
+    if nbad > 0:
+        return 0, 0, np.inf, nbad
     dt_uniform = 0.0
     if not local:
         top = 0.0
@@ -131,10 +148,16 @@ def _euler_leaky_py(values, cells, ham, cfl_rate, tol, cfl, max_dt, local, leaky
         gained = 0
         dt_min = np.inf
         for t in range(t0, t1):
+            c = cells[t]
+            if marking > 0:
+                flags[c] = (flags[c] | eval_set) & eval_keep
+                last_eval[c] = stamp
             h = ham[t]
             if not h < -tol:
                 continue
-            c = cells[t]
+            if marking == 2:
+                flags[c] |= low_set
+                last_low[c] = stamp
             if local:
                 r = cfl_rate[t]
                 dt = cfl / r if r > 0 else 0.0
@@ -154,7 +177,7 @@ def _euler_leaky_py(values, cells, ham, cfl_rate, tol, cfl, max_dt, local, leaky
     k = 0
     for b in range(nblk):
         k += counts[b]
-    return k, gains.sum(), dt_mins.min() if nblk else np.inf
+    return k, gains.sum(), dt_mins.min() if nblk else np.inf, 0
 
 
 if nb is not None:
@@ -166,22 +189,40 @@ else:  # pragma: no cover
 #: from this many evaluated cells the march's RK1 pass runs on threads (the same numbers)
 EULER_PARALLEL_MIN_CELLS = 50_000
 
+_NO_BYTES = np.zeros(1, dtype=np.uint8)
+
 
 def euler_update_leaky(values: np.ndarray, cells: np.ndarray, ham: np.ndarray, cfl_rate: np.ndarray, tol: float,
-                       cfl: float, max_dt: float | None, local: bool) -> tuple[np.ndarray, int, float]:
+                       cfl: float, max_dt: float | None, local: bool, marks: tuple | None = None,
+                       non_finite: Callable[[np.ndarray, np.ndarray], None] | None = None
+                       ) -> tuple[np.ndarray, int, float]:
     """The march's TVD-RK1 step in one compiled pass over the evaluated ``cells``.
 
     The leaky cells (``ham < -tol``) get ``V += dt * ham`` with ``dt`` from
     :func:`local_time_steps` (``local``) or :func:`cfl_time_step` over all the
     evaluated cells, the same arithmetic as :func:`tvd_rk_update` of order 1; from
     ``EULER_PARALLEL_MIN_CELLS`` cells on threads, block by block (the same numbers).
+    ``marks``: :meth:`~march_ros.dilation.CellFlags.iteration_marks`, the march's per-cell marks of
+    the evaluated (and lowered) cells, written in the same pass. A NaN or infinite Hamiltonian is
+    never read as "not leaky": nothing is written and ``non_finite(ham, cells)`` is called, which
+    raises (None: a ValueError naming the first such cell).
     Returns ``(leaky cells, change of the kernel count, smallest dt used)``.
     """
     out = np.empty(cells.size, dtype=np.int64)
     kernel = _euler_leaky_threaded if cells.size >= EULER_PARALLEL_MIN_CELLS else _euler_leaky
-    k, gained, dt_min = kernel(values, np.ascontiguousarray(cells, dtype=np.int64), ham, cfl_rate,
-                                     float(tol), float(cfl), float(max_dt) if max_dt is not None else 0.0,
-                                     bool(local), out)
+    if marks is None:
+        marks = (0, _NO_BYTES, 0, 255, _NO_BYTES, 0, _NO_BYTES, 0)
+    marking, flags, eval_set, eval_keep, last_eval, low_set, last_low, stamp = marks
+    k, gained, dt_min, bad = kernel(values, np.ascontiguousarray(cells, dtype=np.int64), ham, cfl_rate, float(tol),
+                                    float(cfl), float(max_dt) if max_dt is not None else 0.0, bool(local), out,
+                                    int(marking), flags, np.uint8(eval_set), np.uint8(eval_keep), last_eval,
+                                    np.uint8(low_set), last_low, np.uint8(stamp))
+    if bad:
+        if non_finite is not None:
+            non_finite(ham, cells)
+        first = int(cells[int(np.flatnonzero(~np.isfinite(ham))[0])])
+        raise ValueError(f"{int(bad)} non-finite Hamiltonians (first at cell {first}); check the system's "
+                         "f/g/k and the values near that cell")
     if k and not np.isfinite(dt_min):
         raise ValueError("time step: the dynamics are zero everywhere active; set max_dt")
     return out[:k].copy(), int(gained), float(dt_min) if k else 0.0

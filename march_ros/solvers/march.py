@@ -106,21 +106,28 @@ class BoundaryMarch(Solver):
                 break
             ti = self.now()
             ev = self.evaluator.evaluate(v, q)
-            self.require_finite(ev.hamiltonian, q)
             before = v[q] if self.reach is not None else None  # (a copy) to find the cells that leave the kernel
-            if s.rk_order == 1:  # the common steady-state setting: one compiled pass
+            if s.rk_order == 1:  # the common steady-state setting: one compiled pass, the marks included
                 qm, gained, dt = euler_update_leaky(v, q, ev.hamiltonian, ev.cfl_rate, s.tol, s.cfl, s.max_dt,
-                                                    s.time_step == "local")
+                                                    s.time_step == "local", marks=flags.iteration_marks(small),
+                                                    non_finite=self.require_finite)
                 stages = 0
+                marked = True
             else:
+                self.require_finite(ev.hamiltonian, q)
                 qm, gained, dt, stages = self._rk_step(v, q, ev)
+                marked = False
             kernel += gained
             leaky = int(qm.size)
             if before is not None and gained < 0:  # cells left the kernel: the tube shrinks
-                qm = self.leave_tube(v, q[(before >= 0) & (v[q] < 0)], qm, mark)
-            flags.evaluated(q)
-            if small:
-                flags.lowered(qm)
+                tube = self.leave_tube(v, q[(before >= 0) & (v[q] < 0)], qm, mark)
+                if tube is not qm and small and marked:  # the cells lowered to the floor are lowered too
+                    flags.lowered(tube)
+                qm = tube
+            if not marked:
+                flags.evaluated(q)
+                if small:
+                    flags.lowered(qm)
             st = IterationStats(it, int(q.size), leaky, int(q.size + stages), kernel, dt, self.now() - ti,
                                 check=check)
             stats.append(st)

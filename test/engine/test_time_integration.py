@@ -78,3 +78,67 @@ def test_euler_update_all_is_the_whole_grid_order_1_update(per_cell):
     mask = np.zeros(n, dtype=bool)
     assert kernel_update(ref, mask) == (True, count) and np.array_equal(mask, ref >= 0)
     assert kernel_update(ref, mask) == (False, count)
+
+
+@pytest.mark.parametrize("threaded", [False, True])
+@pytest.mark.parametrize("lowered", [False, True])
+def test_euler_update_leaky_writes_the_marks_of_cell_flags(lowered, threaded, monkeypatch):
+    """With ``marks`` the pass writes exactly what CellFlags.evaluated(cells) and .lowered(leaky) write,
+    in either build, over several blocks and an epoch fold."""
+    import march_ros.time_integration as ti
+    from march_ros.dilation import CellFlags
+
+    monkeypatch.setattr(ti, "EULER_PARALLEL_MIN_CELLS", 1 if threaded else 10**9)
+    grid = Grid([0.0, 0.0, 0.0], [1.0, 1.0, 1.0], [23, 19, 31])
+    rng = np.random.default_rng(11)
+    fused, ref = CellFlags(grid, 3, epoch=3), CellFlags(grid, 3, epoch=3)
+    v_a = rng.normal(size=grid.size)
+    v_b = v_a.copy()
+    for _ in range(5):  # past the epoch: the fold runs in both
+        cells = np.unique(rng.integers(0, grid.size, size=grid.size // 2))
+        ham = rng.normal(size=cells.size)
+        rate = rng.uniform(0.5, 2.0, size=cells.size)
+        qm, gained, dt = euler_update_leaky(v_a, cells, ham, rate, 1e-3, 0.5, None, False,
+                                            marks=fused.iteration_marks(lowered))
+        qm_b, gained_b, dt_b = euler_update_leaky(v_b, cells, ham, rate, 1e-3, 0.5, None, False)
+        ref.evaluated(cells)
+        if lowered:
+            ref.lowered(qm_b)
+        np.testing.assert_array_equal(qm, qm_b)
+        assert (gained, dt) == (gained_b, dt_b)
+        for name in ("flags", "last_eval", "last_low"):
+            np.testing.assert_array_equal(getattr(fused, name), getattr(ref, name), err_msg=name)
+        assert fused.stamp == ref.stamp
+    np.testing.assert_array_equal(v_a, v_b)
+    assert (fused.flags != 0).any()
+
+
+@pytest.mark.parametrize("threaded", [False, True])
+def test_a_non_finite_hamiltonian_writes_nothing_and_calls_back(threaded, monkeypatch):
+    """A NaN or infinite Hamiltonian is never read as "not leaky": no value and no mark is written,
+    the callback is called (and raises), else a ValueError names the first such cell."""
+    import march_ros.time_integration as ti
+    from march_ros.dilation import CellFlags
+
+    monkeypatch.setattr(ti, "EULER_PARALLEL_MIN_CELLS", 1 if threaded else 10**9)
+    grid = Grid([0.0, 0.0], [1.0, 1.0], [101, 97])
+    flags = CellFlags(grid, 3)
+    cells = np.arange(0, grid.size, 2)
+    ham = np.full(cells.size, -1.0)
+    v = np.ones(grid.size)
+    for bad in (np.nan, np.inf, -np.inf):
+        h = ham.copy()
+        h[-7] = bad
+        seen = []
+
+        def callback(hh, cc):
+            seen.append(int(cc[int(np.flatnonzero(~np.isfinite(hh))[0])]))
+            raise RuntimeError("named")
+
+        with pytest.raises(RuntimeError, match="named"):
+            euler_update_leaky(v, cells, h, np.ones(cells.size), 1e-3, 0.5, None, False,
+                               marks=flags.iteration_marks(True), non_finite=callback)
+        assert seen == [int(cells[-7])]
+        with pytest.raises(ValueError, match=rf"1 non-finite Hamiltonians \(first at cell {cells[-7]}\)"):
+            euler_update_leaky(v, cells, h, np.ones(cells.size), 1e-3, 0.5, None, False)
+        assert (v == 1.0).all() and not flags.flags.any() and not flags.last_eval.any()

@@ -381,32 +381,41 @@ def _set_cells_py(cells, mask):
 
 def _band_count_py(out, values, lo, hi, use_band, counts):
     """Pass 1 of the dense dilation's collection: ``out[c] = 0`` where ``c`` fails the band test
-    (``use_band``: ``lo < values[c] < hi``), and ``counts[b]`` the cells left in block ``b``."""
+    (``use_band``: ``lo < values[c] < hi``), and ``counts[b]`` the cells left in block ``b``
+    (``out`` holds 0 or 1; the loop is free of branches)."""
     n = out.size
     for b in prange(counts.size):
         c0 = b * _DENSE_BLOCK
         c1 = min(n, c0 + _DENSE_BLOCK)
         k = 0
-        for c in range(c0, c1):
-            if out[c]:
-                if use_band and not (values[c] > lo and values[c] < hi):
-                    out[c] = 0
-                else:
-                    k += 1
+        if use_band:
+            for c in range(c0, c1):
+                v = values[c]
+                o = out[c] & (v > lo) & (v < hi)
+                out[c] = o
+                k += o
+        else:
+            for c in range(c0, c1):
+                k += out[c]
         counts[b] = k
 
 
 def _band_collect_py(out, offsets, cells):
-    """Pass 2: the set cells of block ``b`` written, in order, from ``cells[offsets[b]]``."""
+    """Pass 2: the set cells of block ``b`` written, in order, from ``cells[offsets[b]]``. Free of
+    branches on ``out``: every cell is written at the block's next free slot, which only a set cell
+    advances, so each slot ends up holding its set cell; a write past the block's last slot (the
+    next block's first) is skipped."""
     n = out.size
+    m = cells.size
     for b in prange(offsets.size):
         c0 = b * _DENSE_BLOCK
         c1 = min(n, c0 + _DENSE_BLOCK)
         k = offsets[b]
+        end = offsets[b + 1] if b + 1 < offsets.size else m
         for c in range(c0, c1):
-            if out[c]:
+            if k < end:
                 cells[k] = c
-                k += 1
+            k += out[c]
 
 
 if nb is not None:

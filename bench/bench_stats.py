@@ -1,13 +1,14 @@
 """Helpers of the hj_reachability benchmarks that need numpy only (no jax), unit-tested in
 test/test_bench_stats.py: the interleaved-ratio summary, the "stable kernel" criterion and
-the Hamiltonian count of a fixed-step solver."""
+the Hamiltonian count of a fixed-step solver, and the environment of a process limited to N threads."""
 from __future__ import annotations
 
 import math
+import os
 
 import numpy as np
 
-__all__ = ["ratio_summary", "KernelStability", "fixed_step_hamiltonians", "steps_in_chunk"]
+__all__ = ["ratio_summary", "KernelStability", "fixed_step_hamiltonians", "steps_in_chunk", "thread_env"]
 
 
 def ratio_summary(ours: list[float], theirs: list[float]) -> dict:
@@ -88,3 +89,13 @@ class KernelStability:
         if self.tol is not None:
             rule += f" and max |dV|/dt < {self.tol:g} over the kernel in the last chunk"
         return rule
+
+
+def thread_env(n: int, env: dict | None = None) -> dict:
+    """Environment of a child process limited to ``n`` threads (read before numba and jax load):
+    ``NUMBA_NUM_THREADS`` and ``OMP_NUM_THREADS``, and for ``n == 1`` also
+    ``XLA_FLAGS=--xla_cpu_multi_thread_eigen=false`` (added to any flags already set)."""
+    out = dict(os.environ if env is None else env, NUMBA_NUM_THREADS=str(n), OMP_NUM_THREADS=str(n))
+    if n == 1:
+        out["XLA_FLAGS"] = (out.get("XLA_FLAGS", "") + " --xla_cpu_multi_thread_eigen=false").strip()
+    return out

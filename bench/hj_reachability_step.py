@@ -70,7 +70,7 @@ except ImportError as exc:  # a benchmark extra, not a dependency
 
 import numpy as np  # noqa: E402
 
-from bench_stats import ratio_summary  # noqa: E402
+from bench_stats import ratio_summary, thread_env  # noqa: E402
 from march_ros.problem import RefineProblem  # noqa: E402
 from march_ros.solvers.global_solver import GlobalReachability  # noqa: E402
 
@@ -352,14 +352,6 @@ def selected_problems(args) -> list[str]:
     if args.quick:
         return ["cruise75"]
     return ["cruise75", "cruise201"] + ([] if args.no_quad else ["quad"])
-
-
-def thread_env(n: int) -> dict:
-    """Environment of a child process limited to n threads (set before numba and jax import)."""
-    env = dict(os.environ, NUMBA_NUM_THREADS=str(n), OMP_NUM_THREADS=str(n))
-    if n == 1:
-        env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + " --xla_cpu_multi_thread_eigen=false").strip()
-    return env
 
 
 def child(args) -> dict:

@@ -2,6 +2,7 @@
 
     .venv-bench/bin/python bench/hj_stable_kernel.py --start l --json out/stable_l.json
     .venv-bench/bin/python bench/hj_stable_kernel.py --start neural --hj-max-wall 900 --json out/stable_neural.json
+    .venv-bench/bin/python bench/hj_stable_kernel.py --start l --threads 1 --json out/stable_l_1.json
 
 Quadcopter (config/quadcopter.yaml for ``--start l``: V_0 = l, the failure margin;
 config/quadcopter_neural.yaml for ``--start neural``: V_0 = the signed distance to
@@ -25,7 +26,9 @@ process, one after the other:
 Reported per engine: wall time (hj: the ``hj.step`` calls, without the one-off compile,
 reported apart; ours: with ``--ours-rounds N``, the median of N runs, half of them before hj's
 run and half after it, all listed), Hamiltonians (hj: cells x RK stages x steps), kernel cells, and the kernel
-IoU between each pair of engines. The numba kernels are compiled first (each of our solvers run
+IoU between each pair of engines. ``--threads N`` runs the script again pinned to N CPUs with N
+threads for both engines (numba, OpenMP; for N = 1 XLA's single-threaded Eigen), the environment
+of bench/hj_reachability_step.py's thread settings. The numba kernels are compiled first (each of our solvers run
 to its end on an 11x9x15x9 grid).
 """
 from __future__ import annotations
@@ -39,8 +42,37 @@ import time
 BENCH = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, BENCH)
 
+from bench_stats import KernelStability, fixed_step_hamiltonians, steps_in_chunk, thread_env  # noqa: E402
+
+_CHILD = "MARCH_BENCH_THREADS_CHILD"
+
+
+def limit_threads(argv: list[str]) -> None:
+    """``--threads N``: run this script again, before numba and jax load, pinned to the first N CPUs
+    (``sched_setaffinity``) with the environment of :func:`bench_stats.thread_env` (N numba and
+    OpenMP threads; for N = 1 also XLA on one thread), as bench/hj_reachability_step.py runs its
+    thread settings."""
+    n = None
+    for i, a in enumerate(argv):
+        if a == "--threads" and i + 1 < len(argv):
+            n = argv[i + 1]
+        elif a.startswith("--threads="):
+            n = a.split("=", 1)[1]
+    if n is None or os.environ.get(_CHILD):
+        return
+    cpus = sorted(os.sched_getaffinity(0))
+    if not n.isdigit() or not 1 <= int(n) <= len(cpus):
+        sys.exit(f"--threads: {n!r} is not a number of CPUs from 1 to the {len(cpus)} this process may use")
+    env = thread_env(int(n))
+    env[_CHILD] = n
+    os.sched_setaffinity(0, cpus[:int(n)])
+    os.execve(sys.executable, [sys.executable, os.path.abspath(__file__)] + argv, env)
+
+
+if __name__ == "__main__":
+    limit_threads(sys.argv[1:])
+
 import hj_reachability_step as hjs  # noqa: E402  (exits 0 with a hint when jax is missing)
-from bench_stats import KernelStability, fixed_step_hamiltonians, steps_in_chunk  # noqa: E402
 
 import numpy as np  # noqa: E402
 
@@ -157,6 +189,8 @@ def main() -> None:
                     help="runs of each of our engines, half of them (rounded up) before hj and the rest after it; "
                          "the wall time reported is their median (our runs take seconds, hj minutes: the median "
                          "of runs on both sides of hj's is less at the mercy of the machine's speed at one moment)")
+    ap.add_argument("--threads", type=int, default=None,
+                    help="run both engines on this many CPUs and threads (default: all, numba's and XLA's defaults)")
     ap.add_argument("--json", help="write the results (without the kernels) to this JSON file")
     ap.add_argument("--kernels-out", help="write every engine's kernel mask to this .npz (keys START_ENGINE)")
     args = ap.parse_args()
@@ -171,7 +205,8 @@ def main() -> None:
     import numba
 
     print(f"jax {jax.__version__}, hj_reachability {hj.__version__}, numba threads {numba.get_num_threads()}, "
-          f"CPUs {sorted(os.sched_getaffinity(0))}, load average {os.getloadavg()[0]:.2f}, "
+          f"CPUs {sorted(os.sched_getaffinity(0))}, XLA_FLAGS {os.environ.get('XLA_FLAGS', '')!r}, "
+          f"load average {os.getloadavg()[0]:.2f}, "
           f"commit {commit}{' (work tree modified)' if dirty else ''}", flush=True)
     out, kernels = [], {}
     for start in (("l", "neural") if args.start == "both" else (args.start,)):
@@ -230,7 +265,8 @@ def main() -> None:
         with open(args.json, "w") as fh:
             json.dump({"rows": out, "commit": commit, "dirty": dirty, "argv": sys.argv[1:], "jax": jax.__version__,
                        "hj_reachability": hj.__version__, "numba_threads": numba.get_num_threads(),
-                       "cpus": sorted(os.sched_getaffinity(0))}, fh, indent=1)
+                       "cpus": sorted(os.sched_getaffinity(0)), "threads": args.threads,
+                       "xla_flags": os.environ.get("XLA_FLAGS", "")}, fh, indent=1)
 
 
 if __name__ == "__main__":

@@ -59,3 +59,15 @@ def test_an_empty_kernel_is_final():
     crit = bench_stats.KernelStability(chunks=5, chunk=0.1, tol=1e-3)
     assert crit.update(np.array([0.5, -1.0]), np.array([-0.5, -1.0]))
     assert crit.empty and crit.kernel_cells == 0
+
+
+def test_thread_env_limits_numba_openmp_and_xla():
+    """One thread: numba, OpenMP and XLA's Eigen on one thread, XLA flags already set kept; more
+    threads: XLA left as it is."""
+    thread_env = bench_stats.thread_env
+    one = thread_env(1, {"XLA_FLAGS": "--xla_dump_to=/tmp/x", "PATH": "/bin"})
+    assert one["NUMBA_NUM_THREADS"] == one["OMP_NUM_THREADS"] == "1"
+    assert one["XLA_FLAGS"] == "--xla_dump_to=/tmp/x --xla_cpu_multi_thread_eigen=false"
+    assert one["PATH"] == "/bin"
+    two = thread_env(2, {})
+    assert two["NUMBA_NUM_THREADS"] == "2" and "XLA_FLAGS" not in two

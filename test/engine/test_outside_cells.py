@@ -189,3 +189,52 @@ def test_clamped_fast_cells_is_numpys_minimum_and_the_split():
     assert fast_cells(ref, v, 0.1, 1.5)[0] == inside and np.array_equal(fast_cells(ref, v, 0.1, 1.5)[1], side)
     ham[[5, 70, 900]] = [np.nan, np.inf, -np.inf]
     assert clamped_fast_cells(ham, v, 0.1, 1.5)[3] == 3
+
+
+@pytest.mark.parametrize("rk_order", [1, 3])
+def test_cells_the_tube_lowers_are_marked_lowered_in_that_iteration(rk_order, monkeypatch):
+    """With a halo smaller than the stencil, a check re-evaluates the crosses of the cells lowered since
+    the last one, so the failure-side cells the tube lowers to the band floor must count as lowered in
+    the iteration that lowers them, like the leaky ones: with RK1 the pass marks the leaky cells and
+    the march marks the tube's cells after it; with RK3 the march marks them all."""
+    from march_ros import dilation
+    from march_ros.solvers import march as march_mod
+
+    events = []
+    leave = march_mod.BoundaryMarch.leave_tube
+
+    def recording_leave(self, values, left, lowered, mark):
+        out = leave(self, values, left, lowered, mark)
+        events.append(("tube", np.setdiff1d(out, lowered)))
+        return out
+
+    class RecordingFlags(dilation.CellFlags):
+        def iteration_marks(self, lowered):
+            events.append(("iteration", None))
+            return super().iteration_marks(lowered)
+
+        def evaluated(self, cells):
+            events.append(("iteration", None))
+            super().evaluated(cells)
+
+        def lowered(self, cells):
+            events.append(("lowered", np.array(cells)))
+            super().lowered(cells)
+
+    monkeypatch.setattr(march_mod.BoundaryMarch, "leave_tube", recording_leave)
+    monkeypatch.setattr(dilation, "CellFlags", RecordingFlags)
+    sysm = Cruise()
+    g = cruise_grid(75)
+    st = replace(BASE, rk_order=rk_order, outside_cells=3)
+    r = BoundaryMarch(g, sysm, st).run(sysm.failure_margin(g.mesh()))
+    assert r.stop_reason == "no_leaks"
+    checked = 0
+    for i, (kind, cells) in enumerate(events):
+        if kind != "tube" or cells.size == 0:
+            continue
+        # the next lowered marks come before the next iteration's tube (RK1: right after this tube; RK3:
+        # after this iteration's evaluated marks) and hold the tube's cells
+        kind_next, nxt = next((k2, c2) for k2, c2 in events[i + 1:] if k2 in ("lowered", "tube"))
+        assert kind_next == "lowered" and np.isin(cells, nxt).all()
+        checked += 1
+    assert checked > 0, "the tube lowered no cell: the test checks nothing"

@@ -28,7 +28,10 @@ def run_node(name: str, factory, argv=None, on_exit=None, executor_factory=None)
     3. A lifecycle node whose ``autostart`` parameter is true is configured and activated (a failed
        configure is logged; the node stays up, unconfigured, for a lifecycle manager).
     4. The node spins on ``executor_factory()`` (default: the executor its ``executor`` parameter names,
-       :func:`make_executor`) until a signal or an external shutdown.
+       :func:`make_executor`) until a signal or an external shutdown. A signal that lands inside rclpy's
+       native code (e.g. while it converts a message taken from DDS) comes out of ``spin_once`` as some
+       other exception (pybind11's RuntimeError "Unable to convert call argument"): after a signal, any
+       exception of the spin is the stop, exit 0; without one, it propagates.
     5. ``on_exit(node)`` (once), the executor's shutdown, ``destroy_node``, ``rclpy.try_shutdown``.
     """
     import signal
@@ -81,10 +84,15 @@ def run_node(name: str, factory, argv=None, on_exit=None, executor_factory=None)
             executor.spin_once(timeout_sec=0.2)  # returns regularly, so a signal is seen at once
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except Exception:
-        if rclpy.ok():
+    except Exception as exc:
+        if rclpy.ok() and not stopping:
             raise
-        # the context was shut down while a message was being taken: that is a shutdown too
+        # the context was shut down while a message was being taken, or the signal's KeyboardInterrupt
+        # was raised inside rclpy's native code (while it built a Python message) and came out as another
+        # exception: that is the shutdown too
+        if stopping:
+            print(f"{name}: stopping on a signal (it interrupted rclpy: {type(exc).__name__}: {exc})",
+                  file=sys.stderr, flush=True)
     finally:
         stopping.append("cleanup")  # from here on signals are ignored: the shutdown below runs to its end
         for step in ((lambda: on_exit(node)) if on_exit is not None else None, executor.shutdown,

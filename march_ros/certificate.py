@@ -51,21 +51,23 @@ def fast_cells(rate: np.ndarray, values: np.ndarray, tol: float, below: float) -
     ``values`` of every cell), split as :func:`certified_region` splits the region: how many lie in
     the kernel (``V >= 0``), and which lie on the failure side above the floor (``-below < V < 0``;
     sorted flat indices). The ``outside_cells`` test of the latter is the caller's, so that a few of
-    them cost a few cross tests instead of the tube of the whole kernel."""
-    _, inside, side, _ = clamped_fast_cells(rate, values, tol, below)
+    them cost a few cross tests instead of the tube of the whole kernel. A NaN rate is not fast, a
+    rate of ``-inf`` is (the comparison decides, as numpy's would)."""
+    _, inside, side, _ = _split_fast(rate, values, tol, below, False)
     return inside, side
 
 
-def _clamped_fast_cells_py(ham, v, tol, below, first, side):
+def _clamped_fast_cells_py(ham, v, tol, below, check_finite, first, side):
     """``first = min(ham, 0)`` written as it goes (numpy's ``minimum``: ``+0`` for ``-0``); the cells
     with ``first < -tol`` counted where ``V >= 0`` and written to ``side`` where ``-below < V < 0``.
-    Returns the two counts and how many ``ham`` are not finite (those count as not moving)."""
+    Returns the two counts and, with ``check_finite``, how many ``ham`` are not finite (those count
+    as not moving; without it they go through the comparison like any other value)."""
     inside = 0
     k = 0
     bad = 0
     for c in range(v.size):
         h = ham[c]
-        if not np.isfinite(h):
+        if check_finite and not np.isfinite(h):
             bad += 1
             first[c] = h
             continue
@@ -84,22 +86,28 @@ def _clamped_fast_cells_py(ham, v, tol, below, first, side):
 _clamped_fast_cells = nb.njit(cache=True)(_clamped_fast_cells_py) if nb is not None else None
 
 
+def _split_fast(ham, values, tol, below, check_finite):
+    """:func:`_clamped_fast_cells_py` on flat float64 copies: ``(first, inside, side, bad)``."""
+    ham = np.ascontiguousarray(ham, dtype=np.float64).reshape(-1)
+    v = np.ascontiguousarray(values, dtype=np.float64).reshape(-1)
+    if _clamped_fast_cells is None:  # pragma: no cover
+        first = np.minimum(ham, 0.0)
+        finite = np.isfinite(ham) if check_finite else np.ones(ham.size, dtype=bool)
+        fast = finite & (first < -tol)
+        side = np.flatnonzero(fast & (v < 0) & (v > -below))
+        return first, int(np.count_nonzero(fast & (v >= 0))), side, int(np.count_nonzero(~finite))
+    first = np.empty(v.size)
+    side = np.empty(v.size, dtype=np.int64)
+    inside, k, bad = _clamped_fast_cells(ham, v, float(tol), float(below), bool(check_finite), first, side)
+    return first, int(inside), side[:k], int(bad)
+
+
 def clamped_fast_cells(hamiltonian: np.ndarray, values: np.ndarray, tol: float,
                        below: float) -> tuple[np.ndarray, int, np.ndarray, int]:
     """:func:`fast_cells` of ``min(0, H)`` in the same pass that computes it, for the global solver's
     step: ``(min(0, H), cells in the kernel, failure-side cells, non-finite H)``. With any non-finite H
     the caller raises (the other results are then not to be used)."""
-    ham = np.ascontiguousarray(hamiltonian, dtype=np.float64).reshape(-1)
-    v = np.ascontiguousarray(values, dtype=np.float64).reshape(-1)
-    if _clamped_fast_cells is None:  # pragma: no cover
-        first = np.minimum(ham, 0.0)
-        fast = np.isfinite(ham) & (first < -tol)
-        side = np.flatnonzero(fast & (v < 0) & (v > -below))
-        return first, int(np.count_nonzero(fast & (v >= 0))), side, int(np.count_nonzero(~np.isfinite(ham)))
-    first = np.empty(v.size)
-    side = np.empty(v.size, dtype=np.int64)
-    inside, k, bad = _clamped_fast_cells(ham, v, float(tol), float(below), first, side)
-    return first, int(inside), side[:k], int(bad)
+    return _split_fast(hamiltonian, values, tol, below, True)
 
 
 def certify(grid: Grid, dynamics: ControlAffineDynamics, values: np.ndarray, scheme: str = "weno5",

@@ -189,6 +189,12 @@ def test_clamped_fast_cells_is_numpys_minimum_and_the_split():
     assert fast_cells(ref, v, 0.1, 1.5)[0] == inside and np.array_equal(fast_cells(ref, v, 0.1, 1.5)[1], side)
     ham[[5, 70, 900]] = [np.nan, np.inf, -np.inf]
     assert clamped_fast_cells(ham, v, 0.1, 1.5)[3] == 3
+    # fast_cells compares: a NaN rate is not fast, -inf is (numpy's masks as the reference)
+    rate = np.minimum(ham, 0.0)
+    v[[5, 900]] = [0.5, 0.5]
+    fast = rate < -0.1
+    assert fast_cells(rate, v, 0.1, 1.5)[0] == int(np.count_nonzero(fast & (v >= 0)))
+    assert np.array_equal(fast_cells(rate, v, 0.1, 1.5)[1], np.flatnonzero(fast & (v < 0) & (v > -1.5)))
 
 
 @pytest.mark.parametrize("rk_order", [1, 3])

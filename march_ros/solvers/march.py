@@ -95,6 +95,8 @@ class BoundaryMarch(Solver):
             if small:
                 flags.lowered(np.flatnonzero(v != prev))
         check = True  # Q_0 evaluates the whole band
+        # the common steady-state setting: the RK1 step is one compiled pass that also writes the flags
+        rk1 = s.rk_order == 1
         for it in range(int(s.max_iterations)):
             if q.size == 0 and not check:  # the small-halo march found no leaks: check what it may have missed
                 q = self._check_cells(v, mark, flags)
@@ -107,24 +109,22 @@ class BoundaryMarch(Solver):
             ti = self.now()
             ev = self.evaluator.evaluate(v, q)
             before = v[q] if self.reach is not None else None  # (a copy) to find the cells that leave the kernel
-            if s.rk_order == 1:  # the common steady-state setting: one compiled pass, the marks included
+            if rk1:
                 qm, gained, dt = euler_update_leaky(v, q, ev.hamiltonian, ev.cfl_rate, s.tol, s.cfl, s.max_dt,
                                                     s.time_step == "local", marks=flags.iteration_marks(small),
                                                     non_finite=self.require_finite)
                 stages = 0
-                marked = True
             else:
                 self.require_finite(ev.hamiltonian, q)
                 qm, gained, dt, stages = self._rk_step(v, q, ev)
-                marked = False
             kernel += gained
             leaky = int(qm.size)
             if before is not None and gained < 0:  # cells left the kernel: the tube shrinks
                 tube = self.leave_tube(v, q[(before >= 0) & (v[q] < 0)], qm, mark)
-                if tube is not qm and small and marked:  # the cells lowered to the floor are lowered too
+                if tube is not qm and small and rk1:  # the cells lowered to the floor are lowered too
                     flags.lowered(tube)
                 qm = tube
-            if not marked:
+            if not rk1:
                 flags.evaluated(q)
                 if small:
                     flags.lowered(qm)

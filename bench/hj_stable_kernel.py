@@ -52,20 +52,17 @@ def limit_threads(argv: list[str]) -> None:
     (``sched_setaffinity``) with the environment of :func:`bench_stats.thread_env` (N numba and
     OpenMP threads; for N = 1 also XLA on one thread), as bench/hj_reachability_step.py runs its
     thread settings."""
-    n = None
-    for i, a in enumerate(argv):
-        if a == "--threads" and i + 1 < len(argv):
-            n = argv[i + 1]
-        elif a.startswith("--threads="):
-            n = a.split("=", 1)[1]
+    pre = argparse.ArgumentParser(add_help=False)
+    pre.add_argument("--threads", type=int, default=None)
+    n = pre.parse_known_args(argv)[0].threads  # (main's parser reads the option again, and checks the rest)
     if n is None or os.environ.get(_CHILD):
         return
     cpus = sorted(os.sched_getaffinity(0))
-    if not n.isdigit() or not 1 <= int(n) <= len(cpus):
-        sys.exit(f"--threads: {n!r} is not a number of CPUs from 1 to the {len(cpus)} this process may use")
-    env = thread_env(int(n))
-    env[_CHILD] = n
-    os.sched_setaffinity(0, cpus[:int(n)])
+    if not 1 <= n <= len(cpus):
+        sys.exit(f"--threads: {n} is not a number of CPUs from 1 to the {len(cpus)} this process may use")
+    env = thread_env(n)
+    env[_CHILD] = str(n)
+    os.sched_setaffinity(0, cpus[:n])
     os.execve(sys.executable, [sys.executable, os.path.abspath(__file__)] + argv, env)
 
 

@@ -11,7 +11,9 @@ bench/march_vs_global.py builds), on the config's grid (``--shape`` to change it
 process, one after the other:
 
 * our march and our global solver with the config's settings, as ``march refine`` runs them
-  (their own stopping rules: no leaky cell, ``H_num >= -tol``, over the whole superlevel set);
+  (their own stopping rules: no leaky cell, ``H_num >= -tol``, over the whole superlevel set), and
+  ``march32``: the march with ``precision: float32`` (float32 derivatives and Hamiltonians while
+  the active sets are large, then float64 to the same stopping rule);
 * hj_reachability with the same grid, dynamics, scheme, RK order and CFL number, uniform time
   steps (its only kind), the viability postprocessor ``min(V, V_0)``, stepped backward in
   chunks of about ``--chunk`` seconds (a whole number of CFL steps) until stable
@@ -80,19 +82,34 @@ hj, jax, jnp = hjs.hj, hjs.jax, hjs.jnp
 CONFIGS = {"l": "quadcopter.yaml", "neural": "quadcopter_neural.yaml"}
 
 
+#: our engines: the solver and its settings beside the config's
+OURS = {"march": ("march", {}), "march32": ("march", {"precision": "float32"}), "global": ("global", {})}
+
+
 def warm_up(problem: RefineProblem, engines) -> None:
-    """Compile every numba path: each of our solvers run to its end on an 11x9x15x9 grid."""
+    """Compile every numba path: each of our solvers run to its end on an 11x9x15x9 grid (``march32`` in
+    float32 on every set, whatever its size)."""
+    from march_ros.solvers import march
+
     small = problem.with_overrides(grid_shape=[min(n, m) for n, m in zip(problem.grid.shape, (11, 9, 15, 9))])
-    for solver in engines:
-        small.with_overrides(solver=solver).solve()
+    keep, march.FLOAT32_MIN_CELLS = march.FLOAT32_MIN_CELLS, 0
+    try:
+        for engine in engines:
+            solver, settings = OURS[engine]
+            small.with_overrides(solver=solver, **settings).solve()
+    finally:
+        march.FLOAT32_MIN_CELLS = keep
 
 
-def run_ours(problem: RefineProblem, v0: np.ndarray, solver: str) -> dict:
-    r = problem.with_overrides(solver=solver).solve(initial_values=v0)
-    print(f"  {solver:6s} {r.stop_reason:12s} it={len(r.iterations):5d} H={r.hamiltonians:13,d} "
-          f"t={r.wall_time:8.2f}s kernel={r.kernel_cells:9d} cert_leaky={r.certificate.leaky_cells}", flush=True)
-    return {"engine": solver, "stop": r.stop_reason, "iterations": len(r.iterations), "hamiltonians": r.hamiltonians,
-            "wall_s": round(r.wall_time, 3), "kernel_cells": r.kernel_cells,
+def run_ours(problem: RefineProblem, v0: np.ndarray, engine: str) -> dict:
+    solver, settings = OURS[engine]
+    r = problem.with_overrides(solver=solver, **settings).solve(initial_values=v0)
+    f32 = sum(s.hamiltonians for s in r.iterations if s.precision == "float32")
+    print(f"  {engine:7s} {r.stop_reason:12s} it={len(r.iterations):5d} H={r.hamiltonians:13,d} "
+          f"(float32 {f32:,d}) t={r.wall_time:8.2f}s kernel={r.kernel_cells:9d} cert_leaky={r.certificate.leaky_cells}",
+          flush=True)
+    return {"engine": engine, "stop": r.stop_reason, "iterations": len(r.iterations), "hamiltonians": r.hamiltonians,
+            "hamiltonians_float32": f32, "wall_s": round(r.wall_time, 3), "kernel_cells": r.kernel_cells,
             "certificate_leaky": int(r.certificate.leaky_cells), "kernel": r.kernel}
 
 
@@ -172,7 +189,7 @@ def main() -> None:
     ap.add_argument("--shape", default=None, help="grid shape, e.g. 31,25,41,25 (default: the config's)")
     ap.add_argument("--time-step", choices=("uniform", "local"), default=None,
                     help="our solvers' solver.time_step (default: the config's; hj has uniform steps only)")
-    ap.add_argument("--engines", default="march,global,hj", help="comma-separated subset of march,global,hj")
+    ap.add_argument("--engines", default="march,global,hj", help="comma-separated subset of march,march32,global,hj")
     ap.add_argument("--chunk", type=float, default=0.1,
                     help="hj: simulated seconds per chunk (rounded to a whole number of CFL steps)")
     ap.add_argument("--stable-chunks", type=int, default=5, help="hj: consecutive chunks with an unchanged kernel")
@@ -194,6 +211,9 @@ def main() -> None:
     if args.tol is not None and args.tol < 0:
         args.tol = None
     engines = [e for e in args.engines.split(",") if e]
+    unknown = [e for e in engines if e != "hj" and e not in OURS]
+    if unknown:
+        ap.error(f"--engines: unknown {unknown}; choose from {sorted(OURS) + ['hj']}")
     if args.ours_rounds < 1:
         ap.error("--ours-rounds: at least 1")
     from bench.results import git_commit

@@ -110,6 +110,8 @@ def _problem(args):
         extra["dissipation"] = args.dissipation
     if args.halo is not None:
         extra["halo"] = args.halo
+    if args.precision is not None:
+        extra["precision"] = args.precision
     if args.cfl is not None:
         extra["cfl"] = args.cfl
     if args.outside_cells is not None:  # written into the config: 'none' must be able to clear it
@@ -301,6 +303,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--halo", type=_count(1), metavar="CELLS",
                    help="march: dilate(Q_k^-) radius while marching; when no leaks, check the band cells whose "
                         "stencil changed since their last evaluation (default: the stencil radius throughout)")
+    r.add_argument("--precision", choices=["float64", "float32"],
+                   help="march: float32 derivatives while the active sets are large, then float64 to the stop "
+                        "(the stop and the certificate in float64; default float64)")
     r.add_argument("--outside-cells", type=_outside_cells, metavar="CELLS|none",
                    help="failure side of the band: only cells within CELLS of the kernel; cells the tube leaves "
                         "are lowered to the band floor (none: no tube)")

@@ -105,6 +105,7 @@ class DynamicsTable:
         #: the bounds as nested tuples of floats: compared at every call (cheaper than four array_equal)
         self._rate_key = None if self._rate_bounds is None else tuple(b.tolist() for b in self._rate_bounds)
         self._spacing = np.ascontiguousarray(grid.spacing, dtype=np.float64)
+        self._float32 = None  # float32_arrays(), made once the table is whole
 
     @staticmethod
     def nbytes(grid: Grid, dynamics: ControlAffineDynamics, with_llf_rates: bool = False) -> int:
@@ -128,6 +129,19 @@ class DynamicsTable:
         if self._rate_key != tuple(np.asarray(b, dtype=np.float64).tolist() for b in (ulo, uhi, dlo, dhi)):
             return None
         return self.alpha, self.rate
+
+    def float32_arrays(self, ulo: np.ndarray, uhi: np.ndarray, dlo: np.ndarray,
+                       dhi: np.ndarray) -> tuple | None:
+        """``(f, g, k, alpha, rate, ulo, uhi, dlo, dhi)`` rounded to float32, for the LF block kernel's
+        float32 Hamiltonian (``solver.precision: float32``), when every cell is known and the table keeps
+        the LF rates of these bounds; else None (the kernel then computes the Hamiltonian in float64).
+        Made once (a whole table does not change): ``4 n (2 + m + d) + 4`` bytes per cell more."""
+        if self.computed != self.known.size or self.llf_rates(ulo, uhi, dlo, dhi) is None:
+            return None
+        if self._float32 is None:
+            self._float32 = tuple(np.ascontiguousarray(a, dtype=np.float32) for a in
+                                  (self.f, self.g, self.k, self.alpha, self.rate, *self._rate_bounds))
+        return self._float32
 
     def _fill_rates(self, cells: np.ndarray) -> None:
         if self.alpha is None:

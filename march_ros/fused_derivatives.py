@@ -471,8 +471,10 @@ if AVAILABLE:
 
     @intrinsic
     def _fma(typingctx, a, b, c):
-        """a * b + c rounded once (llvm.fma), whatever the fastmath flags of the caller."""
-        sig = nb.types.float64(nb.types.float64, nb.types.float64, nb.types.float64)
+        """a * b + c rounded once (llvm.fma), whatever the fastmath flags of the caller, in float64 or (all
+        three float32) in float32."""
+        t = nb.types.float32 if a == b == c == nb.types.float32 else nb.types.float64
+        sig = t(t, t, t)
 
         def codegen(context, builder, signature, args):
             return builder.fma(*args)
@@ -483,71 +485,86 @@ if AVAILABLE:
         """a if a > b else b: one step of the regularisation's max, in the order the generic kernel takes."""
         return a if a > b else b
 
-    @nb.njit(cache=True, inline="always", error_model="numpy")
-    def _weno5_pair(v0, v1, v2, v3, v4, v5, v6, hd):
-        """Left and right WENO5 derivatives from the 7-point stencil v0..v6, in a fixed order of operations.
+    def _weno5_pair_of(T, tiny: float, name: str):
+        """:func:`_weno5_pair` in the float type ``T`` (numpy scalar type): every constant of type ``T``, the
+        regularisation floor ``tiny`` (``1e-99`` in float64; in float32 ``1e-18``, whose square is still a
+        normal number, so that flat data gives weights, not ``0 / 0``)."""
+        c_e6, c_tiny, c_13_12 = T(1e-06), T(tiny), T(1.0833333333333333)
+        c_m2, c_m4, c_3, c_q = T(-2.0), T(-4.0), T(3.0), T(0.25)
+        c_11_6, c_m7_6, c_1_3 = T(1.8333333333333333), T(-1.1666666666666665), T(0.3333333333333333)
+        c_5_6, c_m1_6 = T(0.8333333333333333), T(-0.16666666666666666)
+        c_w1, c_w2, c_w3, c_one = T(0.1), T(0.6), T(0.3), T(1.0)
 
-        The formulas are :func:`_weno5_side` on the first differences ``q_i = (v_{i+1} - v_i) / hd``:
-        the left side on ``q0..q4``, the right side on ``q5..q1``. The order and rounding of every
-        operation are those that ``_stencil_derivatives`` (scheme 3) compiles to under ``fastmath``
-        with this numba: ``x * (1 / hd)``, the terms the two sides share computed once, and fused
-        multiply-adds (:func:`_fma`) where that build fuses. Compiled without ``fastmath``, the
-        order stays as written, so the function vectorises across cells with the same bits in the
-        serial and the threaded build; test/engine/test_llf_block_kernel.py checks it against the
-        generic kernel bit for bit. Each side's candidates are named by the differences they use
-        (``phi_012`` from ``q0, q1, q2``), with their smoothness ``s`` plus the regularisation ``eps``
-        (``e_012``) and weight ``w``."""
-        ih = 1.0 / hd
-        q0 = (v1 - v0) * ih
-        q1 = (v2 - v1) * ih
-        q2 = (v3 - v2) * ih
-        q3 = (v4 - v3) * ih
-        q4 = (v5 - v4) * ih
-        q5 = (v6 - v5) * ih
-        sq0 = q0 * q0
-        sq1 = q1 * q1
-        sq2 = q2 * q2
-        sq3 = q3 * q3
-        sq4 = q4 * q4
-        sq5 = q5 * q5
-        # eps = 1e-6 max(q^2) + 1e-99 over each side's five differences
-        eps_l = _fma(1e-06, _larger(sq4, _larger(sq3, _larger(sq2, _larger(sq1, sq0)))), 1e-99)
-        eps_r = _fma(1e-06, _larger(sq1, _larger(sq2, _larger(sq3, _larger(sq4, sq5)))), 1e-99)
-        # 13/12 (second difference)^2 of the two candidates both sides use
-        d_123 = q3 + _fma(q2, -2.0, q1)
-        c_123 = (d_123 * d_123) * 1.0833333333333333
-        d_234 = _fma(q3, -2.0, q2) + q4
-        c_234 = (d_234 * d_234) * 1.0833333333333333
-        # candidates (the one on q1, q2, q3 and the one on q2, q3, q4 serve both sides)
-        phi_012 = _fma(q2, 1.8333333333333333, _fma(q1, -1.1666666666666665, 0.3333333333333333 * q0))
-        phi_123 = _fma(q3, 0.3333333333333333, _fma(q2, 0.8333333333333333, -0.16666666666666666 * q1))
-        phi_234 = _fma(q4, -0.16666666666666666, _fma(q3, 0.8333333333333333, 0.3333333333333333 * q2))
-        phi_543 = _fma(0.3333333333333333, q5, _fma(q4, -1.1666666666666665, 1.8333333333333333 * q3))
-        # left side: smoothness + eps of the candidates on q0..q2, q1..q3, q2..q4, then the weights
-        b_012 = _fma(q1, -4.0, q0) + 3.0 * q2
-        d_012 = (q0 - (q1 + q1)) + q2
-        e_012 = _fma(0.25, b_012 * b_012, _fma(1.0833333333333333, d_012 * d_012, eps_l))
-        b_13 = q1 - q3
-        e_123 = _fma(0.25, b_13 * b_13, eps_l + c_123)
-        b_234 = _fma(q3, -4.0, 3.0 * q2) + q4
-        e_234 = _fma(0.25, b_234 * b_234, c_234 + eps_l)
-        w_012 = 0.1 / (e_012 * e_012)
-        w_123 = 0.6 / (e_123 * e_123)
-        w_234 = 0.3 / (e_234 * e_234)
-        left = _fma(w_234, phi_234, _fma(w_123, phi_123, w_012 * phi_012)) / ((w_123 + w_012) + w_234)
-        # right side: the candidates on q5..q3, q4..q2, q3..q1
-        b_543 = _fma(q4, -4.0, 3.0 * q3) + q5
-        d_543 = q5 + (q3 - (q4 + q4))
-        e_543 = _fma(0.25, b_543 * b_543, _fma(1.0833333333333333, d_543 * d_543, eps_r))
-        b_42 = q4 - q2
-        e_432 = _fma(0.25, b_42 * b_42, c_234 + eps_r)
-        b_321 = 3.0 * q3 + _fma(q2, -4.0, q1)
-        e_321 = _fma(0.25, b_321 * b_321, eps_r + c_123)
-        w_543 = 0.1 / (e_543 * e_543)
-        w_432 = 0.6 / (e_432 * e_432)
-        w_321 = 0.3 / (e_321 * e_321)
-        right = _fma(w_321, phi_123, _fma(w_432, phi_234, phi_543 * w_543)) / ((w_432 + w_543) + w_321)
-        return left, right
+        def pair(v0, v1, v2, v3, v4, v5, v6, hd):
+            """Left and right WENO5 derivatives from the 7-point stencil v0..v6, in a fixed order of operations.
+
+            The formulas are :func:`_weno5_side` on the first differences ``q_i = (v_{i+1} - v_i) / hd``:
+            the left side on ``q0..q4``, the right side on ``q5..q1``. The order and rounding of every
+            operation are those that ``_stencil_derivatives`` (scheme 3) compiles to under ``fastmath``
+            with this numba: ``x * (1 / hd)``, the terms the two sides share computed once, and fused
+            multiply-adds (:func:`_fma`) where that build fuses. Compiled without ``fastmath``, the
+            order stays as written, so the function vectorises across cells with the same bits in the
+            serial and the threaded build; test/engine/test_llf_block_kernel.py checks it against the
+            generic kernel bit for bit. Each side's candidates are named by the differences they use
+            (``phi_012`` from ``q0, q1, q2``), with their smoothness ``s`` plus the regularisation ``eps``
+            (``e_012``) and weight ``w``."""
+            ih = c_one / hd
+            q0 = (v1 - v0) * ih
+            q1 = (v2 - v1) * ih
+            q2 = (v3 - v2) * ih
+            q3 = (v4 - v3) * ih
+            q4 = (v5 - v4) * ih
+            q5 = (v6 - v5) * ih
+            sq0 = q0 * q0
+            sq1 = q1 * q1
+            sq2 = q2 * q2
+            sq3 = q3 * q3
+            sq4 = q4 * q4
+            sq5 = q5 * q5
+            # eps = 1e-6 max(q^2) + tiny over each side's five differences
+            eps_l = _fma(c_e6, _larger(sq4, _larger(sq3, _larger(sq2, _larger(sq1, sq0)))), c_tiny)
+            eps_r = _fma(c_e6, _larger(sq1, _larger(sq2, _larger(sq3, _larger(sq4, sq5)))), c_tiny)
+            # 13/12 (second difference)^2 of the two candidates both sides use
+            d_123 = q3 + _fma(q2, c_m2, q1)
+            c_123 = (d_123 * d_123) * c_13_12
+            d_234 = _fma(q3, c_m2, q2) + q4
+            c_234 = (d_234 * d_234) * c_13_12
+            # candidates (the one on q1, q2, q3 and the one on q2, q3, q4 serve both sides)
+            phi_012 = _fma(q2, c_11_6, _fma(q1, c_m7_6, c_1_3 * q0))
+            phi_123 = _fma(q3, c_1_3, _fma(q2, c_5_6, c_m1_6 * q1))
+            phi_234 = _fma(q4, c_m1_6, _fma(q3, c_5_6, c_1_3 * q2))
+            phi_543 = _fma(c_1_3, q5, _fma(q4, c_m7_6, c_11_6 * q3))
+            # left side: smoothness + eps of the candidates on q0..q2, q1..q3, q2..q4, then the weights
+            b_012 = _fma(q1, c_m4, q0) + c_3 * q2
+            d_012 = (q0 - (q1 + q1)) + q2
+            e_012 = _fma(c_q, b_012 * b_012, _fma(c_13_12, d_012 * d_012, eps_l))
+            b_13 = q1 - q3
+            e_123 = _fma(c_q, b_13 * b_13, eps_l + c_123)
+            b_234 = _fma(q3, c_m4, c_3 * q2) + q4
+            e_234 = _fma(c_q, b_234 * b_234, c_234 + eps_l)
+            w_012 = c_w1 / (e_012 * e_012)
+            w_123 = c_w2 / (e_123 * e_123)
+            w_234 = c_w3 / (e_234 * e_234)
+            left = _fma(w_234, phi_234, _fma(w_123, phi_123, w_012 * phi_012)) / ((w_123 + w_012) + w_234)
+            # right side: the candidates on q5..q3, q4..q2, q3..q1
+            b_543 = _fma(q4, c_m4, c_3 * q3) + q5
+            d_543 = q5 + (q3 - (q4 + q4))
+            e_543 = _fma(c_q, b_543 * b_543, _fma(c_13_12, d_543 * d_543, eps_r))
+            b_42 = q4 - q2
+            e_432 = _fma(c_q, b_42 * b_42, c_234 + eps_r)
+            b_321 = c_3 * q3 + _fma(q2, c_m4, q1)
+            e_321 = _fma(c_q, b_321 * b_321, eps_r + c_123)
+            w_543 = c_w1 / (e_543 * e_543)
+            w_432 = c_w2 / (e_432 * e_432)
+            w_321 = c_w3 / (e_321 * e_321)
+            right = _fma(w_321, phi_123, _fma(w_432, phi_234, phi_543 * w_543)) / ((w_432 + w_543) + w_321)
+            return left, right
+
+        return nb.njit(cache=True, inline="always", error_model="numpy")(_named_copy(pair, name))
+
+    _weno5_pair = _weno5_pair_of(np.float64, 1e-99, "_weno5_pair")
+    #: the same reconstruction in float32 (``solver.precision: float32``; 8 cells per AVX2 instruction)
+    _weno5_pair32 = _weno5_pair_of(np.float32, 1e-18, "_weno5_pair32")
 
     _WB = 256  # cells per block of the LF block kernel
     #: the LF block kernel with the table's coefficients runs its Hamiltonian across the cells of a block
@@ -578,14 +595,23 @@ if AVAILABLE:
     _gather_block = _gather_block_of(3)
     _gather_block3 = _gather_block_of(1)
 
-    @nb.njit(cache=True, inline="always", error_model="numpy")
-    def _first_pair(v0, v1, v2, hd):
-        """Left and right first-order derivatives from the 3-point stencil v0..v2: what
-        ``_stencil_derivatives`` (scheme 0) compiles to under ``fastmath`` with this numba (the
-        reciprocal of ``hd`` times the difference), written out so that it vectorises across cells
-        with the same bits (test/engine/test_llf_block_kernel.py)."""
-        ih = 1.0 / hd
-        return (v1 - v0) * ih, (v2 - v1) * ih
+    def _first_pair_of(T, name: str):
+        """:func:`_first_pair` in the float type ``T``."""
+        c_one = T(1.0)
+
+        def pair(v0, v1, v2, hd):
+            """Left and right first-order derivatives from the 3-point stencil v0..v2: what
+            ``_stencil_derivatives`` (scheme 0) compiles to under ``fastmath`` with this numba (the
+            reciprocal of ``hd`` times the difference), written out so that it vectorises across cells
+            with the same bits (test/engine/test_llf_block_kernel.py)."""
+            ih = c_one / hd
+            return (v1 - v0) * ih, (v2 - v1) * ih
+
+        return nb.njit(cache=True, inline="always", error_model="numpy")(_named_copy(pair, name))
+
+    _first_pair = _first_pair_of(np.float64, "_first_pair")
+    _first_pair32 = _first_pair_of(np.float32, "_first_pair32")
+    _HALF32 = np.float32(0.5)
 
     @nb.njit(cache=True, fastmath=True, error_model="numpy")
     def _llf_block(t0, nc, dyn_index, pbar, jump, f, g, ulo, uhi, k, dlo, dhi, h, ham, rate, alpha_t, rate_t,
@@ -719,7 +745,7 @@ if AVAILABLE:
             rate_t[ti] = rt
 
     def _llf_blocks_py(values, cells, shape, strides, periodic, h, boundary, radius,
-                       f, g, ulo, uhi, k, dlo, dhi, ham, rate, dyn_index, alpha_t, rate_t, stored):
+                       f, g, ulo, uhi, k, dlo, dhi, ham, rate, dyn_index, alpha_t, rate_t, stored, single):
         """:func:`_hamiltonian_py` for WENO5 (``radius`` 3) or the first-order scheme (``radius`` 1)
         with local LF (the same values bit for bit, but for :func:`_llf_block_across`, module
         docstring), by blocks of _WB cells: the multi-indices
@@ -727,17 +753,23 @@ if AVAILABLE:
         derivatives in one loop over the block (:func:`_weno5_pair` or :func:`_first_pair`,
         vectorised), then the Hamiltonian (:func:`_llf_block`; ``stored``: with the table's
         coefficients and rates ``alpha_t``, ``rate_t``, and across the cells,
-        :func:`_llf_block_across`, on at most ``LLF_ACROSS_MAX_DIM`` axes)."""
+        :func:`_llf_block_across`, on at most ``LLF_ACROSS_MAX_DIM`` axes). ``single``: the stencils and
+        both derivatives in float32 (:func:`_weno5_pair32`, :func:`_first_pair32`; ``p_bar`` and the jump
+        computed in float32). The Hamiltonian runs in the float type of ``f`` (the other tables and the
+        bounds of the same type): float64, or float32 for ``single`` with the table's float32 copy
+        (:meth:`~march_ros.dynamics_table.DynamicsTable.float32_arrays`); ``ham`` and ``rate`` are float64."""
         ndim = shape.size
         m = cells.size
         for blk in nb.prange((m + _WB - 1) // _WB):
             s = np.empty(7)
             buf = np.empty((7, _WB))
-            pbar = np.empty((ndim, _WB))
-            jump = np.empty((ndim, _WB))
+            buf32 = np.empty((7, _WB), dtype=np.float32)
+            pj32 = np.empty((2, _WB), dtype=np.float32)  # float32 p_bar and jump: the loop runs 8 cells wide
+            pbar = np.empty((ndim, _WB), dtype=f.dtype)  # the Hamiltonian's float type is the table's
+            jump = np.empty((ndim, _WB), dtype=f.dtype)
             idx = np.empty((ndim, _WB), dtype=np.int64)
             cur = np.empty(ndim, dtype=np.int64)
-            acc = np.empty((2, _WB))
+            acc = np.empty((2, _WB), dtype=f.dtype)
             t0 = blk * _WB
             nc = min(m, t0 + _WB) - t0
             prev = -2
@@ -749,7 +781,27 @@ if AVAILABLE:
                     idx[d, j] = cur[d]
             for d in range(ndim):
                 hd = h[d]
-                if radius == 3:
+                if single:
+                    hd32 = np.float32(hd)
+                    if radius == 3:
+                        _gather_block(values, cells, t0, nc, idx, d, shape[d], strides[d], periodic[d], boundary,
+                                      buf32, s)
+                        for j in range(nc):
+                            a, b = _weno5_pair32(buf32[0, j], buf32[1, j], buf32[2, j], buf32[3, j], buf32[4, j],
+                                                 buf32[5, j], buf32[6, j], hd32)
+                            pj32[0, j] = _HALF32 * (a + b)
+                            pj32[1, j] = _HALF32 * (b - a)
+                    else:
+                        _gather_block3(values, cells, t0, nc, idx, d, shape[d], strides[d], periodic[d], boundary,
+                                       buf32, s)
+                        for j in range(nc):
+                            a, b = _first_pair32(buf32[0, j], buf32[1, j], buf32[2, j], hd32)
+                            pj32[0, j] = _HALF32 * (a + b)
+                            pj32[1, j] = _HALF32 * (b - a)
+                    for j in range(nc):
+                        pbar[d, j] = pj32[0, j]
+                        jump[d, j] = pj32[1, j]
+                elif radius == 3:
                     _gather_block(values, cells, t0, nc, idx, d, shape[d], strides[d], periodic[d], boundary, buf, s)
                     for j in range(nc):
                         a, b = _weno5_pair(buf[0, j], buf[1, j], buf[2, j], buf[3, j], buf[4, j], buf[5, j],
@@ -854,7 +906,8 @@ def fill_llf_rates(cells, f, g, k, ulo, uhi, dlo, dhi, h, alpha_t, rate_t) -> No
 
 def fused_hamiltonian(values, cells, grid, scheme_name, radius, boundary, f, g, ulo, uhi, k, dlo, dhi,
                       dissipation="upwind", table: bool = False, threaded: bool | None = None, cell=None,
-                      arrays: tuple | None = None, llf_rates: tuple | None = None):
+                      arrays: tuple | None = None, llf_rates: tuple | None = None, single: bool = False,
+                      float32_table: tuple | None = None):
     """Numerical Hamiltonian and CFL rate at cells, from per-cell ``f (n,M)``, ``g (n,m,M)``, ``k (n,d,M)``
     or, with ``table``, from grid-wide ``f (n,N)``, ``g (n,m,N)``, ``k (n,d,N)`` read at the cells, or,
     with ``cell = (number, parameters)`` (:func:`march_ros.cell_dynamics.compiled_dynamics`), from the
@@ -863,7 +916,10 @@ def fused_hamiltonian(values, cells, grid, scheme_name, radius, boundary, f, g, 
     ``arrays``: :func:`grid_arrays` of ``grid`` (None: made here). ``llf_rates``: with ``table``, the
     table's local LF coefficients ``(n, N)`` and CFL rates ``(N,)`` for these bounds
     (:meth:`~march_ros.dynamics_table.DynamicsTable.llf_rates`), read by the LF block kernel
-    instead of computed (the same bits)."""
+    instead of computed (the same bits). ``single``: the derivatives in float32 (the LF block kernel only,
+    :data:`LLF_BLOCK_SCHEMES` with ``llf``; ValueError otherwise), and with ``table`` and ``llf_rates``
+    the Hamiltonian too when ``float32_table`` is given: ``(f, g, k, alpha, rate, ulo, uhi, dlo, dhi)`` in
+    float32 (:meth:`~march_ros.dynamics_table.DynamicsTable.float32_arrays`)."""
     m = cells.size
     if threaded is None:
         use_threads = threaded_build(m, scheme_name in LLF_BLOCK_SCHEMES and dissipation == "llf" and cell is None)
@@ -883,9 +939,14 @@ def fused_hamiltonian(values, cells, grid, scheme_name, radius, boundary, f, g, 
         kernel = _llf_blocks_parallel if use_threads else _llf_blocks_serial
         stored = table and llf_rates is not None
         alpha_t, rate_t = llf_rates if stored else (np.empty((h.size, 0)), np.empty(0))
+        if single and stored and float32_table is not None:
+            f, g, k, alpha_t, rate_t, ulo, uhi, dlo, dhi = float32_table
         kernel(values, cells, shape, strides, periodic, h, BOUNDARY_IDS[boundary], LLF_BLOCK_SCHEMES[scheme_name],
-               f, g, ulo, uhi, k, dlo, dhi, ham, rate, dyn_index, alpha_t, rate_t, stored)
+               f, g, ulo, uhi, k, dlo, dhi, ham, rate, dyn_index, alpha_t, rate_t, stored, bool(single))
         return ham, rate
+    if single:
+        raise ValueError(f"precision: float32 derivatives need the scheme weno5 or first with dissipation llf, "
+                         f"not {scheme_name} with {dissipation}")
     kernel = _hamiltonian_parallel if use_threads else _hamiltonian_serial
     kernel(values, cells, shape, strides, periodic, h, SCHEME_IDS[scheme_name], radius, BOUNDARY_IDS[boundary],
            f, g, ulo, uhi, k, dlo, dhi, ham, rate, DISSIPATION_IDS[dissipation], dyn_index)

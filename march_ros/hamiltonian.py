@@ -270,6 +270,15 @@ class HamiltonianEvaluator:
         self.compiled_dynamics = cell is not None and self.backend == "numba"
         self._cell_number = cell[0] if cell is not None else -1
         self._grid_arrays = fused.grid_arrays(grid) if self.backend == "numba" else None
+        #: compute the derivatives in float32 (:attr:`float32_capable` evaluators only; the march's
+        #: ``precision: float32``); the Hamiltonians and CFL rates stay float64
+        self.single = False
+
+    @property
+    def float32_capable(self) -> bool:
+        """Whether this evaluator can compute its derivatives in float32: the compiled LF block kernel
+        (WENO5 or the first-order scheme, with ``llf``)."""
+        return self.backend == "numba" and self.scheme.name in fused.LLF_BLOCK_SCHEMES and self.dissipation == "llf"
 
     @property
     def table(self) -> DynamicsTable | None:
@@ -402,7 +411,8 @@ class HamiltonianEvaluator:
         return fused.fused_hamiltonian(
             values, cells, self.grid, self.scheme.name, self.scheme.radius, self.boundary, f, g, ulo, uhi, k, dlo,
             dhi, self.dissipation, table is not None, threaded, cell, self._grid_arrays,
-            None if table is None else table.llf_rates(ulo, uhi, dlo, dhi))
+            None if table is None else table.llf_rates(ulo, uhi, dlo, dhi), self.single,
+            table.float32_arrays(ulo, uhi, dlo, dhi) if self.single and table is not None else None)
 
     def evaluate(self, values: np.ndarray, cells: np.ndarray, threaded: bool | None = None) -> Evaluation:
         """Numerical Hamiltonian and CFL rate at flat ``cells`` of the flat ``values``.

@@ -440,6 +440,8 @@ class RefineProblem:
         settings = self.settings.to_dict()
         if settings.get("value_cap") is None:  # the hashes of problems without a cap stay as they were
             settings.pop("value_cap", None)
+        if settings.get("precision") == "float64":  # nor do those of problems in float64 (the default)
+            settings.pop("precision", None)
         desc = {"system": system_spec(self.dynamics), "params": self.dynamics.params, "grid": self.grid.to_dict(),
                 "nominal": nominal, "solver": self.solver_name, "settings": settings,
                 "certificate": [self.certificate_eps, self.certificate_below, self.certificate_tol]}

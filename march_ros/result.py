@@ -17,7 +17,8 @@ class IterationStats:
     ``check`` (march): this iteration's active set was a whole check, after which
     "no leaky cell" means no band cell leaks: Q_0, a dilation by the full stencil
     radius, or (``halo`` smaller than the radius) the cells whose stencil changed
-    since the previous check."""
+    since the previous check. ``precision``: of this iteration's derivatives (``float32`` only in
+    the first phase of a march with ``precision: float32``)."""
 
     iteration: int
     active_cells: int
@@ -27,6 +28,7 @@ class IterationStats:
     dt: float
     wall_time: float
     check: bool = False
+    precision: str = "float64"
 
 
 @dataclass

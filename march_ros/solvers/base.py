@@ -15,7 +15,10 @@ from ..hamiltonian import DISSIPATIONS, DYNAMICS_SOURCES, HamiltonianEvaluator
 from ..result import IterationStats, RefineResult
 from ..time_integration import RK_ORDERS, TIME_STEPS, cfl_time_step, local_time_steps
 
-__all__ = ["SolverSettings", "Solver", "Cancelled", "BAND_BELOW_AUTO"]
+__all__ = ["SolverSettings", "Solver", "Cancelled", "BAND_BELOW_AUTO", "PRECISIONS"]
+
+#: ``precision``: the march's derivatives in float64, or in float32 until its first stop (then float64)
+PRECISIONS = ("float64", "float32")
 
 #: ``band_below: auto``: the band floor is the failure-side depth the certificate needs, computed per run
 BAND_BELOW_AUTO = "auto"
@@ -88,6 +91,14 @@ class SolverSettings:
             built-in systems (to rounding otherwise, :class:`~march_ros.hamiltonian.HamiltonianEvaluator`); the
             table takes ``grid.size * n * (1 + m + d)`` floats more memory and is faster per
             Hamiltonian (docs/numerics.md).
+        precision: march only: ``float64`` (default) or ``float32``: the march's iterations compute the
+            derivatives in float32 (WENO5 or first order with ``llf``), and with the dynamics table
+            the Hamiltonian too (the values, time steps and bookkeeping stay float64), while their
+            active sets hold at least ``FLOAT32_MIN_CELLS`` cells and until the march first finds
+            nothing leaky; then every cell of the certified region is evaluated again in float64 and
+            the march goes on in float64 to its stop, so the stop condition is float64's, like the
+            certificate's. A performance setting: less time per Hamiltonian, a kernel a few cells
+            different (docs/numerics.md "Precision").
     """
 
     scheme: str = "weno5"
@@ -105,6 +116,7 @@ class SolverSettings:
     outside_cells: int | None = None
     value_cap: float | None = None
     dynamics: str = "auto"
+    precision: str = "float64"
 
     @property
     def below(self) -> float:
@@ -154,6 +166,8 @@ class SolverSettings:
                                     and np.isfinite(cap) and cap > 0):
             raise ValueError(f"value_cap: must be a number > 0 (values above it start at it) or null for no cap, "
                              f"got {cap!r}")
+        if self.precision not in PRECISIONS:
+            raise ValueError(f"precision: must be one of {list(PRECISIONS)}, got {self.precision!r}")
         if self.halo is not None and not (isinstance(self.halo, int) and not isinstance(self.halo, bool)
                                           and self.halo >= 1):
             raise ValueError(f"halo: must be an integer >= 1 (cells) or null for the stencil radius, "
@@ -184,6 +198,14 @@ class Solver:
         self.evaluator = HamiltonianEvaluator(grid, dynamics, self.settings.scheme, self.settings.boundary,
                                               dissipation=self.settings.dissipation,
                                               dynamics_source=self.settings.dynamics)
+        if self.settings.precision == "float32":
+            if self.name != "march":
+                raise ValueError(f"precision: float32 is a setting of the march (solver: march); the {self.name} "
+                                 "solver computes in float64: set precision: float64")
+            if not self.evaluator.float32_capable:
+                raise ValueError(f"precision: float32 needs the compiled LF block kernel (scheme weno5 or first "
+                                 f"with dissipation llf), not scheme {self.settings.scheme} with "
+                                 f"{self.evaluator.dissipation}: set precision: float64 or change the scheme")
         self.progress = progress
         self.show_progress = show_progress
         self.reach = self.settings.outside_cells

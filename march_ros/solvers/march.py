@@ -52,7 +52,11 @@ from ..result import IterationStats, RefineResult
 from ..time_integration import euler_update_leaky, tvd_rk_update
 from .base import Solver
 
-__all__ = ["BoundaryMarch"]
+__all__ = ["BoundaryMarch", "FLOAT32_MIN_CELLS"]
+
+#: ``precision: float32``: the float32 phase lasts while the active sets hold at least this many cells (smaller
+#: ones cost about as much in float64, and the march's tail of small sets is shorter in float64)
+FLOAT32_MIN_CELLS = 50_000
 
 
 class BoundaryMarch(Solver):
@@ -97,49 +101,62 @@ class BoundaryMarch(Solver):
         check = True  # Q_0 evaluates the whole band
         # the common steady-state setting: the RK1 step is one compiled pass that also writes the flags
         rk1 = s.rk_order == 1
-        for it in range(int(s.max_iterations)):
-            if q.size == 0 and not check:  # the small-halo march found no leaks: check what it may have missed
-                q = self._check_cells(v, mark, flags)
-                check = True
-            if q.size == 0:  # nothing leaks among the evaluated cells: the sweep evaluates the rest
-                q, check = self._sweep(v, flags), True
-            if q.size == 0:  # an empty band or check and an empty sweep: nothing left that can leak
-                stop = "no_leaks"
-                break
-            ti = self.now()
-            ev = self.evaluator.evaluate(v, q)
-            before = v[q] if self.reach is not None else None  # (a copy) to find the cells that leave the kernel
-            if rk1:
-                qm, gained, dt = euler_update_leaky(v, q, ev.hamiltonian, ev.cfl_rate, s.tol, s.cfl, s.max_dt,
-                                                    s.time_step == "local", marks=flags.iteration_marks(small),
-                                                    non_finite=self.require_finite)
-                stages = 0
-            else:
-                self.require_finite(ev.hamiltonian, q)
-                qm, gained, dt, stages = self._rk_step(v, q, ev)
-            kernel += gained
-            leaky = int(qm.size)
-            if before is not None and gained < 0:  # cells left the kernel: the tube shrinks
-                tube = self.leave_tube(v, q[(before >= 0) & (v[q] < 0)], qm, mark)
-                if tube is not qm and small and rk1:  # the cells lowered to the floor are lowered too
-                    flags.lowered(tube)
-                qm = tube
-            if not rk1:
-                flags.evaluated(q)
-                if small:
-                    flags.lowered(qm)
-            st = IterationStats(it, int(q.size), leaky, int(q.size + stages), kernel, dt, self.now() - ti,
-                                check=check)
-            stats.append(st)
-            self._report(st, bar)
-            if qm.size == 0 and check:  # no evaluated cell leaks: stop unless the sweep finds cells to evaluate
-                q = self._sweep(v, flags)
-                if q.size == 0:
+        # precision float32: float32 derivatives while the sets are large, until the first stop (_to_float64)
+        single = s.precision == "float32"
+        try:
+            for it in range(int(s.max_iterations)):
+                if q.size == 0 and not check:  # the small-halo march found no leaks: check what it may have missed
+                    q = self._check_cells(v, mark, flags)
+                    check = True
+                if q.size == 0:  # nothing leaks among the evaluated cells: the sweep evaluates the rest
+                    q, check = self._sweep(v, flags), True
+                if single and q.size < FLOAT32_MIN_CELLS:  # the float32 phase ends: the whole region in float64
+                    q, single, check = self._to_float64(v), False, True
+                if q.size == 0:  # an empty band or check and an empty sweep: nothing left that can leak
                     stop = "no_leaks"
                     break
-                continue
-            q = self.band_neighbours(qm, v, np.inf, mark, radius=halo)
-            check = not small  # with the full radius every iteration is a check
+                ti = self.now()
+                self.evaluator.single = single
+                ev = self.evaluator.evaluate(v, q)
+                if single and not np.isfinite(np.sum(ev.hamiltonian)):  # float32 overflowed: float64 from here on
+                    single = self.evaluator.single = False
+                    ev = self.evaluator.evaluate(v, q)
+                before = v[q] if self.reach is not None else None  # (a copy) to find the cells that leave the kernel
+                if rk1:
+                    qm, gained, dt = euler_update_leaky(v, q, ev.hamiltonian, ev.cfl_rate, s.tol, s.cfl, s.max_dt,
+                                                        s.time_step == "local", marks=flags.iteration_marks(small),
+                                                        non_finite=self.require_finite)
+                    stages = 0
+                else:
+                    self.require_finite(ev.hamiltonian, q)
+                    qm, gained, dt, stages = self._rk_step(v, q, ev)
+                kernel += gained
+                leaky = int(qm.size)
+                if before is not None and gained < 0:  # cells left the kernel: the tube shrinks
+                    tube = self.leave_tube(v, q[(before >= 0) & (v[q] < 0)], qm, mark)
+                    if tube is not qm and small and rk1:  # the cells lowered to the floor are lowered too
+                        flags.lowered(tube)
+                    qm = tube
+                if not rk1:
+                    flags.evaluated(q)
+                    if small:
+                        flags.lowered(qm)
+                st = IterationStats(it, int(q.size), leaky, int(q.size + stages), kernel, dt, self.now() - ti,
+                                    check=check, precision="float32" if single else "float64")
+                stats.append(st)
+                self._report(st, bar)
+                if qm.size == 0 and check:  # no evaluated cell leaks: stop unless the sweep finds cells to evaluate
+                    q = self._sweep(v, flags)
+                    if q.size == 0 and single:  # the float32 phase's stop is not the march's: float64 from here
+                        q, single = self._to_float64(v), False
+                    if q.size == 0:
+                        stop = "no_leaks"
+                        break
+                    continue
+                q = self.band_neighbours(qm, v, np.inf, mark, radius=halo)
+                check = not small  # with the full radius every iteration is a check
+        finally:
+            self.evaluator.single = False
         if kernel == 0:
             stop = "empty_kernel"
         return self._finish(v, stop, stats, t0, bar)
@@ -180,6 +197,12 @@ class BoundaryMarch(Solver):
         cells = np.flatnonzero(mark)
         mark[cells] = False
         return cells
+
+    def _to_float64(self, v: np.ndarray) -> np.ndarray:
+        """The end of the float32 phase (``precision: float32``): every cell of the certified region,
+        to be evaluated in float64, so that each holds a float64 Hamiltonian computed after its last
+        float32 one (a float32 non-leaky cell may leak in float64; the march goes on from any that do)."""
+        return np.flatnonzero(self.region_mask(v))
 
     def _sweep(self, v: np.ndarray, flags: dilation.CellFlags):
         """The sweep: the cells of the certified region (``V > -below``, the tube, C included) never

@@ -33,7 +33,7 @@ def _blocks(values, cells, grid, scheme, boundary, f, g, k, ulo, uhi, dlo, dhi, 
     alpha_t, rate_t = rates if rates is not None else (np.empty((grid.ndim, 0)), np.empty(0))
     kern = fused._llf_blocks_parallel if threaded else fused._llf_blocks_serial
     kern(values, cells, shape, strides, periodic, h, fused.BOUNDARY_IDS[boundary], fused.LLF_BLOCK_SCHEMES[scheme],
-         f, g, ulo, uhi, k, dlo, dhi, ham, rate, dyn, alpha_t, rate_t, rates is not None)
+         f, g, ulo, uhi, k, dlo, dhi, ham, rate, dyn, alpha_t, rate_t, rates is not None, False)
     return ham, rate
 
 

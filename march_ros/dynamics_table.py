@@ -132,16 +132,21 @@ class DynamicsTable:
 
     def float32_arrays(self, ulo: np.ndarray, uhi: np.ndarray, dlo: np.ndarray,
                        dhi: np.ndarray) -> tuple | None:
-        """``(f, g, k, alpha, rate, ulo, uhi, dlo, dhi)`` rounded to float32, for the LF block kernel's
-        float32 Hamiltonian (``solver.precision: float32``), when every cell is known and the table keeps
-        the LF rates of these bounds; else None (the kernel then computes the Hamiltonian in float64).
-        Made once (a whole table does not change): ``4 n (2 + m + d) + 4`` bytes per cell more."""
+        """``(f, g, k, alpha, ulo, uhi, dlo, dhi)`` rounded to float32, for the LF block kernel's float32
+        Hamiltonian (``solver.precision: float32``), when every cell is known and the table keeps the LF
+        rates of these bounds; else None (the kernel then computes the Hamiltonian in float64). Made once
+        (a whole table does not change) and kept until :meth:`release_float32`: ``4 n (2 + m + d)`` bytes
+        per cell more, not counted by :meth:`fits`. The CFL rates stay the float64 ``rate``."""
         if self.computed != self.known.size or self.llf_rates(ulo, uhi, dlo, dhi) is None:
             return None
         if self._float32 is None:
             self._float32 = tuple(np.ascontiguousarray(a, dtype=np.float32) for a in
-                                  (self.f, self.g, self.k, self.alpha, self.rate, *self._rate_bounds))
+                                  (self.f, self.g, self.k, self.alpha, *self._rate_bounds))
         return self._float32
+
+    def release_float32(self) -> None:
+        """Drop the float32 copy of :meth:`float32_arrays` (made again when asked for)."""
+        self._float32 = None
 
     def _fill_rates(self, cells: np.ndarray) -> None:
         if self.alpha is None:

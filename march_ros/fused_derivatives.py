@@ -756,15 +756,16 @@ if AVAILABLE:
         :func:`_llf_block_across`, on at most ``LLF_ACROSS_MAX_DIM`` axes). ``single``: the stencils and
         both derivatives in float32 (:func:`_weno5_pair32`, :func:`_first_pair32`; ``p_bar`` and the jump
         computed in float32). The Hamiltonian runs in the float type of ``f`` (the other tables and the
-        bounds of the same type): float64, or float32 for ``single`` with the table's float32 copy
-        (:meth:`~march_ros.dynamics_table.DynamicsTable.float32_arrays`); ``ham`` and ``rate`` are float64."""
+        bounds of the same type; ``rate_t`` float64): float64, or float32 for ``single`` with the table's
+        float32 copy (:meth:`~march_ros.dynamics_table.DynamicsTable.float32_arrays`); ``ham`` and ``rate``
+        are float64."""
         ndim = shape.size
         m = cells.size
         for blk in nb.prange((m + _WB - 1) // _WB):
             s = np.empty(7)
             buf = np.empty((7, _WB))
-            buf32 = np.empty((7, _WB), dtype=np.float32)
-            pj32 = np.empty((2, _WB), dtype=np.float32)  # float32 p_bar and jump: the loop runs 8 cells wide
+            buf32 = np.empty((7, _WB if single else 0), dtype=np.float32)
+            pj32 = np.empty((2, _WB if single else 0), dtype=np.float32)  # float32 p_bar, jump: 8 cells wide
             pbar = np.empty((ndim, _WB), dtype=f.dtype)  # the Hamiltonian's float type is the table's
             jump = np.empty((ndim, _WB), dtype=f.dtype)
             idx = np.empty((ndim, _WB), dtype=np.int64)
@@ -918,8 +919,9 @@ def fused_hamiltonian(values, cells, grid, scheme_name, radius, boundary, f, g, 
     (:meth:`~march_ros.dynamics_table.DynamicsTable.llf_rates`), read by the LF block kernel
     instead of computed (the same bits). ``single``: the derivatives in float32 (the LF block kernel only,
     :data:`LLF_BLOCK_SCHEMES` with ``llf``; ValueError otherwise), and with ``table`` and ``llf_rates``
-    the Hamiltonian too when ``float32_table`` is given: ``(f, g, k, alpha, rate, ulo, uhi, dlo, dhi)`` in
-    float32 (:meth:`~march_ros.dynamics_table.DynamicsTable.float32_arrays`)."""
+    the Hamiltonian too when ``float32_table`` is given: ``(f, g, k, alpha, ulo, uhi, dlo, dhi)`` in float32
+    (:meth:`~march_ros.dynamics_table.DynamicsTable.float32_arrays`), on at most ``LLF_ACROSS_MAX_DIM`` axes
+    (the CFL rates are the table's float64 ones)."""
     m = cells.size
     if threaded is None:
         use_threads = threaded_build(m, scheme_name in LLF_BLOCK_SCHEMES and dissipation == "llf" and cell is None)
@@ -939,8 +941,8 @@ def fused_hamiltonian(values, cells, grid, scheme_name, radius, boundary, f, g, 
         kernel = _llf_blocks_parallel if use_threads else _llf_blocks_serial
         stored = table and llf_rates is not None
         alpha_t, rate_t = llf_rates if stored else (np.empty((h.size, 0)), np.empty(0))
-        if single and stored and float32_table is not None:
-            f, g, k, alpha_t, rate_t, ulo, uhi, dlo, dhi = float32_table
+        if single and stored and float32_table is not None and h.size <= LLF_ACROSS_MAX_DIM:
+            f, g, k, alpha_t, ulo, uhi, dlo, dhi = float32_table
         kernel(values, cells, shape, strides, periodic, h, BOUNDARY_IDS[boundary], LLF_BLOCK_SCHEMES[scheme_name],
                f, g, ulo, uhi, k, dlo, dhi, ham, rate, dyn_index, alpha_t, rate_t, stored, bool(single))
         return ham, rate

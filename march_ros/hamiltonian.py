@@ -271,8 +271,14 @@ class HamiltonianEvaluator:
         self._cell_number = cell[0] if cell is not None else -1
         self._grid_arrays = fused.grid_arrays(grid) if self.backend == "numba" else None
         #: compute the derivatives in float32 (:attr:`float32_capable` evaluators only; the march's
-        #: ``precision: float32``); the Hamiltonians and CFL rates stay float64
+        #: ``precision: float32``), and with the table (its LF rates, at most 4 axes) the Hamiltonian too;
+        #: the CFL rates stay float64
         self.single = False
+
+    def release_float32(self) -> None:
+        """Drop the float32 copy of the dynamics table, if one was made (``single``)."""
+        if self._table is not None:
+            self._table.release_float32()
 
     @property
     def float32_capable(self) -> bool:

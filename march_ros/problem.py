@@ -22,6 +22,7 @@ from .neural.source import mlp_values_on_grid
 from .obstacles import obstacle_margin, parse_obstacles
 from .result import RefineResult
 from .solvers import SOLVERS, SolverSettings, make_solver
+from .solvers.base import precision_solver_error
 from .systems import make_system, system_spec
 from .value_grid import ValueGrid
 
@@ -287,6 +288,8 @@ class RefineProblem:
             raise ValueError(f"solver: unknown setting(s) {unknown}; known: {sorted(_SETTING_NAMES)}")
         self.settings = SolverSettings(**s)
         self.settings.validate()
+        if self.settings.precision != "float64" and self.solver_name != "march":
+            raise ValueError(precision_solver_error(self.solver_name))
         raw_nominal = cfg.get("nominal") or {"type": "failure_margin"}
         if not isinstance(raw_nominal, dict):
             raise ValueError(f"nominal: give {{type: {'|'.join(NOMINAL_TYPES)}, ...}}, got {raw_nominal!r}")

@@ -24,6 +24,12 @@ PRECISIONS = ("float64", "float32")
 BAND_BELOW_AUTO = "auto"
 
 
+def precision_solver_error(solver: str) -> str:
+    """The error for ``precision: float32`` with a solver other than the march."""
+    return (f"precision: float32 is a setting of the march (solver.name: march); the {solver} solver computes in "
+            "float64: set solver.precision: float64")
+
+
 class Cancelled(Exception):
     """Raised inside a solver when its progress callback asks to stop."""
 
@@ -172,6 +178,18 @@ class SolverSettings:
                                           and self.halo >= 1):
             raise ValueError(f"halo: must be an integer >= 1 (cells) or null for the stencil radius, "
                              f"got {self.halo!r}")
+        if self.precision == "float32":
+            from ..fused_derivatives import AVAILABLE, LLF_BLOCK_SCHEMES
+            from ..hamiltonian import resolve_dissipation
+
+            dissipation = resolve_dissipation(self.dissipation, self.scheme)
+            if self.scheme not in LLF_BLOCK_SCHEMES or dissipation != "llf":
+                raise ValueError(f"precision: float32 needs scheme weno5 or first with dissipation llf (got scheme "
+                                 f"{self.scheme}, dissipation {dissipation}): set solver.dissipation: llf with "
+                                 "scheme weno5 or first, or solver.precision: float64")
+            if not AVAILABLE:
+                raise ValueError("precision: float32 needs numba (the compiled kernels): install numba, or set "
+                                 "solver.precision: float64")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -200,12 +218,10 @@ class Solver:
                                               dynamics_source=self.settings.dynamics)
         if self.settings.precision == "float32":
             if self.name != "march":
-                raise ValueError(f"precision: float32 is a setting of the march (solver: march); the {self.name} "
-                                 "solver computes in float64: set precision: float64")
-            if not self.evaluator.float32_capable:
-                raise ValueError(f"precision: float32 needs the compiled LF block kernel (scheme weno5 or first "
-                                 f"with dissipation llf), not scheme {self.settings.scheme} with "
-                                 f"{self.evaluator.dissipation}: set precision: float64 or change the scheme")
+                raise ValueError(precision_solver_error(self.name))
+            if not self.evaluator.float32_capable:  # (the settings are checked; the numpy backend was asked for)
+                raise ValueError("precision: float32 needs the compiled kernels (backend numba): set "
+                                 "solver.precision: float64")
         self.progress = progress
         self.show_progress = show_progress
         self.reach = self.settings.outside_cells

@@ -101,8 +101,11 @@ class BoundaryMarch(Solver):
         check = True  # Q_0 evaluates the whole band
         # the common steady-state setting: the RK1 step is one compiled pass that also writes the flags
         rk1 = s.rk_order == 1
-        # precision float32: float32 derivatives while the sets are large, until the first stop (_to_float64)
+        # precision float32: float32 Hamiltonians while the sets are large, until the first stop; ``pending``:
+        # some cell's last evaluation was in float32, so the whole region is evaluated in float64 (_to_float64)
+        # before the march may stop
         single = s.precision == "float32"
+        pending = False
         try:
             for it in range(int(s.max_iterations)):
                 if q.size == 0 and not check:  # the small-halo march found no leaks: check what it may have missed
@@ -110,8 +113,10 @@ class BoundaryMarch(Solver):
                     check = True
                 if q.size == 0:  # nothing leaks among the evaluated cells: the sweep evaluates the rest
                     q, check = self._sweep(v, flags), True
-                if single and q.size < FLOAT32_MIN_CELLS:  # the float32 phase ends: the whole region in float64
-                    q, single, check = self._to_float64(v), False, True
+                if single and (q.size == 0 or q.size < FLOAT32_MIN_CELLS):  # the float32 phase ends
+                    single = False
+                if pending and not single:  # every cell of the region again, in float64
+                    q, check, pending = self._to_float64(v), True, False
                 if q.size == 0:  # an empty band or check and an empty sweep: nothing left that can leak
                     stop = "no_leaks"
                     break
@@ -120,7 +125,11 @@ class BoundaryMarch(Solver):
                 ev = self.evaluator.evaluate(v, q)
                 if single and not np.isfinite(np.sum(ev.hamiltonian)):  # float32 overflowed: float64 from here on
                     single = self.evaluator.single = False
+                    if pending:  # (a superset of q)
+                        q, check, pending = self._to_float64(v), True, False
                     ev = self.evaluator.evaluate(v, q)
+                pending = pending or single
+                self.evaluator.single = False  # the later stages of RK2 and RK3 (Solver.rate) in float64
                 before = v[q] if self.reach is not None else None  # (a copy) to find the cells that leave the kernel
                 if rk1:
                     qm, gained, dt = euler_update_leaky(v, q, ev.hamiltonian, ev.cfl_rate, s.tol, s.cfl, s.max_dt,
@@ -147,8 +156,8 @@ class BoundaryMarch(Solver):
                 self._report(st, bar)
                 if qm.size == 0 and check:  # no evaluated cell leaks: stop unless the sweep finds cells to evaluate
                     q = self._sweep(v, flags)
-                    if q.size == 0 and single:  # the float32 phase's stop is not the march's: float64 from here
-                        q, single = self._to_float64(v), False
+                    if q.size == 0 and pending:  # the float32 phase's stop is not the march's: float64 from here
+                        q, single, pending = self._to_float64(v), False, False
                     if q.size == 0:
                         stop = "no_leaks"
                         break
@@ -157,6 +166,7 @@ class BoundaryMarch(Solver):
                 check = not small  # with the full radius every iteration is a check
         finally:
             self.evaluator.single = False
+            self.evaluator.release_float32()
         if kernel == 0:
             stop = "empty_kernel"
         return self._finish(v, stop, stats, t0, bar)

@@ -11,10 +11,10 @@ import pytest
 from kernel_checks import beyond_one_cell
 
 from march_ros import fused_derivatives as fused
-from march_ros.certificate import certify
+from march_ros.certificate import certified_region, certify
 from march_ros.hamiltonian import HamiltonianEvaluator
 from march_ros.problem import RefineProblem
-from march_ros.solvers import make_solver
+from march_ros.solvers import Cancelled, make_solver
 from march_ros.solvers import march as march_module
 from march_ros.systems import exact_kernel
 
@@ -41,7 +41,39 @@ def _problem(cfg: dict, **solver) -> RefineProblem:
 @pytest.fixture
 def every_set_in_float32(monkeypatch):
     """The float32 phase on these small grids too (by default it needs 50,000 active cells)."""
-    monkeypatch.setattr(march_module, "FLOAT32_MIN_CELLS", 0)
+    monkeypatch.setattr(march_module, "FLOAT32_MIN_CELLS", 1)
+
+
+@pytest.fixture
+def last_precision(monkeypatch):
+    """Per evaluator, the precision of each cell's last evaluation (0: never, 1: float32, 2: float64) and
+    whether it ever evaluated in float32."""
+    original = HamiltonianEvaluator.evaluate
+    records: dict[int, dict] = {}
+
+    def recording(self, values, cells, threaded=None):
+        ev = original(self, values, cells, threaded)
+        rec = records.setdefault(id(self), {"last": np.zeros(self.grid.size, dtype=np.int8), "float32": False})
+        rec["last"][np.asarray(cells).reshape(-1)] = 1 if self.single else 2
+        rec["float32"] |= self.single
+        return ev
+
+    monkeypatch.setattr(HamiltonianEvaluator, "evaluate", recording)
+    return records
+
+
+def _march_record(records: dict) -> np.ndarray:
+    """The record of the evaluator that evaluated in float32 (the march's; the certificate has its own)."""
+    marches = [r["last"] for r in records.values() if r["float32"]]
+    assert len(marches) == 1, "exactly one evaluator ran in float32"
+    return marches[0]
+
+
+def _assert_region_ends_in_float64(problem: RefineProblem, r, records: dict) -> None:
+    """The march's stop condition: every cell of the certified region was last evaluated in float64."""
+    region = certified_region(problem.grid, r.values, r.settings["band_floor"], problem.settings.outside_cells)
+    last = _march_record(records).reshape(problem.grid.shape)
+    assert np.all(last[region] == 2), f"{np.count_nonzero(last[region] != 2)} region cells last evaluated in float32"
 
 
 def _band_values(problem: RefineProblem) -> np.ndarray:
@@ -112,7 +144,6 @@ def test_float32_march_ends_in_float64_and_certified(every_set_in_float32):
     k64, k32 = r64.kernel, r32.kernel
     iou = np.count_nonzero(k64 & k32) / np.count_nonzero(k64 | k32)
     assert iou > 0.99, iou
-    assert set(p64.settings.to_dict()) == set(p32.settings.to_dict())
     assert p64.problem_hash() != p32.problem_hash()
 
 
@@ -127,15 +158,78 @@ def test_the_default_settings_keep_their_problem_hash():
     assert "precision" not in settings
 
 
-def test_float32_march_is_sound_against_the_exact_kernel(every_set_in_float32):
-    for extra in ({}, {"rk_order": 1, "halo": 1, "eps": 0.05}):
-        problem = _problem(DOUBLE_INTEGRATOR, precision="float32", **extra)
-        r = problem.solve()
-        assert any(s.precision == "float32" for s in r.iterations)
-        assert r.succeeded and r.certificate.passed, r.certificate.reasons()
-        exact = exact_kernel(problem.dynamics, problem.grid.mesh())
-        assert beyond_one_cell(r.kernel, exact, problem.grid.periodic) == 0
-        assert r.kernel_cells > 0.9 * exact.sum()
+@pytest.mark.parametrize("settings", [
+    {},                                                          # RK3 (its later stages in float64), eps 3
+    {"eps": 0.05},                                               # a thin Q_0: the sweep finds the rest
+    {"eps": 0.05, "rk_order": 1, "halo": 1},                     # small halo with checks
+    {"eps": 0.05, "band_below": 0.5, "outside_cells": 3},        # the tube
+    {"band_below": "auto", "rk_order": 1, "time_step": "local"}, # the floor deepened as the boundary steepens
+    {"value_cap": 0.5, "rk_order": 1},
+])
+def test_float32_march_is_sound_against_the_exact_kernel(every_set_in_float32, last_precision, settings):
+    problem = _problem(DOUBLE_INTEGRATOR, precision="float32", **settings)
+    r = problem.solve()
+    assert any(s.precision == "float32" for s in r.iterations)
+    assert r.iterations[-1].precision == "float64"
+    assert r.succeeded and r.certificate.passed, r.certificate.reasons()
+    exact = exact_kernel(problem.dynamics, problem.grid.mesh())
+    assert beyond_one_cell(r.kernel, exact, problem.grid.periodic) == 0
+    assert r.kernel_cells > 0.9 * exact.sum()
+    _assert_region_ends_in_float64(problem, r, last_precision)
+
+
+def test_the_float32_phase_ends_when_the_sets_get_small(monkeypatch, last_precision):
+    monkeypatch.setattr(march_module, "FLOAT32_MIN_CELLS", 400)
+    problem = _problem(DOUBLE_INTEGRATOR, precision="float32", eps=0.05, rk_order=1, halo=1)
+    r = problem.solve()
+    prec = [s.precision for s in r.iterations]
+    first64 = prec.index("float64")
+    assert first64 > 0 and set(prec[first64:]) == {"float64"}
+    assert all(s.active_cells >= 400 for s in r.iterations[:first64])
+    assert r.iterations[first64].check and r.certificate.passed
+    _assert_region_ends_in_float64(problem, r, last_precision)
+
+
+def test_small_problems_stay_float64_to_the_bit():
+    """Below 50,000 active cells nothing runs in float32, and nothing is evaluated twice: the float64 march."""
+    v0 = _problem(DOUBLE_INTEGRATOR).initial_values()
+    r64 = _problem(DOUBLE_INTEGRATOR).solve(initial_values=v0)
+    r32 = _problem(DOUBLE_INTEGRATOR, precision="float32").solve(initial_values=v0)
+    assert {s.precision for s in r32.iterations} == {"float64"}
+    np.testing.assert_array_equal(r32.values, r64.values)
+    assert r32.hamiltonians == r64.hamiltonians
+
+
+def test_a_warm_start_in_float32_ends_in_float64(every_set_in_float32, last_precision):
+    """An obstacle in a certified grid (warm_from): the few changed cells march in float32, then float64."""
+    problem = _problem(DOUBLE_INTEGRATOR, precision="float32", eps=0.05, rk_order=1, halo=1)
+    base = _problem(DOUBLE_INTEGRATOR, eps=0.05, rk_order=1, halo=1).solve()
+    x, v = problem.grid.mesh()
+    obstacle = (np.abs(x - 0.2) < 0.15) & (np.abs(v) < 0.3)
+    start = np.where(obstacle, -0.2, base.values)
+    r = problem.solve(initial_values=start, warm_from=base.values, warm_floor=base.settings["band_floor"])
+    assert r.iterations[0].precision == "float32" and r.iterations[-1].precision == "float64"
+    assert r.succeeded and r.certificate.passed, r.certificate.reasons()
+    assert not np.any(r.kernel & obstacle)
+    _assert_region_ends_in_float64(problem, r, last_precision)
+
+
+def test_compiled_dynamics_march_in_float32(every_set_in_float32, last_precision):
+    """Without the table: float32 derivatives, the Hamiltonian in float64 from the cell function's arrays."""
+    problem = _problem(QUADCOPTER, precision="float32", dynamics="compiled")
+    r = problem.solve()
+    assert any(s.precision == "float32" for s in r.iterations)
+    assert r.stop_reason == "no_leaks" and r.certificate.passed
+    _assert_region_ends_in_float64(problem, r, last_precision)
+
+
+def test_a_cancelled_float32_march_leaves_its_evaluator_in_float64(every_set_in_float32):
+    problem = _problem(QUADCOPTER, precision="float32")
+    solver = make_solver("march", problem.grid, problem.dynamics, problem.settings,
+                         progress=lambda st: st.iteration < 3)
+    with pytest.raises(Cancelled):
+        solver.run(problem.initial_values())
+    assert solver.evaluator.single is False
 
 
 def test_an_optimistic_float32_phase_does_not_change_what_is_certified(every_set_in_float32, monkeypatch):
@@ -150,11 +244,12 @@ def test_an_optimistic_float32_phase_does_not_change_what_is_certified(every_set
         return ev
 
     monkeypatch.setattr(HamiltonianEvaluator, "evaluate", optimistic)
-    problem = _problem(DOUBLE_INTEGRATOR, precision="float32")
+    problem = _problem(DOUBLE_INTEGRATOR, precision="float32", eps=0.05)
     v0 = problem.initial_values()
     r = problem.solve(initial_values=v0)
     prec = [s.precision for s in r.iterations]
     assert prec[0] == "float32" and r.iterations[0].leaky_cells == 0  # the float32 phase lowered nothing
+    assert r.iterations[0].active_cells < np.count_nonzero(v0 > -r.settings["band_floor"])  # a thin Q_0
     assert r.succeeded and r.certificate.passed, r.certificate.reasons()
     exact = exact_kernel(problem.dynamics, problem.grid.mesh())
     assert beyond_one_cell(r.kernel, exact, problem.grid.periodic) == 0
@@ -176,7 +271,7 @@ def test_float32_overflows_where_float64_does_not():
     assert not np.all(np.isfinite(e.evaluate(v, cells).hamiltonian))
 
 
-def test_a_non_finite_float32_phase_switches_to_float64(every_set_in_float32, monkeypatch):
+def test_a_non_finite_first_float32_iteration_switches_to_float64(every_set_in_float32, monkeypatch):
     """A float32 Hamiltonian that is not finite (an overflow, above) is never used: that iteration is evaluated
     again in float64 and the march goes on in float64, to the float64 march's result."""
     original = HamiltonianEvaluator.evaluate
@@ -200,12 +295,48 @@ def test_a_non_finite_float32_phase_switches_to_float64(every_set_in_float32, mo
     assert r.hamiltonians == plain.hamiltonians
 
 
+@pytest.mark.parametrize("after", [2, 5])
+def test_a_later_non_finite_float32_iteration_evaluates_the_region_in_float64(every_set_in_float32, monkeypatch,
+                                                                             last_precision, after):
+    """A float32 overflow after float32 iterations whose results were kept: the cells they found non-leaky are
+    evaluated again in float64 (the whole region, from that iteration), so the march's stop is float64's."""
+    recording = HamiltonianEvaluator.evaluate  # (last_precision's)
+    calls = {"float32": 0}
+
+    def overflowing(self, values, cells, threaded=None):
+        ev = recording(self, values, cells, threaded)
+        if self.single:
+            calls["float32"] += 1
+            if calls["float32"] > after:
+                ev.hamiltonian[::7] = np.nan
+        return ev
+
+    monkeypatch.setattr(HamiltonianEvaluator, "evaluate", overflowing)
+    problem = _problem(DOUBLE_INTEGRATOR, precision="float32", eps=0.05, rk_order=1, halo=1)
+    r = problem.solve()
+    prec = [s.precision for s in r.iterations]
+    assert prec[:after] == ["float32"] * after and set(prec[after:]) == {"float64"}
+    assert r.iterations[after].check  # the region pass
+    assert r.succeeded and r.certificate.passed
+    _assert_region_ends_in_float64(problem, r, last_precision)
+
+
 @pytest.mark.parametrize("cfg, solver, message", [
     (QUADCOPTER, {"precision": "float16"}, "precision: must be one of"),
     (QUADCOPTER, {"precision": "float32", "name": "global"}, "precision: float32 is a setting of the march"),
-    (DOUBLE_INTEGRATOR, {"precision": "float32", "scheme": "first"}, "precision: float32 needs the compiled LF"),
-    (DOUBLE_INTEGRATOR, {"precision": "float32", "scheme": "eno2"}, "precision: float32 needs the compiled LF"),
+    (QUADCOPTER, {"precision": "float32", "name": "local"}, "set solver.precision: float64"),
+    (DOUBLE_INTEGRATOR, {"precision": "float32", "scheme": "first"},
+     r"got scheme first, dissipation upwind\): set solver.dissipation: llf"),
+    (DOUBLE_INTEGRATOR, {"precision": "float32", "scheme": "eno2"}, "precision: float32 needs scheme weno5 or first"),
+    (DOUBLE_INTEGRATOR, {"precision": "float32", "dissipation": "upwind"}, "dissipation upwind"),
 ])
-def test_settings_the_float32_phase_cannot_run_are_refused(cfg, solver, message):
+def test_settings_the_float32_phase_cannot_run_are_refused_when_the_problem_loads(cfg, solver, message):
     with pytest.raises(ValueError, match=message):
-        _problem(cfg, **solver).solve()
+        _problem(cfg, **solver)
+
+
+def test_first_order_with_llf_runs_in_float32(every_set_in_float32):
+    problem = _problem(DOUBLE_INTEGRATOR, precision="float32", scheme="first", dissipation="llf", rk_order=1)
+    r = problem.solve()
+    assert any(s.precision == "float32" for s in r.iterations) and r.stop_reason == "no_leaks"
+    assert r.certificate.passed

@@ -340,3 +340,61 @@ def test_first_order_with_llf_runs_in_float32(every_set_in_float32):
     r = problem.solve()
     assert any(s.precision == "float32" for s in r.iterations) and r.stop_reason == "no_leaks"
     assert r.certificate.passed
+
+
+def test_six_axes_march_in_float32_with_float64_hamiltonians(every_set_in_float32, last_precision):
+    """The planar quadrotor (6 axes, more than LLF_ACROSS_MAX_DIM): float32 derivatives, the Hamiltonian in
+    float64 from the float64 table; certified, every region cell last evaluated in float64."""
+    problem = RefineProblem.from_dict({
+        "system": {"name": "planar_quadrotor", "params": {"x_min": -4.0, "x_max": 4.0}},
+        "grid": {"lo": [-5.0, -8.0, 0.0, -8.0, -np.pi, -10.0], "hi": [5.0, 8.0, 10.0, 8.0, np.pi, 10.0],
+                 "shape": [5, 5, 7, 5, 8, 5]},
+        "nominal": {"type": "failure_margin"},
+        "solver": dict(QUADCOPTER["solver"], precision="float32", dynamics="table")})
+    e = HamiltonianEvaluator(problem.grid, problem.dynamics, "weno5", dissipation="llf", dynamics_source="table")
+    v = problem.initial_values().reshape(-1)
+    cells = np.arange(problem.grid.size, dtype=np.int64)
+    h64 = e.evaluate(v, cells)
+    e.single = True
+    assert e.table.float32_arrays(*fused_bounds(problem)) is not None  # a float32 copy exists, but 6 > 4 axes
+    h32 = e.evaluate(v, cells)
+    assert not np.array_equal(h32.hamiltonian, h64.hamiltonian)
+    np.testing.assert_allclose(h32.hamiltonian, h64.hamiltonian, rtol=0, atol=1e-4 * (1 + np.abs(h64.hamiltonian).max()))
+    last_precision.clear()  # (this test's own evaluator)
+    r = problem.solve()
+    assert any(s.precision == "float32" for s in r.iterations)
+    # on so coarse a grid the kernel erodes to nothing, in float64 as well
+    r64 = problem.with_overrides(precision="float64").solve()
+    assert r.stop_reason == r64.stop_reason and r.kernel_cells == r64.kernel_cells
+    _assert_region_ends_in_float64(problem, r, last_precision)
+
+
+def fused_bounds(problem: RefineProblem) -> tuple:
+    from march_ros.dynamics_table import kernel_bounds
+
+    return kernel_bounds(problem.dynamics)
+
+
+def test_a_table_filled_cell_by_cell_gets_its_float32_copy_once_whole(every_set_in_float32, last_precision,
+                                                                     monkeypatch):
+    """A table not filled whole at its first use (grids above FILL_ALL_CELLS): no float32 copy until every cell
+    is known, float32 derivatives with the float64 Hamiltonian meanwhile; the march ends certified."""
+    from march_ros import dynamics_table
+
+    monkeypatch.setattr(dynamics_table, "FILL_ALL_CELLS", 0)
+    problem = _problem(QUADCOPTER, precision="float32", eps=1.0)
+    e = HamiltonianEvaluator(problem.grid, problem.dynamics, "weno5", dissipation="llf")
+    v = problem.initial_values().reshape(-1)
+    some = np.flatnonzero(np.abs(v) < 1.0)
+    e.single = True
+    e.evaluate(v, some)
+    assert e.table.computed < problem.grid.size and e.table.float32_arrays(*fused_bounds(problem)) is None
+    e.evaluate(v, np.arange(problem.grid.size, dtype=np.int64))
+    assert e.table.float32_arrays(*fused_bounds(problem)) is not None
+    e.release_float32()
+    assert e.table._float32 is None
+    last_precision.clear()  # (this test's own evaluator)
+    r = problem.solve()
+    assert any(s.precision == "float32" for s in r.iterations)
+    assert r.stop_reason == "no_leaks" and r.certificate.passed
+    _assert_region_ends_in_float64(problem, r, last_precision)

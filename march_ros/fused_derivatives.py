@@ -571,29 +571,35 @@ if AVAILABLE:
     #: (:func:`_llf_block_across`) on grids of at most this many axes, cell by cell (:func:`_llf_block`) on more
     LLF_ACROSS_MAX_DIM = 4
 
-    def _gather_block_of(r: int):
+    def _gather_block_of(r: int, relative: bool = False):
         """The ``2 r + 1``-point stencils along axis d of cells[t0:t0 + nc] into rows ``0 .. 2 r`` of buf
         (an interior cell's values read directly, an edge cell's through :func:`_gather_axis`), built
         once per radius so that the loops' length is a compile-time constant (a run-time radius cost the
-        block kernel its speed)."""
+        block kernel its speed). ``relative``: each value minus the cell's own, computed in float64 and
+        then stored in buf's type (the float32 kernel: its rounding error is then that of the
+        differences, not of the values)."""
         w = 2 * r + 1
 
         def gather(values, cells, t0, nc, idx, d, n, st, periodic, boundary, buf, s):
             for j in range(nc):
                 c = cells[t0 + j]
                 i = idx[d, j]
+                base = values[c] if relative else 0.0
                 if i >= r and i < n - r:
                     for o in range(w):
-                        buf[o, j] = values[c + (o - r) * st]
+                        buf[o, j] = values[c + (o - r) * st] - base
                 else:
                     _gather_axis(values, c, i, n, st, periodic, r, boundary, s)
                     for o in range(w):
-                        buf[o, j] = s[o]
+                        buf[o, j] = s[o] - base
 
-        return nb.njit(cache=True, fastmath=True, error_model="numpy")(_named_copy(gather, f"_gather_block_{w}"))
+        name = f"_gather_block_{w}" + ("_relative" if relative else "")
+        return nb.njit(cache=True, fastmath=True, error_model="numpy")(_named_copy(gather, name))
 
     _gather_block = _gather_block_of(3)
     _gather_block3 = _gather_block_of(1)
+    _gather_block_relative = _gather_block_of(3, True)
+    _gather_block3_relative = _gather_block_of(1, True)
 
     def _first_pair_of(T, name: str):
         """:func:`_first_pair` in the float type ``T``."""
@@ -782,19 +788,19 @@ if AVAILABLE:
                     idx[d, j] = cur[d]
             for d in range(ndim):
                 hd = h[d]
-                if single:
+                if single:  # the stencil relative to the cell's value, in float64, then rounded to float32
                     hd32 = np.float32(hd)
                     if radius == 3:
-                        _gather_block(values, cells, t0, nc, idx, d, shape[d], strides[d], periodic[d], boundary,
-                                      buf32, s)
+                        _gather_block_relative(values, cells, t0, nc, idx, d, shape[d], strides[d], periodic[d],
+                                               boundary, buf32, s)
                         for j in range(nc):
                             a, b = _weno5_pair32(buf32[0, j], buf32[1, j], buf32[2, j], buf32[3, j], buf32[4, j],
                                                  buf32[5, j], buf32[6, j], hd32)
                             pj32[0, j] = _HALF32 * (a + b)
                             pj32[1, j] = _HALF32 * (b - a)
                     else:
-                        _gather_block3(values, cells, t0, nc, idx, d, shape[d], strides[d], periodic[d], boundary,
-                                       buf32, s)
+                        _gather_block3_relative(values, cells, t0, nc, idx, d, shape[d], strides[d], periodic[d],
+                                                boundary, buf32, s)
                         for j in range(nc):
                             a, b = _first_pair32(buf32[0, j], buf32[1, j], buf32[2, j], hd32)
                             pj32[0, j] = _HALF32 * (a + b)
@@ -941,6 +947,9 @@ def fused_hamiltonian(values, cells, grid, scheme_name, radius, boundary, f, g, 
         kernel = _llf_blocks_parallel if use_threads else _llf_blocks_serial
         stored = table and llf_rates is not None
         alpha_t, rate_t = llf_rates if stored else (np.empty((h.size, 0)), np.empty(0))
+        if f.dtype != np.float64:  # the kernel's Hamiltonian takes the float type of f: float32 only as below
+            raise TypeError(f"fused_hamiltonian: f, g, k must be float64 (got {f.dtype}); the float32 Hamiltonian "
+                            "reads float32_table")
         if single and stored and float32_table is not None and h.size <= LLF_ACROSS_MAX_DIM:
             f, g, k, alpha_t, ulo, uhi, dlo, dhi = float32_table
         kernel(values, cells, shape, strides, periodic, h, BOUNDARY_IDS[boundary], LLF_BLOCK_SCHEMES[scheme_name],

@@ -329,11 +329,14 @@ class RefineProblem:
                        grid_shape=None, eps: float | None = None, **settings) -> "RefineProblem":
         """A copy with some fields replaced (None keeps the configured value; an empty solver,
         scheme or grid_shape too). The new values are validated like the file's (``eps`` 0 is an
-        error, not "keep")."""
+        error, not "keep"). Another solver than the march drops the file's ``precision`` (a setting of
+        the march; the others compute in float64) unless ``precision`` is given here too."""
         cfg = copy.deepcopy(self.config)
         cfg["solver"] = dict(cfg.get("solver") or {})
         if solver:
             cfg["solver"]["name"] = solver
+            if solver != "march" and "precision" not in settings:  # a march-only setting of the file
+                cfg["solver"].pop("precision", None)
         if scheme:
             cfg["solver"]["scheme"] = scheme
         if eps is not None:

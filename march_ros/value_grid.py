@@ -27,7 +27,8 @@ from .grid import Grid
 
 __all__ = ["ValueGrid", "STAT_FIELDS", "remove_stale_temps"]
 
-STAT_FIELDS = ("iteration", "active_cells", "leaky_cells", "hamiltonians", "kernel_cells", "dt", "wall_time", "check")
+STAT_FIELDS = ("iteration", "active_cells", "leaky_cells", "hamiltonians", "kernel_cells", "dt", "wall_time", "check",
+               "precision")
 
 
 def _checksum(arrays: dict) -> str:

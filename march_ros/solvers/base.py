@@ -17,7 +17,7 @@ from ..time_integration import RK_ORDERS, TIME_STEPS, cfl_time_step, local_time_
 
 __all__ = ["SolverSettings", "Solver", "Cancelled", "BAND_BELOW_AUTO", "PRECISIONS"]
 
-#: ``precision``: the march's derivatives in float64, or in float32 until its first stop (then float64)
+#: ``precision``: the march's Hamiltonians in float64, or in float32 while its sets are large (then float64)
 PRECISIONS = ("float64", "float32")
 
 #: ``band_below: auto``: the band floor is the failure-side depth the certificate needs, computed per run
@@ -98,13 +98,14 @@ class SolverSettings:
             table takes ``grid.size * n * (1 + m + d)`` floats more memory and is faster per
             Hamiltonian (docs/numerics.md).
         precision: march only: ``float64`` (default) or ``float32``: the march's iterations compute the
-            derivatives in float32 (WENO5 or first order with ``llf``), and with the dynamics table
-            the Hamiltonian too (the values, time steps and bookkeeping stay float64), while their
-            active sets hold at least ``FLOAT32_MIN_CELLS`` cells and until the march first finds
-            nothing leaky; then every cell of the certified region is evaluated again in float64 and
-            the march goes on in float64 to its stop, so the stop condition is float64's, like the
-            certificate's. A performance setting: less time per Hamiltonian, a kernel a few cells
-            different (docs/numerics.md "Precision").
+            derivatives in float32 (WENO5 or first order with ``llf``), and with a dynamics table
+            filled whole on at most 4 axes the Hamiltonian too (the values, CFL rates, time steps and
+            bookkeeping stay float64), while their active sets hold at least ``FLOAT32_MIN_CELLS``
+            cells and until the march would stop (nothing leaky, nothing left to sweep); then every
+            cell of the certified region is evaluated again in float64 and the march goes on in
+            float64 to its stop, so the stop condition is float64's, like the certificate's. A
+            performance setting: less time per Hamiltonian, a kernel a few cells different
+            (docs/numerics.md "Precision").
     """
 
     scheme: str = "weno5"

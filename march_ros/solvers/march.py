@@ -101,7 +101,7 @@ class BoundaryMarch(Solver):
         check = True  # Q_0 evaluates the whole band
         # the common steady-state setting: the RK1 step is one compiled pass that also writes the flags
         rk1 = s.rk_order == 1
-        # precision float32: float32 Hamiltonians while the sets are large, until the first stop; ``pending``:
+        # precision float32: float32 Hamiltonians while the sets are large, until the march would stop; ``pending``:
         # some cell's last evaluation was in float32, so the whole region is evaluated in float64 (_to_float64)
         # before the march may stop
         single = s.precision == "float32"

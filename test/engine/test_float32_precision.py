@@ -16,6 +16,7 @@ from march_ros.hamiltonian import HamiltonianEvaluator
 from march_ros.problem import RefineProblem
 from march_ros.solvers import Cancelled, make_solver
 from march_ros.solvers import march as march_module
+from march_ros.solvers.base import Solver
 from march_ros.systems import exact_kernel
 
 pytestmark = pytest.mark.skipif(not fused.AVAILABLE, reason="numba is not installed")
@@ -47,18 +48,32 @@ def every_set_in_float32(monkeypatch):
 @pytest.fixture
 def last_precision(monkeypatch):
     """Per evaluator, the precision of each cell's last evaluation (0: never, 1: float32, 2: float64) and
-    whether it ever evaluated in float32."""
+    whether it ever evaluated in float32. The later stages of RK2/RK3 (``Solver.rate``, at intermediate
+    values) are not a cell's evaluation and are not recorded."""
     original = HamiltonianEvaluator.evaluate
+    original_rate = Solver.rate
     records: dict[int, dict] = {}
+    inside_rate = [0]
 
     def recording(self, values, cells, threaded=None):
         ev = original(self, values, cells, threaded)
-        rec = records.setdefault(id(self), {"last": np.zeros(self.grid.size, dtype=np.int8), "float32": False})
+        if inside_rate[0]:
+            return ev
+        rec = records.setdefault(id(self), {"last": np.zeros(self.grid.size, dtype=np.int8), "float32": False,
+                                            "evaluator": self})  # (a reference: the id is not reused)
         rec["last"][np.asarray(cells).reshape(-1)] = 1 if self.single else 2
         rec["float32"] |= self.single
         return ev
 
+    def rate(self, values, cells):
+        inside_rate[0] += 1
+        try:
+            return original_rate(self, values, cells)
+        finally:
+            inside_rate[0] -= 1
+
     monkeypatch.setattr(HamiltonianEvaluator, "evaluate", recording)
+    monkeypatch.setattr(Solver, "rate", rate)
     return records
 
 
@@ -98,8 +113,8 @@ def test_float32_hamiltonians_equal_float64_to_float32_rounding(source, threaded
     # the scale of the terms of H: |p| |f| summed over the axes, p from float64 central differences
     scale = np.abs(h64.hamiltonian) + 1.0
     assert np.max(np.abs(h32.hamiltonian - h64.hamiltonian) / scale) < 1e-4
-    # the CFL rate comes from the table (float32 copy) or the cell function: equal to float32 rounding
-    np.testing.assert_allclose(h32.cfl_rate, h64.cfl_rate, rtol=1e-6)
+    # the CFL rates come from the float64 table or the cell function, as in float64
+    np.testing.assert_array_equal(h32.cfl_rate, h64.cfl_rate)
 
 
 def test_float32_kernel_builds_agree_bit_for_bit():
@@ -165,6 +180,7 @@ def test_the_default_settings_keep_their_problem_hash():
     {"eps": 0.05, "band_below": 0.5, "outside_cells": 3},        # the tube
     {"band_below": "auto", "rk_order": 1, "time_step": "local"}, # the floor deepened as the boundary steepens
     {"value_cap": 0.5, "rk_order": 1},
+    {"eps": 0.05, "rk_order": 2, "halo": 2},
 ])
 def test_float32_march_is_sound_against_the_exact_kernel(every_set_in_float32, last_precision, settings):
     problem = _problem(DOUBLE_INTEGRATOR, precision="float32", **settings)
@@ -221,6 +237,41 @@ def test_compiled_dynamics_march_in_float32(every_set_in_float32, last_precision
     assert any(s.precision == "float32" for s in r.iterations)
     assert r.stop_reason == "no_leaks" and r.certificate.passed
     _assert_region_ends_in_float64(problem, r, last_precision)
+
+
+def test_a_float32_march_cut_off_by_max_iterations_says_so(every_set_in_float32):
+    """max_iterations inside the float32 phase: the stop says max_iterations (never no_leaks), the
+    certificate (float64) judges the values, and the evaluator is back in float64."""
+    problem = _problem(DOUBLE_INTEGRATOR, precision="float32", max_iterations=5)
+    solver = make_solver("march", problem.grid, problem.dynamics, problem.settings)
+    r = solver.run(problem.initial_values())
+    assert r.stop_reason == "max_iterations" and not r.succeeded
+    assert {s.precision for s in r.iterations} == {"float32"}
+    assert solver.evaluator.single is False
+    assert not problem.solve().certificate.passed  # l is wrong inside: 5 iterations do not fix it
+
+
+def test_float32_march_with_a_certified_mask(every_set_in_float32, last_precision):
+    """Cells certified by an oracle (C) are taken out of Q_0 and evaluated later like any other: in the end
+    in float64 too."""
+    problem = _problem(DOUBLE_INTEGRATOR, precision="float32", eps=0.05, rk_order=1, halo=1)
+    v0 = problem.initial_values()
+    c = np.zeros(problem.grid.shape, dtype=bool)
+    c[25:36, 25:36] = True  # the middle of the grid (inside the exact kernel)
+    r = problem.solve(initial_values=v0, certified=c)
+    assert any(s.precision == "float32" for s in r.iterations)
+    assert r.succeeded and r.certificate.passed
+    _assert_region_ends_in_float64(problem, r, last_precision)
+
+
+def test_another_solver_drops_the_march_precision_of_the_file():
+    """A request for the global or local solver on a problem whose file sets precision: float32 (a request
+    cannot change precision) runs that solver in float64; naming precision with it is still refused."""
+    problem = _problem(DOUBLE_INTEGRATOR, precision="float32")
+    assert problem.with_overrides(solver="global").settings.precision == "float64"
+    assert problem.with_overrides(solver="march").settings.precision == "float32"
+    with pytest.raises(ValueError, match="precision: float32 is a setting of the march"):
+        problem.with_overrides(solver="local", precision="float32")
 
 
 def test_a_cancelled_float32_march_leaves_its_evaluator_in_float64(every_set_in_float32):
@@ -398,3 +449,20 @@ def test_a_table_filled_cell_by_cell_gets_its_float32_copy_once_whole(every_set_
     assert any(s.precision == "float32" for s in r.iterations)
     assert r.stop_reason == "no_leaks" and r.certificate.passed
     _assert_region_ends_in_float64(problem, r, last_precision)
+
+
+def test_float32_hamiltonians_do_not_depend_on_the_size_of_the_values():
+    """V and V + 1e5 have the same derivatives. The float32 stencil is taken relative to the cell's value in
+    float64, so the float32 Hamiltonians of both agree to float32 rounding of the differences (rounding the
+    values themselves to float32 would cost about 1e5 * 6e-8 / h per derivative)."""
+    problem = _problem(QUADCOPTER)
+    v = _band_values(problem)
+    cells = np.flatnonzero(np.abs(v) < 3.0)
+    e = HamiltonianEvaluator(problem.grid, problem.dynamics, "weno5", dissipation="llf")
+    h64 = e.evaluate(v, cells).hamiltonian
+    e.single = True
+    near = e.evaluate(v, cells).hamiltonian
+    far = e.evaluate(v + 1e5, cells).hamiltonian
+    scale = np.abs(h64) + 1.0
+    assert np.max(np.abs(far - h64) / scale) < 1e-4
+    assert np.max(np.abs(far - near) / scale) < 1e-4

@@ -87,18 +87,15 @@ OURS = {"march": ("march", {}), "march32": ("march", {"precision": "float32"}), 
 
 
 def warm_up(problem: RefineProblem, engines) -> None:
-    """Compile every numba path: each of our solvers run to its end on an 11x9x15x9 grid (``march32`` in
-    float32 on every set, whatever its size)."""
-    from march_ros.solvers import march
-
+    """Compile every numba path: each of our solvers run to its end on an 11x9x15x9 grid, and ``march32``
+    for 3 iterations on the problem's grid too (its float32 phase runs on sets of ``FLOAT32_MIN_CELLS``
+    and more, which the small grid does not hold)."""
     small = problem.with_overrides(grid_shape=[min(n, m) for n, m in zip(problem.grid.shape, (11, 9, 15, 9))])
-    keep, march.FLOAT32_MIN_CELLS = march.FLOAT32_MIN_CELLS, 0
-    try:
-        for engine in engines:
-            solver, settings = OURS[engine]
-            small.with_overrides(solver=solver, **settings).solve()
-    finally:
-        march.FLOAT32_MIN_CELLS = keep
+    for engine in engines:
+        solver, settings = OURS[engine]
+        small.with_overrides(solver=solver, **settings).solve()
+        if settings.get("precision") == "float32":
+            problem.with_overrides(solver=solver, max_iterations=3, **settings).solve()
 
 
 def run_ours(problem: RefineProblem, v0: np.ndarray, engine: str) -> dict:

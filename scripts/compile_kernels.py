@@ -5,7 +5,8 @@
 
 Every shipped problem file is refined on two small grids: one below and one above the size where the
 threaded builds take over (``PARALLEL_MIN_CELLS``), each with its certificate, and, where its scheme has
-one, with the march's float32 phase (``precision: float32``, on every set); then by the global solver
+one, with the march's float32 phase (``precision: float32``; on the larger grid its sets are large enough for
+it); then by the global solver
 on the small one, and the filter answers one state of each. The kernels are compiled with ``cache=True`` (next to their modules), so this runs once per
 installed copy; ``scripts/setup.sh`` calls it for the installed copy and for the source tree. A second run
 finds every kernel in the cache and takes a few seconds.
@@ -38,7 +39,6 @@ def compile_all() -> None:
     from march_ros.filter import FilterConfig, SafetyFilter
     from march_ros.hamiltonian import HamiltonianEvaluator
     from march_ros.problem import RefineProblem
-    from march_ros.solvers import march
 
     print(f"compiling the numba kernels of {Path(march_ros.__file__).parent}", flush=True)
     t0 = time.perf_counter()
@@ -52,12 +52,9 @@ def compile_all() -> None:
             vg = problem.value_grid(result)
             s = problem.settings
             if HamiltonianEvaluator(problem.grid, problem.dynamics, s.scheme, s.boundary,
-                                    dissipation=s.dissipation).float32_capable:  # its float32 builds (any set)
-                keep, march.FLOAT32_MIN_CELLS = march.FLOAT32_MIN_CELLS, 0
-                try:
-                    problem.with_overrides(solver="march", precision="float32").solve()
-                finally:
-                    march.FLOAT32_MIN_CELLS = keep
+                                    dissipation=s.dissipation).float32_capable:
+                # the float32 phase runs on sets of FLOAT32_MIN_CELLS and more: the threaded builds
+                problem.with_overrides(solver="march", precision="float32").solve()
             print(f"  {name} {list(problem.grid.shape)}: {time.perf_counter() - t:.1f} s", flush=True)
         # the global solver's own passes (its RK1 step or, with the config's RK order, the kernel update)
         base.with_overrides(solver="global", grid_shape=_shape(n, 4 ** n), max_iterations=3).solve()

@@ -217,12 +217,8 @@ class Solver:
         self.evaluator = HamiltonianEvaluator(grid, dynamics, self.settings.scheme, self.settings.boundary,
                                               dissipation=self.settings.dissipation,
                                               dynamics_source=self.settings.dynamics)
-        if self.settings.precision == "float32":
-            if self.name != "march":
-                raise ValueError(precision_solver_error(self.name))
-            if not self.evaluator.float32_capable:  # (the settings are checked; the numpy backend was asked for)
-                raise ValueError("precision: float32 needs the compiled kernels (backend numba): set "
-                                 "solver.precision: float64")
+        if self.settings.precision == "float32" and self.name != "march":
+            raise ValueError(precision_solver_error(self.name))
         self.progress = progress
         self.show_progress = show_progress
         self.reach = self.settings.outside_cells

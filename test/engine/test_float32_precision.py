@@ -12,6 +12,7 @@ from kernel_checks import beyond_one_cell
 
 from march_ros import fused_derivatives as fused
 from march_ros.certificate import certified_region, certify
+from march_ros.dynamics_table import kernel_bounds
 from march_ros.hamiltonian import HamiltonianEvaluator
 from march_ros.problem import RefineProblem
 from march_ros.solvers import Cancelled, make_solver
@@ -407,7 +408,7 @@ def test_six_axes_march_in_float32_with_float64_hamiltonians(every_set_in_float3
     cells = np.arange(problem.grid.size, dtype=np.int64)
     h64 = e.evaluate(v, cells)
     e.single = True
-    assert e.table.float32_arrays(*fused_bounds(problem)) is not None  # a float32 copy exists, but 6 > 4 axes
+    assert e.table.float32_arrays(*kernel_bounds(problem.dynamics)) is not None  # a float32 copy exists, but 6 > 4 axes
     h32 = e.evaluate(v, cells)
     assert not np.array_equal(h32.hamiltonian, h64.hamiltonian)
     np.testing.assert_allclose(h32.hamiltonian, h64.hamiltonian, rtol=0, atol=1e-4 * (1 + np.abs(h64.hamiltonian).max()))
@@ -418,12 +419,6 @@ def test_six_axes_march_in_float32_with_float64_hamiltonians(every_set_in_float3
     r64 = problem.with_overrides(precision="float64").solve()
     assert r.stop_reason == r64.stop_reason and r.kernel_cells == r64.kernel_cells
     _assert_region_ends_in_float64(problem, r, last_precision)
-
-
-def fused_bounds(problem: RefineProblem) -> tuple:
-    from march_ros.dynamics_table import kernel_bounds
-
-    return kernel_bounds(problem.dynamics)
 
 
 def test_a_table_filled_cell_by_cell_gets_its_float32_copy_once_whole(every_set_in_float32, last_precision,
@@ -439,9 +434,9 @@ def test_a_table_filled_cell_by_cell_gets_its_float32_copy_once_whole(every_set_
     some = np.flatnonzero(np.abs(v) < 1.0)
     e.single = True
     e.evaluate(v, some)
-    assert e.table.computed < problem.grid.size and e.table.float32_arrays(*fused_bounds(problem)) is None
+    assert e.table.computed < problem.grid.size and e.table.float32_arrays(*kernel_bounds(problem.dynamics)) is None
     e.evaluate(v, np.arange(problem.grid.size, dtype=np.int64))
-    assert e.table.float32_arrays(*fused_bounds(problem)) is not None
+    assert e.table.float32_arrays(*kernel_bounds(problem.dynamics)) is not None
     e.release_float32()
     assert e.table._float32 is None
     last_precision.clear()  # (this test's own evaluator)

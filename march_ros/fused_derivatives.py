@@ -861,6 +861,12 @@ LLF_BLOCKS_PARALLEL_MIN_CELLS = 4_096
 LLF_BLOCK_SCHEMES = {"weno5": 3, "first": 1}
 
 
+def llf_block_kernel(scheme_name: str, dissipation: str) -> bool:
+    """Whether the LF block kernel (the one with float32 builds and the table's LF rates) runs this scheme
+    with this numerical Hamiltonian (``dissipation`` resolved: ``llf`` or ``upwind``, not ``auto``)."""
+    return scheme_name in LLF_BLOCK_SCHEMES and dissipation == "llf"
+
+
 def fused_derivatives(values, cells, grid, scheme_name: str, radius: int, boundary: str):
     """``(p_minus, p_plus)`` as ``(ndim, M)`` arrays, computed by the compiled kernel."""
     m = cells.size
@@ -930,7 +936,7 @@ def fused_hamiltonian(values, cells, grid, scheme_name, radius, boundary, f, g, 
     (the CFL rates are the table's float64 ones)."""
     m = cells.size
     if threaded is None:
-        use_threads = threaded_build(m, scheme_name in LLF_BLOCK_SCHEMES and dissipation == "llf" and cell is None)
+        use_threads = threaded_build(m, llf_block_kernel(scheme_name, dissipation) and cell is None)
     else:
         use_threads = bool(threaded)
     shape, strides, periodic, h, lo = grid_arrays(grid) if arrays is None else arrays
@@ -943,7 +949,7 @@ def fused_hamiltonian(values, cells, grid, scheme_name, radius, boundary, f, g, 
     dyn_index = cells if table else np.arange(m, dtype=np.int64)
     ham = np.empty(m)
     rate = np.empty(m)
-    if scheme_name in LLF_BLOCK_SCHEMES and dissipation == "llf":
+    if llf_block_kernel(scheme_name, dissipation):
         kernel = _llf_blocks_parallel if use_threads else _llf_blocks_serial
         stored = table and llf_rates is not None
         alpha_t, rate_t = llf_rates if stored else (np.empty((h.size, 0)), np.empty(0))

@@ -284,7 +284,7 @@ class HamiltonianEvaluator:
     def float32_capable(self) -> bool:
         """Whether this evaluator can compute its derivatives in float32: the compiled LF block kernel
         (WENO5 or the first-order scheme, with ``llf``)."""
-        return self.backend == "numba" and self.scheme.name in fused.LLF_BLOCK_SCHEMES and self.dissipation == "llf"
+        return self.backend == "numba" and fused.llf_block_kernel(self.scheme.name, self.dissipation)
 
     @property
     def table(self) -> DynamicsTable | None:
@@ -294,7 +294,7 @@ class HamiltonianEvaluator:
                 self.grid, self.dynamics, self._table_bytes):
             # the LF block kernel reads each cell's LF coefficients and CFL rate from the table when the
             # table fits with them as well (dynamics_table)
-            rates = (self.scheme.name in fused.LLF_BLOCK_SCHEMES and self.dissipation == "llf"
+            rates = (fused.llf_block_kernel(self.scheme.name, self.dissipation)
                      and DynamicsTable.fits(self.grid, self.dynamics, self._table_bytes, with_llf_rates=True))
             self._table = DynamicsTable(self.grid, self.dynamics, with_llf_rates=rates)
         return self._table

@@ -180,11 +180,11 @@ class SolverSettings:
             raise ValueError(f"halo: must be an integer >= 1 (cells) or null for the stencil radius, "
                              f"got {self.halo!r}")
         if self.precision == "float32":
-            from ..fused_derivatives import AVAILABLE, LLF_BLOCK_SCHEMES
+            from ..fused_derivatives import AVAILABLE, llf_block_kernel
             from ..hamiltonian import resolve_dissipation
 
             dissipation = resolve_dissipation(self.dissipation, self.scheme)
-            if self.scheme not in LLF_BLOCK_SCHEMES or dissipation != "llf":
+            if not llf_block_kernel(self.scheme, dissipation):
                 raise ValueError(f"precision: float32 needs scheme weno5 or first with dissipation llf (got scheme "
                                  f"{self.scheme}, dissipation {dissipation}): set solver.dissipation: llf with "
                                  "scheme weno5 or first, or solver.precision: float64")

@@ -504,8 +504,9 @@ if AVAILABLE:
             with this numba: ``x * (1 / hd)``, the terms the two sides share computed once, and fused
             multiply-adds (:func:`_fma`) where that build fuses. Compiled without ``fastmath``, the
             order stays as written, so the function vectorises across cells with the same bits in the
-            serial and the threaded build; test/engine/test_llf_block_kernel.py checks it against the
-            generic kernel bit for bit. Each side's candidates are named by the differences they use
+            serial and the threaded build; test/engine/test_llf_block_kernel.py checks the float64 one
+            against the generic kernel bit for bit (the float32 one, ``_weno5_pair32``, has no generic
+            twin; test/engine/test_float32_precision.py checks it to float32 rounding). Each side's candidates are named by the differences they use
             (``phi_012`` from ``q0, q1, q2``), with their smoothness ``s`` plus the regularisation ``eps``
             (``e_012``) and weight ``w``."""
             ih = c_one / hd

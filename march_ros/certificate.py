@@ -27,7 +27,7 @@ except ImportError:  # pragma: no cover
     nb = None
 
 __all__ = ["certify", "certified_region", "fast_cells", "clamped_fast_cells", "failure_side_depth", "certificate_settings", "certify_value_grid",
-           "constraint_margin", "IncrementalCertifier", "certifier_key"]
+           "constraint_margin", "edge_exits", "IncrementalCertifier", "certifier_key"]
 
 
 def certified_region(grid: Grid, values: np.ndarray, below: float, outside_cells: int | None = None,
@@ -119,7 +119,9 @@ def certify(grid: Grid, dynamics: ControlAffineDynamics, values: np.ndarray, sch
 
     ``constraint``: the failure margin ``l`` on the grid (``l < 0`` is the failure set); a kernel
     cell with ``l < 0`` fails the certificate (the safe set must lie inside the constraint set;
-    a flat plateau of positive values over failure states has no leaky cell).
+    a flat plateau of positive values over failure states has no leaky cell). A kernel cell on a
+    non-periodic edge of the grid where every admissible control leaves the grid fails it too
+    (:func:`edge_exits`: the ghost values past the edge say nothing about the states beyond it).
 
     ``below`` (default ``eps``) is the depth of the failure side that is checked; ``eps`` only
     splits the count into leaky cells inside the band (``V < eps``) and above it.
@@ -133,7 +135,7 @@ def certify(grid: Grid, dynamics: ControlAffineDynamics, values: np.ndarray, sch
     ev = HamiltonianEvaluator(grid, dynamics, scheme, boundary, dissipation=dissipation)
     ham = ev.evaluate(flat, cells).hamiltonian if cells.size else np.zeros(0)
     return _assemble(grid, v, flat, cells, ham, ev.radius, scheme, eps, tol, below, outside_cells, excluded,
-                     nonfinite_values, constraint)
+                     nonfinite_values, constraint, edge_exits(grid, dynamics, v))
 
 
 def _region(grid: Grid, values, eps, below, outside_cells, exclude):
@@ -156,9 +158,9 @@ def _region(grid: Grid, values, eps, below, outside_cells, exclude):
 
 
 def _assemble(grid: Grid, v, flat, cells, ham, radius: int, scheme, eps, tol, below, outside_cells, excluded,
-              nonfinite_values, constraint) -> Certificate:
-    """The certificate from the Hamiltonians ``ham`` of the region's ``cells`` (shared by
-    :func:`certify` and :class:`IncrementalCertifier`, so both count alike)."""
+              nonfinite_values, constraint, edges) -> Certificate:
+    """The certificate from the Hamiltonians ``ham`` of the region's ``cells`` and :func:`edge_exits`
+    ``edges`` (shared by :func:`certify` and :class:`IncrementalCertifier`, so both count alike)."""
     needed = failure_side_depth(grid, np.where(np.isfinite(v), v, 0.0), radius)
     unsafe = 0
     if constraint is not None:
@@ -175,7 +177,100 @@ def _assemble(grid: Grid, v, flat, cells, ham, radius: int, scheme, eps, tol, be
                        leaky_above_band=int(np.count_nonzero(leaky & above)),
                        nonfinite_cells=int(np.count_nonzero(bad)) + nonfinite_values,
                        kernel_cells=int(np.count_nonzero(v >= 0)), depth_needed=float(needed),
-                       unsafe_kernel_cells=unsafe, constraint_checked=constraint is not None)
+                       unsafe_kernel_cells=unsafe, constraint_checked=constraint is not None,
+                       edge_kernel_cells=edges[0], edge_exit_cells=edges[1], forced_exit_cells=edges[2],
+                       forced_exit_edges=[list(e) for e in edges[3]])
+
+
+def edge_exits(grid: Grid, dynamics: ControlAffineDynamics, values: np.ndarray) -> tuple[int, int, int, list]:
+    """The kernel cells (``V >= 0``) on a non-periodic edge of the grid, and whether the system can stay
+    in the grid there. The certificate's Hamiltonians read ghost values past an edge (the ``boundary``
+    continuation) that say nothing about the states beyond it, so the grid can show such a cell safe
+    only while some admissible control keeps the state from leaving through that edge. For each edge
+    cell and each edge ``e`` it lies on (axis ``d``, outward sign ``s``), the outward speed is
+    ``s (f_d + g_d u + k_d w)``; the worst disturbance ``w`` pushes it out. A cell is **forced out**
+    when no control of the box keeps every outward speed ``<= 0``: on one edge
+    ``s f_d + min_u s g_d u + max_w s k_d w > 0``; at a corner (several edges) the same as a linear
+    feasibility problem (``scipy.optimize.linprog``). Returns ``(edge kernel cells, of them where some
+    control or disturbance leaves the grid, of them forced out, [(axis name, "lo"/"hi", cells that
+    edge alone forces out) for each edge with any, then ("corners", "", cells only their edges together
+    force out)])``."""
+    v = np.asarray(values, dtype=np.float64)
+    kernel = v >= 0  # NaN is not in the kernel
+    on = []  # per non-periodic edge: (axis, sign, mask of the grid's cells on it)
+    edge_mask = np.zeros(grid.shape, dtype=bool)
+    for d in range(grid.ndim):
+        if grid.periodic[d]:
+            continue
+        for sign, index in ((-1, 0), (1, grid.shape[d] - 1)):
+            sl = [slice(None)] * grid.ndim
+            sl[d] = index
+            m = np.zeros(grid.shape, dtype=bool)
+            m[tuple(sl)] = kernel[tuple(sl)]
+            if m.any():
+                on.append((d, sign, m))
+                edge_mask |= m
+    cells = np.flatnonzero(edge_mask.reshape(-1))
+    if cells.size == 0:
+        return 0, 0, 0, []
+    n = cells.size
+    x = grid.coordinates(cells)
+
+    def rows(a, width):
+        return [[np.broadcast_to(np.asarray(a[i][j], dtype=np.float64), (n,)) for j in range(width)]
+                for i in range(grid.ndim)]
+
+    f = [np.broadcast_to(np.asarray(fi, dtype=np.float64), (n,)) for fi in dynamics.f(x)]
+    nu, nd = dynamics.control_dim, dynamics.disturbance_dim
+    g = rows(dynamics.g(x), nu)
+    k = rows(dynamics.k(x), nd) if nd else None
+    ulo, uhi = (np.atleast_1d(np.asarray(b, dtype=np.float64)) for b in (dynamics.control_lo, dynamics.control_hi))
+    wlo, whi = (np.atleast_1d(np.asarray(b, dtype=np.float64)) for b in (dynamics.disturbance_lo,
+                                                                        dynamics.disturbance_hi))
+    count = np.zeros(n, dtype=np.int64)  # edges each cell lies on
+    a = []  # per edge: (axis, sign, cell positions, coefficients of u (n_e, nu), constant (n_e,), max outward)
+    for d, sign, m in on:
+        at = np.flatnonzero(m.reshape(-1)[cells])
+        count[at] += 1
+        coef = np.stack([sign * g[d][j][at] for j in range(nu)], axis=1) if nu else np.zeros((at.size, 0))
+        const = sign * f[d][at]
+        for j in range(nd):
+            kj = sign * k[d][j][at]
+            const = const + np.maximum(kj * wlo[j], kj * whi[j])
+        low = const + np.sum(np.minimum(coef * ulo, coef * uhi), axis=1)
+        high = const + np.sum(np.maximum(coef * ulo, coef * uhi), axis=1)
+        a.append((d, sign, at, coef, const, low, high))
+    forced = np.zeros(n, dtype=bool)
+    leaves = np.zeros(n, dtype=bool)
+    for d, sign, at, coef, const, low, high in a:
+        forced[at] |= ~(low <= 0)  # one edge alone already forces the state out (NaN counts as out)
+        leaves[at] |= ~(high <= 0)
+    corners = np.flatnonzero((count > 1) & ~forced)
+    if corners.size:
+        from scipy.optimize import linprog
+
+        for c in corners:
+            rows_a, rows_b = [], []
+            for d, sign, at, coef, const, low, high in a:
+                i = np.searchsorted(at, c)
+                if i < at.size and at[i] == c:
+                    rows_a.append(coef[i])
+                    rows_b.append(-const[i])
+            res = linprog(np.zeros(nu), A_ub=np.array(rows_a), b_ub=np.array(rows_b),
+                          bounds=list(zip(ulo, uhi)), method="highs")
+            if res.status != 0:  # infeasible (2), or undecided: counted as forced out
+                forced[c] = True
+    names = list(getattr(dynamics, "axis_names", None) or [f"x{d}" for d in range(grid.ndim)])
+    detail = []  # the cells each edge forces out on its own, then the corners only their edges together do
+    alone = np.zeros(n, dtype=bool)
+    for d, sign, at, coef, const, low, high in a:
+        out = ~(low <= 0)
+        alone[at] |= out
+        if out.any():
+            detail.append((str(names[d]), "lo" if sign < 0 else "hi", int(np.count_nonzero(out))))
+    if np.any(forced & ~alone):
+        detail.append(("corners", "", int(np.count_nonzero(forced & ~alone))))
+    return int(n), int(np.count_nonzero(leaves | forced)), int(np.count_nonzero(forced)), detail
 
 
 def certifier_key(grid: Grid, dynamics: ControlAffineDynamics, scheme: str, boundary: str, dissipation: str) -> str:
@@ -300,7 +395,7 @@ class IncrementalCertifier:
         ham = self._ham[cells]
         self.cells, self.hamiltonians = cells, ham
         return _assemble(self.grid, v, flat, cells, ham, ev.radius, self.scheme, eps, tol, below, outside_cells,
-                         excluded, nonfinite_values, constraint)
+                         excluded, nonfinite_values, constraint, edge_exits(self.grid, self.dynamics, v))
 
 
 def failure_side_depth(grid: Grid, values: np.ndarray, radius: int) -> float:

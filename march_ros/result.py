@@ -40,8 +40,12 @@ class Certificate:
     kernel). ``leaky_cells`` counts those whose numerical Hamiltonian is below ``-tol`` or not
     finite, split into ``leaky_in_band`` (``V < eps``) and ``leaky_above_band``; it passes when
     there are none, every value is finite and the failure side is at least ``depth_needed`` deep
-    (:func:`march_ros.certificate.failure_side_depth`), i.e. the zero superlevel set is control
-    invariant to the tolerance of the scheme; :meth:`reasons` says why not.
+    (:func:`march_ros.certificate.failure_side_depth`), no kernel cell lies in the failure set
+    (``unsafe_kernel_cells``) and none on a non-periodic edge of the grid where every admissible
+    control leaves the grid (``forced_exit_cells`` of the ``edge_kernel_cells`` on such edges;
+    ``edge_exit_cells`` of them can leave under some control or disturbance, where the filter keeps
+    the state in the grid: :func:`march_ros.certificate.edge_exits`), i.e. the zero superlevel set is
+    control invariant to the tolerance of the scheme; :meth:`reasons` says why not.
     """
 
     band_cells: int
@@ -60,6 +64,10 @@ class Certificate:
     depth_needed: float = 0.0
     unsafe_kernel_cells: int = 0
     constraint_checked: bool = False
+    edge_kernel_cells: int = 0
+    edge_exit_cells: int = 0
+    forced_exit_cells: int = 0
+    forced_exit_edges: list = field(default_factory=list)
 
     @property
     def passed(self) -> bool:
@@ -73,6 +81,13 @@ class Certificate:
                        f"{self.leaky_above_band} above it; smallest H_num {self.min_hamiltonian:.4g} < -tol {self.tol:g})")
         if self.unsafe_kernel_cells:
             out.append(f"{self.unsafe_kernel_cells} kernel cells lie in the failure set (l < 0)")
+        if self.forced_exit_cells:
+            where = ", ".join(f"{n} through {axis} {side}" if side else f"{n} at {axis}"
+                              for axis, side, n in self.forced_exit_edges)
+            axes = ", ".join(dict.fromkeys(axis for axis, side, _ in self.forced_exit_edges if side)) or "the axes"
+            out.append(f"{self.forced_exit_cells} kernel cells lie on the grid's edge where every admissible control "
+                       f"leaves the grid ({where}): the grid cannot show that they stay safe; widen grid.lo/grid.hi "
+                       f"along {axes} so that the kernel does not reach that edge")
         if self.nonfinite_cells:
             out.append(f"{self.nonfinite_cells} NaN/Inf values or Hamiltonians")
         if self.below < self.depth_needed * (1 - 1e-9):

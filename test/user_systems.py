@@ -99,3 +99,22 @@ class NoDeclaredBounds(DisturbedIntegrator):
 
     disturbance_lo = np.zeros(0)
     disturbance_hi = np.zeros(0)
+
+
+class CornerDrift(ControlAffineDynamics):
+    """``x' = 1 + u``, ``y' = -1 + u``, ``|u| <= 2``; no failure set. At the corner ``x = hi, y = lo``
+    staying in the grid needs ``u <= -1`` and ``u >= 1`` at once; every other edge cell has a control
+    that keeps it in (the corner check of ``certificate.edge_exits``)."""
+
+    name = "corner drift"
+    axis_names = ("x", "y")
+    axis_units = ("m", "m")
+    control_names = ("u",)
+    control_lo = np.array([-2.0])
+    control_hi = np.array([2.0])
+
+    def f(self, x):
+        return [1.0 + 0.0 * x[0], -1.0 + 0.0 * x[0]]
+
+    def g(self, x):
+        return [[1.0], [1.0]]

@@ -50,11 +50,18 @@ def test_every_xv_slice_of_the_6d_kernel_is_the_4d_kernel(settings):
     step)."""
     p4, p6, max_dt = _problems(**settings)
     r4, r6 = p4.solve(), p6.solve()
-    for r in (r4, r6):
-        assert r.stop_reason == "no_leaks" and r.certificate.passed, r.certificate.reasons()
+    assert r4.stop_reason == r6.stop_reason == "no_leaks"
+    assert r4.certificate.passed, r4.certificate.reasons()
     # every iteration took the fixed step, in both runs
     assert all(it.dt == max_dt for it in r4.iterations + r6.iterations if it.dt > 0)
     k4 = r4.values >= 0
+    # the 6-D kernel fills the x axis (its limits lie beyond the grid): x' = v_x leaves the grid through
+    # x = -5 on the slice v_x = -8 and through x = 5 on v_x = 8 whatever the control, so the certificate
+    # cannot vouch for those cells, and only for those (no leaky cell)
+    c6 = r6.certificate
+    assert c6.leaky_cells == 0 and len(c6.reasons()) == 1, c6.reasons()
+    assert c6.forced_exit_edges == [["x", "lo", int(k4.sum())], ["x", "hi", int(k4.sum())]]
+    assert c6.forced_exit_cells == 2 * int(k4.sum()) and c6.edge_kernel_cells == r6.kernel_cells
     if not settings:
         assert 850 <= k4.sum() <= 1100  # measured 960 of 4851 cells (916 iterations)
     else:

@@ -40,7 +40,8 @@ cbf_filter:
     # Applies at configure.
     fallback_mode: safest
 
-    # CBF offset: keep V - margin >= 0. Unit: value units. Applies at once.
+    # CBF offset: keep V - margin >= 0 (a negative margin would let the state leave the
+    # certified kernel). Unit: value units. Allowed: >= 0. Applies at once.
     margin: 0.0
 
     # Longest time one command stays applied (plant period plus the worst loop latency). Above

@@ -228,8 +228,12 @@ def cell_arrays(sid: int, params: np.ndarray, cells: np.ndarray, grid, nu: int, 
 
 def compiled_dynamics(dynamics: ControlAffineDynamics) -> tuple[int, np.ndarray] | None:
     """``(number, parameters)`` of the system's compiled cell function for the kernel, or None when it
-    has none the kernel knows (or overrides ``f``, ``g`` or ``k`` of the class that defined it)."""
+    has none the kernel knows, or overrides ``f``, ``g``, ``k`` or ``cell_parameters`` of the class that
+    defined it, in a subclass or on the instance (e.g. ``self.f = ...`` in ``__init__``: the numpy
+    functions are then the system's, and the table is filled from them)."""
     if not AVAILABLE:
+        return None
+    if any(name in vars(dynamics) for name in ("f", "g", "k", "cell_parameters", "cell_function")):
         return None
     cls = type(dynamics)
     fn = getattr(cls, "cell_function", None)

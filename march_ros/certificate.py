@@ -13,6 +13,8 @@ non-finite value or Hamiltonian fails it.
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .dilation import near_kernel_mask
@@ -481,8 +483,17 @@ def certificate_settings(meta: dict, scheme: str | None = None, eps: float | Non
     # files written before the dissipation setting have settings without it: they were llf
     dissipation = resolve_dissipation(dissipation or settings.get("dissipation", "llf" if settings else "auto"),
                                       scheme)
+    outside = cert.get("outside_cells")
+    # a NaN or infinite setting would turn the comparisons that count leaks and depths off
+    for key, value, least in (("tol", tol, 0.0), ("eps", eps, None), ("below", below, 0.0)):
+        if not (math.isfinite(value) and (value > 0 if least is None else value >= least)):
+            raise ValueError(f"certificate {key}: must be a finite number {'> 0' if least is None else '>= 0'}, "
+                             f"got {value!r} (the file's meta 'certificate'/'settings', or the option given)")
+    if outside is not None and (isinstance(outside, bool) or not isinstance(outside, int) or outside < 1):
+        raise ValueError(f"certificate outside_cells: must be a whole number >= 1 or null, got {outside!r} "
+                         "(the file's meta 'certificate')")
     return {"scheme": scheme, "eps": eps, "below": below, "tol": tol, "dissipation": dissipation,
-            "boundary": settings.get("boundary", "linear"), "outside_cells": cert.get("outside_cells")}
+            "boundary": settings.get("boundary", "linear"), "outside_cells": outside}
 
 
 def constraint_margin(grid: Grid, dynamics: ControlAffineDynamics, meta: dict | None = None):
@@ -514,7 +525,7 @@ def certify_value_grid(vg, dynamics: ControlAffineDynamics, max_tol: float | Non
     when it :meth:`~IncrementalCertifier.matches` the grid, system and settings. Returns
     ``(Certificate, settings)``."""
     s = certificate_settings(vg.meta, **overrides)
-    if max_tol is not None and s["tol"] > max_tol:
+    if max_tol is not None and not s["tol"] <= max_tol:
         s["tol"] = float(max_tol)
     constraint = constraint_margin(vg.grid, dynamics, vg.meta)
     if certifier is not None and certifier.matches(vg.grid, dynamics, s["scheme"], s["boundary"], s["dissipation"]):

@@ -81,6 +81,8 @@ class Certificate:
                        f"{self.leaky_above_band} above it; smallest H_num {self.min_hamiltonian:.4g} < -tol {self.tol:g})")
         if self.unsafe_kernel_cells:
             out.append(f"{self.unsafe_kernel_cells} kernel cells lie in the failure set (l < 0)")
+        if self.kernel_cells == 0 and self.nonfinite_cells == 0:
+            out.append("the kernel is empty: no state is certified safe")
         if self.forced_exit_cells:
             where = ", ".join(f"{n} through {axis} {side}" if side else f"{n} at {axis}"
                               for axis, side, n in self.forced_exit_edges)

@@ -194,6 +194,14 @@ class ValueGrid:
             raise ValueError(f"{path}: missing keys {missing}; write it with ValueGrid.save or `march refine`")
         if str(arrays["checksum"]) != _checksum(arrays):
             raise ValueError(f"{path}: checksum mismatch, the file is corrupt or was edited; refine again")
+        try:
+            return cls._from_arrays(arrays)
+        except (TypeError, KeyError, IndexError, ValueError) as exc:  # a field of the wrong kind or shape
+            raise ValueError(f"{path}: not a valid value grid file ({type(exc).__name__}: {exc}); refine again "
+                             "or save it with ValueGrid.save") from None
+
+    @classmethod
+    def _from_arrays(cls, arrays: dict) -> "ValueGrid":
         values = arrays["values"]
         grid = Grid(arrays["lo"], arrays["hi"], values.shape, arrays["periodic"])
         stats = {k[len("stats_"):]: arrays[k] for k in arrays if k.startswith("stats_")}

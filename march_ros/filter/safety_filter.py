@@ -117,8 +117,9 @@ class FilterConfig:
         if not (isinstance(self.nominal_timeout, (int, float)) and math.isfinite(self.nominal_timeout)
                 and self.nominal_timeout > 0):
             raise ValueError(f"nominal_timeout: must be > 0 seconds, got {self.nominal_timeout!r}")
-        if not math.isfinite(self.margin):
-            raise ValueError(f"margin: must be finite, got {self.margin!r}")
+        if not (math.isfinite(self.margin) and self.margin >= 0):
+            raise ValueError(f"margin: must be a finite number >= 0 (a negative margin lets the state leave the "
+                             f"certified kernel), got {self.margin!r}")
         if not (isinstance(self.hold_time, (int, float)) and math.isfinite(self.hold_time)
                 and 0 <= self.hold_time <= 1.0):
             raise ValueError(f"hold_time: must be 0 (off) or the longest time in seconds a command stays "

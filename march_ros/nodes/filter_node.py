@@ -124,7 +124,8 @@ SCHEMA = ParameterSchema("cbf_filter", [
     Parameter("fallback_mode", "safest", "safest = the lookahead planner of docs/filter.md (one-step bang-bang "
               "if lookahead_horizon is 0); command = fallback_command", choices=("safest", "command"),
               applies="at configure"),
-    Parameter("margin", 0.0, "CBF offset: keep V - margin >= 0", unit="value units", applies="at once"),
+    Parameter("margin", 0.0, "CBF offset: keep V - margin >= 0 (a negative margin would let the state leave the "
+              "certified kernel)", unit="value units", minimum=0.0, applies="at once"),
     Parameter("hold_time", 0.03, "Longest time one command stays applied (plant period plus the worst loop "
               "latency). Above 0, every command is checked over that hold on the grid's model (the sampled-data "
               "condition of docs/filter.md); 0 = the continuous-time constraint only", unit="s", minimum=0.0,

@@ -156,8 +156,8 @@ class SolverSettings:
                                                              and np.isfinite(bb) and bb > 0):
             raise ValueError(f"band_below: must be a number > 0, '{BAND_BELOW_AUTO}' (the failure-side depth the "
                              f"certificate needs) or null (= eps), got {bb!r}")
-        if not (isinstance(self.tol, (int, float)) and self.tol >= 0):
-            raise ValueError(f"tol: must be a number >= 0, got {self.tol!r}")
+        if isinstance(self.tol, bool) or not (isinstance(self.tol, (int, float)) and 0 <= self.tol < float("inf")):
+            raise ValueError(f"tol: must be a finite number >= 0, got {self.tol!r}")
         if self.dynamics not in DYNAMICS_SOURCES:
             raise ValueError(f"dynamics: must be one of {list(DYNAMICS_SOURCES)}, got {self.dynamics!r}")
         if self.dissipation not in DISSIPATIONS:

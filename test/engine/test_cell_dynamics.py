@@ -150,6 +150,42 @@ def test_a_subclass_that_overrides_f_keeps_the_table():
     np.testing.assert_allclose(ev.evaluate(values, cells).hamiltonian, ref.hamiltonian, rtol=1e-12, atol=1e-12)
 
 
+class _DriftyInstance(BUILTIN_SYSTEMS["double_integrator"]):
+    """The double integrator with ``x' = v + 0.8``, set on the instance in ``__init__``."""
+
+    def __init__(self, **params):
+        super().__init__(**params)
+        self.f = lambda x: [x[1] + 0.8, 0.0 * x[1]]
+
+
+def test_an_instance_that_sets_f_is_evaluated_with_its_own_f():
+    """A system that picks its ``f`` on the instance: the compiled cell function (the class's) is not
+    used, the table and the certificate see the drift (found by a review: certified with the plain
+    double integrator's kernel)."""
+    from march_ros.certificate import certify
+
+    grid, _ = _grid("double_integrator")
+    dyn = _DriftyInstance()
+    assert cell_dynamics.compiled_dynamics(dyn) is None
+    assert cell_dynamics.compiled_dynamics(BUILTIN_SYSTEMS["double_integrator"]()) is not None
+    values = np.random.default_rng(3).normal(size=grid.size)
+    cells = np.arange(grid.size)
+    ref = HamiltonianEvaluator(grid, dyn, backend="numpy").evaluate(values, cells)
+    ev = HamiltonianEvaluator(grid, dyn)
+    assert not ev.compiled_dynamics
+    np.testing.assert_allclose(ev.evaluate(values, cells).hamiltonian, ref.hamiltonian, rtol=1e-12, atol=1e-12)
+    plain = HamiltonianEvaluator(grid, BUILTIN_SYSTEMS["double_integrator"]()).evaluate(values, cells)
+    assert np.max(np.abs(plain.hamiltonian - ref.hamiltonian)) > 0.1  # the drift changes them
+    # the plain system's kernel leaks under the drift
+    p = RefineProblem.from_dict({"system": {"name": "double_integrator"},
+                                 "grid": {"lo": list(grid.lo), "hi": list(grid.hi), "shape": list(grid.shape)},
+                                 "nominal": {"type": "failure_margin"}, "solver": {"name": "march"}})
+    r = p.solve()
+    assert r.certificate.passed
+    assert certify(grid, dyn, r.values, p.settings.scheme, p.settings.eps, p.settings.tol,
+                   below=r.settings["band_floor"]).leaky_cells > 0
+
+
 def test_parameters_are_read_at_every_call():
     grid, dyn = _grid("quadcopter")
     ev = HamiltonianEvaluator(grid, dyn, dynamics_source="compiled")

@@ -85,3 +85,22 @@ def test_signed_distance_equals_brute_force_on_random_masks():
         np.testing.assert_allclose(signed_distance(g, inside), _signed_distance_brute_force(g, inside),
                                    rtol=0, atol=1e-12, err_msg=f"shape {shape} periodic {periodic}")
         checked += 1
+
+
+def test_a_file_with_a_valid_checksum_and_a_malformed_field_gives_a_value_error(tmp_path):
+    """A field of the wrong kind (here ``axis_names`` as a 0-d array), with the checksum recomputed:
+    ValueError naming the file, not a TypeError (the filter node's configure catches ValueError and
+    reports the parameter)."""
+    import pytest
+
+    from march_ros.value_grid import _checksum
+
+    p = RefineProblem.from_file("config/cruise.yaml").with_overrides(grid_shape=[31, 31])
+    path = p.value_grid(p.solve()).save(str(tmp_path / "r.npz"))
+    raw = dict(np.load(path, allow_pickle=False))
+    raw["axis_names"] = np.array("v")
+    raw["checksum"] = np.array(_checksum(raw))
+    bad = str(tmp_path / "bad.npz")
+    np.savez(bad, **raw)
+    with pytest.raises(ValueError, match="bad.npz: not a valid value grid file"):
+        ValueGrid.load(bad)

@@ -298,6 +298,7 @@ def test_config_validation_names_the_field():
     cases = [
         (dict(gamma=-1.0), "gamma"),
         (dict(gamma=float("nan")), "gamma"),
+        (dict(margin=-1.0), "margin"),  # would let the state leave the certified kernel
         (dict(R_diag=(0.0,)), "R_diag"),
         (dict(R_diag=(1.0, 1.0)), "R_diag"),
         (dict(fallback_command=(1e6,)), "fallback_command"),

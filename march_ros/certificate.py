@@ -400,8 +400,17 @@ class IncrementalCertifier:
                          excluded, nonfinite_values, constraint, edge_exits(self.grid, self.dynamics, v))
 
 
+#: the failure side is resolved at least this many cells of the boundary's slope deep, whatever the
+#: stencil radius: with the first-order scheme (radius 1) a floor of one or two slopes froze the failure
+#: cells the upwind stencils of leaky boundary cells read, the boundary ended flatter (its slope halved),
+#: and certified kernels held cells more than one cell outside the exact kernel (cruise 75x75: 26 and 12
+#: cells at floors of 0.81 and 1.0, about two slopes; none at 2.0, 2.7 slopes, or deeper)
+MIN_DEPTH_CELLS = 3
+
+
 def failure_side_depth(grid: Grid, values: np.ndarray, radius: int) -> float:
-    """How deep the failure side must be resolved: ``radius`` cells of the boundary's slope.
+    """How deep the failure side must be resolved: ``max(radius, MIN_DEPTH_CELLS)`` cells of the
+    boundary's slope.
 
     The slope is the median change of ``values`` between neighbouring cells (along an axis,
     wrapping periodic axes) on opposite sides of the zero level. A kernel cell's stencil reads
@@ -409,6 +418,7 @@ def failure_side_depth(grid: Grid, values: np.ndarray, radius: int) -> float:
     cells near zero, flattens the boundary, and Hamiltonians computed there can no longer see
     a leak (docs/algorithm.md). 0 when nothing crosses zero.
     """
+    radius = max(int(radius), MIN_DEPTH_CELLS)
     v = np.asarray(values, dtype=np.float64)
     if _jumps_across is not None:  # one pass, no grid-sized temporaries; the same jumps, the same median
         flat = np.ascontiguousarray(v).reshape(-1)

@@ -108,7 +108,10 @@ def test_certified_cells_leave_q0():
     c = (v < -15)  # say an oracle certified these
     res = BoundaryMarch(g, sysm, st).run(l, certified=c)
     full = BoundaryMarch(g, sysm, st).run(l)
-    assert res.iterations[0].active_cells == full.iterations[0].active_cells - int((c & st.in_band(l)).sum())
+    floor = res.settings["band_floor"]  # band_below, deepened to the failure-side depth the certificate needs
+    assert floor == full.settings["band_floor"] >= 3.0
+    band = (l > -floor) & (l < st.eps)
+    assert res.iterations[0].active_cells == full.iterations[0].active_cells - int((c & band).sum())
 
 
 def test_local_time_steps_keep_the_cruise_kernel():

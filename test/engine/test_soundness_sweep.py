@@ -102,6 +102,35 @@ def test_march_is_sound_for_other_settings(case, settings):
     assert out == 0, f"{case} {settings}: certified with {out} cells outside the exact kernel"
 
 
+#: open: with the first-order scheme and a failure side a few slopes deep, the double integrator's march
+#: still ends certified with 2 cells beyond the exact kernel (1,187 kernel cells against global's 1,085
+#: at the same floor). The shallow side flattens the boundary, and the absolute ``tol`` then absorbs
+#: Hamiltonians that are small only because the gradient is (docs/numerics.md, "Leak tolerance")
+_OPEN = pytest.mark.xfail(strict=True, reason="first order, shallow failure side: absolute tol vs a flat boundary")
+
+
+@pytest.mark.parametrize("case, settings", [
+    ("cruise_other", {"eps": 3.0, "band_below": "auto"}),
+    ("cruise_other", {"eps": 3.0, "band_below": 1.0}),
+    ("cruise_other", {"eps": 0.02}),                              # the symmetric band, as thin as eps
+    ("cruise_other", {"eps": 0.02, "solver_name": "local"}),
+    ("double_integrator", {"eps": 3.0, "band_below": 1.0}),
+    pytest.param("double_integrator", {"eps": 3.0, "band_below": "auto"}, marks=_OPEN),
+    pytest.param("double_integrator", {"eps": 0.02}, marks=_OPEN),
+])
+def test_the_first_order_scheme_is_sound_with_thin_floors(case, settings):
+    """``scheme: first`` (radius 1) with thin failure sides: a floor of one stencil radius of slope froze
+    the cells the upwind stencils of leaky boundary cells read, and certified kernels held cells more
+    than one cell outside the exact kernel (a review found 18-72 on cruise); the floor is at least
+    ``MIN_DEPTH_CELLS`` slopes deep for every scheme. Two double-integrator cases stay open (``_OPEN``)."""
+    settings = dict(settings)
+    solver = settings.pop("solver_name", "march")
+    problem, r, exact = solve(case, solver, scheme="first", dissipation="upwind", rk_order=1, **settings)
+    out = beyond_one_cell(r.kernel, exact, problem.grid.periodic)
+    assert not (r.succeeded and r.certificate.passed) or out == 0, f"{case} {settings}: {out} cells beyond"
+    assert r.succeeded and r.certificate.passed, r.certificate.reasons()
+
+
 def test_thin_eps_costs_far_less_than_global_and_marches_above_the_band():
     """The double integrator's l is wrong deep inside (high speed): with a thin band those
     cells are reached by the dilation or the sweep, and the work stays far below global's."""

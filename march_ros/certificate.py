@@ -534,6 +534,7 @@ def certify_value_grid(vg, dynamics: ControlAffineDynamics, max_tol: float | Non
     re-evaluating only the cells whose stencil changed since the last grid it certified); used only
     when it :meth:`~IncrementalCertifier.matches` the grid, system and settings. Returns
     ``(Certificate, settings)``."""
+    dynamics.check_grid(vg.grid, "ValueGrid.grid")
     s = certificate_settings(vg.meta, **overrides)
     if max_tol is not None and not s["tol"] <= max_tol:
         s["tol"] = float(max_tol)

@@ -119,8 +119,6 @@ def _problem(args):
                              outside_cells=None if args.outside_cells == "none" else args.outside_cells)
     if args.value_cap is not None:  # written into the config: 'none' must be able to clear it
         cfg["solver"] = dict(cfg.get("solver") or {}, value_cap=None if args.value_cap == "none" else args.value_cap)
-    if args.warm_start:
-        cfg["nominal"] = {"type": "grid_file", "path": args.warm_start}
     return RefineProblem.from_dict(cfg).with_overrides(solver=args.solver, scheme=args.scheme,
                                                        grid_shape=args.grid, eps=args.eps, **extra)
 
@@ -162,8 +160,14 @@ def cmd_refine(args) -> int:
     certified, oracle_stats = (None, None)
     if args.oracle is not None:
         certified, oracle_stats = _oracle_mask(problem, args.oracle)
+    v0 = None
+    if args.warm_start:  # the file's values joined with the configured V_0: the configured failure set stays
+        from .problem import RefineProblem
+
+        start = dict(problem.config, nominal={"type": "grid_file", "path": args.warm_start})
+        v0 = np.minimum(RefineProblem.from_dict(start).initial_values(), problem.initial_values())
     result = problem.solve(show_progress=not args.json and sys.stderr.isatty() or args.progress,
-                           certified=certified)
+                           certified=certified, initial_values=v0)
     vg = problem.value_grid(result)
     ok = result.succeeded and result.certificate.passed
     written = bool(args.out) and (ok or args.keep_uncertified)
@@ -311,7 +315,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "are lowered to the band floor (none: no tube)")
     r.add_argument("--value-cap", type=_value_cap, metavar="C|none",
                    help="start from min(V_0, C): only values below C are resolved (same kernel; none: no cap)")
-    r.add_argument("--warm-start", metavar="FILE", help="start from the values of a .npz (nominal.type grid_file)")
+    r.add_argument("--warm-start", metavar="FILE", help="start from min(the values of a .npz of the same grid, "
+                   "the configured V_0); the configured nominal stays the failure set the kernel must avoid")
     r.add_argument("--oracle", type=_count(0), metavar="DEPTH",
                    help="MLP nominal only: certify band cells by interval bounds (split depth) and take them out of Q_0")
     r.add_argument("--out", help="output .npz")

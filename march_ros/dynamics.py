@@ -19,6 +19,8 @@ disturbance works against it) is ``H(x, p) = max_u min_d p . (f + g u + k d)``.
 """
 from __future__ import annotations
 
+import math
+
 from typing import Sequence
 
 import numpy as np
@@ -81,6 +83,8 @@ class ControlAffineDynamics:
     axis_names: tuple = ()
     axis_units: tuple = ()
     periodic_axes: tuple = ()
+    #: the period of every periodic axis (an angle: 2 pi); a grid must span exactly one period along it
+    axis_period: float = 2 * math.pi
     control_names: tuple = ()
     default_params: dict = {}
     #: optional compiled per-cell dynamics: a :func:`jit_cell` function ``(x, p, f, g, k)`` that writes
@@ -181,6 +185,23 @@ class ControlAffineDynamics:
             j = int(bad[0])
             raise ValueError(f"system.disturbance: need lo <= hi, got lo[{j}]={lo_a[j]} > hi[{j}]={hi_a[j]}")
         self.__dict__["_disturbance_override"] = (lo_a, hi_a)
+
+    def check_grid(self, grid, label: str = "grid") -> None:
+        """ValueError unless ``grid`` wraps exactly this system's periodic axes, each over one period
+        (``hi - lo == axis_period``): a grid that wrapped a shorter range would join states that are not
+        neighbours, and its Hamiltonians would describe another system."""
+        names = list(self.axis_names) or [f"x{d}" for d in range(self.state_dim)]
+        for d in range(self.state_dim):
+            want = d in self.periodic_axes
+            if bool(grid.periodic[d]) != want:
+                raise ValueError(f"{label}.periodic: axis {names[d]} is {'periodic' if want else 'not periodic'} "
+                                 f"in system '{self.name}', the grid has it {'wrapped' if grid.periodic[d] else 'open'}")
+            if want:
+                span = float(grid.hi[d]) - float(grid.lo[d])
+                if not math.isclose(span, self.axis_period, rel_tol=1e-9, abs_tol=0.0):
+                    raise ValueError(f"{label}.hi - {label}.lo along the periodic axis {names[d]} must be its period "
+                                     f"{self.axis_period:.12g} (e.g. lo {-self.axis_period / 2:.12g}, hi "
+                                     f"{self.axis_period / 2:.12g}), got {span:.12g}")
 
     def validate(self) -> None:
         """Check parameters; raise ValueError naming the bad one."""

@@ -247,6 +247,11 @@ class HamiltonianEvaluator:
         self.grid = grid
         self.dynamics = dynamics
         self.scheme = scheme if isinstance(scheme, Scheme) else get_scheme(scheme)
+        for d in range(grid.ndim):  # the stencils wrap an index once: a shorter periodic axis is read past its end
+            if grid.periodic[d] and grid.shape[d] < self.scheme.radius:
+                raise ValueError(f"grid.shape[{d}]={grid.shape[d]}: the periodic axis needs at least "
+                                 f"{self.scheme.radius} points for scheme {self.scheme.name} (stencil radius "
+                                 f"{self.scheme.radius})")
         self.boundary = boundary
         self._strides = grid.strides
         self._h = grid.spacing

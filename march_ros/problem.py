@@ -279,6 +279,7 @@ class RefineProblem:
         periodic = [d in self.dynamics.periodic_axes for d in range(n)]
         self.grid = Grid(_number_list(g["lo"], "grid.lo", n), _number_list(g["hi"], "grid.hi", n),
                          _number_list(g["shape"], "grid.shape", n, integer=True), periodic)
+        self.dynamics.check_grid(self.grid)
         s = dict(cfg.get("solver") or {})
         self.solver_name = s.pop("name", "march")
         if self.solver_name not in SOLVERS:
@@ -509,12 +510,16 @@ class RefineProblem:
 
     def constraint_margin(self):
         """``l`` whose zero superlevel set the kernel must lie in: the nominal's own failure margin for
-        ``failure_margin``, ``boxes`` and ``obstacles``; else the system's (None if it has none)."""
+        ``failure_margin``, ``boxes`` and ``obstacles``, joined (min) with the system's when it has one
+        (``march verify``, which knows the system and the recorded obstacles only, then agrees); else the
+        system's (None if it has none)."""
+        system = None
+        if getattr(self.dynamics, "failure_margin", None) is not None:
+            system = self._failure_margin(self.grid.mesh(), "the constraint check")
         if self.nominal["type"] in ("failure_margin", "boxes", "obstacles"):
-            return self.initial_values()
-        if getattr(self.dynamics, "failure_margin", None) is None:
-            return None
-        return self._failure_margin(self.grid.mesh(), "the constraint check")
+            own = self.initial_values()
+            return own if system is None or self.nominal["type"] == "failure_margin" else np.minimum(own, system)
+        return system
 
     def value_grid(self, result: RefineResult) -> ValueGrid:
         """Package a result with this problem's hash for saving / publishing (with the obstacles of an

@@ -147,9 +147,10 @@ class SolverSettings:
             raise ValueError(f"time_step: must be one of {list(TIME_STEPS)}, got {self.time_step!r}")
         if self.rk_order not in RK_ORDERS:
             raise ValueError(f"rk_order: must be one of {list(RK_ORDERS)}, got {self.rk_order!r}")
-        if not (isinstance(self.cfl, (int, float)) and 0 < self.cfl <= 1):
+        if isinstance(self.cfl, bool) or not (isinstance(self.cfl, (int, float)) and 0 < self.cfl <= 1):
             raise ValueError(f"cfl: must be in (0, 1], got {self.cfl!r}")
-        if not (isinstance(self.eps, (int, float)) and np.isfinite(self.eps) and self.eps > 0):
+        if isinstance(self.eps, bool) or not (isinstance(self.eps, (int, float)) and np.isfinite(self.eps)
+                                              and self.eps > 0):
             raise ValueError(f"eps: the band half-width must be a number > 0, got {self.eps!r}")
         bb = self.band_below
         if bb is not None and bb != BAND_BELOW_AUTO and not (isinstance(bb, (int, float)) and not isinstance(bb, bool)
@@ -162,8 +163,14 @@ class SolverSettings:
             raise ValueError(f"dynamics: must be one of {list(DYNAMICS_SOURCES)}, got {self.dynamics!r}")
         if self.dissipation not in DISSIPATIONS:
             raise ValueError(f"dissipation: must be one of {list(DISSIPATIONS)}, got {self.dissipation!r}")
-        if int(self.max_iterations) < 1:
-            raise ValueError("max_iterations: must be >= 1")
+        mi = self.max_iterations
+        if isinstance(mi, bool) or not (isinstance(mi, (int, np.integer)) or (isinstance(mi, float) and mi.is_integer())) \
+                or mi < 1:
+            raise ValueError(f"max_iterations: must be a whole number >= 1, got {mi!r}")
+        md = self.max_dt
+        if md is not None and (isinstance(md, bool) or not (isinstance(md, (int, float)) and np.isfinite(md) and md > 0)):
+            raise ValueError(f"max_dt: must be a number > 0 (s, the longest time step) or null for the CFL step "
+                             f"alone, got {md!r}")
         oc = self.outside_cells
         if oc is not None and not (isinstance(oc, int) and not isinstance(oc, bool) and oc >= 1):
             raise ValueError(f"outside_cells: must be an integer >= 1 (cells from the kernel) or null for no tube, "

@@ -46,3 +46,53 @@ def test_plot_rejects_unknown_axes(tmp_path, capsys):
     capsys.readouterr()
     assert main(["plot", r, "--axes", "v,phi", "--out", str(tmp_path / "x.png")]) == 2
     assert "--axes: give two different axis names" in capsys.readouterr().err
+
+
+_BOXES = """system: {name: double_integrator, params: {u_max: 1.0, d_max: 0.25, x_max: 1.0}}
+grid: {lo: [-1.5, -2.5], hi: [1.5, 2.5], shape: [31, 31]}
+nominal:
+  type: boxes
+  boxes:
+    - {lo: [1.0, -3.0], hi: [2.0, 3.0]}
+    - {lo: [-2.0, -3.0], hi: [-1.0, 3.0]}
+%s
+solver: {name: march}
+"""
+
+
+def test_a_warm_start_keeps_the_configured_failure_set(tmp_path, capsys):
+    """``--warm-start`` starts from min(file, configured V_0): a file refined without the middle box,
+    given to a config with it, ends with no kernel cell in the box (a review found 42 there when the
+    file replaced the nominal)."""
+    without, with_box = tmp_path / "without.yaml", tmp_path / "with.yaml"
+    without.write_text(_BOXES % "")
+    with_box.write_text(_BOXES % "    - {lo: [-0.3, -0.6], hi: [0.3, 0.6]}")
+    first = str(tmp_path / "first.npz")
+    assert main(["refine", "--config", str(without), "--out", first, "--json"]) == 0
+    from march_ros.value_grid import ValueGrid
+
+    vg = ValueGrid.load(first)
+    v, x = np.meshgrid(vg.grid.axes[1], vg.grid.axes[0])
+    box = (np.abs(x) <= 0.3) & (np.abs(v) <= 0.6)
+    assert np.count_nonzero((vg.values >= 0) & box) > 0  # the first kernel covers the box
+    capsys.readouterr()
+    out = str(tmp_path / "warm.npz")
+    assert main(["refine", "--config", str(with_box), "--warm-start", first, "--out", out, "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["certified"] and summary["certificate"]["unsafe_kernel_cells"] == 0
+    assert np.count_nonzero((ValueGrid.load(out).values >= 0) & box) == 0
+
+
+def test_refine_and_verify_agree_when_the_boxes_leave_out_the_systems_failure_set(tmp_path, capsys):
+    """``nominal: boxes`` with only a middle box: the system's own failure set (|x| > 1) is part of the
+    constraint in refine as in verify (a review found refine certifying what verify refused)."""
+    cfg = tmp_path / "only.yaml"
+    cfg.write_text(_BOXES.replace("""    - {lo: [1.0, -3.0], hi: [2.0, 3.0]}
+    - {lo: [-2.0, -3.0], hi: [-1.0, 3.0]}
+""", "    - {lo: [-0.3, -0.6], hi: [0.3, 0.6]}\n") % "")
+    out = str(tmp_path / "only.npz")
+    assert main(["refine", "--config", str(cfg), "--out", out, "--keep-uncertified", "--json"]) == 3
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["certificate"]["unsafe_kernel_cells"] > 0
+    assert main(["verify", out, "--json"]) == 3
+    assert json.loads(capsys.readouterr().out)["passed"] is False

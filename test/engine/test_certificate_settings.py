@@ -79,3 +79,17 @@ def test_an_empty_kernel_is_not_certified():
     c = certify(g, p.dynamics, -np.ones(g.shape), "weno5", 1.0, 1e-3, below=3.0)
     assert c.leaky_cells == 0 and not c.passed
     assert c.reasons() == ["the kernel is empty: no state is certified safe"]
+
+
+@pytest.mark.parametrize("kw, field", [(dict(max_dt=-1.0), "max_dt"), (dict(max_dt=float("nan")), "max_dt"),
+                                       (dict(max_dt=0.0), "max_dt"), (dict(max_dt="abc"), "max_dt"),
+                                       (dict(max_iterations=float("inf")), "max_iterations"),
+                                       (dict(max_iterations=2.7), "max_iterations"),
+                                       (dict(max_iterations=True), "max_iterations"), (dict(cfl=True), "cfl"),
+                                       (dict(eps=True), "eps")])
+def test_the_solver_refuses_bad_steps_and_counts_naming_the_field(kw, field):
+    """A review ran ``max_dt: -1`` into "non-finite Hamiltonians", ``max_dt: 0`` to the iteration cap, and
+    ``max_iterations: .inf`` into an OverflowError."""
+    with pytest.raises(ValueError, match=field):
+        SolverSettings(**kw).validate()
+    SolverSettings(max_dt=0.1, max_iterations=20000.0).validate()  # a whole float count is fine

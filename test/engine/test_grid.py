@@ -104,3 +104,34 @@ def test_a_file_with_a_valid_checksum_and_a_malformed_field_gives_a_value_error(
     np.savez(bad, **raw)
     with pytest.raises(ValueError, match="bad.npz: not a valid value grid file"):
         ValueGrid.load(bad)
+
+
+def test_a_periodic_axis_must_span_its_period_and_hold_three_points():
+    """A review wrapped rotating_drift's theta over [pi/3, 5 pi/3) and got a certified kernel 21 cells
+    beyond the exact one: such grids are refused, in problem files and in grids to certify."""
+    import copy
+
+    import pytest
+
+    from march_ros.certificate import certify_value_grid
+
+    cfg = {"system": {"name": "rotating_drift"}, "grid": {"lo": [np.pi / 3, -1.5], "hi": [5 * np.pi / 3, 1.5],
+                                                          "shape": [32, 31]}}
+    with pytest.raises(ValueError, match="periodic axis theta must be its period"):
+        RefineProblem.from_dict(cfg)
+    ok = RefineProblem.from_dict(dict(cfg, grid={"lo": [-np.pi, -1.5], "hi": [np.pi, 1.5], "shape": [32, 31]}))
+    vg = ok.value_grid(ok.solve())
+    assert certify_value_grid(vg, ok.dynamics)[0].passed
+    bad = copy.deepcopy(vg)
+    bad.grid = Grid([np.pi / 3, -1.5], [5 * np.pi / 3, 1.5], [32, 31], [True, False])
+    with pytest.raises(ValueError, match="ValueGrid.grid.hi - ValueGrid.grid.lo along the periodic axis theta"):
+        certify_value_grid(bad, ok.dynamics)
+    bad.grid = Grid([-np.pi, -1.5], [np.pi, 1.5], [32, 31], [False, False])
+    with pytest.raises(ValueError, match="ValueGrid.grid.periodic: axis theta is periodic"):
+        certify_value_grid(bad, ok.dynamics)
+    from march_ros.hamiltonian import HamiltonianEvaluator
+
+    short = Grid([-np.pi, -1.5], [np.pi, 1.5], [2, 31], [True, False])
+    with pytest.raises(ValueError, match="periodic axis needs at least 3 points for scheme weno5"):
+        HamiltonianEvaluator(short, ok.dynamics, "weno5")
+    HamiltonianEvaluator(short, ok.dynamics, "eno2")  # radius 2: two points wrap once

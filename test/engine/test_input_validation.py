@@ -115,7 +115,7 @@ def test_non_finite_grid_file_and_mlp_sources_are_named(tmp_path):
     mlp = tmp_path / "huge.npz"
     MLP([np.array([[1e308, 0.0, 0.0, 0.0, 0.0]])], [np.zeros(1)]).save(str(mlp))  # h overflows where z > 1
     q = RefineProblem.from_dict({"system": {"name": "quadcopter"},
-                                 "grid": {"lo": [0, -5, -3.14159, -5], "hi": [10, 5, 3.14159, 5],
+                                 "grid": {"lo": [0, -5, -np.pi, -5], "hi": [10, 5, np.pi, 5],
                                           "shape": [6, 5, 6, 5]},
                                  "nominal": {"type": "mlp", "path": str(mlp)}})
     with pytest.raises(ValueError, match=r"nominal.path \(.*huge.npz, nominal.type mlp\): the network output: "

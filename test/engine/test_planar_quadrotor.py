@@ -173,7 +173,8 @@ def test_lifted_source_refuses_a_grid_that_does_not_match(tmp_path):
         _lifted_problem(path, shape=(4, 5, 9, 5, 8, 5)).initial_values()
     with pytest.raises(ValueError, match="nominal.path: give the .npz value-grid file for nominal.type lifted"):
         RefineProblem.from_dict({"system": "planar_quadrotor",
-                                 "grid": {"lo": [0] * 6, "hi": [1] * 6, "shape": [5] * 6},
+                                 "grid": {"lo": [0, 0, 0, 0, -np.pi, 0], "hi": [1, 1, 1, 1, np.pi, 1],
+                                          "shape": [5] * 6},
                                  "nominal": {"type": "lifted"}})
 
 

@@ -78,7 +78,8 @@ class FilterConfig:
             on the sampled-data condition (:meth:`SafetyFilter.hold_check`, docs/filter.md); 0 = the
             continuous-time constraint only.
         backend: "osqp_cached" or "qpsolvers".
-        system: expected system name (grids of another system are refused); None = any.
+        system: expected system name (grids of another system are refused); None = the system of the
+            first grid accepted (later grids of another system or other parameters are refused).
         system_params: its parameters (for the control bounds before a grid arrives).
         lookahead_horizon: horizon (s) of the fallback planner
             (:class:`~march_ros.filter.lookahead.LookaheadPlanner`) that chooses the "safest"
@@ -223,6 +224,7 @@ class SafetyFilter:
         self.config.validate()
         cfg = self.config
         self._sys_dyn = make_system(cfg.system, cfg.system_params) if cfg.system is not None else None
+        self._sys_name = cfg.system
         if cfg.fallback_command is not None:
             self._blind = np.asarray(cfg.fallback_command, dtype=float).reshape(-1)
         else:
@@ -289,6 +291,8 @@ class SafetyFilter:
             raise ValueError(f"ValueGrid: cannot be used ({type(exc).__name__}: {exc})") from None
         self._active = active  # the atomic swap
         self._last_u = None
+        if self._sys_dyn is None:  # system None: the first accepted grid's system (and parameters) from now on
+            self._sys_dyn, self._sys_name = active.dyn, vg.system
         return (f"system={vg.system} shape={list(vg.grid.shape)} kernel_cells={vg.kernel_cells} "
                 f"problem_hash={active.problem_hash or '-'}")
 
@@ -299,6 +303,10 @@ class SafetyFilter:
         if cfg.system is not None and vg.system != cfg.system:
             raise ValueError(f"ValueGrid.system: grid is for system {vg.system!r}, this filter controls "
                              f"{cfg.system!r}; publish a grid refined for {cfg.system!r} or set the system parameter")
+        if cfg.system is None and self._sys_dyn is not None and vg.system != self._sys_name:
+            raise ValueError(f"ValueGrid.system: grid is for system {vg.system!r}, this filter took "
+                             f"{self._sys_name!r} from its first grid (system parameter empty); publish a grid "
+                             f"refined for {self._sys_name!r}, or set the system parameter and configure again")
         if cfg.require_certified and not (isinstance(vg.meta, dict) and vg.meta.get("certified") is True):
             raise ValueError("ValueGrid.certified: the grid is not marked certified; the filter only uses "
                              "grids whose certificate passed (refine again, or fix the refiner)")

@@ -262,55 +262,101 @@ class GridReceiver:
     """Grids arrive through a child process (:mod:`march_ros.nodes.grid_receiver`): it takes the
     ValueGrid off DDS (which holds the GIL of its own process for the whole deserialisation)
     and hands each one over as files; a thread of this process reads them and calls
-    ``callback(value_grid, None)``, or ``callback(None, error_text)`` for a broken message."""
+    ``callback(value_grid, None)``, or ``callback(None, error_text)`` for a broken message.
 
-    def __init__(self, proc, logger):
+    A child that exits while this object is open (killed, crashed) is reaped, logged with its exit
+    code and counted (``exits``, ``last_exit``); ``spawn`` (when given) starts a new one after
+    ``RESPAWN_DELAY`` seconds, which subscribes to the same topic again (the latched grid then
+    arrives anew). Until then ``down`` is true and the filter keeps its last grid."""
+
+    RESPAWN_DELAY = 1.0
+
+    def __init__(self, proc, logger, spawn=None):
         import threading
 
         self.logger = logger
         self.callback = None
         self.proc = proc
+        self.spawn = spawn
+        self.topic = None
+        self.closing = False
+        self.down = False
+        self.exits = 0
+        self.last_exit = None
+        self._lock = threading.Lock()
         self.thread = threading.Thread(target=self._read, name="grid_rx", daemon=True)
         self.thread.start()
 
     def _read(self):
-        for line in self.proc.stdout:
-            kind, _, arg = line.rstrip("\n").partition(" ")
-            cb = self.callback
-            if kind == "GRID":
-                err = None
-                try:
-                    vg = read_handover(arg)
-                except Exception as exc:
-                    vg, err = None, f"ValueGrid: hand-over files unreadable ({type(exc).__name__}: {exc})"
-                if cb is not None:
-                    cb(vg, err)
-            elif kind == "ERROR" and cb is not None:
-                cb(None, arg)
-        if self.proc.poll() is not None and self.proc.returncode not in (0, None, -2, -15):
-            self.logger.error(f"grid receiver exited with {self.proc.returncode}: no new grids are received")
+        import time
+
+        while True:
+            proc = self.proc
+            for line in proc.stdout:
+                kind, _, arg = line.rstrip("\n").partition(" ")
+                cb = self.callback
+                if kind == "GRID":
+                    err = None
+                    try:
+                        vg = read_handover(arg)
+                    except Exception as exc:
+                        vg, err = None, f"ValueGrid: hand-over files unreadable ({type(exc).__name__}: {exc})"
+                    if cb is not None:
+                        cb(vg, err)
+                elif kind == "ERROR" and cb is not None:
+                    cb(None, arg)
+            try:  # end of its output: reap it (poll() right away can race its exit)
+                code = proc.wait(timeout=5)
+            except Exception:
+                code = proc.poll()
+            if self.closing:
+                return
+            self.down = True
+            self.exits += 1
+            self.last_exit = code
+            self.logger.error(f"grid receiver exited with {code}: no new grids are received until it restarts "
+                              "(the filter keeps its last grid)")
+            if self.spawn is None:
+                return
+            time.sleep(self.RESPAWN_DELAY)
+            if self.closing:
+                return
+            try:
+                self.proc = self.spawn()
+            except Exception as exc:
+                self.logger.error(f"grid receiver: restart failed ({type(exc).__name__}: {exc}); no new grids")
+                return
+            self.down = False
+            self.logger.warning(f"grid receiver restarted (restart {self.exits})")
+            if self.topic is not None:
+                self._send(f"SUB {self.topic}")
 
     def _send(self, line):
-        try:
-            self.proc.stdin.write(line + "\n")
-            self.proc.stdin.flush()
-        except (BrokenPipeError, OSError, ValueError):
-            self.logger.error("grid receiver is not running: no new grids are received")
+        with self._lock:
+            try:
+                self.proc.stdin.write(line + "\n")
+                self.proc.stdin.flush()
+            except (BrokenPipeError, OSError, ValueError):
+                self.logger.error("grid receiver is not running: no new grids are received")
 
     def subscribe(self, topic, callback):
         self.callback = callback
+        self.topic = topic
         self._send(f"SUB {topic}")
 
     def unsubscribe(self):
         self.callback = None
+        self.topic = None
         self._send("UNSUB")
 
     def close(self):
+        self.closing = True
         try:
             self.proc.stdin.close()
             self.proc.wait(timeout=5)
         except Exception:
             self.proc.kill()
+
 
 class FilterNode(LifecycleNode):
     """The ``cbf_filter`` lifecycle node (see module docstring)."""
@@ -329,7 +375,7 @@ class FilterNode(LifecycleNode):
         self._diag_timer = self.create_timer(SCHEMA["diagnostics_period"].default, self._publish_diagnostics,
                                              callback_group=self._cmd_group)
         self._grid_rx = GridReceiver(grid_receiver_proc if grid_receiver_proc is not None
-                                     else _spawn_grid_receiver(), self.get_logger())
+                                     else _spawn_grid_receiver(), self.get_logger(), spawn=_spawn_grid_receiver)
         self.filter: SafetyFilter | None = None
         self.settings: dict = {}
         self._entities = []
@@ -678,6 +724,10 @@ class FilterNode(LifecycleNode):
                 st.message = ("no value grid: publishing fallback_command" if flt.config.fallback_command
                               is not None else "no value grid: no command is published (the plant's "
                               "watchdog acts)")
+            elif self._grid_rx.down:
+                st.level = DiagnosticStatus.WARN
+                st.message = (f"grid receiver exited with {self._grid_rx.last_exit}: filtering on the last grid, "
+                              "no new grids until it restarts")
             elif recent or flt.episode_open:
                 st.level = DiagnosticStatus.WARN
                 st.message = (f"{recent} fault(s) in the last period ({faults} in total); open: "
@@ -685,6 +735,7 @@ class FilterNode(LifecycleNode):
             else:
                 st.level, st.message = DiagnosticStatus.OK, f"filtering ({faults} fault(s) in total, none now)"
             st.values = [KeyValue(key=k, value=str(v)) for k, v in flt.counters().items()]
+            st.values.append(KeyValue(key="grid_receiver_exits", value=str(self._grid_rx.exits)))
             st.values.append(KeyValue(key="problem_hash", value=flt.problem_hash))
         arr.status = [st]
         self.pub_diag.publish(arr)

@@ -568,3 +568,29 @@ def test_an_osqp_failure_is_replaced_by_the_exact_minimiser(monkeypatch):
                 cbf_qp_filter(u_nom, 0.0, gradV, f, g, lo, hi, 0.0, R=r)):
         assert sol.success and sol.status == "solved" and sol.solver_status.startswith("exact (OSQP:"), sol
         np.testing.assert_allclose(sol.u, converged.u, rtol=1e-6, atol=1e-7 * float(np.max(hi - lo)))
+
+
+def test_an_empty_system_locks_onto_the_first_grids_system(cruise_grid):
+    """``system`` None (the node's empty ``system``): the first accepted grid decides; a certified grid of
+    another system, or of the same system with other parameters, is refused and the first one kept
+    (a review saw a double-integrator grid replace the cruise one and its control bound applied)."""
+    di = RefineProblem.from_dict({"system": {"name": "double_integrator"},
+                                  "grid": {"lo": [-1.5, -2.0], "hi": [1.5, 2.0], "shape": [31, 31]},
+                                  "nominal": {"type": "failure_margin"}})
+    di_grid = di.value_grid(di.solve())
+    assert di_grid.meta["certified"] is True
+    sf = SafetyFilter(FilterConfig(system=None, fallback_command=(0.0,)))
+    sf.set_grid(cruise_grid)
+    with pytest.raises(ValueError, match="took 'cruise' from its first grid"):
+        sf.set_grid(di_grid)
+    heavier = copy.deepcopy(cruise_grid)
+    heavier.system_params = dict(cruise_grid.system_params, mass=3300.0)
+    heavier.meta = dict(heavier.meta, problem_hash="other")
+    with pytest.raises(ValueError, match="mass"):
+        sf.set_grid(heavier)
+    assert sf.grid_rejections == 2 and sf.problem_hash == cruise_grid.meta["problem_hash"]
+    # a filter that starts with the other system takes that one
+    other = SafetyFilter(FilterConfig(system=None, fallback_command=(0.0,)))
+    other.set_grid(di_grid)
+    with pytest.raises(ValueError, match="took 'double_integrator'"):
+        other.set_grid(cruise_grid)

@@ -59,8 +59,9 @@ cbf_filter:
     # configure.
     lookahead_segments: 3
 
-    # Largest integration step of the planner's prediction. Unit: s. Allowed: > 0. Applies at
-    # configure.
+    # Largest integration step of the planner's prediction; lookahead_horizon / lookahead_dt
+    # is at most 100 steps (the planner runs on the command path). Unit: s. Allowed: > 0.
+    # Applies at configure.
     lookahead_dt: 0.1
 
     # Publish on each nominal command, on each state, or on a timer at rate. Allowed: one of

@@ -45,6 +45,8 @@ from .lookahead import LookaheadPlanner
 from .qp import CachedOsqpQp, FilterSolution, _Box, _Prepared, _precheck, cbf_qp_filter
 from .value_function import ValueFunction
 
+#: the most integration steps the fallback planner may take over its horizon (``lookahead_horizon / lookahead_dt``)
+LOOKAHEAD_MAX_STEPS = 100
 #: the largest Hamiltonian tolerance a grid's certificate may ask for before the filter uses it
 MAX_CERTIFICATE_TOL = 1e-3
 
@@ -135,6 +137,11 @@ class FilterConfig:
         if not (isinstance(self.lookahead_dt, (int, float)) and math.isfinite(self.lookahead_dt)
                 and self.lookahead_dt > 0):
             raise ValueError(f"lookahead_dt: must be > 0 seconds, got {self.lookahead_dt!r}")
+        steps = self.lookahead_horizon / self.lookahead_dt
+        if steps > LOOKAHEAD_MAX_STEPS:
+            raise ValueError(f"lookahead_dt: lookahead_horizon / lookahead_dt is {steps:.0f} steps, at most "
+                             f"{LOOKAHEAD_MAX_STEPS} (the planner runs on the command path: 3,000 steps took 0.14 s "
+                             "per fallback on cruise); raise lookahead_dt or shorten lookahead_horizon")
         if self.backend not in BACKENDS:
             raise ValueError(f"backend: unknown {self.backend!r}; choose one of {list(BACKENDS)}")
         if self.fallback_mode not in FALLBACK_MODES:

@@ -135,7 +135,8 @@ SCHEMA = ParameterSchema("cbf_filter", [
               "0 = one-step bang-bang argmax gradV.g u", unit="s", minimum=0.0, applies="at configure"),
     Parameter("lookahead_segments", 3, "Constant pieces of each planned bang-bang sequence", minimum=1,
               maximum=4, applies="at configure"),
-    Parameter("lookahead_dt", 0.1, "Largest integration step of the planner's prediction", unit="s",
+    Parameter("lookahead_dt", 0.1, "Largest integration step of the planner's prediction; "
+              "lookahead_horizon / lookahead_dt is at most 100 steps (the planner runs on the command path)", unit="s",
               exclusive_minimum=0.0, applies="at configure"),
     Parameter("trigger", "nominal", "Publish on each nominal command, on each state, or on a timer at rate",
               choices=TRIGGERS, applies="at configure"),

@@ -299,6 +299,7 @@ def test_config_validation_names_the_field():
         (dict(gamma=-1.0), "gamma"),
         (dict(gamma=float("nan")), "gamma"),
         (dict(margin=-1.0), "margin"),  # would let the state leave the certified kernel
+        (dict(lookahead_dt=1e-4), "lookahead_dt"),  # 3,000 planner steps on the command path
         (dict(R_diag=(0.0,)), "R_diag"),
         (dict(R_diag=(1.0, 1.0)), "R_diag"),
         (dict(fallback_command=(1e6,)), "fallback_command"),

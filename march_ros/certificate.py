@@ -13,6 +13,7 @@ non-finite value or Hamiltonian fails it.
 """
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -197,24 +198,20 @@ def edge_exits(grid: Grid, dynamics: ControlAffineDynamics, values: np.ndarray) 
     control or disturbance leaves the grid, of them forced out, [(axis name, "lo"/"hi", cells that
     edge alone forces out) for each edge with any, then ("corners", "", cells only their edges together
     force out)])``."""
-    v = np.asarray(values, dtype=np.float64)
-    kernel = v >= 0  # NaN is not in the kernel
-    on = []  # per non-periodic edge: (axis, sign, mask of the grid's cells on it)
-    edge_mask = np.zeros(grid.shape, dtype=bool)
+    v = np.asarray(values, dtype=np.float64).reshape(grid.shape)
+    on = []  # per non-periodic edge: (axis, sign, sorted flat cells of the kernel on it); only edge slices are read
     for d in range(grid.ndim):
         if grid.periodic[d]:
             continue
         for sign, index in ((-1, 0), (1, grid.shape[d] - 1)):
-            sl = [slice(None)] * grid.ndim
-            sl[d] = index
-            m = np.zeros(grid.shape, dtype=bool)
-            m[tuple(sl)] = kernel[tuple(sl)]
-            if m.any():
-                on.append((d, sign, m))
-                edge_mask |= m
-    cells = np.flatnonzero(edge_mask.reshape(-1))
-    if cells.size == 0:
+            face = np.take(v, index, axis=d) >= 0  # NaN is not in the kernel
+            idx = list(np.nonzero(face))
+            if idx[0].size:
+                idx.insert(d, np.full(idx[0].size, index, dtype=np.int64))
+                on.append((d, sign, np.ravel_multi_index(idx, grid.shape)))
+    if not on:
         return 0, 0, 0, []
+    cells = np.unique(np.concatenate([c for _, _, c in on]))
     n = cells.size
     x = grid.coordinates(cells)
 
@@ -231,8 +228,8 @@ def edge_exits(grid: Grid, dynamics: ControlAffineDynamics, values: np.ndarray) 
                                                                         dynamics.disturbance_hi))
     count = np.zeros(n, dtype=np.int64)  # edges each cell lies on
     a = []  # per edge: (axis, sign, cell positions, coefficients of u (n_e, nu), constant (n_e,), max outward)
-    for d, sign, m in on:
-        at = np.flatnonzero(m.reshape(-1)[cells])
+    for d, sign, edge_cells in on:
+        at = np.searchsorted(cells, edge_cells)
         count[at] += 1
         coef = np.stack([sign * g[d][j][at] for j in range(nu)], axis=1) if nu else np.zeros((at.size, 0))
         const = sign * f[d][at]
@@ -248,6 +245,28 @@ def edge_exits(grid: Grid, dynamics: ControlAffineDynamics, values: np.ndarray) 
         forced[at] |= ~(low <= 0)  # one edge alone already forces the state out (NaN counts as out)
         leaves[at] |= ~(high <= 0)
     corners = np.flatnonzero((count > 1) & ~forced)
+    if corners.size and nu:
+        # a witness first: a control of the box (its vertices, its centre, each edge's own inward-most control)
+        # that keeps the state in through every edge of the corner; linprog decides the rest
+        cand = [0.5 * (ulo + uhi)]
+        if nu <= 4:
+            cand += [np.array(vtx) for vtx in itertools.product(*zip(ulo, uhi))]
+        witness = np.zeros(n, dtype=bool)
+        for u in cand:
+            ok = np.ones(n, dtype=bool)
+            for d, sign, at, coef, const, low, high in a:
+                ok[at] &= coef @ u + const <= 0
+            witness |= ok
+        for d, sign, at, coef, const, low, high in a:  # each edge's minimiser, checked on every edge of the cell
+            u_e = np.where(coef > 0, ulo, uhi)  # (n_e, nu): the control that pushes least outward through e
+            ok = np.ones(at.size, dtype=bool)
+            for d2, sign2, at2, coef2, const2, low2, high2 in a:
+                pos = np.searchsorted(at2, at)
+                on2 = (pos < at2.size) & (at2[np.minimum(pos, at2.size - 1)] == at)
+                out = np.einsum("ij,ij->i", coef2[np.minimum(pos, at2.size - 1)], u_e) + const2[np.minimum(pos, at2.size - 1)]
+                ok &= ~on2 | (out <= 0)
+            witness[at[ok]] = True
+        corners = corners[~witness[corners]]
     if corners.size:
         from scipy.optimize import linprog
 

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from march_ros.certificate import IncrementalCertifier, certify, constraint_margin, edge_exits
+from march_ros.dynamics import ControlAffineDynamics
 from march_ros.grid import Grid
 from march_ros.problem import RefineProblem
 from user_systems import CornerDrift, DisturbedIntegrator
@@ -104,3 +105,45 @@ def test_periodic_axes_have_no_edge():
     edge, _, forced, detail = edge_exits(g, dyn, np.ones(g.shape))
     assert edge == 2 * 8  # the x edges only
     assert forced == 0  # x' = 1 + u can be 0 on both x edges; the y edges wrap
+
+
+class _Constant(ControlAffineDynamics):
+    """Constant ``f``, ``g`` (set per instance), two controls in [-1, 1]^2, three axes."""
+
+    name = "constant drift"
+    axis_names = ("a", "b", "c")
+    control_names = ("u", "w")
+    control_lo = np.array([-1.0, -1.0])
+    control_hi = np.array([1.0, 1.0])
+
+    def f(self, x):
+        return [self.F[i] + 0.0 * x[0] for i in range(3)]
+
+    def g(self, x):
+        return [[self.G[i][j] + 0.0 * x[0] for j in range(2)] for i in range(3)]
+
+
+def test_forced_out_cells_match_a_linear_program_per_cell():
+    """Random constant dynamics on a 3x3x3 box (every cell but the centre on an edge, 8 corners on three):
+    the count equals one ``linprog`` feasibility problem per edge cell, whatever the witnesses found."""
+    from scipy.optimize import linprog
+
+    rng = np.random.default_rng(0)
+    g = Grid([0.0, 0.0, 0.0], [1.0, 1.0, 1.0], [3, 3, 3])
+    seen = set()
+    for _ in range(60):
+        dyn = _Constant()
+        dyn.F, dyn.G = rng.normal(size=3), rng.normal(size=(3, 2))
+        truth = 0
+        for c in range(g.size):
+            idx = np.unravel_index(c, g.shape)
+            rows = [(sign * dyn.G[d], -sign * dyn.F[d]) for d in range(3) for sign, k in ((-1, 0), (1, 2))
+                    if idx[d] == k]
+            if rows:
+                res = linprog(np.zeros(2), A_ub=np.array([r[0] for r in rows]), b_ub=np.array([r[1] for r in rows]),
+                              bounds=[(-1.0, 1.0)] * 2, method="highs")
+                truth += res.status != 0
+        forced = edge_exits(g, dyn, np.ones(g.shape))[2]
+        assert forced == truth
+        seen.add(truth)
+    assert len(seen) > 3  # the draws cover several outcomes

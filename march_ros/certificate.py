@@ -138,7 +138,7 @@ def certify(grid: Grid, dynamics: ControlAffineDynamics, values: np.ndarray, sch
     ev = HamiltonianEvaluator(grid, dynamics, scheme, boundary, dissipation=dissipation)
     ham = ev.evaluate(flat, cells).hamiltonian if cells.size else np.zeros(0)
     return _assemble(grid, v, flat, cells, ham, ev.radius, scheme, eps, tol, below, outside_cells, excluded,
-                     nonfinite_values, constraint, edge_exits(grid, dynamics, v))
+                     nonfinite_values, constraint, _edge_analysis(grid, dynamics, v), ev)
 
 
 def _region(grid: Grid, values, eps, below, outside_cells, exclude):
@@ -161,9 +161,21 @@ def _region(grid: Grid, values, eps, below, outside_cells, exclude):
 
 
 def _assemble(grid: Grid, v, flat, cells, ham, radius: int, scheme, eps, tol, below, outside_cells, excluded,
-              nonfinite_values, constraint, edges) -> Certificate:
-    """The certificate from the Hamiltonians ``ham`` of the region's ``cells`` and :func:`edge_exits`
-    ``edges`` (shared by :func:`certify` and :class:`IncrementalCertifier`, so both count alike)."""
+              nonfinite_values, constraint, edges, ev) -> Certificate:
+    """The certificate from the Hamiltonians ``ham`` of the region's ``cells``, the edge analysis ``edges``
+    (:func:`_edge_analysis`) and the evaluator ``ev`` (shared by :func:`certify` and
+    :class:`IncrementalCertifier`, so both count alike)."""
+    unverified = -1  # not computed: the restricted control term is that of the local LF Hamiltonian only
+    edge_cells = edges["cells"]
+    if edge_cells.size == 0:
+        unverified = 0
+    elif ev.dissipation == "llf" and ev.backend == "numba":
+        from .fused_derivatives import fused_derivatives
+
+        at = np.searchsorted(cells, edge_cells)  # kernel cells lie in the region
+        if np.all(at < cells.size) and np.array_equal(cells[np.minimum(at, cells.size - 1)], edge_cells):
+            pm, pp = fused_derivatives(flat, edge_cells, grid, ev.scheme.name, ev.radius, ev.boundary)
+            unverified = edge_unverified(edges, ham[at], 0.5 * (pm + pp), tol)
     needed = failure_side_depth(grid, np.where(np.isfinite(v), v, 0.0), radius)
     unsafe = 0
     if constraint is not None:
@@ -181,11 +193,12 @@ def _assemble(grid: Grid, v, flat, cells, ham, radius: int, scheme, eps, tol, be
                        nonfinite_cells=int(np.count_nonzero(bad)) + nonfinite_values,
                        kernel_cells=int(np.count_nonzero(v >= 0)), depth_needed=float(needed),
                        unsafe_kernel_cells=unsafe, constraint_checked=constraint is not None,
-                       edge_kernel_cells=edges[0], edge_exit_cells=edges[1], forced_exit_cells=edges[2],
-                       forced_exit_edges=[list(e) for e in edges[3]])
+                       edge_kernel_cells=edges["n"], edge_exit_cells=int(np.count_nonzero(edges["leaves"])),
+                       forced_exit_cells=int(np.count_nonzero(edges["forced"])),
+                       forced_exit_edges=[list(e) for e in edges["detail"]], edge_unverified_cells=unverified)
 
 
-def edge_exits(grid: Grid, dynamics: ControlAffineDynamics, values: np.ndarray) -> tuple[int, int, int, list]:
+def _edge_analysis(grid: Grid, dynamics: ControlAffineDynamics, values: np.ndarray) -> dict:
     """The kernel cells (``V >= 0``) on a non-periodic edge of the grid, and whether the system can stay
     in the grid there. The certificate's Hamiltonians read ghost values past an edge (the ``boundary``
     continuation) that say nothing about the states beyond it, so the grid can show such a cell safe
@@ -210,7 +223,8 @@ def edge_exits(grid: Grid, dynamics: ControlAffineDynamics, values: np.ndarray) 
                 idx.insert(d, np.full(idx[0].size, index, dtype=np.int64))
                 on.append((d, sign, np.ravel_multi_index(idx, grid.shape)))
     if not on:
-        return 0, 0, 0, []
+        return {"n": 0, "cells": np.zeros(0, dtype=np.int64), "edges": [], "forced": np.zeros(0, dtype=bool),
+                "leaves": np.zeros(0, dtype=bool), "detail": [], "g": None, "ulo": None, "uhi": None}
     cells = np.unique(np.concatenate([c for _, _, c in on]))
     n = cells.size
     x = grid.coordinates(cells)
@@ -244,8 +258,11 @@ def edge_exits(grid: Grid, dynamics: ControlAffineDynamics, values: np.ndarray) 
     for d, sign, at, coef, const, low, high in a:
         forced[at] |= ~(low <= 0)  # one edge alone already forces the state out (NaN counts as out)
         leaves[at] |= ~(high <= 0)
-    corners = np.flatnonzero((count > 1) & ~forced)
-    if corners.size and nu:
+    for d, sign, at, coef, const, low, high in a:  # non-finite dynamics: counted as out
+        forced[at] |= ~(np.all(np.isfinite(coef), axis=1) & np.isfinite(const))
+    corners = np.flatnonzero((count > 1) & ~forced) if nu else np.zeros(0, dtype=np.int64)  # no control: one
+    # edge at a time decides (the constants alone)
+    if corners.size:
         # a witness first: a control of the box (its vertices, its centre, each edge's own inward-most control)
         # that keeps the state in through every edge of the corner; linprog decides the rest
         cand = [0.5 * (ulo + uhi)]
@@ -267,7 +284,7 @@ def edge_exits(grid: Grid, dynamics: ControlAffineDynamics, values: np.ndarray) 
                 ok &= ~on2 | (out <= 0)
             witness[at[ok]] = True
         corners = corners[~witness[corners]]
-    if corners.size:
+    if corners.size and nu:
         from scipy.optimize import linprog
 
         for c in corners:
@@ -291,7 +308,91 @@ def edge_exits(grid: Grid, dynamics: ControlAffineDynamics, values: np.ndarray) 
             detail.append((str(names[d]), "lo" if sign < 0 else "hi", int(np.count_nonzero(out))))
     if np.any(forced & ~alone):
         detail.append(("corners", "", int(np.count_nonzero(forced & ~alone))))
-    return int(n), int(np.count_nonzero(leaves | forced)), int(np.count_nonzero(forced)), detail
+    return {"n": int(n), "cells": cells, "edges": a, "forced": forced, "leaves": leaves | forced, "detail": detail,
+            "g": g, "ulo": ulo, "uhi": uhi}
+
+
+def edge_exits(grid: Grid, dynamics: ControlAffineDynamics, values: np.ndarray) -> tuple[int, int, int, list]:
+    """The kernel cells (``V >= 0``) on a non-periodic edge of the grid, and whether the system can stay
+    in the grid there (:func:`_edge_analysis`, the rule of docs/algorithm.md "Grid edges"). Returns
+    ``(edge kernel cells, of them where some control or disturbance leaves the grid, of them forced out,
+    [(axis name, "lo"/"hi", cells that edge alone forces out) for each edge with any, then ("corners",
+    "", cells only their edges together force out)])``."""
+    e = _edge_analysis(grid, dynamics, values)
+    return e["n"], int(np.count_nonzero(e["leaves"])), int(np.count_nonzero(e["forced"])), e["detail"]
+
+
+def edge_unverified(edges: dict, hamiltonian: np.ndarray, pbar: np.ndarray, tol: float) -> int:
+    """Of the kernel cells on an edge where some control leaves the grid and not every control does, those
+    where no control both keeps the state in the grid and keeps V from falling: the local LF Hamiltonian
+    ``hamiltonian`` (the certificate's, at ``edges["cells"]``) less what the control term loses when the
+    controls are restricted to those that stay in (``max b.u`` over the box against over the box and the
+    edges' half-spaces, ``b = g^T p_bar``) is below ``-tol``. The certificate does not fail on them (see
+    docs/algorithm.md "Grid edges"); it counts them."""
+    cells = edges["cells"]
+    if cells.size == 0 or edges["g"] is None:
+        return 0
+    g, ulo, uhi, a = edges["g"], edges["ulo"], edges["uhi"], edges["edges"]
+    nu, n = ulo.size, cells.size
+    check = edges["leaves"] & ~edges["forced"]
+    if nu == 0 or not check.any():
+        return 0
+    b = np.stack([sum(pbar[i] * g[i][j] for i in range(len(g))) for j in range(nu)], axis=1)  # (n, nu)
+    full = np.sum(np.maximum(b * ulo, b * uhi), axis=1)
+    count = np.zeros(n, dtype=np.int64)
+    for _, _, at, _, _, _, _ in a:
+        count[at] += 1
+    loss = np.zeros(n)
+    single = check & (count == 1)
+    for d, sign, at, coef, const, low, high in a:  # one half-space: the fractional knapsack, in closed form
+        rows = np.flatnonzero(single[at])
+        if rows.size == 0:
+            continue
+        c_idx = at[rows]
+        bb, aa, beta = b[c_idx], coef[rows], -const[rows]
+        u0 = np.where(bb > 0, uhi, np.where(bb < 0, ulo, np.where(aa > 0, ulo, uhi)))  # the box's best
+        other = np.where(u0 == uhi, ulo, uhi)
+        excess = np.einsum("ij,ij->i", aa, u0) - beta
+        red = aa * (u0 - other)  # how much moving u_j to its other bound lowers the outward speed
+        cost = bb * (u0 - other)  # and what it costs in b.u (>= 0)
+        ratio = np.where(red > 0, cost / np.where(red > 0, red, 1.0), np.inf)
+        order = np.argsort(ratio, axis=1)
+        rem = np.maximum(excess, 0.0)
+        lost = np.zeros(rows.size)
+        ar = np.arange(rows.size)
+        for k in range(nu):
+            j = order[:, k]
+            rj, cj = red[ar, j], cost[ar, j]
+            take = np.where(rj > 0, np.clip(rem / np.where(rj > 0, rj, 1.0), 0.0, 1.0), 0.0)
+            lost += take * cj
+            rem = rem - take * rj
+        loss[c_idx] = lost
+    corners = np.flatnonzero(check & (count > 1))
+    if corners.size and nu <= 4:  # a lower bound first: the best vertex (or centre) of the box that stays in
+        best = np.full(n, -np.inf)
+        for u in [0.5 * (ulo + uhi)] + [np.array(vtx) for vtx in itertools.product(*zip(ulo, uhi))]:
+            ok = np.ones(n, dtype=bool)
+            for d, sign, at, coef, const, low, high in a:
+                ok[at] &= coef @ u + const <= 0
+            best = np.where(ok, np.maximum(best, b @ u), best)
+        enough = np.asarray(hamiltonian)[corners] - (full[corners] - best[corners]) >= -tol
+        loss[corners[enough]] = full[corners[enough]] - best[corners[enough]]
+        corners = corners[~enough]
+    if corners.size:
+        from scipy.optimize import linprog
+
+        for c in corners:
+            rows_a, rows_b = [], []
+            for d, sign, at, coef, const, low, high in a:
+                i = np.searchsorted(at, c)
+                if i < at.size and at[i] == c:
+                    rows_a.append(coef[i])
+                    rows_b.append(-const[i])
+            res = linprog(-b[c], A_ub=np.array(rows_a), b_ub=np.array(rows_b), bounds=list(zip(ulo, uhi)),
+                          method="highs")
+            loss[c] = full[c] - (-res.fun) if res.status == 0 else np.inf
+    restricted = np.asarray(hamiltonian, dtype=np.float64) - loss
+    return int(np.count_nonzero(check & ~(restricted >= -tol)))
 
 
 def certifier_key(grid: Grid, dynamics: ControlAffineDynamics, scheme: str, boundary: str, dissipation: str) -> str:
@@ -416,7 +517,7 @@ class IncrementalCertifier:
         ham = self._ham[cells]
         self.cells, self.hamiltonians = cells, ham
         return _assemble(self.grid, v, flat, cells, ham, ev.radius, self.scheme, eps, tol, below, outside_cells,
-                         excluded, nonfinite_values, constraint, edge_exits(self.grid, self.dynamics, v))
+                         excluded, nonfinite_values, constraint, _edge_analysis(self.grid, self.dynamics, v), ev)
 
 
 #: the failure side is resolved at least this many cells of the boundary's slope deep, whatever the
@@ -506,9 +607,13 @@ def certificate_settings(meta: dict, scheme: str | None = None, eps: float | Non
     cert = meta.get("certificate") or {}
     settings = meta.get("settings") or {}
     scheme = scheme or meta.get("scheme") or "weno5"
-    eps = float(eps or cert.get("eps") or settings.get("eps") or 1.0)
-    below = float(below or cert.get("below") or max(float(settings.get("band_floor") or 0.0), eps))
-    tol = float(tol if tol is not None else cert.get("tol", settings.get("tol", 1e-3)))
+    try:
+        eps = float(eps or cert.get("eps") or settings.get("eps") or 1.0)
+        below = float(below or cert.get("below") or max(float(settings.get("band_floor") or 0.0), eps))
+        tol = float(tol if tol is not None else cert.get("tol", settings.get("tol", 1e-3)))
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"certificate settings: eps, below and tol must be numbers ({exc}; the file's meta "
+                         "'certificate'/'settings', or the option given)") from None
     # files written before the dissipation setting have settings without it: they were llf
     dissipation = resolve_dissipation(dissipation or settings.get("dissipation", "llf" if settings else "auto"),
                                       scheme)

@@ -191,6 +191,9 @@ class ControlAffineDynamics:
         (``hi - lo == axis_period``): a grid that wrapped a shorter range would join states that are not
         neighbours, and its Hamiltonians would describe another system."""
         names = list(self.axis_names) or [f"x{d}" for d in range(self.state_dim)]
+        if grid.ndim != self.state_dim:
+            raise ValueError(f"{label}: {grid.ndim} axes, system '{self.name}' has {self.state_dim} states "
+                             f"{names}")
         for d in range(self.state_dim):
             want = d in self.periodic_axes
             if bool(grid.periodic[d]) != want:

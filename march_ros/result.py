@@ -43,9 +43,12 @@ class Certificate:
     (:func:`march_ros.certificate.failure_side_depth`), no kernel cell lies in the failure set
     (``unsafe_kernel_cells``) and none on a non-periodic edge of the grid where every admissible
     control leaves the grid (``forced_exit_cells`` of the ``edge_kernel_cells`` on such edges;
-    ``edge_exit_cells`` of them can leave under some control or disturbance, where the filter keeps
-    the state in the grid: :func:`march_ros.certificate.edge_exits`), i.e. the zero superlevel set is
-    control invariant to the tolerance of the scheme; :meth:`reasons` says why not.
+    ``edge_exit_cells`` of them can leave under some control or disturbance:
+    :func:`march_ros.certificate.edge_exits`); :meth:`reasons` says why not. It does not fail on
+    ``edge_unverified_cells``: edge cells where no control both keeps the state in the grid and keeps
+    V from falling (local LF only; -1 = not computed). There the result rests on the values the scheme
+    continues past the edge, which the grid cannot check (:meth:`notes`; docs/algorithm.md "Grid
+    edges").
     """
 
     band_cells: int
@@ -68,10 +71,22 @@ class Certificate:
     edge_exit_cells: int = 0
     forced_exit_cells: int = 0
     forced_exit_edges: list = field(default_factory=list)
+    edge_unverified_cells: int = -1
 
     @property
     def passed(self) -> bool:
         return not self.reasons()
+
+    def notes(self) -> list[str]:
+        """What a passed certificate does not cover (empty when nothing)."""
+        if self.edge_unverified_cells > 0:
+            return [f"{self.edge_unverified_cells} kernel cells on the grid's edge hold only by a control that "
+                    f"can leave the grid: the result there rests on the values continued past the edge; widen "
+                    f"grid.lo/grid.hi where the kernel reaches it"]
+        if self.edge_unverified_cells < 0 and self.edge_exit_cells > 0:
+            return [f"{self.edge_exit_cells} kernel cells on the grid's edge can leave it under some control, "
+                    f"not checked against the values past the edge (dissipation other than llf)"]
+        return []
 
     def reasons(self) -> list[str]:
         """Why the grid is not certified (empty when it is)."""

@@ -254,9 +254,12 @@ def _spawn_grid_receiver():
     """Start the grid receiver child first, so its start-up overlaps this process' imports."""
     import subprocess
 
+    # its own session: a Ctrl-C to the terminal's process group reaches the filter, which closes the child's
+    # stdin; the child ends on that, never on the signal first (an exit before close() counts as a crash)
     return subprocess.Popen([sys.executable, "-m", "march_ros.nodes.grid_receiver",
                              f"cbf_filter_grid_rx_{os.getpid()}", "/"],
-                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, bufsize=1)
+                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, bufsize=1,
+                            start_new_session=True)
 
 
 class GridReceiver:
@@ -265,12 +268,16 @@ class GridReceiver:
     and hands each one over as files; a thread of this process reads them and calls
     ``callback(value_grid, None)``, or ``callback(None, error_text)`` for a broken message.
 
-    A child that exits while this object is open (killed, crashed) is reaped, logged with its exit
-    code and counted (``exits``, ``last_exit``); ``spawn`` (when given) starts a new one after
-    ``RESPAWN_DELAY`` seconds, which subscribes to the same topic again (the latched grid then
-    arrives anew). Until then ``down`` is true and the filter keeps its last grid."""
+    A child that exits while this object is open (killed, crashed) is reaped (killed first if it
+    closed its output but does not exit), logged with its exit code and counted (``exits``,
+    ``last_exit``); ``spawn`` (when given) starts a new one after ``RESPAWN_DELAY`` seconds, doubled
+    after each exit up to ``RESPAWN_DELAY_MAX`` (a grid that crashes every child is not retried
+    every second), which subscribes to the same topic again (the latched grid then arrives anew).
+    Until then ``down`` is true and the filter keeps its last grid. A child started while
+    :meth:`close` runs is stopped at once."""
 
     RESPAWN_DELAY = 1.0
+    RESPAWN_DELAY_MAX = 30.0
 
     def __init__(self, proc, logger, spawn=None):
         import threading
@@ -308,8 +315,9 @@ class GridReceiver:
                     cb(None, arg)
             try:  # end of its output: reap it (poll() right away can race its exit)
                 code = proc.wait(timeout=5)
-            except Exception:
-                code = proc.poll()
+            except Exception:  # output closed but still running: stop it, so that no second child runs beside it
+                proc.kill()
+                code = proc.wait()
             if self.closing:
                 return
             self.down = True
@@ -319,15 +327,16 @@ class GridReceiver:
                               "(the filter keeps its last grid)")
             if self.spawn is None:
                 return
-            time.sleep(self.RESPAWN_DELAY)
-            if self.closing:
-                return
-            try:
-                self.proc = self.spawn()
-            except Exception as exc:
-                self.logger.error(f"grid receiver: restart failed ({type(exc).__name__}: {exc}); no new grids")
-                return
-            self.down = False
+            time.sleep(min(self.RESPAWN_DELAY * 2 ** (self.exits - 1), self.RESPAWN_DELAY_MAX))
+            with self._lock:  # close() takes the lock too: a child started now is either closed there or here
+                if self.closing:
+                    return
+                try:
+                    self.proc = self.spawn()
+                except Exception as exc:
+                    self.logger.error(f"grid receiver: restart failed ({type(exc).__name__}: {exc}); no new grids")
+                    return
+                self.down = False
             self.logger.warning(f"grid receiver restarted (restart {self.exits})")
             if self.topic is not None:
                 self._send(f"SUB {self.topic}")
@@ -338,7 +347,10 @@ class GridReceiver:
                 self.proc.stdin.write(line + "\n")
                 self.proc.stdin.flush()
             except (BrokenPipeError, OSError, ValueError):
-                self.logger.error("grid receiver is not running: no new grids are received")
+                if self.down and self.spawn is not None:  # the restarted child subscribes to self.topic itself
+                    self.logger.warning("grid receiver is restarting: it subscribes when it is up")
+                else:
+                    self.logger.error("grid receiver is not running: no new grids are received")
 
     def subscribe(self, topic, callback):
         self.callback = callback
@@ -351,12 +363,14 @@ class GridReceiver:
         self._send("UNSUB")
 
     def close(self):
-        self.closing = True
+        with self._lock:
+            self.closing = True
+            proc = self.proc
         try:
-            self.proc.stdin.close()
-            self.proc.wait(timeout=5)
+            proc.stdin.close()
+            proc.wait(timeout=5)
         except Exception:
-            self.proc.kill()
+            proc.kill()
 
 
 class FilterNode(LifecycleNode):

@@ -61,7 +61,7 @@ class SolverSettings:
         band_below: depth of the band on the failure side, ``-band_below < V``;
             None (default) is Algorithm 1 as written, ``|V| < eps``: how far outside
             the zero level values keep being resolved (cells that fall below stay
-            frozen). Each run deepens it to at least the stencil radius times the
+            frozen). Each run deepens it to at least max(stencil radius, 3) times the
             boundary's slope (:func:`march_ros.certificate.failure_side_depth`): a
             shallower floor flattens the boundary and lets leaks pass unseen.
             ``"auto"``: that depth alone, from the initial values, deepened as the

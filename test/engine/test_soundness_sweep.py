@@ -106,7 +106,7 @@ def test_march_is_sound_for_other_settings(case, settings):
 #: still ends certified with 2 cells beyond the exact kernel (1,187 kernel cells against global's 1,085
 #: at the same floor). The shallow side flattens the boundary, and the absolute ``tol`` then absorbs
 #: Hamiltonians that are small only because the gradient is (docs/numerics.md, "Leak tolerance")
-_OPEN = pytest.mark.xfail(strict=True, reason="first order, shallow failure side: absolute tol vs a flat boundary")
+_OPEN = pytest.mark.xfail(strict=True, raises=AssertionError, reason="first order, shallow failure side: absolute tol vs a flat boundary")
 
 
 @pytest.mark.parametrize("case, settings", [

@@ -198,6 +198,18 @@ def _assemble(grid: Grid, v, flat, cells, ham, radius: int, scheme, eps, tol, be
                        forced_exit_edges=[list(e) for e in edges["detail"]], edge_unverified_cells=unverified)
 
 
+def _corner_rows(edges: list, c: int) -> tuple[np.ndarray, np.ndarray]:
+    """The half-spaces ``A u <= b`` that keep edge cell ``c`` (a position in the edge cells) from leaving
+    through each edge it lies on (``edges``: :func:`_edge_analysis`'s per-edge tuples)."""
+    rows_a, rows_b = [], []
+    for _d, _sign, at, coef, const, _low, _high in edges:
+        i = np.searchsorted(at, c)
+        if i < at.size and at[i] == c:
+            rows_a.append(coef[i])
+            rows_b.append(-const[i])
+    return np.array(rows_a), np.array(rows_b)
+
+
 def _edge_analysis(grid: Grid, dynamics: ControlAffineDynamics, values: np.ndarray) -> dict:
     """The kernel cells (``V >= 0``) on a non-periodic edge of the grid, and whether the system can stay
     in the grid there. The certificate's Hamiltonians read ghost values past an edge (the ``boundary``
@@ -288,13 +300,8 @@ def _edge_analysis(grid: Grid, dynamics: ControlAffineDynamics, values: np.ndarr
         from scipy.optimize import linprog
 
         for c in corners:
-            rows_a, rows_b = [], []
-            for d, sign, at, coef, const, low, high in a:
-                i = np.searchsorted(at, c)
-                if i < at.size and at[i] == c:
-                    rows_a.append(coef[i])
-                    rows_b.append(-const[i])
-            res = linprog(np.zeros(nu), A_ub=np.array(rows_a), b_ub=np.array(rows_b),
+            rows_a, rows_b = _corner_rows(a, c)
+            res = linprog(np.zeros(nu), A_ub=rows_a, b_ub=rows_b,
                           bounds=list(zip(ulo, uhi)), method="highs")
             if res.status != 0:  # infeasible (2), or undecided: counted as forced out
                 forced[c] = True
@@ -382,13 +389,8 @@ def edge_unverified(edges: dict, hamiltonian: np.ndarray, pbar: np.ndarray, tol:
         from scipy.optimize import linprog
 
         for c in corners:
-            rows_a, rows_b = [], []
-            for d, sign, at, coef, const, low, high in a:
-                i = np.searchsorted(at, c)
-                if i < at.size and at[i] == c:
-                    rows_a.append(coef[i])
-                    rows_b.append(-const[i])
-            res = linprog(-b[c], A_ub=np.array(rows_a), b_ub=np.array(rows_b), bounds=list(zip(ulo, uhi)),
+            rows_a, rows_b = _corner_rows(a, c)
+            res = linprog(-b[c], A_ub=rows_a, b_ub=rows_b, bounds=list(zip(ulo, uhi)),
                           method="highs")
             loss[c] = full[c] - (-res.fun) if res.status == 0 else np.inf
     restricted = np.asarray(hamiltonian, dtype=np.float64) - loss

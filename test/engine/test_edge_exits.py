@@ -226,3 +226,15 @@ def test_edge_cells_held_only_by_a_control_that_leaves_are_counted_and_noted():
 def test_a_kernel_held_only_by_leaving_the_grid_is_not_certified():
     _, _, _, c = _slide()
     assert not c.passed
+
+
+def test_the_receivers_verdict_carries_the_notes():
+    """The filter's grid receiver hands the certificate's notes over with its verdict (the filter logs
+    them as warnings when it accepts the grid)."""
+    from march_ros.nodes.grid_receiver import recertify
+
+    p = RefineProblem.from_file("config/quadcopter.yaml").with_overrides(grid_shape=[11, 9, 15, 9])
+    r = p.solve()
+    verdict = recertify(p.value_grid(r))
+    assert verdict["passed"] == r.certificate.passed
+    assert verdict["notes"] == r.certificate.notes() and verdict["notes"]  # 16 such cells on this coarse grid

@@ -198,6 +198,25 @@ def _assemble(grid: Grid, v, flat, cells, ham, radius: int, scheme, eps, tol, be
                        forced_exit_edges=[list(e) for e in edges["detail"]], edge_unverified_cells=unverified)
 
 
+def _box_points(ulo: np.ndarray, uhi: np.ndarray) -> list[np.ndarray]:
+    """Candidate controls of the box: its centre and, with at most 4 controls, its vertices."""
+    points = [0.5 * (ulo + uhi)]
+    if ulo.size <= 4:
+        points += [np.array(vtx) for vtx in itertools.product(*zip(ulo, uhi))]
+    return points
+
+
+def _stays_in(edges: list, n: int, u: np.ndarray) -> np.ndarray:
+    """Of the ``n`` edge cells, those where control ``u`` (one for all, or one row per cell) keeps every
+    outward speed of every edge they lie on at or below 0 (``edges``: :func:`_edge_analysis`'s per-edge
+    tuples)."""
+    ok = np.ones(n, dtype=bool)
+    for _d, _sign, at, coef, const, _low, _high in edges:
+        speed = coef @ u if u.ndim == 1 else np.einsum("ij,ij->i", coef, u[at])
+        ok[at] &= speed + const <= 0
+    return ok
+
+
 def _corner_rows(edges: list, c: int) -> tuple[np.ndarray, np.ndarray]:
     """The half-spaces ``A u <= b`` that keep edge cell ``c`` (a position in the edge cells) from leaving
     through each edge it lies on (``edges``: :func:`_edge_analysis`'s per-edge tuples)."""
@@ -219,10 +238,12 @@ def _edge_analysis(grid: Grid, dynamics: ControlAffineDynamics, values: np.ndarr
     ``s (f_d + g_d u + k_d w)``; the worst disturbance ``w`` pushes it out. A cell is **forced out**
     when no control of the box keeps every outward speed ``<= 0``: on one edge
     ``s f_d + min_u s g_d u + max_w s k_d w > 0``; at a corner (several edges) the same as a linear
-    feasibility problem (``scipy.optimize.linprog``). Returns ``(edge kernel cells, of them where some
-    control or disturbance leaves the grid, of them forced out, [(axis name, "lo"/"hi", cells that
-    edge alone forces out) for each edge with any, then ("corners", "", cells only their edges together
-    force out)])``."""
+    feasibility problem (a witness control first, then ``scipy.optimize.linprog``). Returns a dict:
+    ``n`` edge kernel cells, their sorted flat ``cells``, ``count`` (edges each lies on), ``edges`` (per
+    edge: axis, sign, positions in ``cells``, coefficients of u, constant, least and largest outward
+    speed), the masks ``forced`` and ``leaves`` (some control or disturbance leaves; forced cells
+    included), ``detail`` (as :func:`edge_exits` gives it), and ``g``, ``ulo``, ``uhi`` at the cells
+    (None when there is none)."""
     v = np.asarray(values, dtype=np.float64).reshape(grid.shape)
     on = []  # per non-periodic edge: (axis, sign, sorted flat cells of the kernel on it); only edge slices are read
     for d in range(grid.ndim):
@@ -235,7 +256,8 @@ def _edge_analysis(grid: Grid, dynamics: ControlAffineDynamics, values: np.ndarr
                 idx.insert(d, np.full(idx[0].size, index, dtype=np.int64))
                 on.append((d, sign, np.ravel_multi_index(idx, grid.shape)))
     if not on:
-        return {"n": 0, "cells": np.zeros(0, dtype=np.int64), "edges": [], "forced": np.zeros(0, dtype=bool),
+        return {"n": 0, "cells": np.zeros(0, dtype=np.int64), "count": np.zeros(0, dtype=np.int64), "edges": [],
+                "forced": np.zeros(0, dtype=bool),
                 "leaves": np.zeros(0, dtype=bool), "detail": [], "g": None, "ulo": None, "uhi": None}
     cells = np.unique(np.concatenate([c for _, _, c in on]))
     n = cells.size
@@ -269,32 +291,20 @@ def _edge_analysis(grid: Grid, dynamics: ControlAffineDynamics, values: np.ndarr
     leaves = np.zeros(n, dtype=bool)
     for d, sign, at, coef, const, low, high in a:
         forced[at] |= ~(low <= 0)  # one edge alone already forces the state out (NaN counts as out)
+        forced[at] |= ~(np.all(np.isfinite(coef), axis=1) & np.isfinite(const))  # non-finite dynamics: out
         leaves[at] |= ~(high <= 0)
-    for d, sign, at, coef, const, low, high in a:  # non-finite dynamics: counted as out
-        forced[at] |= ~(np.all(np.isfinite(coef), axis=1) & np.isfinite(const))
     corners = np.flatnonzero((count > 1) & ~forced) if nu else np.zeros(0, dtype=np.int64)  # no control: one
     # edge at a time decides (the constants alone)
     if corners.size:
         # a witness first: a control of the box (its vertices, its centre, each edge's own inward-most control)
         # that keeps the state in through every edge of the corner; linprog decides the rest
-        cand = [0.5 * (ulo + uhi)]
-        if nu <= 4:
-            cand += [np.array(vtx) for vtx in itertools.product(*zip(ulo, uhi))]
         witness = np.zeros(n, dtype=bool)
-        for u in cand:
-            ok = np.ones(n, dtype=bool)
-            for d, sign, at, coef, const, low, high in a:
-                ok[at] &= coef @ u + const <= 0
-            witness |= ok
+        for u in _box_points(ulo, uhi):
+            witness |= _stays_in(a, n, u)
         for d, sign, at, coef, const, low, high in a:  # each edge's minimiser, checked on every edge of the cell
-            u_e = np.where(coef > 0, ulo, uhi)  # (n_e, nu): the control that pushes least outward through e
-            ok = np.ones(at.size, dtype=bool)
-            for d2, sign2, at2, coef2, const2, low2, high2 in a:
-                pos = np.searchsorted(at2, at)
-                on2 = (pos < at2.size) & (at2[np.minimum(pos, at2.size - 1)] == at)
-                out = np.einsum("ij,ij->i", coef2[np.minimum(pos, at2.size - 1)], u_e) + const2[np.minimum(pos, at2.size - 1)]
-                ok &= ~on2 | (out <= 0)
-            witness[at[ok]] = True
+            u_e = np.zeros((n, nu))
+            u_e[at] = np.where(coef > 0, ulo, uhi)  # the control that pushes least outward through this edge
+            witness[at[_stays_in(a, n, u_e)[at]]] = True
         corners = corners[~witness[corners]]
     if corners.size and nu:
         from scipy.optimize import linprog
@@ -315,7 +325,8 @@ def _edge_analysis(grid: Grid, dynamics: ControlAffineDynamics, values: np.ndarr
             detail.append((str(names[d]), "lo" if sign < 0 else "hi", int(np.count_nonzero(out))))
     if np.any(forced & ~alone):
         detail.append(("corners", "", int(np.count_nonzero(forced & ~alone))))
-    return {"n": int(n), "cells": cells, "edges": a, "forced": forced, "leaves": leaves | forced, "detail": detail,
+    return {"n": int(n), "cells": cells, "count": count, "edges": a, "forced": forced, "leaves": leaves | forced,
+            "detail": detail,
             "g": g, "ulo": ulo, "uhi": uhi}
 
 
@@ -346,9 +357,7 @@ def edge_unverified(edges: dict, hamiltonian: np.ndarray, pbar: np.ndarray, tol:
         return 0
     b = np.stack([sum(pbar[i] * g[i][j] for i in range(len(g))) for j in range(nu)], axis=1)  # (n, nu)
     full = np.sum(np.maximum(b * ulo, b * uhi), axis=1)
-    count = np.zeros(n, dtype=np.int64)
-    for _, _, at, _, _, _, _ in a:
-        count[at] += 1
+    count = edges["count"]
     loss = np.zeros(n)
     single = check & (count == 1)
     for d, sign, at, coef, const, low, high in a:  # one half-space: the fractional knapsack, in closed form
@@ -375,13 +384,10 @@ def edge_unverified(edges: dict, hamiltonian: np.ndarray, pbar: np.ndarray, tol:
             rem = rem - take * rj
         loss[c_idx] = lost
     corners = np.flatnonzero(check & (count > 1))
-    if corners.size and nu <= 4:  # a lower bound first: the best vertex (or centre) of the box that stays in
+    if corners.size:  # a lower bound first: the best vertex (or centre) of the box that stays in
         best = np.full(n, -np.inf)
-        for u in [0.5 * (ulo + uhi)] + [np.array(vtx) for vtx in itertools.product(*zip(ulo, uhi))]:
-            ok = np.ones(n, dtype=bool)
-            for d, sign, at, coef, const, low, high in a:
-                ok[at] &= coef @ u + const <= 0
-            best = np.where(ok, np.maximum(best, b @ u), best)
+        for u in _box_points(ulo, uhi):
+            best = np.where(_stays_in(a, n, u), np.maximum(best, b @ u), best)
         enough = np.asarray(hamiltonian)[corners] - (full[corners] - best[corners]) >= -tol
         loss[corners[enough]] = full[corners[enough]] - best[corners[enough]]
         corners = corners[~enough]

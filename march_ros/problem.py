@@ -513,13 +513,11 @@ class RefineProblem:
         ``failure_margin``, ``boxes`` and ``obstacles``, joined (min) with the system's when it has one
         (``march verify``, which knows the system and the recorded obstacles only, then agrees); else the
         system's (None if it has none)."""
-        system = None
-        if getattr(self.dynamics, "failure_margin", None) is not None:
-            system = self._failure_margin(self.grid.mesh(), "the constraint check")
-        if self.nominal["type"] in ("failure_margin", "boxes", "obstacles"):
-            own = self.initial_values()
-            return own if system is None or self.nominal["type"] == "failure_margin" else np.minimum(own, system)
-        return system
+        own = self.initial_values() if self.nominal["type"] in ("failure_margin", "boxes", "obstacles") else None
+        if self.nominal["type"] == "failure_margin" or getattr(self.dynamics, "failure_margin", None) is None:
+            return own  # the system's margin already (or none to join)
+        system = self._failure_margin(self.grid.mesh(), "the constraint check")
+        return system if own is None else np.minimum(own, system)
 
     def value_grid(self, result: RefineResult) -> ValueGrid:
         """Package a result with this problem's hash for saving / publishing (with the obstacles of an

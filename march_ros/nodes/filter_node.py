@@ -273,8 +273,8 @@ class GridReceiver:
     ``last_exit``); ``spawn`` (when given) starts a new one after ``RESPAWN_DELAY`` seconds, doubled
     after each exit up to ``RESPAWN_DELAY_MAX`` (a grid that crashes every child is not retried
     every second), which subscribes to the same topic again (the latched grid then arrives anew).
-    Until then ``down`` is true and the filter keeps its last grid. A child started while
-    :meth:`close` runs is stopped at once."""
+    Until then ``down`` is true and the filter keeps its last grid. No child is started once
+    :meth:`close` has begun (both take the lock)."""
 
     RESPAWN_DELAY = 1.0
     RESPAWN_DELAY_MAX = 30.0

@@ -167,15 +167,14 @@ def _assemble(grid: Grid, v, flat, cells, ham, radius: int, scheme, eps, tol, be
     :class:`IncrementalCertifier`, so both count alike)."""
     unverified = -1  # not computed: the restricted control term is that of the local LF Hamiltonian only
     edge_cells = edges["cells"]
-    if edge_cells.size == 0:
+    if edge_cells.size == 0 or not np.any(edges["leaves"] & ~edges["forced"]):
         unverified = 0
-    elif ev.dissipation == "llf" and ev.backend == "numba":
-        from .fused_derivatives import fused_derivatives
-
+    elif ev.dissipation == "llf":
         at = np.searchsorted(cells, edge_cells)  # kernel cells lie in the region
         if np.all(at < cells.size) and np.array_equal(cells[np.minimum(at, cells.size - 1)], edge_cells):
-            pm, pp = fused_derivatives(flat, edge_cells, grid, ev.scheme.name, ev.radius, ev.boundary)
-            unverified = edge_unverified(edges, ham[at], 0.5 * (pm + pp), tol)
+            pm, pp = ev.derivatives(flat, edge_cells)
+            pbar = 0.5 * (np.asarray(pm) + np.asarray(pp))
+            unverified = edge_unverified(edges, ham[at], pbar, tol)
     needed = failure_side_depth(grid, np.where(np.isfinite(v), v, 0.0), radius)
     unsafe = 0
     if constraint is not None:
@@ -340,32 +339,40 @@ def edge_exits(grid: Grid, dynamics: ControlAffineDynamics, values: np.ndarray) 
     return e["n"], int(np.count_nonzero(e["leaves"])), int(np.count_nonzero(e["forced"])), e["detail"]
 
 
-def edge_unverified(edges: dict, hamiltonian: np.ndarray, pbar: np.ndarray, tol: float) -> int:
-    """Of the kernel cells on an edge where some control leaves the grid and not every control does, those
-    where no control both keeps the state in the grid and keeps V from falling: the local LF Hamiltonian
-    ``hamiltonian`` (the certificate's, at ``edges["cells"]``) less what the control term loses when the
-    controls are restricted to those that stay in (``max b.u`` over the box against over the box and the
-    edges' half-spaces, ``b = g^T p_bar``) is below ``-tol``. The certificate does not fail on them (see
-    docs/algorithm.md "Grid edges"); it counts them."""
-    cells = edges["cells"]
-    if cells.size == 0 or edges["g"] is None:
-        return 0
-    g, ulo, uhi, a = edges["g"], edges["ulo"], edges["uhi"], edges["edges"]
-    nu, n = ulo.size, cells.size
-    check = edges["leaves"] & ~edges["forced"]
-    if nu == 0 or not check.any():
-        return 0
-    b = np.stack([sum(pbar[i] * g[i][j] for i in range(len(g))) for j in range(nu)], axis=1)  # (n, nu)
+def restricted_control_loss(edges: dict, rows: np.ndarray, b: np.ndarray, exact: bool = True,
+                            hamiltonian: np.ndarray | None = None, tol: float = 0.0) -> np.ndarray:
+    """What the control term ``max b.u`` over the control box loses when the controls are restricted to
+    those that keep the state in the grid through every edge the cell lies on, at the edge cells of
+    ``edges`` (:func:`_edge_analysis`) at sorted positions ``rows``; ``b = g^T p_bar`` is ``(len(rows), nu)``.
+    Returns ``(len(rows),)``: ``inf`` where no control stays in (forced out). On one edge the restricted
+    maximum is a fractional knapsack over the controls, in closed form. At a corner the best candidate of
+    the box that stays in (:func:`_box_points`) bounds it from below; with ``exact`` the corners where that
+    bound leaves ``hamiltonian - loss`` (at ``rows``) below ``-tol`` are solved as a linear programme
+    (``scipy.optimize.linprog``). Without ``exact`` a corner that no candidate decides counts as forced out
+    (a loss at least the true one: the march's rule, see :class:`march_ros.grid_edges.GridEdgeConstraint`)."""
+    rows = np.asarray(rows, dtype=np.int64)
+    m = rows.size
+    loss = np.zeros(m)
+    if m == 0 or edges["g"] is None:
+        return loss
+    ulo, uhi, a = edges["ulo"], edges["uhi"], edges["edges"]
+    nu, n = ulo.size, edges["n"]
+    if nu == 0:
+        return loss
+    loss[edges["forced"][rows]] = np.inf
     full = np.sum(np.maximum(b * ulo, b * uhi), axis=1)
-    count = edges["count"]
-    loss = np.zeros(n)
-    single = check & (count == 1)
+    count = edges["count"][rows]
+    where = np.full(n, -1, dtype=np.int64)  # position in rows of each edge cell (-1: not asked)
+    where[rows] = np.arange(m)
+    single = (count == 1) & ~edges["forced"][rows]
     for d, sign, at, coef, const, low, high in a:  # one half-space: the fractional knapsack, in closed form
-        rows = np.flatnonzero(single[at])
-        if rows.size == 0:
+        j = where[at]
+        keep = np.flatnonzero(j >= 0)
+        keep = keep[single[j[keep]]]
+        if keep.size == 0:
             continue
-        c_idx = at[rows]
-        bb, aa, beta = b[c_idx], coef[rows], -const[rows]
+        r = j[keep]
+        bb, aa, beta = b[r], coef[keep], -const[keep]
         u0 = np.where(bb > 0, uhi, np.where(bb < 0, ulo, np.where(aa > 0, ulo, uhi)))  # the box's best
         other = np.where(u0 == uhi, ulo, uhi)
         excess = np.einsum("ij,ij->i", aa, u0) - beta
@@ -374,33 +381,64 @@ def edge_unverified(edges: dict, hamiltonian: np.ndarray, pbar: np.ndarray, tol:
         ratio = np.where(red > 0, cost / np.where(red > 0, red, 1.0), np.inf)
         order = np.argsort(ratio, axis=1)
         rem = np.maximum(excess, 0.0)
-        lost = np.zeros(rows.size)
-        ar = np.arange(rows.size)
+        lost = np.zeros(r.size)
+        ar = np.arange(r.size)
         for k in range(nu):
-            j = order[:, k]
-            rj, cj = red[ar, j], cost[ar, j]
+            jj = order[:, k]
+            rj, cj = red[ar, jj], cost[ar, jj]
             take = np.where(rj > 0, np.clip(rem / np.where(rj > 0, rj, 1.0), 0.0, 1.0), 0.0)
             lost += take * cj
             rem = rem - take * rj
-        loss[c_idx] = lost
-    corners = np.flatnonzero(check & (count > 1))
-    if corners.size:  # a lower bound first: the best vertex (or centre) of the box that stays in
-        best = np.full(n, -np.inf)
-        for u in _box_points(ulo, uhi):
-            best = np.where(_stays_in(a, n, u), np.maximum(best, b @ u), best)
-        enough = np.asarray(hamiltonian)[corners] - (full[corners] - best[corners]) >= -tol
-        loss[corners[enough]] = full[corners[enough]] - best[corners[enough]]
-        corners = corners[~enough]
-    if corners.size:
+        loss[r] = lost
+    corners = np.flatnonzero((count > 1) & ~edges["forced"][rows])
+    if corners.size == 0:
+        return loss
+    best = np.full(corners.size, -np.inf)  # a lower bound first: the best candidate of the box that stays in
+    sub = []  # per edge: the positions in rows of its cells that were asked for, and their half-spaces
+    for _d, _sign, at, coef, const, _low, _high in a:
+        j = where[at]
+        keep = np.flatnonzero(j >= 0)
+        sub.append((j[keep], coef[keep], const[keep]))
+    for u in _box_points(ulo, uhi):
+        ok = np.ones(m, dtype=bool)
+        for j, coef, const in sub:
+            ok[j] &= coef @ u + const <= 0
+        best = np.where(ok[corners], np.maximum(best, b[corners] @ u), best)
+    bound = full[corners] - best
+    if not exact:
+        loss[corners] = bound  # inf where no candidate stays in
+        return loss
+    ham = np.asarray(hamiltonian, dtype=np.float64)[corners] if hamiltonian is not None else np.full(corners.size,
+                                                                                                   -np.inf)
+    enough = ham - bound >= -tol
+    loss[corners[enough]] = bound[enough]
+    todo = corners[~enough]
+    if todo.size:
         from scipy.optimize import linprog
 
-        for c in corners:
-            rows_a, rows_b = _corner_rows(a, c)
-            res = linprog(-b[c], A_ub=rows_a, b_ub=rows_b, bounds=list(zip(ulo, uhi)),
-                          method="highs")
-            loss[c] = full[c] - (-res.fun) if res.status == 0 else np.inf
-    restricted = np.asarray(hamiltonian, dtype=np.float64) - loss
-    return int(np.count_nonzero(check & ~(restricted >= -tol)))
+        for t in todo:
+            rows_a, rows_b = _corner_rows(a, int(rows[t]))
+            res = linprog(-b[t], A_ub=rows_a, b_ub=rows_b, bounds=list(zip(ulo, uhi)), method="highs")
+            loss[t] = full[t] - (-res.fun) if res.status == 0 else np.inf
+    return loss
+
+
+def edge_unverified(edges: dict, hamiltonian: np.ndarray, pbar: np.ndarray, tol: float) -> int:
+    """Of the kernel cells on an edge, those where no control both keeps the state in the grid and keeps V
+    from falling: the local LF Hamiltonian ``hamiltonian`` (the certificate's, at ``edges["cells"]``) less
+    :func:`restricted_control_loss` (``b = g^T p_bar``) is below ``-tol``, or no control stays in. Each
+    fails the certificate (docs/algorithm.md "Grid edges")."""
+    cells = edges["cells"]
+    if cells.size == 0 or edges["g"] is None:
+        return 0
+    g, nu = edges["g"], edges["ulo"].size
+    rows = np.flatnonzero(edges["leaves"] & ~edges["forced"])
+    if nu == 0 or rows.size == 0:
+        return 0
+    b = np.stack([sum(pbar[i][rows] * g[i][j][rows] for i in range(len(g))) for j in range(nu)], axis=1)
+    ham = np.asarray(hamiltonian, dtype=np.float64)[rows]
+    restricted = ham - restricted_control_loss(edges, rows, b, True, ham, tol)
+    return int(np.count_nonzero(~(restricted >= -tol)))
 
 
 def certifier_key(grid: Grid, dynamics: ControlAffineDynamics, scheme: str, boundary: str, dissipation: str) -> str:

@@ -188,8 +188,7 @@ def cmd_refine(args) -> int:
               f"{result.wall_time:.2f} s; kernel {result.kernel_cells} cells; certificate: "
               f"{c.leaky_cells} leaky of {c.band_cells} cells checked ({c.leaky_in_band} in the band, "
               f"{c.leaky_above_band} above it)" + (f"; wrote {args.out}" if written else "")
-              + ("" if c.passed else "; NOT CERTIFIED: " + "; ".join(c.reasons()))
-              + "".join(f"\n  note: {n}" for n in c.notes()))
+              + ("" if c.passed else "; NOT CERTIFIED: " + "; ".join(c.reasons())))
     if args.out and not written:
         print(f"march refine: not certified, {args.out} not written (--keep-uncertified writes it, flagged "
               "certified: false)", file=sys.stderr)
@@ -242,16 +241,14 @@ def cmd_verify(args) -> int:
            "dissipation": dissipation, "eps": eps, "below": below, "depth_needed": c.depth_needed,
            "outside_cells": outside, "tol": tol, "passed": c.passed, "reasons": c.reasons(),
            "edge_kernel_cells": c.edge_kernel_cells, "edge_exit_cells": c.edge_exit_cells,
-           "forced_exit_cells": c.forced_exit_cells, "edge_unverified_cells": c.edge_unverified_cells,
-           "notes": c.notes()}
+           "forced_exit_cells": c.forced_exit_cells, "edge_unverified_cells": c.edge_unverified_cells}
     region = (f"V >= 0 and -{below:g} < V < 0" + (f" within {outside} cells of the kernel" if outside is not None
                                                    else ""))
     print(json.dumps(out) if args.json else
           f"{args.file}: {'CERTIFIED' if c.passed else 'NOT CERTIFIED'}: {c.leaky_cells} leaky of {c.band_cells} "
           f"cells checked ({c.leaky_in_band} with V < {eps:g}, {c.leaky_above_band} above; {region}; scheme "
           f"{scheme}, {dissipation}, tol {tol}); kernel {vg.kernel_cells} cells"
-          + ("" if c.passed else "\n  why: " + "; ".join(c.reasons()))
-          + "".join(f"\n  note: {n}" for n in c.notes()))
+          + ("" if c.passed else "\n  why: " + "; ".join(c.reasons())))
     return 0 if c.passed else 3
 
 

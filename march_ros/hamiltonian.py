@@ -279,6 +279,9 @@ class HamiltonianEvaluator:
         #: ``precision: float32``), and with the table (its LF rates, at most 4 axes) the Hamiltonian too;
         #: the CFL rates stay float64
         self.single = False
+        #: the state constraint of the grid's edges (:class:`~march_ros.grid_edges.GridEdgeConstraint`), applied
+        #: to every evaluation when set (the solvers set it; the certificate's evaluators do not)
+        self.edge_constraint = None
 
     def release_float32(self) -> None:
         """Drop the float32 copy of the dynamics table, if one was made (``single``)."""
@@ -439,12 +442,14 @@ class HamiltonianEvaluator:
         chunk = (COMPILED_CHUNK_THREADED if threaded else COMPILED_CHUNK) if compiled else CHUNK
         if cells.size <= chunk or (self.backend == "numba" and not compiled and self.table is not None):
             # the compiled path with the table makes no per-cell temporaries: one call, no copies
-            h, r = self._evaluate_chunk(values, cells, threaded)
-            return Evaluation(h, r)
-        ham = np.empty(cells.size)
-        rate = np.empty(cells.size)
-        for s in range(0, cells.size, chunk):
-            ham[s:s + chunk], rate[s:s + chunk] = self._evaluate_chunk(values, cells[s:s + chunk], threaded)
+            ham, rate = self._evaluate_chunk(values, cells, threaded)
+        else:
+            ham = np.empty(cells.size)
+            rate = np.empty(cells.size)
+            for s in range(0, cells.size, chunk):
+                ham[s:s + chunk], rate[s:s + chunk] = self._evaluate_chunk(values, cells[s:s + chunk], threaded)
+        if self.edge_constraint is not None:
+            self.edge_constraint.apply(values, cells, ham, rate)
         return Evaluation(ham, rate)
 
     def neighbours(self, cells: np.ndarray, mark: np.ndarray | None = None) -> np.ndarray:

@@ -449,6 +449,8 @@ class RefineProblem:
             settings.pop("value_cap", None)
         if settings.get("precision") == "float64":  # nor do those of problems in float64 (the default)
             settings.pop("precision", None)
+        if settings.get("grid_edges") == "stay_in":  # nor with the default edge rule
+            settings.pop("grid_edges", None)
         desc = {"system": system_spec(self.dynamics), "params": self.dynamics.params, "grid": self.grid.to_dict(),
                 "nominal": nominal, "solver": self.solver_name, "settings": settings,
                 "certificate": [self.certificate_eps, self.certificate_below, self.certificate_tol]}

@@ -44,11 +44,11 @@ class Certificate:
     (``unsafe_kernel_cells``) and none on a non-periodic edge of the grid where every admissible
     control leaves the grid (``forced_exit_cells`` of the ``edge_kernel_cells`` on such edges;
     ``edge_exit_cells`` of them can leave under some control or disturbance:
-    :func:`march_ros.certificate.edge_exits`); :meth:`reasons` says why not. It does not fail on
-    ``edge_unverified_cells``: edge cells where no control both keeps the state in the grid and keeps
-    V from falling (local LF only; -1 = not computed). There the result rests on the values the scheme
-    continues past the edge, which the grid cannot check (:meth:`notes`; docs/algorithm.md "Grid
-    edges").
+    :func:`march_ros.certificate.edge_exits`), nor one where no control both keeps the state in the grid
+    and keeps V from falling (``edge_unverified_cells``, for the local LF Hamiltonian; -1 = not decided,
+    which fails too when some kernel cell on an edge can leave the grid): past an edge the result would rest
+    on the values the scheme continues there, which the grid cannot check (docs/algorithm.md "Grid
+    edges"); :meth:`reasons` says why not.
     """
 
     band_cells: int
@@ -77,17 +77,6 @@ class Certificate:
     def passed(self) -> bool:
         return not self.reasons()
 
-    def notes(self) -> list[str]:
-        """What a passed certificate does not cover (empty when nothing)."""
-        if self.edge_unverified_cells > 0:
-            return [f"{self.edge_unverified_cells} kernel cells on the grid's edge hold only by a control that "
-                    f"can leave the grid: the result there rests on the values continued past the edge; widen "
-                    f"grid.lo/grid.hi where the kernel reaches it"]
-        if self.edge_unverified_cells < 0 and self.edge_exit_cells > 0:
-            return [f"{self.edge_exit_cells} kernel cells on the grid's edge can leave it under some control, "
-                    f"not checked against the values past the edge (dissipation other than llf)"]
-        return []
-
     def reasons(self) -> list[str]:
         """Why the grid is not certified (empty when it is)."""
         out = []
@@ -105,6 +94,16 @@ class Certificate:
             out.append(f"{self.forced_exit_cells} kernel cells lie on the grid's edge where every admissible control "
                        f"leaves the grid ({where}): the grid cannot show that they stay safe; widen grid.lo/grid.hi "
                        f"along {axes} so that the kernel does not reach that edge")
+        if self.edge_unverified_cells > 0:
+            out.append(f"{self.edge_unverified_cells} kernel cells on the grid's edge hold only by a control that "
+                       f"leaves the grid: no control both keeps the state in the grid and keeps V from falling; "
+                       f"refine with this release's solvers (they keep the state in the grid at its edges) or "
+                       f"widen grid.lo/grid.hi where the kernel reaches the edge")
+        if self.edge_unverified_cells < 0 and self.edge_exit_cells > self.forced_exit_cells:
+            out.append(f"{self.edge_exit_cells - self.forced_exit_cells} kernel cells on the grid's edge can leave "
+                       f"it, and whether a control that stays in keeps V from falling is decided for dissipation "
+                       f"llf only: set solver.dissipation: llf, or widen grid.lo/grid.hi so that the kernel does "
+                       f"not reach the edge")
         if self.nonfinite_cells:
             out.append(f"{self.nonfinite_cells} NaN/Inf values or Hamiltonians")
         if self.below < self.depth_needed * (1 - 1e-9):

@@ -594,8 +594,6 @@ class FilterNode(LifecycleNode):
             summary += (f" (certificate recomputed: {verdict['evaluated']} of {verdict.get('checked_cells')} "
                         "cells evaluated, the rest unchanged since the last grid certified)")
         self.get_logger().info(f"accepted ValueGrid: {summary}")
-        for note in (verdict.get("notes") or []) if isinstance(verdict, dict) else []:
-            self.get_logger().warning(f"accepted ValueGrid: {note}")
 
     def _on_state(self, msg):
         self._take_state(list(msg.x), msg.header.stamp)

@@ -52,7 +52,7 @@ def write_handover(vg, base: str) -> str:
 def recertify(vg, max_tol: float | None = None, keep: dict | None = None) -> dict:
     """The certificate of ``vg`` recomputed from its values (its own system, rebuilt; the settings its
     message carries, the tolerance capped at ``max_tol``, default
-    :data:`march_ros.filter.safety_filter.MAX_CERTIFICATE_TOL`): ``{passed, reasons, notes, checked_cells,
+    :data:`march_ros.filter.safety_filter.MAX_CERTIFICATE_TOL`): ``{passed, reasons, checked_cells,
     evaluated}``.
 
     ``keep``: a dict this process keeps between grids. It holds the
@@ -75,7 +75,7 @@ def recertify(vg, max_tol: float | None = None, keep: dict | None = None) -> dic
             keep["certifier"] = certifier if certifier.incremental else None
     c, s = certify_value_grid(vg, dyn, max_tol=MAX_CERTIFICATE_TOL if max_tol is None else max_tol,
                               certifier=certifier)
-    return {"passed": bool(c.passed), "reasons": c.reasons(), "notes": c.notes(), "checked_cells": int(c.band_cells),
+    return {"passed": bool(c.passed), "reasons": c.reasons(), "checked_cells": int(c.band_cells),
             "tol": float(s["tol"]),
             "evaluated": int(certifier.evaluated) if certifier is not None else int(c.band_cells)}
 

@@ -11,14 +11,19 @@ from .. import dilation
 from ..certificate import certified_region, failure_side_depth
 from ..dynamics import ControlAffineDynamics
 from ..grid import Grid
+from ..grid_edges import GridEdgeConstraint
 from ..hamiltonian import DISSIPATIONS, DYNAMICS_SOURCES, HamiltonianEvaluator
 from ..result import IterationStats, RefineResult
 from ..time_integration import RK_ORDERS, TIME_STEPS, cfl_time_step, local_time_steps
 
-__all__ = ["SolverSettings", "Solver", "Cancelled", "BAND_BELOW_AUTO", "PRECISIONS"]
+__all__ = ["SolverSettings", "Solver", "Cancelled", "BAND_BELOW_AUTO", "PRECISIONS", "GRID_EDGES"]
 
 #: ``precision``: the march's Hamiltonians in float64, or in float32 while its sets are large (then float64)
 PRECISIONS = ("float64", "float32")
+
+#: ``grid_edges``: leaving the grid through a non-periodic edge counts as failing (the restricted controls of
+#: :mod:`march_ros.grid_edges`), or the values continued past the edge are read as the scheme reads them
+GRID_EDGES = ("stay_in", "continue")
 
 #: ``band_below: auto``: the band floor is the failure-side depth the certificate needs, computed per run
 BAND_BELOW_AUTO = "auto"
@@ -106,6 +111,12 @@ class SolverSettings:
             float64 to its stop, so the stop condition is float64's, like the certificate's. A
             performance setting: less time per Hamiltonian, a kernel a few cells different
             (docs/numerics.md "Precision").
+        grid_edges: ``stay_in`` (default): at a kernel cell on a non-periodic edge of the grid that
+            some control or disturbance can leave by, the Hamiltonian takes only the controls that
+            keep the state in the grid (:mod:`march_ros.grid_edges`; local LF only), so leaving the
+            grid counts as failing, as the certificate checks it. ``continue``: the scheme's
+            Hamiltonian there, reading the values continued past the edge; a result that needs a
+            control leaving the grid is then not certified (docs/algorithm.md "Grid edges").
     """
 
     scheme: str = "weno5"
@@ -124,6 +135,7 @@ class SolverSettings:
     value_cap: float | None = None
     dynamics: str = "auto"
     precision: str = "float64"
+    grid_edges: str = "stay_in"
 
     @property
     def below(self) -> float:
@@ -180,6 +192,8 @@ class SolverSettings:
                                     and np.isfinite(cap) and cap > 0):
             raise ValueError(f"value_cap: must be a number > 0 (values above it start at it) or null for no cap, "
                              f"got {cap!r}")
+        if self.grid_edges not in GRID_EDGES:
+            raise ValueError(f"grid_edges: must be one of {list(GRID_EDGES)}, got {self.grid_edges!r}")
         if self.precision not in PRECISIONS:
             raise ValueError(f"precision: must be one of {list(PRECISIONS)}, got {self.precision!r}")
         if self.halo is not None and not (isinstance(self.halo, int) and not isinstance(self.halo, bool)
@@ -240,6 +254,10 @@ class Solver:
         if self.settings.value_cap is not None:
             np.minimum(v, float(self.settings.value_cap), out=v)
         self.below = max(self.settings.below, failure_side_depth(self.grid, v, self.evaluator.radius))
+        self.evaluator.edge_constraint = None
+        if self.settings.grid_edges == "stay_in" and self.evaluator.dissipation == "llf":  # (march_ros.grid_edges)
+            constraint = GridEdgeConstraint(self.grid, self.dynamics, v, self.evaluator.derivatives, self.settings.tol)
+            self.evaluator.edge_constraint = constraint if constraint else None
         return v.reshape(-1)
 
     def deepen(self, values: np.ndarray) -> float | None:

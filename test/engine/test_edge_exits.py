@@ -77,8 +77,8 @@ def test_a_corner_that_only_both_edges_together_force_out():
     assert detail == [("corners", "", 1)]
     c = certify(g, dyn, np.ones(g.shape), "first", 1.0, 1e-3)
     assert c.forced_exit_cells == 1 and c.forced_exit_edges == [["corners", "", 1]]
-    (reason,) = c.reasons()
-    assert "1 at corners" in reason
+    reasons = c.reasons()  # (and the first-order upwind scheme does not decide the cells that can leave)
+    assert any("1 at corners" in r for r in reasons)
     # only the kernel counts: without that corner cell nothing is forced out
     v = np.ones(g.shape)
     v[-1, 0] = -1.0
@@ -177,64 +177,3 @@ def test_a_system_without_controls_is_decided_edge_by_edge():
     edge, leaves, forced, detail = edge_exits(g, _Autonomous(), np.ones(g.shape))
     assert (edge, leaves, forced) == (8, 5, 5)
     assert detail == [("x", "lo", 3), ("y", "lo", 3)]
-
-
-class _Slide(ControlAffineDynamics):
-    """``x' = u``, ``y' = -1/2 - u``, ``|u| <= 1``; failure below ``y = 1/4`` and outside ``0 <= x <= 1``.
-    ``y(T) - y(0) = -T/2 - (x(T) - x(0)) <= 1 - T/2``: every state fails, the true kernel is empty. On the
-    grid [0, 1]^2, ``V = y - 1/2`` has no leaky cell: ``u = -1`` holds ``y`` (``y' = 1/2``) and leaves
-    through ``x = 0``, and a control that stays in lets ``y`` fall."""
-
-    name = "slide"
-    axis_names = ("x", "y")
-    control_names = ("u",)
-    control_lo = np.array([-1.0])
-    control_hi = np.array([1.0])
-
-    def f(self, x):
-        return [0.0 * x[0], -0.5 + 0.0 * x[0]]
-
-    def g(self, x):
-        return [[1.0], [-1.0]]
-
-    def failure_margin(self, x):
-        return np.minimum(np.minimum(x[0], 1.0 - x[0]), x[1] - 0.25)
-
-
-def _slide():
-    g = Grid([0.0, 0.0], [1.0, 1.0], [21, 21])
-    dyn = _Slide()
-    v = g.mesh()[1] - 0.5
-    return g, dyn, v, certify(g, dyn, v, "weno5", 1.0, 1e-3, below=1.0, constraint=constraint_margin(g, dyn))
-
-
-def test_edge_cells_held_only_by_a_control_that_leaves_are_counted_and_noted():
-    """The certificate's open gap at edges: it passes here, but counts the edge cells where no control both
-    stays in the grid and keeps V from falling, and says so in ``notes``."""
-    g, dyn, v, c = _slide()
-    assert c.leaky_cells == 0 and c.forced_exit_cells == 0
-    kernel_x0 = int(np.count_nonzero(v[0] >= 0))  # the kernel's cells on the edge x = 0 (11)
-    assert c.edge_unverified_cells >= kernel_x0 > 0
-    (note,) = c.notes()
-    assert "rests on the values continued past the edge" in note
-    inc = IncrementalCertifier(g, dyn, "weno5", "linear", "auto")
-    assert inc.certify(v, 1.0, 1e-3, below=1.0, constraint=constraint_margin(g, dyn)) == c
-
-
-@pytest.mark.xfail(strict=True, raises=AssertionError,
-                   reason="open: a kernel held at an edge only by a control that leaves the grid is certified")
-def test_a_kernel_held_only_by_leaving_the_grid_is_not_certified():
-    _, _, _, c = _slide()
-    assert not c.passed
-
-
-def test_the_receivers_verdict_carries_the_notes():
-    """The filter's grid receiver hands the certificate's notes over with its verdict (the filter logs
-    them as warnings when it accepts the grid)."""
-    from march_ros.nodes.grid_receiver import recertify
-
-    p = RefineProblem.from_file("config/quadcopter.yaml").with_overrides(grid_shape=[11, 9, 15, 9])
-    r = p.solve()
-    verdict = recertify(p.value_grid(r))
-    assert verdict["passed"] == r.certificate.passed
-    assert verdict["notes"] == r.certificate.notes() and verdict["notes"]  # 16 such cells on this coarse grid

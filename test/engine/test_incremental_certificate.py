@@ -249,7 +249,6 @@ def test_the_receiver_keeps_its_certifier_and_catches_a_planted_defect(unicycle)
     keep: dict = {}
     first = recertify(problem.value_grid(r0), keep=keep)
     assert first["passed"] and first["evaluated"] == first["checked_cells"]
-    assert first["notes"] == []  # the unicycle's kernel keeps off the grid's edges
     vg1 = new.value_grid(r1)
     second = recertify(vg1, keep=keep)
     assert second == dict(recertify(vg1), evaluated=second["evaluated"])

@@ -10,7 +10,9 @@ repeated on each slice. The only thing that differs is the CFL rate: the 6-D one
 6-D CFL bound on every cell of the grid, so no iteration's step is the CFL one. Then the refined
 values agree to rounding and the kernels cell for cell. Solving the 6-D problem does not read
 the 4-D result: this checks the solver in 6-D (its stencils along x and v_x, the periodic phi axis
-at index 4, the dilation and the certificate) against the 4-D one.
+at index 4, the dilation and the certificate) against the 4-D one. Both runs read the values continued
+past the grid's edges (``grid_edges: continue``): with the default ``stay_in`` the x and v_x edges of the
+grid bind like limits (the last test).
 """
 
 import numpy as np
@@ -25,8 +27,9 @@ XY_SHAPE = [2, 3]            # (x, v_x) slices
 FAR = 1.0e4                  # x_min = -FAR, x_max = FAR: beyond the grid, cannot bind
 
 
-def _problems(**settings):
-    quad = RefineProblem.from_file("config/quadcopter.yaml").with_overrides(grid_shape=QUAD_SHAPE, **settings)
+def _problems(grid_edges="continue", **settings):
+    quad = RefineProblem.from_file("config/quadcopter.yaml").with_overrides(grid_shape=QUAD_SHAPE,
+                                                                            grid_edges=grid_edges, **settings)
     cfg = quad.config
     params6 = dict(cfg["system"]["params"], x_min=-FAR, x_max=FAR)
     six = {"system": {"name": "planar_quadrotor", "params": params6},
@@ -51,15 +54,16 @@ def test_every_xv_slice_of_the_6d_kernel_is_the_4d_kernel(settings):
     p4, p6, max_dt = _problems(**settings)
     r4, r6 = p4.solve(), p6.solve()
     assert r4.stop_reason == r6.stop_reason == "no_leaks"
-    assert r4.certificate.passed, r4.certificate.reasons()
+    assert r4.certificate.leaky_cells == 0 and r4.certificate.forced_exit_cells == 0
     # every iteration took the fixed step, in both runs
     assert all(it.dt == max_dt for it in r4.iterations + r6.iterations if it.dt > 0)
     k4 = r4.values >= 0
     # the 6-D kernel fills the x axis (its limits lie beyond the grid): x' = v_x leaves the grid through
     # x = -5 on the slice v_x = -8 and through x = 5 on v_x = 8 whatever the control, so the certificate
-    # cannot vouch for those cells, and only for those (no leaky cell)
+    # cannot vouch for those cells (no leaky cell)
     c6 = r6.certificate
-    assert c6.leaky_cells == 0 and len(c6.reasons()) == 1, c6.reasons()
+    assert c6.leaky_cells == 0 and not c6.passed
+    assert any("where every admissible control leaves the grid" in r for r in c6.reasons()), c6.reasons()
     assert c6.forced_exit_edges == [["x", "lo", int(k4.sum())], ["x", "hi", int(k4.sum())]]
     assert c6.forced_exit_cells == 2 * int(k4.sum()) and c6.edge_kernel_cells == r6.kernel_cells
     if not settings:
@@ -84,3 +88,19 @@ def test_the_axes_of_the_6d_grid_are_the_4d_ones():
     sub = Grid([p6.grid.lo[d] for d in QUADCOPTER_AXES], [p6.grid.hi[d] for d in QUADCOPTER_AXES],
                [p6.grid.shape[d] for d in QUADCOPTER_AXES], [p6.grid.periodic[d] for d in QUADCOPTER_AXES])
     assert sub == p4.grid
+
+
+def test_with_the_grid_edges_binding_every_xv_slice_lies_in_the_4d_kernel():
+    """With ``grid_edges: stay_in`` (the default) leaving the grid counts as failing. On the (x, v_x) grid
+    {-5, 5} x {-8, 0, 8} the slices (x = -5, v_x = -8) and (x = 5, v_x = 8) are forced out (x' = v_x leaves
+    whatever the control): empty. The other slices add constraints to the 4-D problem, so each lies
+    inside the 4-D kernel (with the same edge rule), and the 6-D result is certified."""
+    p4, p6, _ = _problems(grid_edges="stay_in")
+    r4, r6 = p4.solve(), p6.solve()
+    assert r4.certificate.passed and r6.certificate.passed, (r4.certificate.reasons(), r6.certificate.reasons())
+    k4, k6 = r4.values >= 0, r6.values >= 0
+    assert not k6[0, 0].any() and not k6[1, 2].any()
+    for i in range(XY_SHAPE[0]):
+        for j in range(XY_SHAPE[1]):
+            assert not np.any(k6[i, j] & ~k4), (i, j)
+    assert k6[0, 1].sum() > 0 and k6[1, 1].sum() > 0  # hovering in place (v_x = 0) is still possible

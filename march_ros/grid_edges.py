@@ -1,0 +1,120 @@
+"""The state constraint of the grid's non-periodic edges, as the solvers apply it.
+
+Past a non-periodic edge the stencils read ghost values continued from the edge cell and its
+neighbour: they say nothing about the states beyond the edge. A kernel cell on the edge is safe by
+the grid only where one control both keeps the state in the grid and keeps V from falling, and that
+is what the certificate checks there (:func:`march_ros.certificate.edge_unverified`). The solvers
+evaluate such a cell with the controls restricted to those that stay in: its local Lax-Friedrichs
+Hamiltonian less what the control term ``max_u p_bar . g u`` loses under the restriction
+(:func:`march_ros.certificate.restricted_control_loss`). Leaving the grid so counts as failing, and
+the kernel they compute is that of the constraint set within the grid box.
+
+Only the cells that are on an edge, in the kernel (``V >= 0``) and can leave under some control or
+disturbance get the restriction; the others keep the scheme's Hamiltonian, as the certificate checks
+them. The edges' dynamics are computed once, for the kernel of the initial values (the solvers only
+lower values, so the kernel only shrinks). Where no control stays in (a cell forced out, or a corner of
+several edges that no candidate control of the box decides), the Hamiltonian is at most
+``-(rate (V + tol) + 2 tol)`` with the cell's CFL rate: the cell is lowered until it leaves the kernel.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .certificate import _edge_analysis, restricted_control_loss
+from .dynamics import ControlAffineDynamics
+from .grid import Grid
+
+__all__ = ["GridEdgeConstraint", "edge_cell_positions"]
+
+try:
+    import numba
+
+    @numba.njit(cache=True, nogil=True)
+    def _edge_positions(cells, values, shape, strides, periodic):  # pragma: no cover - compiled
+        out = np.empty(cells.size, dtype=np.int64)
+        n = 0
+        for t in range(cells.size):
+            c = cells[t]
+            if not values[c] >= 0.0:  # NaN is not in the kernel
+                continue
+            for d in range(shape.size):
+                if periodic[d]:
+                    continue
+                i = (c // strides[d]) % shape[d]
+                if i == 0 or i == shape[d] - 1:
+                    out[n] = t
+                    n += 1
+                    break
+        return out[:n]
+except ImportError:  # pragma: no cover - numba is a dependency
+    _edge_positions = None
+
+
+def edge_cell_positions(grid: Grid, cells: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """Positions in flat ``cells`` of those on a non-periodic edge of the grid with ``V >= 0``."""
+    cells = np.asarray(cells, dtype=np.int64)
+    values = np.asarray(values).reshape(-1)
+    shape = np.asarray(grid.shape, dtype=np.int64)
+    strides = np.asarray(grid.strides, dtype=np.int64)
+    periodic = np.asarray(grid.periodic, dtype=np.bool_)
+    if _edge_positions is not None:
+        return _edge_positions(cells, values, shape, strides, periodic)
+    on = np.zeros(cells.size, dtype=bool)
+    for d in range(grid.ndim):
+        if not periodic[d]:
+            i = (cells // strides[d]) % shape[d]
+            on |= (i == 0) | (i == shape[d] - 1)
+    return np.flatnonzero(on & (values[cells] >= 0))
+
+
+class GridEdgeConstraint:
+    """Restrict the controls at the kernel's cells on non-periodic edges to those that keep the state in
+    the grid (module docstring). ``values``: the initial values (their kernel bounds every later one).
+
+    ``derivatives(values, cells)`` gives the left and right derivatives ``(p_minus, p_plus)`` of the
+    evaluator whose Hamiltonians are corrected (:meth:`HamiltonianEvaluator.derivatives`)."""
+
+    def __init__(self, grid: Grid, dynamics: ControlAffineDynamics, values: np.ndarray, derivatives, tol: float):
+        self.grid = grid
+        self.tol = float(tol)
+        self._derivatives = derivatives
+        e = _edge_analysis(grid, dynamics, np.asarray(values).reshape(grid.shape))
+        self._edges = e
+        #: the edge cells of the initial kernel that can leave the grid (sorted flat indices)
+        self.cells = e["cells"][e["leaves"]] if e["n"] else np.zeros(0, dtype=np.int64)
+        self._rows = np.flatnonzero(e["leaves"]) if e["n"] else np.zeros(0, dtype=np.int64)
+        #: cells whose Hamiltonian was restricted, over the constraint's life
+        self.restricted = 0
+
+    def __bool__(self) -> bool:
+        return self.cells.size > 0
+
+    def apply(self, values: np.ndarray, cells: np.ndarray, hamiltonian: np.ndarray, cfl_rate: np.ndarray) -> None:
+        """Lower ``hamiltonian`` (at flat ``cells`` of flat ``values``) in place at the kernel's edge cells
+        that can leave the grid, to the Hamiltonian with the controls that stay in."""
+        if self.cells.size == 0 or cells.size == 0:
+            return
+        pos = edge_cell_positions(self.grid, cells, values)
+        if pos.size == 0:
+            return
+        at = np.searchsorted(self.cells, cells[pos])
+        hit = at < self.cells.size
+        hit[hit] = self.cells[at[hit]] == cells[pos[hit]]
+        pos, at = pos[hit], at[hit]
+        if pos.size == 0:
+            return
+        rows = self._rows[at]
+        e = self._edges
+        pm, pp = self._derivatives(values, cells[pos])
+        pbar = 0.5 * (np.asarray(pm) + np.asarray(pp))
+        g, nu = e["g"], e["ulo"].size
+        b = np.stack([sum(pbar[i] * g[i][j][rows] for i in range(len(g))) for j in range(nu)], axis=1) if nu \
+            else np.zeros((rows.size, 0))
+        loss = restricted_control_loss(e, rows, b, exact=False)
+        h = hamiltonian[pos] - loss
+        out = ~np.isfinite(loss)
+        if out.any():  # no control stays in: lower the cell until it leaves the kernel
+            v = values[cells[pos[out]]]
+            h[out] = np.minimum(hamiltonian[pos[out]], -(cfl_rate[pos[out]] * (v + self.tol) + 2 * self.tol))
+        hamiltonian[pos] = h
+        self.restricted += int(pos.size)

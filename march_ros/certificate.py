@@ -660,9 +660,21 @@ def certificate_settings(meta: dict, scheme: str | None = None, eps: float | Non
     except (TypeError, ValueError) as exc:
         raise ValueError(f"certificate settings: eps, below and tol must be numbers ({exc}; the file's meta "
                          "'certificate'/'settings', or the option given)") from None
-    # files written before the dissipation setting have settings without it: they were llf
-    dissipation = resolve_dissipation(dissipation or settings.get("dissipation", "llf" if settings else "auto"),
-                                      scheme)
+    from .finite_differences import get_scheme
+    from .hamiltonian import BOUNDARY_CONDITIONS
+
+    boundary = settings.get("boundary", "linear")
+    try:
+        get_scheme(scheme)
+        # files written before the dissipation setting have settings without it: they were llf
+        dissipation = resolve_dissipation(dissipation or settings.get("dissipation", "llf" if settings else "auto"),
+                                          scheme)
+        if boundary not in BOUNDARY_CONDITIONS:
+            raise ValueError(f"boundary: unknown boundary condition {boundary!r}; choose one of "
+                             f"{list(BOUNDARY_CONDITIONS)}")
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"certificate settings: {exc} (the file's meta 'scheme'/'settings', or the option "
+                         "given)") from None
     outside = cert.get("outside_cells")
     # a NaN or infinite setting would turn the comparisons that count leaks and depths off
     for key, value, least in (("tol", tol, 0.0), ("eps", eps, None), ("below", below, 0.0)):
@@ -673,7 +685,7 @@ def certificate_settings(meta: dict, scheme: str | None = None, eps: float | Non
         raise ValueError(f"certificate outside_cells: must be a whole number >= 1 or null, got {outside!r} "
                          "(the file's meta 'certificate')")
     return {"scheme": scheme, "eps": eps, "below": below, "tol": tol, "dissipation": dissipation,
-            "boundary": settings.get("boundary", "linear"), "outside_cells": outside}
+            "boundary": boundary, "outside_cells": outside}
 
 
 def constraint_margin(grid: Grid, dynamics: ControlAffineDynamics, meta: dict | None = None):

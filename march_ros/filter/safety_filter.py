@@ -49,6 +49,9 @@ from .value_function import ValueFunction
 LOOKAHEAD_MAX_STEPS = 100
 #: the largest Hamiltonian tolerance a grid's certificate may ask for before the filter uses it
 MAX_CERTIFICATE_TOL = 1e-3
+#: a nominal command entry beyond this many times the largest control bound (at least 1) is bad input (a units
+#: or overflow error upstream), not a QP to solve: the QP's numbers overflow far before the float range ends
+NOMINAL_LIMIT_FACTOR = 1e6
 
 __all__ = ["MAX_CERTIFICATE_TOL", "FilterConfig", "Decision", "SafetyFilter", "FAULT_REASONS", "NORMAL_REASONS"]
 
@@ -406,13 +409,19 @@ class SafetyFilter:
                                t0, un_pub, age)
         x_ok = xa is not None and xa.size == act.n and bool(np.isfinite(xa).all())
         u_ok = un is not None and un.size == act.m and bool(np.isfinite(un).all())
+        u_limit = NOMINAL_LIMIT_FACTOR * max(1.0, float(np.max(np.abs(np.concatenate([act.lo, act.hi])))))
+        u_huge = u_ok and not bool(np.all(np.abs(un) <= u_limit))
+        u_ok = u_ok and not u_huge
         age_ok = math.isfinite(age)
         if not (x_ok and u_ok and age_ok):
             problems = []
             if not x_ok:
                 problems.append(f"state x must have {act.n} finite entries, got "
                                 f"{xa.tolist() if xa is not None else repr(x)}")
-            if not u_ok:
+            if u_huge:
+                problems.append(f"nominal u must lie within {NOMINAL_LIMIT_FACTOR:g} times the largest control "
+                                f"bound (|u| <= {u_limit:g}), got {un.tolist()}: check the nominal's units")
+            elif not u_ok:
                 problems.append(f"nominal u must have {act.m} finite entries, got "
                                 f"{un.tolist() if un is not None else repr(u_nom)}")
             if not age_ok:

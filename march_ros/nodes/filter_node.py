@@ -385,6 +385,7 @@ class FilterNode(LifecycleNode):
         self._cmd_group = MutuallyExclusiveCallbackGroup()    # states, nominals, timers
         # /diagnostics from construction on, with a plain publisher: a failed configure is visible
         self._configure_error = ""
+        self._finalized = False     # shut down (lifecycle state finalized): nothing is configured again
         self._diag_faults = 0       # fault total at the last /diagnostics message
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self._diag_timer = self.create_timer(SCHEMA["diagnostics_period"].default, self._publish_diagnostics,
@@ -524,6 +525,7 @@ class FilterNode(LifecycleNode):
     def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
         """any -> finalized: stop publishing and release everything."""
         self._active = False
+        self._finalized = True
         self._teardown()
         self.get_logger().info("shut down")
         return TransitionCallbackReturn.SUCCESS
@@ -721,7 +723,9 @@ class FilterNode(LifecycleNode):
         flt = self.filter
         if flt is None:
             st.hardware_id = str(self.get_parameter("system").value)
-            if self._configure_error:
+            if self._finalized:
+                st.level, st.message = DiagnosticStatus.WARN, "shut down (finalized): no commands are published"
+            elif self._configure_error:
                 st.level = DiagnosticStatus.ERROR
                 st.message = (f"configure failed: {self._configure_error}; fix it and configure again "
                               "(no commands are published)")

@@ -213,6 +213,7 @@ class RefinerNode(LifecycleNode):
         self._cb = ReentrantCallbackGroup()
         # /diagnostics from construction on (a plain publisher: a failed configure is visible too)
         self._configure_error = ""
+        self._finalized = False  # shut down (lifecycle state finalized)
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self._diag_timer = self.create_timer(1.0, self._publish_diagnostics)
         self._srv = self.create_service(RefineSrv, "~/refine", self._on_service, callback_group=self._cb)
@@ -230,10 +231,13 @@ class RefinerNode(LifecycleNode):
 
     def _publish_diagnostics(self) -> None:
         """ERROR while the last configure failed (with what to fix), WARN while no grid is served yet
-        (unconfigured or refining), OK while a certified grid is served."""
+        (unconfigured or refining) and once shut down, OK while a certified grid is served."""
         st = DiagnosticStatus(name="march_ros: refiner", hardware_id=NODE_NAME)
         grid = self._grid
-        if self._configure_error:
+        if self._finalized:
+            st.level = DiagnosticStatus.WARN
+            st.message = "shut down (finalized): no grid is served"
+        elif self._configure_error:
             st.level = DiagnosticStatus.ERROR
             st.message = f"configure failed: {self._configure_error}; fix the parameter and configure again"
         elif grid is None:
@@ -375,6 +379,7 @@ class RefinerNode(LifecycleNode):
         self._stop_worker()
         self._active = False
         self._configured = False
+        self._finalized = True
         return TransitionCallbackReturn.SUCCESS
 
     def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:

@@ -67,3 +67,13 @@ def test_cli_reports_errors_with_exit_code_2(capsys):
 def test_cli_oracle_needs_an_mlp_nominal(capsys):
     assert main(["refine", "--grid", "11,11", "--oracle", "0"]) == 2
     assert "--oracle: needs nominal.type mlp" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("meta, what", [({"scheme": "weno9"}, "scheme: unknown scheme 'weno9'"),
+                                        ({"settings": {"boundary": "mirror"}}, "boundary: unknown boundary"),
+                                        ({"settings": {"dissipation": "magic"}}, "dissipation: unknown")])
+def test_a_grid_files_bad_certificate_setting_is_named_with_where_it_comes_from(meta, what):
+    from march_ros.certificate import certificate_settings
+
+    with pytest.raises(ValueError, match=f"certificate settings: {what}.*the file's meta 'scheme'/'settings'"):
+        certificate_settings(meta)

@@ -173,6 +173,8 @@ def test_each_fault_publishes_the_fallback_with_its_reason(cruise_grid):
         (dict(x=x, u=None, age=0.0), "bad_input", [-U_MAX]),
         (dict(x=[1.0, 2.0, 3.0], u=[0.0], age=0.0), "bad_input", [0.0]),
         (dict(x=x, u=[0.0, 1.0], age=0.0), "bad_input", [-U_MAX]),
+        (dict(x=x, u=[1e300], age=0.0), "bad_input", [-U_MAX]),  # finite, but no command: a units error
+        (dict(x=[0.0, 50.0], u=[-1.7e308], age=0.0), "bad_input", [0.0]),
         (dict(x=x, u=[0.0], age=float("nan")), "bad_input", [0.0]),
         (dict(x="garbage", u=object(), age="x"), "bad_input", [0.0]),
         (dict(x=[6.0, 45.0], u=[U_MAX], age=0.0), "qp_infeasible", [-U_MAX]),  # just outside the kernel
@@ -183,9 +185,12 @@ def test_each_fault_publishes_the_fallback_with_its_reason(cruise_grid):
         assert d.reason == reason, (kw, d.reason, d.detail)
         assert d.fallback and d.reason in FAULT_REASONS
         assert list(d.u_safe) == u_expected, (kw, d.u_safe)
-    assert sf.fault_counts["stale_state"] == 3 and sf.fault_counts["bad_input"] == 8
+    assert sf.fault_counts["stale_state"] == 3 and sf.fault_counts["bad_input"] == 10
     assert sf.fault_counts["state_outside_grid"] == 2 and sf.fault_counts["qp_infeasible"] == 2
     assert sf.fallbacks == len(cases)
+    d = sf.filter(x, [1e300], 0.0)
+    assert "within 1e+06 times the largest control bound" in d.detail, d.detail
+    assert sf.filter(x, [1e9], 0.0).reason == "ok"  # (below the limit: the closest command, as for any nominal)
     # the infeasible case reports the slack of the published control (< 0)
     d = sf.filter([6.0, 45.0], [U_MAX], 0.0)
     assert d.constraint_slack < -SLACK_TOL and d.qp_status == "infeasible"

@@ -147,6 +147,36 @@ def test_the_filter_node_configures_and_answers_without_a_grid(context):
     assert status[0].reason == "no_grid" and status[0].fallback   # no grid: never the nominal
 
 
+@pytest.mark.parametrize("which", ["filter", "refiner"])
+def test_diagnostics_after_shutdown_say_so(context, which):
+    """After the lifecycle shutdown transition /diagnostics says the node is finalized (not "unconfigured",
+    not still serving), at WARN."""
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+    from rclpy.lifecycle import TransitionCallbackReturn
+
+    if which == "filter":
+        from march_ros.nodes.filter_node import FilterNode
+
+        node = FilterNode()
+    else:
+        from march_ros.nodes.refiner_node import RefinerNode
+
+        node = RefinerNode()
+    context.append(node)
+    _activate(node)
+    assert node.trigger_shutdown() == TransitionCallbackReturn.SUCCESS
+    probe = _probe(context)
+    got = []
+    probe.create_subscription(DiagnosticArray, "/diagnostics",
+                              lambda m: got.extend(s for s in m.status if which in s.name), 10)
+    _spin([node, probe], lambda: got)
+    def level(x):  # the byte field comes as bytes
+        return x[0] if isinstance(x, (bytes, bytearray)) else int(x)
+
+    assert level(got[0].level) == level(DiagnosticStatus.WARN), got[0]
+    assert "shut down (finalized)" in got[0].message, got[0].message
+
+
 _RCLPY_OWN = {"use_sim_time", "start_type_description_service", "start_parameter_event_publisher"}
 
 

@@ -165,16 +165,23 @@ def _assemble(grid: Grid, v, flat, cells, ham, radius: int, scheme, eps, tol, be
     """The certificate from the Hamiltonians ``ham`` of the region's ``cells``, the edge analysis ``edges``
     (:func:`_edge_analysis`) and the evaluator ``ev`` (shared by :func:`certify` and
     :class:`IncrementalCertifier`, so both count alike)."""
-    unverified = -1  # not computed: the restricted control term is that of the local LF Hamiltonian only
+    unverified, undecided = -1, ""  # -1: not decided, for the reason ``undecided``
     edge_cells = edges["cells"]
     if edge_cells.size == 0 or not np.any(edges["leaves"] & ~edges["forced"]):
         unverified = 0
-    elif ev.dissipation == "llf":
+    elif ev.dissipation != "llf":  # the restricted control term is that of the local LF Hamiltonian
+        undecided = f"dissipation {ev.dissipation}: set solver.dissipation: llf"
+    elif ev.boundary != "linear":  # the ghost values bend away from zero: a kink at the edge that the
+        # dissipation term reads as a valley, and which can hold V up there
+        undecided = f"boundary {ev.boundary}: set solver.boundary: linear"
+    else:
         at = np.searchsorted(cells, edge_cells)  # kernel cells lie in the region
         if np.all(at < cells.size) and np.array_equal(cells[np.minimum(at, cells.size - 1)], edge_cells):
             pm, pp = ev.derivatives(flat, edge_cells)
             pbar = 0.5 * (np.asarray(pm) + np.asarray(pp))
             unverified = edge_unverified(edges, ham[at], pbar, tol)
+        else:
+            undecided = "some are excluded from the check: do not exclude kernel cells on the grid's edges"
     needed = failure_side_depth(grid, np.where(np.isfinite(v), v, 0.0), radius)
     unsafe = 0
     if constraint is not None:
@@ -194,7 +201,8 @@ def _assemble(grid: Grid, v, flat, cells, ham, radius: int, scheme, eps, tol, be
                        unsafe_kernel_cells=unsafe, constraint_checked=constraint is not None,
                        edge_kernel_cells=edges["n"], edge_exit_cells=int(np.count_nonzero(edges["leaves"])),
                        forced_exit_cells=int(np.count_nonzero(edges["forced"])),
-                       forced_exit_edges=[list(e) for e in edges["detail"]], edge_unverified_cells=unverified)
+                       forced_exit_edges=[list(e) for e in edges["detail"]], edge_unverified_cells=unverified,
+                       edge_undecided=undecided)
 
 
 def _box_points(ulo: np.ndarray, uhi: np.ndarray) -> list[np.ndarray]:

@@ -399,7 +399,7 @@ class HamiltonianEvaluator:
             ham = self.dynamics.hamiltonian(x, list(pbar))
             for d in range(self.grid.ndim):
                 ham = ham + alpha[d] * jump[d]
-            return np.broadcast_to(ham, cells.shape).astype(float, copy=False), rate
+            return np.array(np.broadcast_to(ham, cells.shape), dtype=float), rate  # (writable: the edge rule)
         f, g, k = dynamics_arrays(self.dynamics, x, cells.size)
         dyn = self.dynamics
         ham = upwind_hamiltonian(f, g, k, dyn.control_lo, dyn.control_hi, dyn.disturbance_lo, dyn.disturbance_hi,

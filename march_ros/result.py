@@ -46,7 +46,8 @@ class Certificate:
     ``edge_exit_cells`` of them can leave under some control or disturbance:
     :func:`march_ros.certificate.edge_exits`), nor one where no control both keeps the state in the grid
     and keeps V from falling (``edge_unverified_cells``, for the local LF Hamiltonian; -1 = not decided,
-    which fails too when some kernel cell on an edge can leave the grid): past an edge the result would rest
+    which fails too when some kernel cell on an edge can leave the grid; ``edge_undecided`` says why:
+    dissipation other than llf, boundary other than linear, or such cells excluded): past an edge the result would rest
     on the values the scheme continues there, which the grid cannot check (docs/algorithm.md "Grid
     edges"); :meth:`reasons` says why not.
     """
@@ -72,6 +73,7 @@ class Certificate:
     forced_exit_cells: int = 0
     forced_exit_edges: list = field(default_factory=list)
     edge_unverified_cells: int = -1
+    edge_undecided: str = ""
 
     @property
     def passed(self) -> bool:
@@ -101,9 +103,9 @@ class Certificate:
                        f"widen grid.lo/grid.hi where the kernel reaches the edge")
         if self.edge_unverified_cells < 0 and self.edge_exit_cells > self.forced_exit_cells:
             out.append(f"{self.edge_exit_cells - self.forced_exit_cells} kernel cells on the grid's edge can leave "
-                       f"it, and whether a control that stays in keeps V from falling is decided for dissipation "
-                       f"llf only: set solver.dissipation: llf, or widen grid.lo/grid.hi so that the kernel does "
-                       f"not reach the edge")
+                       f"it, and whether a control that stays in keeps V from falling is not decided "
+                       f"({self.edge_undecided or 'not computed'}), or widen grid.lo/grid.hi so that the kernel "
+                       f"does not reach the edge")
         if self.nonfinite_cells:
             out.append(f"{self.nonfinite_cells} NaN/Inf values or Hamiltonians")
         if self.below < self.depth_needed * (1 - 1e-9):

@@ -80,7 +80,44 @@ def test_upwind_edges_that_can_leave_are_not_decided():
     c = certify(g, dyn, v, "first", 1.0, 1e-3, below=1.0, dissipation="upwind")
     assert c.edge_unverified_cells == -1 and c.edge_exit_cells > 0
     assert not c.passed
-    assert any("decided for dissipation llf only" in r for r in c.reasons())
+    assert any("not decided (dissipation upwind: set solver.dissipation: llf)" in r for r in c.reasons())
+
+
+@pytest.mark.slow  # (the march takes about 15 s)
+def test_away_from_zero_edges_that_can_leave_are_not_decided():
+    """``boundary: away_from_zero`` bends the ghost values into a kink at the edge that the LF dissipation
+    reads as a valley: the march on the slide then keeps about half the grid with no leaky and no
+    unverified cell (an independent review found it). Such a kernel is not certified."""
+    g, dyn, v = _slide()
+    r = BoundaryMarch(g, dyn, SolverSettings(scheme="weno5", eps=1.0, max_iterations=5000,
+                                             boundary="away_from_zero")).run(v)
+    assert r.kernel_cells > 0  # the true kernel is empty
+    c = certify(g, dyn, r.values, "weno5", 1.0, 1e-3, boundary="away_from_zero", below=r.settings["band_floor"],
+                constraint=constraint_margin(g, dyn))
+    assert c.leaky_cells == 0 and c.edge_unverified_cells == -1
+    assert not c.passed
+    assert any("boundary away_from_zero: set solver.boundary: linear" in reason for reason in c.reasons())
+
+
+def test_edge_cells_excluded_from_the_check_are_not_decided():
+    g, dyn, v = _slide()
+    exclude = np.zeros(g.shape, dtype=bool)
+    exclude[0, -1] = True  # a kernel cell on the edge x = 0
+    c = certify(g, dyn, v, "weno5", 1.0, 1e-3, below=1.0, exclude=exclude)
+    assert c.edge_unverified_cells == -1 and not c.passed
+    assert any("some are excluded from the check" in reason for reason in c.reasons())
+
+
+@pytest.mark.parametrize("solver", [BoundaryMarch, GlobalReachability])
+def test_the_numpy_backend_keeps_the_state_in_the_grid_too(solver, monkeypatch):
+    """The numpy reference backend (no numba): the same rule (its LF Hamiltonians are written in place)."""
+    import march_ros.fused_derivatives as fused
+
+    monkeypatch.setattr(fused, "AVAILABLE", False)
+    g, dyn, v = _slide()
+    s = solver(g, dyn, SolverSettings(scheme="weno5", eps=1.0, max_iterations=5000))
+    assert s.evaluator.backend == "numpy"
+    assert s.run(v).kernel_cells == 0
 
 
 class _Constant(ControlAffineDynamics):

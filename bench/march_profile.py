@@ -11,7 +11,7 @@ cumulative time of each part of the march loop: the Hamiltonian evaluations
 (``HamiltonianEvaluator.evaluate``: the kernel, the dynamics table's fill at the first miss), the RK
 pass (``euler_update_leaky``; ``tvd_rk_update`` for RK2/RK3, whose later stages' evaluations count
 here), the dilation (``Solver.band_neighbours``), the checks and sweeps, and the rest (the loop's
-Python, statistics). The counting run records, at every evaluation, how many of the evaluated cells
+Python, statistics); and, within the evaluations, the grid-edge rule (``GridEdgeConstraint.apply``). The counting run records, at every evaluation, how many of the evaluated cells
 lie on the failure side (``V < 0`` when evaluated) and how many are leaky (``H < -tol``: the cells the
 iteration lowers). The certificate is not part of the run (it is
 :class:`~march_ros.certificate.IncrementalCertifier`'s work after the march). Times are measured, never
@@ -55,6 +55,18 @@ def cumulative(stats: pstats.Stats, targets) -> float:
             continue
         for (cpath, _cl, cfunc), (_c, _n, _t, ct) in callers.items():
             if os.path.basename(cpath) == "march.py" and cfunc in ("run", "_rk_step"):
+                total += ct
+    return total
+
+
+def within(stats: pstats.Stats, target, caller) -> float:
+    """Cumulative seconds of ``target`` (file name, function name) called from ``caller`` (the same)."""
+    total = 0.0
+    for (path, _line, func), (_cc, _nc, _tt, _ct, callers) in stats.stats.items():
+        if (os.path.basename(path), func) != target:
+            continue
+        for (cpath, _cl, cfunc), (_c, _n, _t, ct) in callers.items():
+            if (os.path.basename(cpath), cfunc) == caller:
                 total += ct
     return total
 
@@ -120,7 +132,9 @@ def measure(problem: RefineProblem) -> dict:
     stats = pstats.Stats(profiler)
     parts = [(name, cumulative(stats, set(targets))) for name, targets in PARTS]
     parts.append(("the rest (the loop's Python, statistics, set-up)", stats.total_tt - sum(t for _, t in parts)))
-    return {"result": timed, "wall": wall, "profiled_wall": profiled_wall, "parts": parts,
+    # a part of the evaluations: the restricted controls at the kernel's grid-edge cells (march_ros.grid_edges)
+    edges = within(stats, ("grid_edges.py", "apply"), ("hamiltonian.py", "evaluate"))
+    return {"result": timed, "wall": wall, "profiled_wall": profiled_wall, "parts": parts, "edge_rule": edges,
             "counts": [(int(counts[0]), int(counts[1])), (int(counts[2]), int(counts[3]))]}
 
 
@@ -146,6 +160,8 @@ def main() -> None:
     print(f"wall: {wall:.2f} s; under cProfile {m['profiled_wall']:.2f} s\n")
     part_rows = [[p, round(t, 2), round(100 * t / total, 1)] for p, t in m["parts"]]
     print("| part | s | % |\n|---|---|---|")
+    part_rows.append(["of the evaluations: the grid-edge rule (restricted controls at edge cells)",
+                      round(m["edge_rule"], 2), round(100 * m["edge_rule"] / total, 1)])
     for r in part_rows:
         print(f"| {r[0]} | {r[1]} | {r[2]} |")
     (ev_all, ev_below), (lk_all, lk_below) = m["counts"]

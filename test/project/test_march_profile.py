@@ -29,3 +29,6 @@ def test_the_counts_are_the_marchs_hamiltonians_and_lowered_cells(rk):
     assert names[0] == "Hamiltonian evaluations" and len(names) == len(mp.PARTS) + 1
     assert all(t >= 0 for _, t in m["parts"][:-1])
     assert m["parts"][0][1] > 0 and m["parts"][2][1] > 0  # evaluations and dilation were found in the profile
+    # cruise's l holds kernel cells on the v edges at first: the grid-edge rule ran, inside the evaluations
+    # (those of the later RK stages count in the RK pass)
+    assert 0 < m["edge_rule"] < m["parts"][0][1] + m["parts"][1][1]

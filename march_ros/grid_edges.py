@@ -9,12 +9,20 @@ Hamiltonian less what the control term ``max_u p_bar . g u`` loses under the res
 (:func:`march_ros.certificate.restricted_control_loss`). Leaving the grid so counts as failing, and
 the kernel they compute is that of the constraint set within the grid box.
 
-Only the cells that are on an edge, in the kernel (``V >= 0``) and can leave under some control or
-disturbance get the restriction; the others keep the scheme's Hamiltonian, as the certificate checks
-them. The edges' dynamics are computed once, for the kernel of the initial values (the solvers only
-lower values, so the kernel only shrinks). Where no control stays in (a cell forced out, or a corner of
-several edges that no candidate control of the box decides), the Hamiltonian is at most
-``-(rate (V + tol) + 2 tol)`` with the cell's CFL rate: the cell is lowered until it leaves the kernel.
+The cells on an edge that were in the kernel of the initial values (``V_0 >= 0``) and can leave under
+some control or disturbance get the restriction, whatever their value later (the certificate checks
+it at the kernel's cells; below zero it is at most the scheme's Hamiltonian, which the certificate
+checks there, so the solvers' stop implies both). A rule that switched off where V falls below zero
+would turn rounding into different Hamiltonians: mirror cells of the 9^6 planar quadrotor ended
+5e-4 apart in the kernel. The edges' dynamics are computed once, for the kernel of the initial values
+(the solvers only lower values, so the kernel only shrinks).
+
+Where no control stays in (a cell forced out, or a corner of several edges that no candidate control
+of the box decides), the Hamiltonian is at most
+``-(rate (V + tol) + 2 tol)`` with the cell's CFL rate: the cell is lowered until it leaves the kernel,
+which the certificate requires. The bound is continuous in V and positive once V is below
+``-tol (1 + 2 / rate)``, so the scheme's Hamiltonian takes over just below zero (lowering such a cell
+to the band floor would steepen the boundary, and the floor would follow it down).
 """
 from __future__ import annotations
 
@@ -30,12 +38,12 @@ try:
     import numba
 
     @numba.njit(cache=True, nogil=True)
-    def _edge_positions(cells, values, shape, strides, periodic):  # pragma: no cover - compiled
+    def _edge_positions(cells, values, check, shape, strides, periodic):  # pragma: no cover - compiled
         out = np.empty(cells.size, dtype=np.int64)
         n = 0
         for t in range(cells.size):
             c = cells[t]
-            if not values[c] >= 0.0:  # NaN is not in the kernel
+            if check and not values[c] >= 0.0:  # NaN is not in the kernel
                 continue
             for d in range(shape.size):
                 if periodic[d]:
@@ -50,21 +58,23 @@ except ImportError:  # pragma: no cover - numba is a dependency
     _edge_positions = None
 
 
-def edge_cell_positions(grid: Grid, cells: np.ndarray, values: np.ndarray) -> np.ndarray:
-    """Positions in flat ``cells`` of those on a non-periodic edge of the grid with ``V >= 0``."""
+def edge_cell_positions(grid: Grid, cells: np.ndarray, values: np.ndarray | None = None) -> np.ndarray:
+    """Positions in flat ``cells`` of those on a non-periodic edge of the grid (with ``values``: and
+    ``V >= 0`` there)."""
     cells = np.asarray(cells, dtype=np.int64)
-    values = np.asarray(values).reshape(-1)
+    check = values is not None
+    values = np.asarray(values, dtype=np.float64).reshape(-1) if check else np.zeros(1)
     shape = np.asarray(grid.shape, dtype=np.int64)
     strides = np.asarray(grid.strides, dtype=np.int64)
     periodic = np.asarray(grid.periodic, dtype=np.bool_)
     if _edge_positions is not None:
-        return _edge_positions(cells, values, shape, strides, periodic)
+        return _edge_positions(cells, values, check, shape, strides, periodic)
     on = np.zeros(cells.size, dtype=bool)
     for d in range(grid.ndim):
         if not periodic[d]:
             i = (cells // strides[d]) % shape[d]
             on |= (i == 0) | (i == shape[d] - 1)
-    return np.flatnonzero(on & (values[cells] >= 0))
+    return np.flatnonzero(on & (values[cells] >= 0)) if check else np.flatnonzero(on)
 
 
 class GridEdgeConstraint:
@@ -90,11 +100,11 @@ class GridEdgeConstraint:
         return self.cells.size > 0
 
     def apply(self, values: np.ndarray, cells: np.ndarray, hamiltonian: np.ndarray, cfl_rate: np.ndarray) -> None:
-        """Lower ``hamiltonian`` (at flat ``cells`` of flat ``values``) in place at the kernel's edge cells
-        that can leave the grid, to the Hamiltonian with the controls that stay in."""
+        """Lower ``hamiltonian`` (at flat ``cells`` of flat ``values``) in place at the initial kernel's edge
+        cells that can leave the grid, to the Hamiltonian with the controls that stay in."""
         if self.cells.size == 0 or cells.size == 0:
             return
-        pos = edge_cell_positions(self.grid, cells, values)
+        pos = edge_cell_positions(self.grid, cells)
         if pos.size == 0:
             return
         at = np.searchsorted(self.cells, cells[pos])
@@ -112,8 +122,8 @@ class GridEdgeConstraint:
             else np.zeros((rows.size, 0))
         loss = restricted_control_loss(e, rows, b, exact=False)
         h = hamiltonian[pos] - loss
-        out = ~np.isfinite(loss)
-        if out.any():  # no control stays in: lower the cell until it leaves the kernel
+        out = np.flatnonzero(~np.isfinite(loss))
+        if out.size:  # no control stays in: lower the cell until it leaves the kernel (module docstring)
             v = values[cells[pos[out]]]
             h[out] = np.minimum(hamiltonian[pos[out]], -(cfl_rate[pos[out]] * (v + self.tol) + 2 * self.tol))
         hamiltonian[pos] = h

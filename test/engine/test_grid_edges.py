@@ -86,11 +86,13 @@ def test_upwind_edges_that_can_leave_are_not_decided():
 @pytest.mark.slow  # (the march takes about 15 s)
 def test_away_from_zero_edges_that_can_leave_are_not_decided():
     """``boundary: away_from_zero`` bends the ghost values into a kink at the edge that the LF dissipation
-    reads as a valley: the march on the slide then keeps about half the grid with no leaky and no
-    unverified cell (an independent review found it). Such a kernel is not certified."""
+    reads as a valley, which can hold V up at the edge (a march whose restriction switched off below
+    zero kept about half the slide's grid with no leaky and no unverified cell). A kernel on an edge it
+    can leave by is not certified with that boundary; the solvers' restriction still empties the slide."""
     g, dyn, v = _slide()
-    r = BoundaryMarch(g, dyn, SolverSettings(scheme="weno5", eps=1.0, max_iterations=5000,
-                                             boundary="away_from_zero")).run(v)
+    settings = dict(scheme="weno5", eps=1.0, max_iterations=5000, boundary="away_from_zero")
+    assert BoundaryMarch(g, dyn, SolverSettings(**settings)).run(v).kernel_cells == 0
+    r = BoundaryMarch(g, dyn, SolverSettings(**settings, grid_edges="continue")).run(v)
     assert r.kernel_cells > 0  # the true kernel is empty
     c = certify(g, dyn, r.values, "weno5", 1.0, 1e-3, boundary="away_from_zero", below=r.settings["band_floor"],
                 constraint=constraint_margin(g, dyn))

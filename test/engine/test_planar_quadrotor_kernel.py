@@ -93,14 +93,26 @@ def test_the_axes_of_the_6d_grid_are_the_4d_ones():
 def test_with_the_grid_edges_binding_every_xv_slice_lies_in_the_4d_kernel():
     """With ``grid_edges: stay_in`` (the default) leaving the grid counts as failing. On the (x, v_x) grid
     {-5, 5} x {-8, 0, 8} the slices (x = -5, v_x = -8) and (x = 5, v_x = 8) are forced out (x' = v_x leaves
-    whatever the control): empty. The other slices add constraints to the 4-D problem, so each lies
-    inside the 4-D kernel (with the same edge rule), and the 6-D result is certified."""
+    whatever the control): empty. The other slices add constraints to the 4-D problem, so their exact
+    kernels lie inside the 4-D one; the grids' kernels do to a cell (measured: 387 of the 4-D kernel's 958
+    cells at v_x = 0, one of them outside it, 200 at v_x = 8 from x = -5 and v_x = -8 from x = 5), and
+    both results are certified."""
     p4, p6, _ = _problems(grid_edges="stay_in")
     r4, r6 = p4.solve(), p6.solve()
     assert r4.certificate.passed and r6.certificate.passed, (r4.certificate.reasons(), r6.certificate.reasons())
     k4, k6 = r4.values >= 0, r6.values >= 0
     assert not k6[0, 0].any() and not k6[1, 2].any()
+    near = k4.copy()  # the 4-D kernel and its axis neighbours (phi, axis 2, wraps)
+    for ax in range(k4.ndim):
+        for s in (-1, 1):
+            shifted = np.roll(k4, s, axis=ax)
+            if not p4.grid.periodic[ax]:
+                edge = [slice(None)] * k4.ndim
+                edge[ax] = 0 if s == 1 else -1
+                shifted[tuple(edge)] = False
+            near |= shifted
     for i in range(XY_SHAPE[0]):
         for j in range(XY_SHAPE[1]):
-            assert not np.any(k6[i, j] & ~k4), (i, j)
-    assert k6[0, 1].sum() > 0 and k6[1, 1].sum() > 0  # hovering in place (v_x = 0) is still possible
+            assert not np.any(k6[i, j] & ~near), (i, j)
+            assert np.count_nonzero(k6[i, j] & ~k4) <= 0.01 * k4.sum(), (i, j)
+    assert k6[0, 1].sum() > 0.3 * k4.sum() and k6[1, 1].sum() > 0.3 * k4.sum()  # hovering (v_x = 0) still works

@@ -38,10 +38,11 @@ def test_first_order_with_local_lax_friedrichs_erodes_the_kernel():
 def test_local_time_steps_erode_the_llf_kernel_but_not_the_monotone_one():
     """Why config/quadcopter.yaml keeps uniform steps. Per-cell CFL steps (time_step: local) reach
     a different fixed point of the decrease-only iteration when the scheme is not monotone: on this
-    grid ENO2 with local LF lost 68% of its kernel (2541 -> 804 cells measured). The first-order
-    upwind scheme is monotone, so its limit does not depend on the steps (2402 vs 2396)."""
+    grid ENO2 with local LF lost 33% of its kernel (2540 -> 1702 cells measured; 2541 -> 804 with the
+    values continued past the grid's edges, ``grid_edges: continue``). The first-order upwind scheme is
+    monotone, so its limit does not depend on the steps (2402 vs 2396)."""
     uniform, local = _solve("eno2"), _solve("eno2", time_step="local")
-    assert local.kernel_cells < 0.5 * uniform.kernel_cells
+    assert local.kernel_cells < 0.8 * uniform.kernel_cells
     f_uniform, f_local = _solve("first"), _solve("first", time_step="local")
     assert abs(f_local.kernel_cells - f_uniform.kernel_cells) <= 0.01 * f_uniform.kernel_cells
     for r in (uniform, local, f_uniform, f_local):

@@ -264,6 +264,7 @@ def _edge_analysis(grid: Grid, dynamics: ControlAffineDynamics, values: np.ndarr
                 on.append((d, sign, np.ravel_multi_index(idx, grid.shape)))
     if not on:
         return {"n": 0, "cells": np.zeros(0, dtype=np.int64), "count": np.zeros(0, dtype=np.int64), "edges": [],
+                "one_coef": None, "one_const": None,
                 "forced": np.zeros(0, dtype=bool),
                 "leaves": np.zeros(0, dtype=bool), "detail": [], "g": None, "ulo": None, "uhi": None}
     cells = np.unique(np.concatenate([c for _, _, c in on]))
@@ -332,9 +333,14 @@ def _edge_analysis(grid: Grid, dynamics: ControlAffineDynamics, values: np.ndarr
             detail.append((str(names[d]), "lo" if sign < 0 else "hi", int(np.count_nonzero(out))))
     if np.any(forced & ~alone):
         detail.append(("corners", "", int(np.count_nonzero(forced & ~alone))))
+    one_coef = np.zeros((n, nu))  # the half-space of each cell on one edge only, by cell
+    one_const = np.zeros(n)
+    for d, sign, at, coef, const, low, high in a:
+        sel = count[at] == 1
+        one_coef[at[sel]] = coef[sel]
+        one_const[at[sel]] = const[sel]
     return {"n": int(n), "cells": cells, "count": count, "edges": a, "forced": forced, "leaves": leaves | forced,
-            "detail": detail,
-            "g": g, "ulo": ulo, "uhi": uhi}
+            "detail": detail, "g": g, "ulo": ulo, "uhi": uhi, "one_coef": one_coef, "one_const": one_const}
 
 
 def edge_exits(grid: Grid, dynamics: ControlAffineDynamics, values: np.ndarray) -> tuple[int, int, int, list]:
@@ -364,23 +370,15 @@ def restricted_control_loss(edges: dict, rows: np.ndarray, b: np.ndarray, exact:
     if m == 0 or edges["g"] is None:
         return loss
     ulo, uhi, a = edges["ulo"], edges["uhi"], edges["edges"]
-    nu, n = ulo.size, edges["n"]
+    nu = ulo.size
     if nu == 0:
         return loss
     loss[edges["forced"][rows]] = np.inf
     full = np.sum(np.maximum(b * ulo, b * uhi), axis=1)
     count = edges["count"][rows]
-    where = np.full(n, -1, dtype=np.int64)  # position in rows of each edge cell (-1: not asked)
-    where[rows] = np.arange(m)
-    single = (count == 1) & ~edges["forced"][rows]
-    for d, sign, at, coef, const, low, high in a:  # one half-space: the fractional knapsack, in closed form
-        j = where[at]
-        keep = np.flatnonzero(j >= 0)
-        keep = keep[single[j[keep]]]
-        if keep.size == 0:
-            continue
-        r = j[keep]
-        bb, aa, beta = b[r], coef[keep], -const[keep]
+    r = np.flatnonzero((count == 1) & ~edges["forced"][rows])  # one half-space: the fractional knapsack,
+    if r.size:  # in closed form
+        bb, aa, beta = b[r], edges["one_coef"][rows[r]], -edges["one_const"][rows[r]]
         u0 = np.where(bb > 0, uhi, np.where(bb < 0, ulo, np.where(aa > 0, ulo, uhi)))  # the box's best
         other = np.where(u0 == uhi, ulo, uhi)
         excess = np.einsum("ij,ij->i", aa, u0) - beta
@@ -402,16 +400,19 @@ def restricted_control_loss(edges: dict, rows: np.ndarray, b: np.ndarray, exact:
     if corners.size == 0:
         return loss
     best = np.full(corners.size, -np.inf)  # a lower bound first: the best candidate of the box that stays in
-    sub = []  # per edge: the positions in rows of its cells that were asked for, and their half-spaces
-    for _d, _sign, at, coef, const, _low, _high in a:
-        j = where[at]
-        keep = np.flatnonzero(j >= 0)
-        sub.append((j[keep], coef[keep], const[keep]))
+    crows = rows[corners]
+    sub = []  # per edge: the corners on it (positions in corners) and their half-spaces
+    for _d, _sign, at, coef, const, _low, _high in a:  # (each edge's positions are sorted)
+        if at.size == 0:
+            continue
+        i = np.minimum(np.searchsorted(at, crows), at.size - 1)
+        hit = np.flatnonzero(at[i] == crows)
+        sub.append((hit, coef[i[hit]], const[i[hit]]))
     for u in _box_points(ulo, uhi):
-        ok = np.ones(m, dtype=bool)
+        ok = np.ones(corners.size, dtype=bool)
         for j, coef, const in sub:
             ok[j] &= coef @ u + const <= 0
-        best = np.where(ok[corners], np.maximum(best, b[corners] @ u), best)
+        best = np.where(ok, np.maximum(best, b[corners] @ u), best)
     bound = full[corners] - best
     if not exact:
         loss[corners] = bound  # inf where no candidate stays in

@@ -10,12 +10,15 @@ Hamiltonian less what the control term ``max_u p_bar . g u`` loses under the res
 the kernel they compute is that of the constraint set within the grid box.
 
 The cells on an edge that were in the kernel of the initial values (``V_0 >= 0``) and can leave under
-some control or disturbance get the restriction, whatever their value later (the certificate checks
-it at the kernel's cells; below zero it is at most the scheme's Hamiltonian, which the certificate
-checks there, so the solvers' stop implies both). A rule that switched off where V falls below zero
-would turn rounding into different Hamiltonians: mirror cells of the 9^6 planar quadrotor ended
-5e-4 apart in the kernel. The edges' dynamics are computed once, for the kernel of the initial values
-(the solvers only lower values, so the kernel only shrinks).
+some control or disturbance get the restriction: in full while ``V >= 0`` (where the certificate checks
+it), fading out linearly over ``-fade < V < 0`` (``fade``: the failure-side depth the certificate
+needs at the initial values), and none below. Below zero the Hamiltonian stays at most the scheme's,
+which the certificate checks there, so the solvers' stop implies both checks. A rule that switched
+off at zero would turn rounding into different Hamiltonians: mirror cells of the 9^6 planar
+quadrotor ended 5e-4 apart in the kernel; the fade keeps the rule continuous in V and spares the
+cells deep on the failure side (58 % of the edge cells the quadcopter's march evaluates have
+``V < -0.5``). The edges' dynamics are computed once, for the kernel of the initial values (the
+solvers only lower values, so the kernel only shrinks).
 
 Where no control stays in (a cell forced out, or a corner of several edges that no candidate control
 of the box decides), the Hamiltonian is at most
@@ -84,9 +87,12 @@ class GridEdgeConstraint:
     ``derivatives(values, cells)`` gives the left and right derivatives ``(p_minus, p_plus)`` of the
     evaluator whose Hamiltonians are corrected (:meth:`HamiltonianEvaluator.derivatives`)."""
 
-    def __init__(self, grid: Grid, dynamics: ControlAffineDynamics, values: np.ndarray, derivatives, tol: float):
+    def __init__(self, grid: Grid, dynamics: ControlAffineDynamics, values: np.ndarray, derivatives, tol: float,
+                 fade: float):
         self.grid = grid
         self.tol = float(tol)
+        #: the restriction fades out linearly over ``-fade < V < 0`` (full at ``V >= 0``, none below)
+        self.fade = float(fade)
         self._derivatives = derivatives
         e = _edge_analysis(grid, dynamics, np.asarray(values).reshape(grid.shape))
         self._edges = e
@@ -95,6 +101,9 @@ class GridEdgeConstraint:
         self._rows = np.flatnonzero(e["leaves"]) if e["n"] else np.zeros(0, dtype=np.int64)
         #: cells whose Hamiltonian was restricted, over the constraint's life
         self.restricted = 0
+        # a byte per grid cell: 1 at the cells above (one gather finds them among the evaluated cells)
+        self._mask = np.zeros(grid.size, dtype=np.bool_)
+        self._mask[self.cells] = True
 
     def __bool__(self) -> bool:
         return self.cells.size > 0
@@ -104,15 +113,13 @@ class GridEdgeConstraint:
         cells that can leave the grid, to the Hamiltonian with the controls that stay in."""
         if self.cells.size == 0 or cells.size == 0:
             return
-        pos = edge_cell_positions(self.grid, cells)
+        pos = np.flatnonzero(self._mask[cells])
+        v = values[cells[pos]]
+        near = v > -self.fade  # (NaN: not restricted; the solvers refuse it)
+        pos, v = pos[near], v[near]
         if pos.size == 0:
             return
         at = np.searchsorted(self.cells, cells[pos])
-        hit = at < self.cells.size
-        hit[hit] = self.cells[at[hit]] == cells[pos[hit]]
-        pos, at = pos[hit], at[hit]
-        if pos.size == 0:
-            return
         rows = self._rows[at]
         e = self._edges
         pm, pp = self._derivatives(values, cells[pos])
@@ -121,10 +128,12 @@ class GridEdgeConstraint:
         b = np.stack([sum(pbar[i] * g[i][j][rows] for i in range(len(g))) for j in range(nu)], axis=1) if nu \
             else np.zeros((rows.size, 0))
         loss = restricted_control_loss(e, rows, b, exact=False)
-        h = hamiltonian[pos] - loss
-        out = np.flatnonzero(~np.isfinite(loss))
+        weight = np.clip(1.0 + v / self.fade, 0.0, 1.0)
+        h = hamiltonian[pos].copy()
+        fin = np.isfinite(loss)
+        h[fin] -= weight[fin] * loss[fin]
+        out = np.flatnonzero(~fin)
         if out.size:  # no control stays in: lower the cell until it leaves the kernel (module docstring)
-            v = values[cells[pos[out]]]
-            h[out] = np.minimum(hamiltonian[pos[out]], -(cfl_rate[pos[out]] * (v + self.tol) + 2 * self.tol))
+            h[out] = np.minimum(h[out], -(cfl_rate[pos[out]] * (v[out] + self.tol) + 2 * self.tol))
         hamiltonian[pos] = h
         self.restricted += int(pos.size)

@@ -253,10 +253,12 @@ class Solver:
         v = self.check_values(values)
         if self.settings.value_cap is not None:
             np.minimum(v, float(self.settings.value_cap), out=v)
-        self.below = max(self.settings.below, failure_side_depth(self.grid, v, self.evaluator.radius))
+        depth = failure_side_depth(self.grid, v, self.evaluator.radius)
+        self.below = max(self.settings.below, depth)
         self.evaluator.edge_constraint = None
         if self.settings.grid_edges == "stay_in" and self.evaluator.dissipation == "llf":  # (march_ros.grid_edges)
-            constraint = GridEdgeConstraint(self.grid, self.dynamics, v, self.evaluator.derivatives, self.settings.tol)
+            constraint = GridEdgeConstraint(self.grid, self.dynamics, v, self.evaluator.derivatives, self.settings.tol,
+                                            fade=depth if depth > 0 else max(self.below, self.settings.tol))
             self.evaluator.edge_constraint = constraint if constraint else None
         return v.reshape(-1)
 

@@ -118,3 +118,20 @@ class CornerDrift(ControlAffineDynamics):
 
     def g(self, x):
         return [[1.0], [1.0]]
+
+
+class ConstantDrift(ControlAffineDynamics):
+    """Constant ``f``, ``g`` (set per instance as ``F`` (3,) and ``G`` (3, 2)), two controls in [-1, 1]^2,
+    three axes (random systems for the edge checks against one linear programme per cell)."""
+
+    name = "constant drift"
+    axis_names = ("a", "b", "c")
+    control_names = ("u", "w")
+    control_lo = np.array([-1.0, -1.0])
+    control_hi = np.array([1.0, 1.0])
+
+    def f(self, x):
+        return [self.F[i] + 0.0 * x[0] for i in range(3)]
+
+    def g(self, x):
+        return [[self.G[i][j] + 0.0 * x[0] for j in range(2)] for i in range(3)]

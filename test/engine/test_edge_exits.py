@@ -14,7 +14,7 @@ from march_ros.certificate import IncrementalCertifier, certify, constraint_marg
 from march_ros.dynamics import ControlAffineDynamics
 from march_ros.grid import Grid
 from march_ros.problem import RefineProblem
-from user_systems import CornerDrift, DisturbedIntegrator
+from user_systems import ConstantDrift, CornerDrift, DisturbedIntegrator
 
 pytestmark = pytest.mark.filterwarnings("ignore:The default value of raise_error")
 
@@ -107,22 +107,6 @@ def test_periodic_axes_have_no_edge():
     assert forced == 0  # x' = 1 + u can be 0 on both x edges; the y edges wrap
 
 
-class _Constant(ControlAffineDynamics):
-    """Constant ``f``, ``g`` (set per instance), two controls in [-1, 1]^2, three axes."""
-
-    name = "constant drift"
-    axis_names = ("a", "b", "c")
-    control_names = ("u", "w")
-    control_lo = np.array([-1.0, -1.0])
-    control_hi = np.array([1.0, 1.0])
-
-    def f(self, x):
-        return [self.F[i] + 0.0 * x[0] for i in range(3)]
-
-    def g(self, x):
-        return [[self.G[i][j] + 0.0 * x[0] for j in range(2)] for i in range(3)]
-
-
 def test_forced_out_cells_match_a_linear_program_per_cell():
     """Random constant dynamics on a 3x3x3 box (every cell but the centre on an edge, 8 corners on three):
     the count equals one ``linprog`` feasibility problem per edge cell, whatever the witnesses found."""
@@ -132,7 +116,7 @@ def test_forced_out_cells_match_a_linear_program_per_cell():
     g = Grid([0.0, 0.0, 0.0], [1.0, 1.0, 1.0], [3, 3, 3])
     seen = set()
     for _ in range(60):
-        dyn = _Constant()
+        dyn = ConstantDrift()
         dyn.F, dyn.G = rng.normal(size=3), rng.normal(size=(3, 2))
         truth = 0
         for c in range(g.size):

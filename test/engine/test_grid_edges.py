@@ -13,7 +13,7 @@ from march_ros.grid import Grid
 from march_ros.grid_edges import GridEdgeConstraint, edge_cell_positions
 from march_ros.problem import RefineProblem
 from march_ros.solvers import BoundaryMarch, GlobalReachability, SolverSettings, make_solver
-from user_systems import CornerDrift
+from user_systems import ConstantDrift, CornerDrift
 
 pytestmark = pytest.mark.filterwarnings("ignore:The default value of raise_error")
 
@@ -122,22 +122,6 @@ def test_the_numpy_backend_keeps_the_state_in_the_grid_too(solver, monkeypatch):
     assert s.run(v).kernel_cells == 0
 
 
-class _Constant(ControlAffineDynamics):
-    """Constant ``f``, ``g`` (set per instance), two controls in [-1, 1]^2, three axes."""
-
-    name = "constant drift"
-    axis_names = ("a", "b", "c")
-    control_names = ("u", "w")
-    control_lo = np.array([-1.0, -1.0])
-    control_hi = np.array([1.0, 1.0])
-
-    def f(self, x):
-        return [self.F[i] + 0.0 * x[0] for i in range(3)]
-
-    def g(self, x):
-        return [[self.G[i][j] + 0.0 * x[0] for j in range(2)] for i in range(3)]
-
-
 def test_the_restricted_control_term_matches_a_linear_programme_per_cell():
     """Random constant dynamics on a 3x3x3 box (edges, and corners of two and three edges), random ``b``:
     the exact loss is ``max_box b.u - max_{box, stays in} b.u`` from one ``linprog`` per cell; the march's
@@ -148,7 +132,7 @@ def test_the_restricted_control_term_matches_a_linear_programme_per_cell():
     g = Grid([0.0, 0.0, 0.0], [1.0, 1.0, 1.0], [3, 3, 3])
     binding = 0
     for _ in range(40):
-        dyn = _Constant()
+        dyn = ConstantDrift()
         dyn.F, dyn.G = rng.normal(size=3) * 0.5, rng.normal(size=(3, 2))
         e = _edge_analysis(g, dyn, np.ones(g.shape))
         rows = np.flatnonzero(e["leaves"])

@@ -67,6 +67,9 @@ class GridServer(Node):
         p = declare_checked(self, SCHEMA)
         shape = p["grid_shape"] if p["grid_shape"] and all(v > 0 for v in p["grid_shape"]) else None
         t0 = time.perf_counter()
+        if not (p["grid_file"] and os.path.isfile(p["grid_file"])):
+            self.get_logger().info(f"computing the value grid of {p['config']}"
+                                   + (f" on {list(shape)}" if shape else "") + " (publishes it when done)")
         try:
             vg, how = load_or_compute(p["config"], p["grid_file"], shape)
         except (OSError, ValueError) as exc:

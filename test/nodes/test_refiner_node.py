@@ -597,7 +597,8 @@ def test_a_signal_while_a_node_starts_is_a_clean_stop(launch_node, tmp_path):
 
     proc = launch_node("march_ros.nodes.grid_server", ros_args=["-p", "grid_shape:=[801, 801]",
                                                                 "-p", f"topic:={_topic()}"], name="grid_server")
-    time.sleep(4.0)   # imports and rclpy.init done; the 801x801 refinement runs inside the constructor
+    proc.wait_for_log("computing the value grid")  # the 801x801 refinement runs inside the constructor
+    time.sleep(0.3)   # (it takes 2.8 s on a fast machine)
     assert proc.alive()
     proc.popen.send_signal(signal.SIGTERM)
     assert proc.popen.wait(timeout=30) == 0, proc.log_text()[-3000:]

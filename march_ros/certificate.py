@@ -89,6 +89,53 @@ def _clamped_fast_cells_py(ham, v, tol, below, check_finite, first, side):
 _clamped_fast_cells = nb.njit(cache=True)(_clamped_fast_cells_py) if nb is not None else None
 
 
+def _one_edge_loss_py(b, coef, const, ulo, uhi, out):
+    """The fractional knapsack of :func:`restricted_control_loss` for cells on one edge, cell by cell:
+    ``out[t]`` = what ``max b[t].u`` over the box loses under ``coef[t].u + const[t] <= 0``."""
+    m, nu = b.shape
+    red = np.empty(nu)
+    cost = np.empty(nu)
+    ratio = np.empty(nu)
+    order = np.empty(nu, dtype=np.int64)
+    for t in range(m):
+        excess = 0.0
+        for j in range(nu):
+            bb, aa = b[t, j], coef[t, j]
+            if bb > 0:
+                u0 = uhi[j]
+            elif bb < 0:
+                u0 = ulo[j]
+            else:
+                u0 = ulo[j] if aa > 0 else uhi[j]
+            other = ulo[j] if u0 == uhi[j] else uhi[j]
+            excess += aa * u0
+            red[j] = aa * (u0 - other)  # how much moving u_j to its other bound lowers the outward speed
+            cost[j] = bb * (u0 - other)  # and what it costs in b.u (>= 0)
+            ratio[j] = cost[j] / red[j] if red[j] > 0 else np.inf
+        rem = excess + const[t]
+        rem = rem if rem > 0 else 0.0
+        lost = 0.0
+        for i in range(nu):  # the controls by cost per unit of outward speed (insertion sort, ties by index)
+            order[i] = i
+            k = i
+            while k > 0 and ratio[order[k - 1]] > ratio[order[k]]:
+                order[k - 1], order[k] = order[k], order[k - 1]
+                k -= 1
+        for k in range(nu):
+            j = order[k]
+            rj = red[j]
+            take = 0.0
+            if rj > 0:
+                take = rem / rj
+                take = 0.0 if take < 0 else (1.0 if take > 1 else take)
+            lost += take * cost[j]
+            rem -= take * rj
+        out[t] = lost
+
+
+_one_edge_loss = nb.njit(cache=True, nogil=True)(_one_edge_loss_py) if nb is not None else None
+
+
 def _split_fast(ham, values, tol, below, check_finite):
     """:func:`_clamped_fast_cells_py` on flat float64 copies: ``(first, inside, side, bad)``."""
     ham = np.ascontiguousarray(ham, dtype=np.float64).reshape(-1)
@@ -377,7 +424,13 @@ def restricted_control_loss(edges: dict, rows: np.ndarray, b: np.ndarray, exact:
     full = np.sum(np.maximum(b * ulo, b * uhi), axis=1)
     count = edges["count"][rows]
     r = np.flatnonzero((count == 1) & ~edges["forced"][rows])  # one half-space: the fractional knapsack,
-    if r.size:  # in closed form
+    if r.size and _one_edge_loss is not None:  # in closed form (compiled: the same code for march and certificate)
+        lost = np.empty(r.size)
+        _one_edge_loss(np.ascontiguousarray(b[r], dtype=np.float64), np.ascontiguousarray(edges["one_coef"][rows[r]]),
+                       np.ascontiguousarray(edges["one_const"][rows[r]]), np.ascontiguousarray(ulo, dtype=np.float64),
+                       np.ascontiguousarray(uhi, dtype=np.float64), lost)
+        loss[r] = lost
+    elif r.size:  # pragma: no cover - numba is a dependency
         bb, aa, beta = b[r], edges["one_coef"][rows[r]], -edges["one_const"][rows[r]]
         u0 = np.where(bb > 0, uhi, np.where(bb < 0, ulo, np.where(aa > 0, ulo, uhi)))  # the box's best
         other = np.where(u0 == uhi, ulo, uhi)

@@ -130,10 +130,14 @@ def _action_client(node, executor, proc, timeout=60.0):
         assert time.monotonic() < deadline, f"no goal answered within {timeout} s:\n{proc.log_text()[-3000:]}"
 
 
-def _call(node, executor, proc, req, timeout=60.0):
+def _call(node, executor, proc, req, timeout=60.0, resend_every=None):
+    """``resend_every``: for a request that may run twice (see :func:`_query`); the service's response is
+    dropped when it is sent before the client's response reader matched (rmw "failed to send response")."""
     cli = node.create_client(RefineSrv, "/refiner/refine")
     try:
         assert cli.wait_for_service(timeout_sec=30), proc.log_text()[-4000:]
+        if resend_every is not None:
+            return _query(executor, cli, req, proc, timeout, resend_every)
         return _wait(executor, cli.call_async(req), proc, timeout)
     finally:
         node.destroy_client(cli)
@@ -562,7 +566,8 @@ def test_thin_eps_request_publishes_a_sound_grid(launch_node, rclpy_node, tmp_pa
     proc = _start(launch_node, tmp_path / "grids", topic)
     proc.wait_for_log(r"published value grid", timeout=60)
     node, executor = rclpy_node
-    resp = _call(node, executor, proc, _request(eps=0.3, force=True), timeout=120)
+    # (the same forced request twice publishes the same grid: it may be sent again)
+    resp = _call(node, executor, proc, _request(eps=0.3, force=True), timeout=120, resend_every=15.0)
     assert resp.error_code == R.OK, resp.error_msg
     msg = _latest_grid(node, executor, topic, proc)
     want = RefineProblem.from_file(str(CRUISE)).with_overrides(eps=0.3)

@@ -224,9 +224,7 @@ def _assemble(grid: Grid, v, flat, cells, ham, radius: int, scheme, eps, tol, be
     else:
         at = np.searchsorted(cells, edge_cells)  # kernel cells lie in the region
         if np.all(at < cells.size) and np.array_equal(cells[np.minimum(at, cells.size - 1)], edge_cells):
-            pm, pp = ev.derivatives(flat, edge_cells)
-            pbar = 0.5 * (np.asarray(pm) + np.asarray(pp))
-            unverified = edge_unverified(edges, ham[at], pbar, tol)
+            unverified = edge_unverified(edges, ham[at], ev.derivatives(flat, edge_cells), tol)
         else:
             undecided = "some are excluded from the check: do not exclude kernel cells on the grid's edges"
     needed = failure_side_depth(grid, np.where(np.isfinite(v), v, 0.0), radius)
@@ -424,30 +422,12 @@ def restricted_control_loss(edges: dict, rows: np.ndarray, b: np.ndarray, exact:
     full = np.sum(np.maximum(b * ulo, b * uhi), axis=1)
     count = edges["count"][rows]
     r = np.flatnonzero((count == 1) & ~edges["forced"][rows])  # one half-space: the fractional knapsack,
-    if r.size and _one_edge_loss is not None:  # in closed form (compiled: the same code for march and certificate)
+    if r.size:  # in closed form (compiled when numba imports: the same code for the march and the certificate)
         lost = np.empty(r.size)
-        _one_edge_loss(np.ascontiguousarray(b[r], dtype=np.float64), np.ascontiguousarray(edges["one_coef"][rows[r]]),
-                       np.ascontiguousarray(edges["one_const"][rows[r]]), np.ascontiguousarray(ulo, dtype=np.float64),
-                       np.ascontiguousarray(uhi, dtype=np.float64), lost)
-        loss[r] = lost
-    elif r.size:  # pragma: no cover - numba is a dependency
-        bb, aa, beta = b[r], edges["one_coef"][rows[r]], -edges["one_const"][rows[r]]
-        u0 = np.where(bb > 0, uhi, np.where(bb < 0, ulo, np.where(aa > 0, ulo, uhi)))  # the box's best
-        other = np.where(u0 == uhi, ulo, uhi)
-        excess = np.einsum("ij,ij->i", aa, u0) - beta
-        red = aa * (u0 - other)  # how much moving u_j to its other bound lowers the outward speed
-        cost = bb * (u0 - other)  # and what it costs in b.u (>= 0)
-        ratio = np.where(red > 0, cost / np.where(red > 0, red, 1.0), np.inf)
-        order = np.argsort(ratio, axis=1)
-        rem = np.maximum(excess, 0.0)
-        lost = np.zeros(r.size)
-        ar = np.arange(r.size)
-        for k in range(nu):
-            jj = order[:, k]
-            rj, cj = red[ar, jj], cost[ar, jj]
-            take = np.where(rj > 0, np.clip(rem / np.where(rj > 0, rj, 1.0), 0.0, 1.0), 0.0)
-            lost += take * cj
-            rem = rem - take * rj
+        (_one_edge_loss or _one_edge_loss_py)(
+            np.ascontiguousarray(b[r], dtype=np.float64), np.ascontiguousarray(edges["one_coef"][rows[r]]),
+            np.ascontiguousarray(edges["one_const"][rows[r]]), np.ascontiguousarray(ulo, dtype=np.float64),
+            np.ascontiguousarray(uhi, dtype=np.float64), lost)
         loss[r] = lost
     corners = np.flatnonzero((count > 1) & ~edges["forced"][rows])
     if corners.size == 0:
@@ -485,19 +465,31 @@ def restricted_control_loss(edges: dict, rows: np.ndarray, b: np.ndarray, exact:
     return loss
 
 
-def edge_unverified(edges: dict, hamiltonian: np.ndarray, pbar: np.ndarray, tol: float) -> int:
+def control_coefficients(edges: dict, rows: np.ndarray, derivatives) -> np.ndarray:
+    """``b = g^T p_bar`` ``(len(rows), nu)`` at the edge cells of ``edges`` at positions ``rows``, from
+    their left and right derivatives ``derivatives = (p_minus, p_plus)`` (one column per row)."""
+    pm, pp = derivatives
+    pbar = 0.5 * (np.asarray(pm) + np.asarray(pp))
+    g, nu = edges["g"], edges["ulo"].size
+    if nu == 0:
+        return np.zeros((rows.size, 0))
+    return np.stack([sum(pbar[i] * g[i][j][rows] for i in range(len(g))) for j in range(nu)], axis=1)
+
+
+def edge_unverified(edges: dict, hamiltonian: np.ndarray, derivatives, tol: float) -> int:
     """Of the kernel cells on an edge, those where no control both keeps the state in the grid and keeps V
     from falling: the local LF Hamiltonian ``hamiltonian`` (the certificate's, at ``edges["cells"]``) less
-    :func:`restricted_control_loss` (``b = g^T p_bar``) is below ``-tol``, or no control stays in. Each
-    fails the certificate (docs/algorithm.md "Grid edges")."""
+    :func:`restricted_control_loss` (``b``: :func:`control_coefficients` of ``derivatives``, the left and
+    right derivatives at ``edges["cells"]``) is below ``-tol``, or no control stays in. Each fails the
+    certificate (docs/algorithm.md "Grid edges")."""
     cells = edges["cells"]
     if cells.size == 0 or edges["g"] is None:
         return 0
-    g, nu = edges["g"], edges["ulo"].size
     rows = np.flatnonzero(edges["leaves"] & ~edges["forced"])
-    if nu == 0 or rows.size == 0:
+    if edges["ulo"].size == 0 or rows.size == 0:
         return 0
-    b = np.stack([sum(pbar[i][rows] * g[i][j][rows] for i in range(len(g))) for j in range(nu)], axis=1)
+    pm, pp = derivatives
+    b = control_coefficients(edges, rows, (np.asarray(pm)[:, rows], np.asarray(pp)[:, rows]))
     ham = np.asarray(hamiltonian, dtype=np.float64)[rows]
     restricted = ham - restricted_control_loss(edges, rows, b, True, ham, tol)
     return int(np.count_nonzero(~(restricted >= -tol)))

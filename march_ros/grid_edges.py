@@ -31,53 +31,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from .certificate import _edge_analysis, restricted_control_loss
+from .certificate import _edge_analysis, control_coefficients, restricted_control_loss
 from .dynamics import ControlAffineDynamics
 from .grid import Grid
 
-__all__ = ["GridEdgeConstraint", "edge_cell_positions"]
-
-try:
-    import numba
-
-    @numba.njit(cache=True, nogil=True)
-    def _edge_positions(cells, values, check, shape, strides, periodic):  # pragma: no cover - compiled
-        out = np.empty(cells.size, dtype=np.int64)
-        n = 0
-        for t in range(cells.size):
-            c = cells[t]
-            if check and not values[c] >= 0.0:  # NaN is not in the kernel
-                continue
-            for d in range(shape.size):
-                if periodic[d]:
-                    continue
-                i = (c // strides[d]) % shape[d]
-                if i == 0 or i == shape[d] - 1:
-                    out[n] = t
-                    n += 1
-                    break
-        return out[:n]
-except ImportError:  # pragma: no cover - numba is a dependency
-    _edge_positions = None
-
-
-def edge_cell_positions(grid: Grid, cells: np.ndarray, values: np.ndarray | None = None) -> np.ndarray:
-    """Positions in flat ``cells`` of those on a non-periodic edge of the grid (with ``values``: and
-    ``V >= 0`` there)."""
-    cells = np.asarray(cells, dtype=np.int64)
-    check = values is not None
-    values = np.asarray(values, dtype=np.float64).reshape(-1) if check else np.zeros(1)
-    shape = np.asarray(grid.shape, dtype=np.int64)
-    strides = np.asarray(grid.strides, dtype=np.int64)
-    periodic = np.asarray(grid.periodic, dtype=np.bool_)
-    if _edge_positions is not None:
-        return _edge_positions(cells, values, check, shape, strides, periodic)
-    on = np.zeros(cells.size, dtype=bool)
-    for d in range(grid.ndim):
-        if not periodic[d]:
-            i = (cells // strides[d]) % shape[d]
-            on |= (i == 0) | (i == shape[d] - 1)
-    return np.flatnonzero(on & (values[cells] >= 0)) if check else np.flatnonzero(on)
+__all__ = ["GridEdgeConstraint"]
 
 
 class GridEdgeConstraint:
@@ -122,11 +80,7 @@ class GridEdgeConstraint:
         at = np.searchsorted(self.cells, cells[pos])
         rows = self._rows[at]
         e = self._edges
-        pm, pp = self._derivatives(values, cells[pos])
-        pbar = 0.5 * (np.asarray(pm) + np.asarray(pp))
-        g, nu = e["g"], e["ulo"].size
-        b = np.stack([sum(pbar[i] * g[i][j][rows] for i in range(len(g))) for j in range(nu)], axis=1) if nu \
-            else np.zeros((rows.size, 0))
+        b = control_coefficients(e, rows, self._derivatives(values, cells[pos]))
         loss = restricted_control_loss(e, rows, b, exact=False)
         weight = np.clip(1.0 + v / self.fade, 0.0, 1.0)
         h = hamiltonian[pos].copy()

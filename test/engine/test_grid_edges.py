@@ -10,7 +10,7 @@ import pytest
 from march_ros.certificate import _edge_analysis, certify, constraint_margin, restricted_control_loss
 from march_ros.dynamics import ControlAffineDynamics
 from march_ros.grid import Grid
-from march_ros.grid_edges import GridEdgeConstraint, edge_cell_positions
+from march_ros.grid_edges import GridEdgeConstraint
 from march_ros.problem import RefineProblem
 from march_ros.solvers import BoundaryMarch, GlobalReachability, SolverSettings, make_solver
 from user_systems import ConstantDrift, CornerDrift
@@ -154,16 +154,6 @@ def test_the_restricted_control_term_matches_a_linear_programme_per_cell():
             assert bound[t] >= truth - 1e-9
             binding += truth > 1e-6
     assert binding > 100  # the restriction binds at many of the cells drawn
-
-
-def test_edge_cells_are_found_by_position():
-    g = Grid([0.0, 0.0, -np.pi], [1.0, 1.0, np.pi], [4, 5, 6], [False, False, True])
-    v = np.ones(g.shape)
-    v[0, 2, 3] = -1.0  # on an edge but not in the kernel
-    cells = np.arange(g.size)
-    idx = np.array(np.unravel_index(cells, g.shape))
-    truth = ((idx[0] == 0) | (idx[0] == 3) | (idx[1] == 0) | (idx[1] == 4)) & (v.reshape(-1) >= 0)
-    assert np.array_equal(edge_cell_positions(g, cells, v), np.flatnonzero(truth))
 
 
 def test_the_march_leaves_no_unverified_edge_cell_on_the_quadcopter():

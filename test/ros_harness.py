@@ -302,3 +302,32 @@ def assert_loopback(environ: dict, expect_domain: int | None = None, who: str = 
     if expect_domain is not None:
         assert environ.get("ROS_DOMAIN_ID") == str(expect_domain), (
             f"{who}: ROS_DOMAIN_ID={environ.get('ROS_DOMAIN_ID')!r}, expected {expect_domain}")
+
+
+def matched_client(node, executor, srv_type, name: str, probe, proc: NodeProcess | None = None,
+                   timeout: float = 60.0, resend_every: float = 2.0):
+    """A client of service ``name`` whose answers are known to arrive.
+
+    ``wait_for_service`` only says that this client discovered the server's endpoints. Fast DDS drops a
+    response sent before the *server* discovered the client's response reader ("failed to send response
+    (timeout): client will not receive response"), and a call waiting on it waits forever. ``probe`` is a
+    request with no side effect (one the server rejects at once, or a query); it is sent until one answer
+    arrives, after which the response path is matched and stays matched for the client's lifetime.
+    """
+    cli = node.create_client(srv_type, name)
+    deadline = time.monotonic() + timeout
+
+    def where() -> str:
+        return proc.log_text()[-3000:] if proc is not None else ""
+
+    assert cli.wait_for_service(timeout_sec=timeout), f"{name} not available; log:\n{where()}"
+    while True:
+        fut = cli.call_async(probe)
+        resend_at = time.monotonic() + resend_every
+        while not fut.done() and time.monotonic() < min(resend_at, deadline):
+            executor.spin_once(timeout_sec=0.05)
+            assert proc is None or proc.alive(), f"server died:\n{where()}"
+        if fut.done():
+            return cli
+        cli.remove_pending_request(fut)
+        assert time.monotonic() < deadline, f"no answer from {name} within {timeout} s; log:\n{where()}"

@@ -11,7 +11,7 @@ import time
 
 import pytest
 
-from ros_harness import assert_loopback
+from ros_harness import assert_loopback, matched_client
 
 rclpy = pytest.importorskip("rclpy")
 pytest.importorskip("march_ros.msg")
@@ -236,10 +236,14 @@ def test_bad_parameters_fail_configure_and_node_stays_alive(launch_node, rclpy_n
     proc.wait_for_log(r"staying unconfigured", timeout=10)
     node, executor = rclpy_node
 
+    probes = {GetState: GetState.Request(), SetParameters: SetParameters.Request(parameters=[]),
+              ChangeState: ChangeState.Request(transition=Transition(label="no_such_transition"))}
+    clients = {}
+
     def call(srv_type, name, req):
-        cli = node.create_client(srv_type, name)
-        assert cli.wait_for_service(timeout_sec=20), name
-        fut = cli.call_async(req)
+        if name not in clients:  # answers known to arrive (see matched_client); the probes change nothing
+            clients[name] = matched_client(node, executor, srv_type, name, probes[srv_type], proc)
+        fut = clients[name].call_async(req)
         end = time.monotonic() + 20
         while not fut.done() and time.monotonic() < end:
             executor.spin_once(timeout_sec=0.05)

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 import yaml
 
-from ros_harness import REPO_ROOT, assert_loopback, proc_environ
+from ros_harness import REPO_ROOT, assert_loopback, matched_client, proc_environ
 
 rclpy = pytest.importorskip("rclpy")
 pytest.importorskip("march_ros.msg")
@@ -130,14 +130,15 @@ def _action_client(node, executor, proc, timeout=60.0):
         assert time.monotonic() < deadline, f"no goal answered within {timeout} s:\n{proc.log_text()[-3000:]}"
 
 
-def _call(node, executor, proc, req, timeout=60.0, resend_every=None):
-    """``resend_every``: for a request that may run twice (see :func:`_query`); the service's response is
-    dropped when it is sent before the client's response reader matched (rmw "failed to send response")."""
-    cli = node.create_client(RefineSrv, "/refiner/refine")
+def _refine_client(node, executor, proc):
+    """A ``~/refine`` client whose answers arrive (:func:`ros_harness.matched_client`); the probe, an unknown
+    scheme, is answered at once with INVALID_REQUEST (or BUSY / not configured) and changes nothing."""
+    return matched_client(node, executor, RefineSrv, "/refiner/refine", _request(scheme="bogus"), proc)
+
+
+def _call(node, executor, proc, req, timeout=60.0):
+    cli = _refine_client(node, executor, proc)
     try:
-        assert cli.wait_for_service(timeout_sec=30), proc.log_text()[-4000:]
-        if resend_every is not None:
-            return _query(executor, cli, req, proc, timeout, resend_every)
         return _wait(executor, cli.call_async(req), proc, timeout)
     finally:
         node.destroy_client(cli)
@@ -195,8 +196,7 @@ def test_service_overrides_and_busy(launch_node, rclpy_node, tmp_path):
     proc = _start(launch_node, tmp_path / "grids", topic)
     proc.wait_for_log(r"published value grid", timeout=60)
     node, executor = rclpy_node
-    cli = node.create_client(RefineSrv, "/refiner/refine")
-    assert cli.wait_for_service(timeout_sec=30)
+    cli = _refine_client(node, executor, proc)
 
     # cached default problem: OK from_cache, measure the round trip
     t0 = time.perf_counter()
@@ -496,8 +496,9 @@ def test_bad_parameter_fails_configure_then_reconfigures(launch_node, rclpy_node
 
     res = _set_param(node, executor, proc, Parameter("grid_shape", Parameter.Type.INTEGER_ARRAY, [41, 41]))
     assert res.successful, res.reason
-    change = node.create_client(ChangeState, "/refiner/change_state")
-    assert change.wait_for_service(timeout_sec=30)
+    probe = ChangeState.Request()
+    probe.transition.label = "no_such_transition"  # answered success=False, the state stays
+    change = matched_client(node, executor, ChangeState, "/refiner/change_state", probe, proc)
     for tid in (Transition.TRANSITION_CONFIGURE, Transition.TRANSITION_ACTIVATE):
         req = ChangeState.Request()
         req.transition.id = tid
@@ -567,7 +568,7 @@ def test_thin_eps_request_publishes_a_sound_grid(launch_node, rclpy_node, tmp_pa
     proc.wait_for_log(r"published value grid", timeout=60)
     node, executor = rclpy_node
     # (the same forced request twice publishes the same grid: it may be sent again)
-    resp = _call(node, executor, proc, _request(eps=0.3, force=True), timeout=120, resend_every=15.0)
+    resp = _call(node, executor, proc, _request(eps=0.3, force=True), timeout=120)
     assert resp.error_code == R.OK, resp.error_msg
     msg = _latest_grid(node, executor, topic, proc)
     want = RefineProblem.from_file(str(CRUISE)).with_overrides(eps=0.3)

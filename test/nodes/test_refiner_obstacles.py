@@ -16,7 +16,7 @@ import time
 import numpy as np
 import pytest
 
-from ros_harness import REPO_ROOT
+from ros_harness import REPO_ROOT, matched_client
 
 pytest.importorskip("rclpy")
 pytest.importorskip("march_ros.msg")
@@ -87,8 +87,8 @@ def test_add_and_remove_an_obstacle_at_run_time(launch_node, rclpy_node, tmp_pat
     # the new grid once it is certified and published
     from march_ros.srv import Obstacles
 
-    cli = node.create_client(Obstacles, "/refiner/obstacles")
-    assert cli.wait_for_service(timeout_sec=30)
+    # answers known to arrive (see matched_client); the probe, a malformed change, is refused and changes nothing
+    cli = matched_client(node, executor, Obstacles, "/refiner/obstacles", Obstacles.Request(change_json="{}"), proc)
 
     def call(change):
         fut = cli.call_async(Obstacles.Request(change_json=change))

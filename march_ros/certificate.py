@@ -22,14 +22,15 @@ from .dilation import near_kernel_mask
 from .dynamics import ControlAffineDynamics
 from .grid import Grid
 from .hamiltonian import HamiltonianEvaluator
-from .result import Certificate
+from .result import TOL_RATE_FRACTION, Certificate
 
 try:
     import numba as nb
 except ImportError:  # pragma: no cover
     nb = None
 
-__all__ = ["certify", "certified_region", "fast_cells", "clamped_fast_cells", "failure_side_depth", "certificate_settings", "certify_value_grid",
+__all__ = ["certify", "certified_region", "fast_cells", "clamped_fast_cells", "failure_side_depth", "boundary_slope", "rate_scale",
+           "TOL_RATE_FRACTION", "certificate_settings", "certify_value_grid",
            "constraint_margin", "edge_exits", "IncrementalCertifier", "certifier_key"]
 
 
@@ -227,7 +228,9 @@ def _assemble(grid: Grid, v, flat, cells, ham, radius: int, scheme, eps, tol, be
             unverified = edge_unverified(edges, ham[at], ev.derivatives(flat, edge_cells), tol)
         else:
             undecided = "some are excluded from the check: do not exclude kernel cells on the grid's edges"
-    needed = failure_side_depth(grid, np.where(np.isfinite(v), v, 0.0), radius)
+    slope = boundary_slope(grid, np.where(np.isfinite(v), v, 0.0))
+    needed = depth_cells(radius) * slope
+    scale = rate_scale(ev, flat, cells, slope)
     unsafe = 0
     if constraint is not None:
         lc = np.broadcast_to(np.asarray(constraint, dtype=np.float64), v.shape)
@@ -247,7 +250,7 @@ def _assemble(grid: Grid, v, flat, cells, ham, radius: int, scheme, eps, tol, be
                        edge_kernel_cells=edges["n"], edge_exit_cells=int(np.count_nonzero(edges["leaves"])),
                        forced_exit_cells=int(np.count_nonzero(edges["forced"])),
                        forced_exit_edges=[list(e) for e in edges["detail"]], edge_unverified_cells=unverified,
-                       edge_undecided=undecided)
+                       edge_undecided=undecided, rate_scale=scale)
 
 
 def _box_points(ulo: np.ndarray, uhi: np.ndarray) -> list[np.ndarray]:
@@ -627,10 +630,17 @@ class IncrementalCertifier:
 #: cells at floors of 0.81 and 1.0, about two slopes; none at 2.0, 2.7 slopes, or deeper)
 MIN_DEPTH_CELLS = 3
 
+#: the same for a radius-1 stencil (the first-order scheme, the most diffusive): on the double
+#: integrator (61x61, a floor of ``k`` slopes, ``band_below: auto``) certified kernels held 2 (upwind)
+#: and 12 (llf) cells more than one cell outside the exact kernel at 3 slopes, none at 4 or 5; the
+#: kernel shrinks towards the exact one with depth (1,187, 1,159, 1,145 cells against 1,129, upwind).
+#: ENO2, WENO3 and WENO5 held none at 3 slopes on the four systems of test_soundness_sweep.py
+MIN_DEPTH_CELLS_FIRST_ORDER = 5
+
 
 def failure_side_depth(grid: Grid, values: np.ndarray, radius: int) -> float:
     """How deep the failure side must be resolved: ``max(radius, MIN_DEPTH_CELLS)`` cells of the
-    boundary's slope.
+    boundary's slope (:data:`MIN_DEPTH_CELLS_FIRST_ORDER` for a radius-1 stencil).
 
     The slope is the median change of ``values`` between neighbouring cells (along an axis,
     wrapping periodic axes) on opposite sides of the zero level. A kernel cell's stencil reads
@@ -638,7 +648,17 @@ def failure_side_depth(grid: Grid, values: np.ndarray, radius: int) -> float:
     cells near zero, flattens the boundary, and Hamiltonians computed there can no longer see
     a leak (docs/algorithm.md). 0 when nothing crosses zero.
     """
-    radius = max(int(radius), MIN_DEPTH_CELLS)
+    return depth_cells(radius) * boundary_slope(grid, values)
+
+
+def depth_cells(radius: int) -> int:
+    """How many of the boundary's slopes deep the failure side is resolved, for a stencil of ``radius``."""
+    return max(int(radius), MIN_DEPTH_CELLS_FIRST_ORDER if int(radius) <= 1 else MIN_DEPTH_CELLS)
+
+
+def boundary_slope(grid: Grid, values: np.ndarray) -> float:
+    """The median change of ``values`` between neighbouring cells (along an axis, wrapping periodic
+    axes) on opposite sides of the zero level; 0 when nothing crosses zero."""
     v = np.asarray(values, dtype=np.float64)
     if _jumps_across is not None:  # one pass, no grid-sized temporaries; the same jumps, the same median
         flat = np.ascontiguousarray(v).reshape(-1)
@@ -646,7 +666,7 @@ def failure_side_depth(grid: Grid, values: np.ndarray, radius: int) -> float:
         jumps = np.empty(_jumps_across(*args, np.empty(0)))
         _jumps_across(*args, jumps)
         jumps = jumps[np.isfinite(jumps)]
-        return float(radius * np.median(jumps)) if jumps.size else 0.0
+        return float(np.median(jumps)) if jumps.size else 0.0
     found = []
     for d in range(v.ndim):
         if grid.periodic[d]:
@@ -658,7 +678,22 @@ def failure_side_depth(grid: Grid, values: np.ndarray, radius: int) -> float:
         found.append(np.abs(a - b)[across])
     jumps = np.concatenate(found) if found else np.zeros(0)
     jumps = jumps[np.isfinite(jumps)]
-    return float(radius * np.median(jumps)) if jumps.size else 0.0
+    return float(np.median(jumps)) if jumps.size else 0.0
+
+
+def rate_scale(evaluator: HamiltonianEvaluator, flat: np.ndarray, cells: np.ndarray, slope: float) -> float:
+    """The fastest rate at which V changes at its zero level: the median CFL rate ``sum_i alpha_i / h_i``
+    of the ``cells`` within one ``slope`` of zero, times ``slope`` (the boundary's median change per
+    cell). A Hamiltonian there is at most about this large; a leak tolerance that is not a small part
+    of it hides leaks (:data:`TOL_RATE_FRACTION`). 0 when no cell is that close to zero."""
+    if not slope > 0 or cells.size == 0:
+        return 0.0
+    near = cells[np.abs(flat[cells]) <= slope]
+    if near.size == 0:
+        return 0.0
+    return float(np.median(evaluator.cfl_rates(near)) * slope)
+
+
 
 
 def _jumps_across_py(v, shape, strides, periodic, out):

@@ -7,7 +7,15 @@ import numpy as np
 
 from .grid import Grid
 
-__all__ = ["IterationStats", "Certificate", "RefineResult"]
+__all__ = ["IterationStats", "Certificate", "RefineResult", "TOL_RATE_FRACTION"]
+
+#: a certificate's ``tol`` must be at most this part of :func:`march_ros.certificate.rate_scale`. Marches (WENO5) that ended
+#: certified by the tolerance alone held cells more than one cell outside the exact kernel from 0.063 of
+#: the scale up: the periodic system and the other cruise at 0.063 (12 and 26 cells), the double
+#: integrator at 0.096 (90), and in units 100 and 10,000 times smaller with ``tol: 1e-3`` at 0.5 and 5
+#: (999 and 1,216); none at 0.026 or below. The shipped problems are at 0.00003 (quadcopter) to 0.0021
+#: (unicycle) of theirs
+TOL_RATE_FRACTION = 0.01
 
 
 @dataclass
@@ -74,6 +82,7 @@ class Certificate:
     forced_exit_edges: list = field(default_factory=list)
     edge_unverified_cells: int = -1
     edge_undecided: str = ""
+    rate_scale: float = 0.0
 
     @property
     def passed(self) -> bool:
@@ -108,6 +117,12 @@ class Certificate:
                        f"does not reach the edge")
         if self.nonfinite_cells:
             out.append(f"{self.nonfinite_cells} NaN/Inf values or Hamiltonians")
+        if self.rate_scale > 0 and self.tol > TOL_RATE_FRACTION * self.rate_scale:
+            out.append(f"tol {self.tol:g} is {self.tol / self.rate_scale:.3g} of the rate at which V changes at its "
+                       f"zero level ({self.rate_scale:.4g}: the median CFL rate there times the boundary's slope "
+                       f"per cell), so leaks slower than tol are not seen; use solver.tol and certificate.tol "
+                       f"<= {TOL_RATE_FRACTION * self.rate_scale:.3g} ({TOL_RATE_FRACTION:g} of it), or give V "
+                       f"in the units of l")
         if self.below < self.depth_needed * (1 - 1e-9):
             out.append(f"the failure side is resolved {self.below:g} deep, less than the stencil reaches at the "
                        f"boundary's slope ({self.depth_needed:.4g}); use band_below >= {self.depth_needed:.4g}")

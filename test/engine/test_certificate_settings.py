@@ -43,7 +43,10 @@ def test_the_consumers_cap_holds_for_a_large_tolerance(cruise):
     bad = _leaky(vg)
     bad.meta = copy.deepcopy(bad.meta)
     bad.meta["certificate"]["tol"] = 1e9
-    assert certify_value_grid(bad, p.dynamics)[0].passed  # the file's own tolerance lets everything through
+    # the file's own tolerance lets every leak through: refused on it alone (tol against the rate scale)
+    own = certify_value_grid(bad, p.dynamics)[0]
+    assert own.leaky_cells == 0 and not own.passed
+    assert [w for w in own.reasons() if w.startswith("tol 1e+09 is")], own.reasons()
     c, s = certify_value_grid(bad, p.dynamics, max_tol=1e-3)
     assert s["tol"] == 1e-3 and not c.passed
 

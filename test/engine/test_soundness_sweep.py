@@ -102,33 +102,43 @@ def test_march_is_sound_for_other_settings(case, settings):
     assert out == 0, f"{case} {settings}: certified with {out} cells outside the exact kernel"
 
 
-#: open: with the first-order scheme and a failure side a few slopes deep, the double integrator's march
-#: still ends certified with 2 cells beyond the exact kernel (1,187 kernel cells against global's 1,085
-#: at the same floor). The shallow side flattens the boundary, and the absolute ``tol`` then absorbs
-#: Hamiltonians that are small only because the gradient is (docs/numerics.md, "Leak tolerance")
-_OPEN = pytest.mark.xfail(strict=True, raises=AssertionError, reason="first order, shallow failure side: absolute tol vs a flat boundary")
-
-
 @pytest.mark.parametrize("case, settings", [
     ("cruise_other", {"eps": 3.0, "band_below": "auto"}),
     ("cruise_other", {"eps": 3.0, "band_below": 1.0}),
     ("cruise_other", {"eps": 0.02}),                              # the symmetric band, as thin as eps
     ("cruise_other", {"eps": 0.02, "solver_name": "local"}),
     ("double_integrator", {"eps": 3.0, "band_below": 1.0}),
-    pytest.param("double_integrator", {"eps": 3.0, "band_below": "auto"}, marks=_OPEN),
-    pytest.param("double_integrator", {"eps": 0.02}, marks=_OPEN),
+    ("double_integrator", {"eps": 3.0, "band_below": "auto"}),
+    ("double_integrator", {"eps": 0.02}),
+    ("double_integrator", {"eps": 3.0, "band_below": "auto", "dissipation": "llf"}),
+    ("double_integrator", {"eps": 0.02, "dissipation": "llf"}),
+    ("double_integrator", {"eps": 0.02, "dissipation": "llf", "solver_name": "local"}),
 ])
 def test_the_first_order_scheme_is_sound_with_thin_floors(case, settings):
     """``scheme: first`` (radius 1) with thin failure sides: a floor of one stencil radius of slope froze
     the cells the upwind stencils of leaky boundary cells read, and certified kernels held cells more
-    than one cell outside the exact kernel (a review found 18-72 on cruise); the floor is at least
-    ``MIN_DEPTH_CELLS`` slopes deep for every scheme. Two double-integrator cases stay open (``_OPEN``)."""
+    than one cell outside the exact kernel (a review found 18-72 on cruise). At 3 slopes the double
+    integrator still held 2 (upwind) and 12 (llf) such cells: the first-order floor is
+    ``MIN_DEPTH_CELLS_FIRST_ORDER`` (5) slopes deep, the other schemes' ``MIN_DEPTH_CELLS`` (3)."""
     settings = dict(settings)
     solver = settings.pop("solver_name", "march")
-    problem, r, exact = solve(case, solver, scheme="first", dissipation="upwind", rk_order=1, **settings)
+    settings.setdefault("dissipation", "upwind")
+    problem, r, exact = solve(case, solver, scheme="first", rk_order=1, **settings)
     out = beyond_one_cell(r.kernel, exact, problem.grid.periodic)
     assert not (r.succeeded and r.certificate.passed) or out == 0, f"{case} {settings}: {out} cells beyond"
     assert r.succeeded and r.certificate.passed, r.certificate.reasons()
+
+
+def test_the_failure_side_depth_is_five_slopes_for_the_first_order_scheme():
+    """``failure_side_depth``: a line of slope 0.1 per cell crosses zero with jumps of 0.1, and the
+    floor is 5 of them for radius 1, 3 for radius 2 and 3, the radius above that."""
+    from march_ros.certificate import failure_side_depth
+    from march_ros.grid import Grid
+
+    grid = Grid([0.0, 0.0], [2.0, 1.0], [21, 5])
+    v = np.broadcast_to((grid.mesh()[0] - 1.05)[...], grid.shape).copy()
+    got = [failure_side_depth(grid, v, r) for r in (1, 2, 3, 4)]
+    np.testing.assert_allclose(got, [0.5, 0.3, 0.3, 0.4], rtol=1e-12)
 
 
 def test_thin_eps_costs_far_less_than_global_and_marches_above_the_band():
@@ -188,3 +198,44 @@ def test_a_flagged_grid_whose_kernel_holds_failure_states_is_not_certified():
     vg.values = v
     c2, _ = certify_value_grid(vg, problem.dynamics)
     assert not c2.passed and c2.unsafe_kernel_cells == c.unsafe_kernel_cells
+
+
+@pytest.mark.parametrize("units, tol", [(1e-4, 1e-3), (1e-2, 1e-2), (1.0, 0.2)])
+def test_a_tolerance_that_hides_leaks_is_not_certified(units, tol):
+    """The double integrator in units ``units`` times smaller (l, the grid, u_max and d_max scaled; its
+    Hamiltonians scale with them) and a tolerance that is not small against them: the march stops on
+    leaks slower than ``tol`` and held 90 (units 1, tol 0.2) to 1,216 (units 1e-4, tol 1e-3) cells more
+    than one cell outside the exact kernel, certified. The certificate compares ``tol`` with the rate at
+    which V changes at its zero level and refuses, naming the tolerance that would be checked."""
+    from march_ros.certificate import TOL_RATE_FRACTION
+
+    s = units
+    cfg = {"system": {"name": "double_integrator", "params": {"u_max": s, "d_max": 0.25 * s, "x_max": s}},
+           "grid": {"lo": [-1.5 * s, -2.5 * s], "hi": [1.5 * s, 2.5 * s], "shape": [61, 61]},
+           "nominal": {"type": "failure_margin"},
+           "solver": {"name": "march", "scheme": "weno5", "rk_order": 3, "tol": tol, "eps": 0.2 * s,
+                      "max_iterations": 20000}}
+    problem = RefineProblem.from_dict(cfg)
+    r = problem.solve()
+    exact = exact_kernel(problem.dynamics, problem.grid.mesh())
+    assert beyond_one_cell(r.kernel, exact, (False, False)) > 50  # the tolerance did hide leaks
+    c = r.certificate
+    assert not c.passed
+    assert c.rate_scale == pytest.approx(2.0 * s, rel=0.25)  # median CFL rate ~40 per s x slope 0.05 s
+    why = [w for w in c.reasons() if w.startswith(f"tol {tol:g} is")]
+    assert why and f"<= {TOL_RATE_FRACTION * c.rate_scale:.3g}" in why[0], c.reasons()
+    # the same problem with the tolerance the reason names: certified, within one cell of the exact kernel
+    cfg["solver"]["tol"] = 0.5 * TOL_RATE_FRACTION * c.rate_scale
+    r2 = RefineProblem.from_dict(cfg).solve()
+    assert r2.succeeded and r2.certificate.passed, r2.certificate.reasons()
+    assert beyond_one_cell(r2.kernel, exact, (False, False)) == 0
+
+
+def test_the_tolerance_check_is_relative_to_the_rate_scale():
+    from march_ros.result import Certificate
+
+    base = dict(band_cells=10, leaky_cells=0, min_hamiltonian=0.0, eps=1.0, scheme="weno5", kernel_cells=5,
+                edge_unverified_cells=0)
+    assert Certificate(tol=1e-3, rate_scale=0.1, **base).passed          # 0.01 of the scale: at the limit
+    assert not Certificate(tol=1.1e-3, rate_scale=0.1, **base).passed
+    assert Certificate(tol=1e-3, rate_scale=0.0, **base).passed          # no zero level: nothing to compare

@@ -38,6 +38,12 @@ float64[] values
 # the control's units.
 float64[] control_lo
 float64[] control_hi
+# Box bounds of the disturbance the result was refined for (one entry per
+# disturbance input each); both empty: the system's own bounds. A consumer
+# rebuilds the system with this box, and the filter refuses a grid whose box does
+# not contain its own system's.
+float64[] disturbance_lo
+float64[] disturbance_hi
 
 # Number of grid nodes with value >= 0 (size of the computed viability kernel).
 uint64 kernel_cells

@@ -321,9 +321,9 @@ class SafetyFilter:
             raise ValueError("ValueGrid.certified: the grid is not marked certified; the filter only uses "
                              "grids whose certificate passed (refine again, or fix the refiner)")
         try:
-            dyn = make_system(vg.system, vg.system_params)
+            dyn = vg.rebuild_system()  # with the disturbance box the grid was refined for
         except ValueError as exc:
-            raise ValueError(f"ValueGrid.system/system_params_json: {exc}") from None
+            raise ValueError(f"ValueGrid.system/system_params_json/disturbance: {exc}") from None
         if vg.grid.ndim != dyn.state_dim:
             raise ValueError(f"ValueGrid.shape: {vg.grid.ndim} axes, system {vg.system!r} has "
                              f"{dyn.state_dim} states")
@@ -616,6 +616,13 @@ def _match_system(vg: ValueGrid, dyn, ref) -> None:
         if not _close(np.atleast_1d(got), np.atleast_1d(want)):
             raise ValueError(f"ValueGrid.{name}: {np.atleast_1d(got).tolist()}, the filter's system has "
                              f"{np.atleast_1d(want).tolist()}; {fix}")
+    if ref.has_disturbance_input:  # the grid must hold against every disturbance the filter's system has
+        glo, ghi = (np.atleast_1d(np.asarray(b, dtype=float)) for b in (dyn.disturbance_lo, dyn.disturbance_hi))
+        rlo, rhi = (np.atleast_1d(np.asarray(b, dtype=float)) for b in (ref.disturbance_lo, ref.disturbance_hi))
+        if glo.shape != rlo.shape or np.any(glo > rlo + 1e-12 * np.abs(rlo)) or np.any(ghi < rhi - 1e-12 * np.abs(rhi)):
+            raise ValueError(f"ValueGrid.disturbance_lo/disturbance_hi: the grid was refined for the disturbance box "
+                             f"{glo.tolist()}..{ghi.tolist()}, which does not contain the filter's system's "
+                             f"{rlo.tolist()}..{rhi.tolist()}; refine with system.disturbance covering it")
     if list(vg.axis_names) != list(ref.axis_names):
         raise ValueError(f"ValueGrid.axis_names: {list(vg.axis_names)}, the filter's system has "
                          f"{list(ref.axis_names)}")

@@ -65,10 +65,10 @@ def simulate_filtered(vg: ValueGrid, starts: np.ndarray, phases: np.ndarray, ste
     from ..plants.cruise import cruise_step
     from ..nominal_controllers.cruise import nominal_control
 
-    from ..systems import cruise_exact_kernel, make_system
+    from ..systems import cruise_exact_kernel
 
     sf = SafetyFilter(config or FilterConfig(), vg)
-    exact = make_system(vg.system, vg.system_params)
+    exact = vg.rebuild_system()
     mass = float(vg.system_params.get("mass", 1650.0))
     lo, hi = float(sf._active.lo[0]), float(sf._active.hi[0])
     viol = np.zeros(len(starts), dtype=bool)

@@ -33,6 +33,9 @@ def value_grid_to_msg(vg: ValueGrid, stamp=None, frame_id: str = "") -> ValueGri
     m.values = array.array("d", np.ascontiguousarray(vg.values, dtype=np.float64).tobytes())
     m.control_lo = [float(v) for v in vg.control_lo]
     m.control_hi = [float(v) for v in vg.control_hi]
+    if vg.disturbance_lo is not None:
+        m.disturbance_lo = [float(v) for v in np.atleast_1d(vg.disturbance_lo)]
+        m.disturbance_hi = [float(v) for v in np.atleast_1d(vg.disturbance_hi)]
     meta = vg.meta
     cert = meta.get("certificate") or {}
     m.kernel_cells = int(vg.kernel_cells)
@@ -81,7 +84,15 @@ def msg_to_value_grid(m: ValueGridMsg) -> ValueGrid:
             raise ValueError("ValueGrid.certificate_json: must be a JSON object")
         meta["certificate"].update({k: cs[k] for k in ("eps", "below", "tol", "outside_cells") if k in cs})
         meta["settings"] = {k: cs[k] for k in ("dissipation", "boundary") if k in cs}
+    dlo, dhi = (np.array(getattr(m, f"disturbance_{k}"), dtype=float) for k in ("lo", "hi"))
+    if dlo.size != dhi.size:
+        raise ValueError(f"ValueGrid.disturbance_lo/disturbance_hi: have {dlo.size}/{dhi.size} entries; give "
+                         "both with one entry per disturbance input, or leave both empty")
+    if not (np.all(np.isfinite(dlo)) and np.all(np.isfinite(dhi)) and np.all(dlo <= dhi)):
+        raise ValueError(f"ValueGrid.disturbance_lo/disturbance_hi: need finite bounds with lo <= hi, got "
+                         f"{dlo.tolist()} / {dhi.tolist()}")
+    disturbance = {} if dlo.size == 0 else {"disturbance_lo": dlo, "disturbance_hi": dhi}
     return ValueGrid(grid=grid, values=values.reshape(grid.shape).copy(), system=m.system,
                      system_params=params, axis_names=list(m.axis_names), axis_units=list(m.axis_units),
                      control_lo=np.array(m.control_lo, dtype=float), control_hi=np.array(m.control_hi, dtype=float),
-                     meta=meta)
+                     meta=meta, **disturbance)

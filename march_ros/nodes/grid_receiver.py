@@ -63,9 +63,7 @@ def recertify(vg, max_tol: float | None = None, keep: dict | None = None) -> dic
     field for field (``evaluated`` says how many Hamiltonians that took)."""
     from march_ros.certificate import IncrementalCertifier, certificate_settings, certify_value_grid
     from march_ros.filter.safety_filter import MAX_CERTIFICATE_TOL
-    from march_ros.systems import make_system
-
-    dyn = make_system(vg.system, vg.system_params)
+    dyn = vg.rebuild_system()  # with the disturbance box the grid was refined for
     certifier = None
     if keep is not None:
         s = certificate_settings(vg.meta)

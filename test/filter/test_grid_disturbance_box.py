@@ -1,0 +1,67 @@
+"""A grid carries the disturbance box it was refined for, and the filter holds it to its own system's.
+
+The double integrator (``x' = v``, ``v' = u + d``, ``|d| <= d_max = 0.25`` by default) refined with a
+smaller box (0.1) is not robust to the filter's system and is refused, naming the field; one refined
+with a larger box (0.4) is accepted, and the filter's constraint is computed with that box. The box
+survives the file and the ROS message.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from march_ros.filter.safety_filter import FilterConfig, SafetyFilter
+from march_ros.problem import RefineProblem
+from march_ros.value_grid import ValueGrid
+
+
+def _grid(d: float, tmp_path) -> ValueGrid:
+    cfg = {"system": {"name": "double_integrator", "disturbance": {"lo": [-d], "hi": [d]}},
+           "grid": {"lo": [-1.5, -2.5], "hi": [1.5, 2.5], "shape": [41, 41]}, "nominal": {"type": "failure_margin"},
+           "solver": {"name": "march", "eps": 0.2}}
+    problem = RefineProblem.from_dict(cfg)
+    r = problem.solve()
+    assert r.succeeded and r.certificate.passed, r.certificate.reasons()
+    path = str(tmp_path / f"di_{d}.npz")
+    problem.value_grid(r).save(path)
+    return ValueGrid.load(path)
+
+
+@pytest.fixture(scope="module")
+def grids(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("dist")
+    return {d: _grid(d, tmp) for d in (0.1, 0.4)}
+
+
+def test_the_file_keeps_the_box(grids):
+    assert grids[0.4].disturbance_hi.tolist() == [0.4] and grids[0.1].disturbance_lo.tolist() == [-0.1]
+    assert grids[0.4].rebuild_system().disturbance_hi.tolist() == [0.4]
+
+
+def test_a_grid_for_a_smaller_box_is_refused_and_a_larger_one_is_used(grids):
+    cfg = FilterConfig(system="double_integrator")
+    with pytest.raises(ValueError, match=r"ValueGrid.disturbance_lo/disturbance_hi: the grid was refined for the "
+                                         r"disturbance box \[-0.1\]..\[0.1\], which does not contain the filter's "
+                                         r"system's \[-0.25\]..\[0.25\]"):
+        SafetyFilter(cfg, grids[0.1])
+    sf = SafetyFilter(cfg, grids[0.4])
+    dyn = sf._active.dyn  # the system the filter's constraint is computed with: the grid's box
+    assert dyn.disturbance_hi.tolist() == [0.4]
+    x, p = [np.array([0.0]), np.array([0.0])], [np.array([0.0]), np.array([1.0])]
+    assert dyn.hamiltonian(x, p)[0] == pytest.approx(1.0 - 0.4)  # max_u min_d p_v (u + d), u_max = 1
+
+
+def test_the_message_keeps_the_box(grids):
+    pytest.importorskip("rclpy")
+    from march_ros.nodes.conversions import msg_to_value_grid, value_grid_to_msg
+
+    m = value_grid_to_msg(grids[0.4])
+    assert list(m.disturbance_lo) == [-0.4] and list(m.disturbance_hi) == [0.4]
+    back = msg_to_value_grid(m)
+    assert back.rebuild_system().disturbance_hi.tolist() == [0.4]
+    m.disturbance_hi = []
+    with pytest.raises(ValueError, match=r"ValueGrid.disturbance_lo/disturbance_hi: have 1/0 entries"):
+        msg_to_value_grid(m)
+    m.disturbance_lo, m.disturbance_hi = [0.5], [0.4]
+    with pytest.raises(ValueError, match=r"ValueGrid.disturbance_lo/disturbance_hi: need finite bounds"):
+        msg_to_value_grid(m)

@@ -29,7 +29,7 @@ try:
 except ImportError:  # pragma: no cover
     nb = None
 
-__all__ = ["certify", "certified_region", "fast_cells", "clamped_fast_cells", "failure_side_depth", "boundary_slope", "rate_scale",
+__all__ = ["certify", "certified_region", "fast_cells", "clamped_fast_cells", "failure_side_depth", "boundary_slope", "rate_scale", "flat_leaky_cells",
            "TOL_RATE_FRACTION", "certificate_settings", "certify_value_grid",
            "constraint_margin", "edge_exits", "IncrementalCertifier", "certifier_key"]
 
@@ -230,7 +230,9 @@ def _assemble(grid: Grid, v, flat, cells, ham, radius: int, scheme, eps, tol, be
             undecided = "some are excluded from the check: do not exclude kernel cells on the grid's edges"
     slope = boundary_slope(grid, np.where(np.isfinite(v), v, 0.0))
     needed = depth_cells(radius) * slope
-    scale = rate_scale(ev, flat, cells, slope)
+    scale = rate_scale(ev, np.where(np.isfinite(flat), flat, np.nan), slope)
+    finite_ham = np.where(np.isfinite(ham), ham, 0.0)
+    flat_leaky = flat_leaky_cells(grid, ev, flat, cells, finite_ham, tol) if cells.size else 0
     unsafe = 0
     if constraint is not None:
         lc = np.broadcast_to(np.asarray(constraint, dtype=np.float64), v.shape)
@@ -250,7 +252,7 @@ def _assemble(grid: Grid, v, flat, cells, ham, radius: int, scheme, eps, tol, be
                        edge_kernel_cells=edges["n"], edge_exit_cells=int(np.count_nonzero(edges["leaves"])),
                        forced_exit_cells=int(np.count_nonzero(edges["forced"])),
                        forced_exit_edges=[list(e) for e in edges["detail"]], edge_unverified_cells=unverified,
-                       edge_undecided=undecided, rate_scale=scale)
+                       edge_undecided=undecided, rate_scale=scale, flat_leaky_cells=flat_leaky)
 
 
 def _box_points(ulo: np.ndarray, uhi: np.ndarray) -> list[np.ndarray]:
@@ -681,17 +683,56 @@ def boundary_slope(grid: Grid, values: np.ndarray) -> float:
     return float(np.median(jumps)) if jumps.size else 0.0
 
 
-def rate_scale(evaluator: HamiltonianEvaluator, flat: np.ndarray, cells: np.ndarray, slope: float) -> float:
+def rate_scale(evaluator: HamiltonianEvaluator, flat: np.ndarray, slope: float) -> float:
     """The fastest rate at which V changes at its zero level: the median CFL rate ``sum_i alpha_i / h_i``
-    of the ``cells`` within one ``slope`` of zero, times ``slope`` (the boundary's median change per
-    cell). A Hamiltonian there is at most about this large; a leak tolerance that is not a small part
-    of it hides leaks (:data:`TOL_RATE_FRACTION`). 0 when no cell is that close to zero."""
-    if not slope > 0 or cells.size == 0:
+    of the cells of the grid within one ``slope`` of zero, times ``slope`` (the boundary's median change
+    per cell). A Hamiltonian there is at most about this large; a leak tolerance that is not a small
+    part of it hides leaks (:data:`TOL_RATE_FRACTION`). 0 when no cell is that close to zero."""
+    if not slope > 0:
         return 0.0
-    near = cells[np.abs(flat[cells]) <= slope]
+    near = np.flatnonzero(np.abs(flat) <= slope)  # NaN compares false
     if near.size == 0:
         return 0.0
     return float(np.median(evaluator.cfl_rates(near)) * slope)
+
+
+def flat_leaky_cells(grid: Grid, evaluator: HamiltonianEvaluator, flat: np.ndarray, cells: np.ndarray,
+                     ham: np.ndarray, tol: float) -> int:
+    """How many of ``cells`` (with Hamiltonians ``ham``) lie at the zero level (an axis neighbour on the
+    other side of zero) and leak faster than :data:`TOL_RATE_FRACTION` of their own rate, the CFL rate
+    times the cell's largest change of V to an axis neighbour, while ``H >= -tol``.
+
+    Where V is flat along part of its zero level, a Hamiltonian of ``-tol`` moves the boundary there
+    many times faster than where V is steep, and an absolute tolerance hides those leaks (a candidate
+    ``l exp(-3 v)`` on the double integrator ended with 283 cells more than one cell outside the exact
+    kernel, every Hamiltonian above ``-tol``). Only cells with ``-tol <= H < 0`` are looked at."""
+    pick = np.flatnonzero((ham < 0) & (ham >= -tol))
+    if pick.size == 0:
+        return 0
+    c = cells[pick]
+    v = flat[c]
+    idx = grid.unravel(c)
+    steep = np.zeros(c.size)
+    across = np.zeros(c.size, dtype=bool)
+    strides = grid.strides
+    for d in range(grid.ndim):
+        n = grid.shape[d]
+        for step in (1, -1):
+            j = idx[d] + step
+            if grid.periodic[d]:
+                ok = np.ones(c.size, dtype=bool)
+                nb = c + ((j % n) - idx[d]) * strides[d]
+            else:
+                ok = (j >= 0) & (j < n)
+                nb = c + np.where(ok, step, 0) * strides[d]
+            w = flat[nb]
+            steep = np.where(ok, np.maximum(steep, np.abs(v - w)), steep)
+            across |= ok & ((v >= 0) != (w >= 0))
+    sel = np.flatnonzero(across)
+    if sel.size == 0:
+        return 0
+    rate = evaluator.cfl_rates(c[sel]) * steep[sel]
+    return int(np.count_nonzero(ham[pick[sel]] < -TOL_RATE_FRACTION * rate))
 
 
 

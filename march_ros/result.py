@@ -83,6 +83,7 @@ class Certificate:
     edge_unverified_cells: int = -1
     edge_undecided: str = ""
     rate_scale: float = 0.0
+    flat_leaky_cells: int = 0
 
     @property
     def passed(self) -> bool:
@@ -123,6 +124,12 @@ class Certificate:
                        f"per cell), so leaks slower than tol are not seen; use solver.tol and certificate.tol "
                        f"<= {TOL_RATE_FRACTION * self.rate_scale:.3g} ({TOL_RATE_FRACTION:g} of it), or give V "
                        f"in the units of l")
+        if self.flat_leaky_cells:
+            out.append(f"{self.flat_leaky_cells} cells at the zero level leak faster than {TOL_RATE_FRACTION:g} of "
+                       f"their own rate (the CFL rate times the cell's largest change of V to a neighbour), though "
+                       f"not by tol: V is flat along that part of its zero level, where a small Hamiltonian moves "
+                       f"the boundary fast; give a candidate that is not flattened along its zero level (e.g. in "
+                       f"the units of l), or a smaller solver.tol")
         if self.below < self.depth_needed * (1 - 1e-9):
             out.append(f"the failure side is resolved {self.below:g} deep, less than the stencil reaches at the "
                        f"boundary's slope ({self.depth_needed:.4g}); use band_below >= {self.depth_needed:.4g}")

@@ -239,3 +239,64 @@ def test_the_tolerance_check_is_relative_to_the_rate_scale():
     assert Certificate(tol=1e-3, rate_scale=0.1, **base).passed          # 0.01 of the scale: at the limit
     assert not Certificate(tol=1.1e-3, rate_scale=0.1, **base).passed
     assert Certificate(tol=1e-3, rate_scale=0.0, **base).passed          # no zero level: nothing to compare
+
+
+def _flattened(case: str, k: float):
+    """The march from ``l exp(-k z)``, z the second axis mapped to [-2.5, 2.5]: the same zero level as
+    ``l``, its slope e^(2.5 k) times smaller at one end of that axis than at the other."""
+    system, lo, hi, shape = CASES[case]
+    cfg = {"system": system, "grid": {"lo": lo, "hi": hi, "shape": shape}, "nominal": {"type": "failure_margin"},
+           "solver": {"name": "march", "scheme": "weno5", "rk_order": 3, "tol": 1e-3, "max_iterations": 20000,
+                      "eps": 0.2}}
+    problem = RefineProblem.from_dict(cfg)
+    x = problem.grid.mesh()
+    z = (x[1] - x[1].min()) / (x[1].max() - x[1].min()) * 5.0 - 2.5
+    r = problem.solve(initial_values=problem.dynamics.failure_margin(x) * np.exp(-k * z))
+    return problem, r, exact_kernel(problem.dynamics, x)
+
+
+@pytest.mark.parametrize("case, k", [("double_integrator", 3), ("double_integrator", 5), ("cruise_other", 5),
+                                     ("periodic", 3)])
+def test_a_candidate_flattened_along_its_zero_level_is_not_certified(case, k):
+    """With every Hamiltonian above ``-tol``, the march from a candidate much flatter along part of its zero
+    level held 66 to 574 cells more than one cell outside the exact kernel, certified: ``tol`` moved the
+    flat part of the boundary fast. The certificate compares each zero-level cell with its own rate
+    (``flat_leaky_cells``) and refuses."""
+    problem, r, exact = _flattened(case, k)
+    assert beyond_one_cell(r.kernel, exact, problem.grid.periodic) > 20  # not a vacuous refusal
+    c = r.certificate
+    assert c.leaky_cells == 0 and c.flat_leaky_cells > 0 and not c.passed
+    assert any("cells at the zero level leak faster than 0.01 of their own rate" in w for w in c.reasons())
+
+
+@pytest.mark.parametrize("case, k", [("double_integrator", 0), ("double_integrator", 1), ("cruise_other", 3),
+                                     ("periodic", 1)])
+def test_a_mildly_flattened_candidate_is_certified_and_sound(case, k):
+    problem, r, exact = _flattened(case, k)
+    assert r.succeeded and r.certificate.passed, r.certificate.reasons()
+    assert r.certificate.flat_leaky_cells == 0
+    assert beyond_one_cell(r.kernel, exact, problem.grid.periodic) == 0
+
+
+@pytest.mark.xfail(strict=True, raises=AssertionError,
+                   reason="open: the per-cell rate test misses a boundary flattened by e^5 (min H / rate -0.0046)")
+def test_a_candidate_flattened_by_e5_is_sound_or_refused():
+    """``l exp(-2 z)`` on the double integrator: certified with 3 cells two cells outside the exact kernel;
+    its worst zero-level cell leaks at 0.0046 of its own rate, under the 0.01 the certificate allows."""
+    problem, r, exact = _flattened("double_integrator", 2)
+    assert not (r.succeeded and r.certificate.passed) or beyond_one_cell(r.kernel, exact, (False, False)) == 0
+
+
+def test_the_rate_scale_does_not_depend_on_excluded_cells():
+    """``exclude`` (oracle-certified cells) takes cells out of the check, not out of the rate scale: with
+    every cell near the zero level excluded the scale is the same, and a large tol is still refused."""
+    from march_ros.certificate import certify
+
+    problem, r, _ = solve("double_integrator", "march", eps=0.2)
+    v = r.values
+    full = certify(problem.grid, problem.dynamics, v, "weno5", eps=0.2, tol=0.2, below=0.5)
+    near = np.abs(v) < 0.3
+    part = certify(problem.grid, problem.dynamics, v, "weno5", eps=0.2, tol=0.2, below=0.5, exclude=near)
+    assert part.excluded_cells > 100 and full.rate_scale > 0
+    assert part.rate_scale == full.rate_scale
+    assert any(w.startswith("tol 0.2 is") for w in part.reasons())

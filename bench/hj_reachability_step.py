@@ -6,7 +6,8 @@
 
 For cruise 75x75 and 201x201 and quadcopter 31x25x41x25 (config/cruise.yaml,
 config/quadcopter.yaml: same lo/hi/shape/periodic axes, same parameters, linear
-extrapolation past non-periodic edges, CFL 0.75), three settings at equal order:
+extrapolation past non-periodic edges and no restriction of the controls there (our
+``grid_edges: continue``), CFL 0.75), three settings at equal order:
 
 * ``very_high``: hj_reachability WENO5 + TVD-RK3 vs our ``weno5`` + RK3;
 * ``weno5_rk1``: hj WENO5 + TVD-RK1 (a custom ``hj.SolverSettings``) vs our ``weno5`` + RK1,
@@ -265,9 +266,11 @@ def _with(settings, **kw):
 
 
 def load(config: str, shape) -> RefineProblem:
-    # hj_reachability steps every cell with one dt and local Lax-Friedrichs, so ours does the same here
+    # hj_reachability steps every cell with one dt and local Lax-Friedrichs, so ours does the same here; it
+    # reads the values continued past a non-periodic edge and does not restrict the controls there, so
+    # ours runs with grid_edges: continue (the default stay_in lowers edge cells that only hold by leaving)
     return RefineProblem.from_file(os.path.join(ROOT, "config", config)).with_overrides(
-        grid_shape=shape, time_step="uniform", dissipation="llf")
+        grid_shape=shape, time_step="uniform", dissipation="llf", grid_edges="continue")
 
 
 def bench_setting(name, problem, acc, nsteps, rounds, precisions, threads):

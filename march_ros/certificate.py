@@ -19,6 +19,7 @@ import math
 import numpy as np
 
 from .dilation import near_kernel_mask
+from .flat_leaks import zero_level_steepness
 from .dynamics import ControlAffineDynamics
 from .grid import Grid
 from .hamiltonian import HamiltonianEvaluator
@@ -705,33 +706,16 @@ def flat_leaky_cells(grid: Grid, evaluator: HamiltonianEvaluator, flat: np.ndarr
     Where V is flat along part of its zero level, a Hamiltonian of ``-tol`` moves the boundary there
     many times faster than where V is steep, and an absolute tolerance hides those leaks (a candidate
     ``l exp(-3 v)`` on the double integrator ended with 283 cells more than one cell outside the exact
-    kernel, every Hamiltonian above ``-tol``). Only cells with ``-tol <= H < 0`` are looked at."""
+    kernel, every Hamiltonian above ``-tol``). Only cells with ``-tol <= H < 0`` are looked at; the
+    march lowers the same cells (:mod:`march_ros.flat_leaks`)."""
     pick = np.flatnonzero((ham < 0) & (ham >= -tol))
     if pick.size == 0:
         return 0
-    c = cells[pick]
-    v = flat[c]
-    idx = grid.unravel(c)
-    steep = np.zeros(c.size)
-    across = np.zeros(c.size, dtype=bool)
-    strides = grid.strides
-    for d in range(grid.ndim):
-        n = grid.shape[d]
-        for step in (1, -1):
-            j = idx[d] + step
-            if grid.periodic[d]:
-                ok = np.ones(c.size, dtype=bool)
-                nb = c + ((j % n) - idx[d]) * strides[d]
-            else:
-                ok = (j >= 0) & (j < n)
-                nb = c + np.where(ok, step, 0) * strides[d]
-            w = flat[nb]
-            steep = np.where(ok, np.maximum(steep, np.abs(v - w)), steep)
-            across |= ok & ((v >= 0) != (w >= 0))
-    sel = np.flatnonzero(across)
+    steep = zero_level_steepness(grid, flat, cells[pick])
+    sel = np.flatnonzero(steep >= 0)
     if sel.size == 0:
         return 0
-    rate = evaluator.cfl_rates(c[sel]) * steep[sel]
+    rate = evaluator.cfl_rates(cells[pick[sel]]) * steep[sel]
     return int(np.count_nonzero(ham[pick[sel]] < -TOL_RATE_FRACTION * rate))
 
 

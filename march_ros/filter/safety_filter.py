@@ -626,15 +626,7 @@ def _match_system(vg: ValueGrid, dyn, ref) -> None:
     if list(vg.axis_names) != list(ref.axis_names):
         raise ValueError(f"ValueGrid.axis_names: {list(vg.axis_names)}, the filter's system has "
                          f"{list(ref.axis_names)}")
-    want_per = [i in tuple(ref.periodic_axes) for i in range(ref.state_dim)]
-    if list(vg.grid.periodic) != want_per:
-        raise ValueError(f"ValueGrid.periodic: {list(vg.grid.periodic)}, the filter's system has "
-                         f"{want_per} (periodic axes {list(ref.periodic_axes)})")
-    for i in ref.periodic_axes:
-        span = float(vg.grid.hi[i] - vg.grid.lo[i])
-        if not abs(span - 2.0 * math.pi) <= 1e-6:
-            raise ValueError(f"ValueGrid.lo/hi: periodic axis {i} ({ref.axis_names[i]}) spans {span!r}, "
-                             f"an angle needs [lo, lo + 2 pi)")
+    ref.check_grid(vg.grid, "ValueGrid")  # the periodic axes, each over one period of the filter's system
 
 
 def _isnum(v) -> bool:

@@ -124,7 +124,8 @@ def test_hostile_grids_rejected_last_good_grid_kept(launch_node, rclpy_node, goo
     vg = ValueGrid(grid=g, values=np.ones(g.shape), system="quadcopter", system_params=dict(dyn.params),
                    axis_names=list(dyn.axis_names), axis_units=list(dyn.axis_units),
                    control_lo=dyn.control_lo, control_hi=dyn.control_hi, meta={"certified": True})
-    with pytest.raises(ValueError, match=r"ValueGrid.lo/hi: periodic axis 2 \(phi\)"):
+    with pytest.raises(ValueError, match=r"ValueGrid.hi - ValueGrid.lo along the periodic axis phi must be its "
+                                         r"period 6.28318530718"):
         SafetyFilter(FilterConfig(system="quadcopter")).set_grid(vg)
 
 

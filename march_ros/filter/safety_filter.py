@@ -321,14 +321,28 @@ class SafetyFilter:
             raise ValueError("ValueGrid.certified: the grid is not marked certified; the filter only uses "
                              "grids whose certificate passed (refine again, or fix the refiner)")
         try:
+            own = make_system(vg.system, vg.system_params)  # the system with the class's own disturbance box
+        except ValueError as exc:
+            raise ValueError(f"ValueGrid.system/system_params_json: {exc}") from None
+        if (vg.disturbance_lo is not None and own.disturbance_dim
+                and np.atleast_1d(vg.disturbance_lo).size != own.disturbance_dim):
+            raise ValueError(f"ValueGrid.disturbance_lo/disturbance_hi: have {np.atleast_1d(vg.disturbance_lo).size} "
+                             f"entries, system {vg.system!r} has {own.disturbance_dim} disturbance input(s)")
+        try:
             dyn = vg.rebuild_system()  # with the disturbance box the grid was refined for
         except ValueError as exc:
-            raise ValueError(f"ValueGrid.system/system_params_json/disturbance: {exc}") from None
+            raise ValueError(f"ValueGrid.disturbance_lo/disturbance_hi: {exc}") from None
         if vg.grid.ndim != dyn.state_dim:
             raise ValueError(f"ValueGrid.shape: {vg.grid.ndim} axes, system {vg.system!r} has "
                              f"{dyn.state_dim} states")
+        dyn.check_grid(vg.grid, "ValueGrid")  # its periodic axes, each over one period, whatever the mode
+        # robust to every disturbance the system declares: the first grid (system parameter empty) too
+        _contains_disturbance(dyn, own, "the system's own")
         if self._sys_dyn is not None:
             _match_system(vg, dyn, self._sys_dyn)
+        if verified is not None and verified.get("disturbance", _box(vg)) != _box(vg):
+            raise ValueError(f"ValueGrid.disturbance_lo/disturbance_hi: the certificate verdict handed over is "
+                             f"for the box {verified.get('disturbance')}, the grid carries {_box(vg)}")
         m = dyn.control_dim
         lo = np.asarray(vg.control_lo, dtype=float).reshape(-1)
         hi = np.asarray(vg.control_hi, dtype=float).reshape(-1)
@@ -601,6 +615,27 @@ def _close(a, b) -> bool:
     return a.shape == b.shape and bool(np.allclose(a, b, rtol=1e-9, atol=1e-12))
 
 
+def _box(vg: ValueGrid) -> list | None:
+    """``[lo, hi]`` of the disturbance box the grid records (lists), or None (the class's own)."""
+    if vg.disturbance_lo is None:
+        return None
+    return [[float(v) for v in np.atleast_1d(vg.disturbance_lo)], [float(v) for v in np.atleast_1d(vg.disturbance_hi)]]
+
+
+def _contains_disturbance(dyn, ref, whose: str) -> None:
+    """ValueError unless the disturbance box of ``dyn`` (the grid's) contains that of ``ref`` (nothing to
+    contain when ``ref`` has no disturbance input or declares no bounds: a user system whose box comes
+    from the problem file)."""
+    if not ref.has_disturbance_input or ref.disturbance_dim == 0:
+        return
+    glo, ghi = (np.atleast_1d(np.asarray(b, dtype=float)) for b in (dyn.disturbance_lo, dyn.disturbance_hi))
+    rlo, rhi = (np.atleast_1d(np.asarray(b, dtype=float)) for b in (ref.disturbance_lo, ref.disturbance_hi))
+    if glo.shape != rlo.shape or np.any(glo > rlo + 1e-12 * np.abs(rlo)) or np.any(ghi < rhi - 1e-12 * np.abs(rhi)):
+        raise ValueError(f"ValueGrid.disturbance_lo/disturbance_hi: the grid was refined for the disturbance box "
+                         f"{glo.tolist()}..{ghi.tolist()}, which does not contain {whose} {rlo.tolist()}..{rhi.tolist()}; "
+                         f"refine with system.disturbance covering it")
+
+
 def _match_system(vg: ValueGrid, dyn, ref) -> None:
     """The grid must describe the filter's configured system ``ref``; ValueError names the field."""
     fix = f"publish a grid refined for the configured system ({ref.name}, {ref.params}) or configure that system"
@@ -616,13 +651,7 @@ def _match_system(vg: ValueGrid, dyn, ref) -> None:
         if not _close(np.atleast_1d(got), np.atleast_1d(want)):
             raise ValueError(f"ValueGrid.{name}: {np.atleast_1d(got).tolist()}, the filter's system has "
                              f"{np.atleast_1d(want).tolist()}; {fix}")
-    if ref.has_disturbance_input:  # the grid must hold against every disturbance the filter's system has
-        glo, ghi = (np.atleast_1d(np.asarray(b, dtype=float)) for b in (dyn.disturbance_lo, dyn.disturbance_hi))
-        rlo, rhi = (np.atleast_1d(np.asarray(b, dtype=float)) for b in (ref.disturbance_lo, ref.disturbance_hi))
-        if glo.shape != rlo.shape or np.any(glo > rlo + 1e-12 * np.abs(rlo)) or np.any(ghi < rhi - 1e-12 * np.abs(rhi)):
-            raise ValueError(f"ValueGrid.disturbance_lo/disturbance_hi: the grid was refined for the disturbance box "
-                             f"{glo.tolist()}..{ghi.tolist()}, which does not contain the filter's system's "
-                             f"{rlo.tolist()}..{rhi.tolist()}; refine with system.disturbance covering it")
+    _contains_disturbance(dyn, ref, "the filter's system's")
     if list(vg.axis_names) != list(ref.axis_names):
         raise ValueError(f"ValueGrid.axis_names: {list(vg.axis_names)}, the filter's system has "
                          f"{list(ref.axis_names)}")

@@ -42,18 +42,26 @@ def write_handover(vg, base: str) -> str:
            "periodic": [bool(p) for p in g.periodic], "system": vg.system, "system_params": vg.system_params,
            "axis_names": list(vg.axis_names), "axis_units": list(vg.axis_units),
            "control_lo": [float(v) for v in vg.control_lo], "control_hi": [float(v) for v in vg.control_hi],
-           "meta": vg.meta}
+           "meta": vg.meta, "disturbance": _box(vg)}
     with open(base + ".tmp.json", "w") as fh:
         json.dump(doc, fh)
     os.replace(base + ".tmp.json", base + ".json")
     return base
 
 
+def _box(vg) -> list | None:
+    """``[lo, hi]`` of the disturbance box ``vg`` was refined for (lists), or None (the class's own)."""
+    if vg.disturbance_lo is None:
+        return None
+    return [[float(v) for v in vg.disturbance_lo], [float(v) for v in vg.disturbance_hi]]
+
+
 def recertify(vg, max_tol: float | None = None, keep: dict | None = None) -> dict:
     """The certificate of ``vg`` recomputed from its values (its own system, rebuilt; the settings its
     message carries, the tolerance capped at ``max_tol``, default
     :data:`march_ros.filter.safety_filter.MAX_CERTIFICATE_TOL`): ``{passed, reasons, checked_cells,
-    evaluated}``.
+    evaluated, disturbance}`` (``disturbance``: the box it was certified for, ``[lo, hi]`` or None; the
+    filter refuses a verdict whose box is not the grid's).
 
     ``keep``: a dict this process keeps between grids. It holds the
     :class:`~march_ros.certificate.IncrementalCertifier` of the last grid certified here; the next grid
@@ -74,7 +82,7 @@ def recertify(vg, max_tol: float | None = None, keep: dict | None = None) -> dic
     c, s = certify_value_grid(vg, dyn, max_tol=MAX_CERTIFICATE_TOL if max_tol is None else max_tol,
                               certifier=certifier)
     return {"passed": bool(c.passed), "reasons": c.reasons(), "checked_cells": int(c.band_cells),
-            "tol": float(s["tol"]),
+            "tol": float(s["tol"]), "disturbance": _box(vg),
             "evaluated": int(certifier.evaluated) if certifier is not None else int(c.band_cells)}
 
 
@@ -103,10 +111,13 @@ def read_handover(base: str):
             except OSError:
                 pass
     grid = Grid(d["lo"], d["hi"], d["shape"], d["periodic"])
+    box = d.get("disturbance")
+    disturbance = {} if box is None else {"disturbance_lo": np.array(box[0], dtype=float),
+                                          "disturbance_hi": np.array(box[1], dtype=float)}
     return ValueGrid(grid=grid, values=values.reshape(grid.shape), system=d["system"],
                      system_params=d["system_params"], axis_names=d["axis_names"], axis_units=d["axis_units"],
                      control_lo=np.array(d["control_lo"], dtype=float),
-                     control_hi=np.array(d["control_hi"], dtype=float), meta=d["meta"])
+                     control_hi=np.array(d["control_hi"], dtype=float), meta=d["meta"], **disturbance)
 
 
 def main() -> int:

@@ -41,9 +41,12 @@ def test_the_file_keeps_the_box(grids):
 def test_a_grid_for_a_smaller_box_is_refused_and_a_larger_one_is_used(grids):
     cfg = FilterConfig(system="double_integrator")
     with pytest.raises(ValueError, match=r"ValueGrid.disturbance_lo/disturbance_hi: the grid was refined for the "
-                                         r"disturbance box \[-0.1\]..\[0.1\], which does not contain the filter's "
-                                         r"system's \[-0.25\]..\[0.25\]"):
+                                         r"disturbance box \[-0.1\]..\[0.1\], which does not contain the system's "
+                                         r"own \[-0.25\]..\[0.25\]; refine with system.disturbance covering it"):
         SafetyFilter(cfg, grids[0.1])
+    # with no system configured the first grid sets it, and it must hold against the system's own box too
+    with pytest.raises(ValueError, match=r"does not contain the system's own \[-0.25\]..\[0.25\]"):
+        SafetyFilter(FilterConfig(system=None, fallback_command=[0.0]), grids[0.1])
     sf = SafetyFilter(cfg, grids[0.4])
     dyn = sf._active.dyn  # the system the filter's constraint is computed with: the grid's box
     assert dyn.disturbance_hi.tolist() == [0.4]
@@ -65,3 +68,40 @@ def test_the_message_keeps_the_box(grids):
     m.disturbance_lo, m.disturbance_hi = [0.5], [0.4]
     with pytest.raises(ValueError, match=r"ValueGrid.disturbance_lo/disturbance_hi: need finite bounds"):
         msg_to_value_grid(m)
+
+
+def test_the_receivers_hand_over_keeps_the_box(grids, tmp_path):
+    """The filter node certifies a grid in a child process (march_ros.nodes.grid_receiver) and hands the grid
+    and the verdict over through files: the box and the verdict's box survive, and a verdict for another box
+    is refused."""
+    from march_ros.nodes.grid_receiver import read_handover, recertify, write_handover
+
+    vg = grids[0.4]
+    verdict = recertify(vg)
+    assert verdict["passed"] and verdict["disturbance"] == [[-0.4], [0.4]]
+    back = read_handover(write_handover(vg, str(tmp_path / "h")))
+    assert back.disturbance_hi.tolist() == [0.4]
+    sf = SafetyFilter(FilterConfig(system="double_integrator"))
+    sf.set_grid(back, verified=verdict)
+    assert sf._active.dyn.disturbance_hi.tolist() == [0.4]
+    small = read_handover(write_handover(grids[0.1], str(tmp_path / "s")))
+    with pytest.raises(ValueError, match=r"does not contain the system's own"):
+        sf.set_grid(small, verified=recertify(small))
+    with pytest.raises(ValueError, match=r"the certificate verdict handed over is for the box \[\[-0.1\], \[0.1\]\]"):
+        sf.set_grid(back, verified=dict(verdict, disturbance=[[-0.1], [0.1]]))
+    assert sf._active.dyn.disturbance_hi.tolist() == [0.4]  # the last good grid stays
+
+
+def test_the_first_grids_periodic_axes_are_checked_without_a_system(tmp_path):
+    """``system: None`` (the first grid sets the system): a grid of rotating_drift whose periodic axis spans
+    2.0 instead of one period is refused, as it is with the system configured."""
+    from march_ros.grid import Grid
+    from march_ros.systems import make_system
+
+    dyn = make_system("rotating_drift")
+    g = Grid([-1.0, -1.5], [1.0, 1.5], [16, 11], [True, False])
+    vg = ValueGrid(grid=g, values=np.ones(g.shape), system="rotating_drift", system_params=dict(dyn.params),
+                   axis_names=list(dyn.axis_names), axis_units=list(dyn.axis_units),
+                   control_lo=dyn.control_lo, control_hi=dyn.control_hi, meta={"certified": True})
+    with pytest.raises(ValueError, match=r"ValueGrid.hi - ValueGrid.lo along the periodic axis"):
+        SafetyFilter(FilterConfig(system=None, require_certified=False, fallback_command=[0.0]), vg)

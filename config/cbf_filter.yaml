@@ -14,6 +14,14 @@ cbf_filter:
     # arrives). Applies at configure.
     system_params_json: "{}"
 
+    # Lower corner of the plant's disturbance box, one entry per disturbance input; unset
+    # (with disturbance_hi) = the box the system declares. A grid refined for a box that does
+    # not contain it is refused. Applies at configure.
+    # disturbance_lo: [-0.25]    # unset by default
+
+    # Upper corner of the plant's disturbance box (see disturbance_lo). Applies at configure.
+    # disturbance_hi: [0.25]    # unset by default
+
     # Class-K gain of the CBF constraint gradV.(f + g u) >= -gamma (V - margin). Unit: 1/s.
     # Allowed: >= 0. Applies at once.
     gamma: 1.0

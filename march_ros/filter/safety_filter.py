@@ -86,6 +86,9 @@ class FilterConfig:
         system: expected system name (grids of another system are refused); None = the system of the
             first grid accepted (later grids of another system or other parameters are refused).
         system_params: its parameters (for the control bounds before a grid arrives).
+        disturbance_lo, disturbance_hi: the plant's disturbance box (one entry per disturbance input
+            each), replacing the one the system declares; None = the declared box. A grid whose box
+            does not contain it is refused. Needs ``system``.
         lookahead_horizon: horizon (s) of the fallback planner
             (:class:`~march_ros.filter.lookahead.LookaheadPlanner`) that chooses the "safest"
             control when the QP is infeasible or failed, the state is stale or outside the grid;
@@ -110,10 +113,20 @@ class FilterConfig:
     backend: str = "osqp_cached"
     system: str | None = "cruise"
     system_params: dict = field(default_factory=dict)
+    disturbance_lo: tuple | None = None
+    disturbance_hi: tuple | None = None
     lookahead_horizon: float = 0.3
     lookahead_segments: int = 3
     lookahead_dt: float = 0.1
     require_certified: bool = True
+
+    def plant_system(self):
+        """The configured system with the configured disturbance box (None without a system)."""
+        if self.system is None:
+            return None
+        box = None if self.disturbance_lo is None else {"lo": list(self.disturbance_lo),
+                                                        "hi": list(self.disturbance_hi)}
+        return make_system(self.system, self.system_params, disturbance=box)
 
     def validate(self) -> None:
         if not (isinstance(self.gamma, (int, float)) and math.isfinite(self.gamma) and self.gamma >= 0):
@@ -162,8 +175,17 @@ class FilterConfig:
         if self.system is None and self.fallback_command is None:
             raise ValueError("system/fallback_command: give the system name (for the control bounds) "
                              "or a fallback_command, else there is no safe command before a grid arrives")
+        if (self.disturbance_lo is None) != (self.disturbance_hi is None):
+            raise ValueError("disturbance_lo/disturbance_hi: give both or neither")
+        if self.disturbance_lo is not None and self.system is None:
+            raise ValueError("disturbance_lo/disturbance_hi: need the system parameter (the box is that system's)")
         if self.system is not None:
             dyn = make_system(self.system, self.system_params)  # raises ValueError naming the field
+            if self.disturbance_lo is not None:
+                try:
+                    self.plant_system()
+                except ValueError as exc:
+                    raise ValueError(f"disturbance_lo/disturbance_hi: {exc}") from None
             m = dyn.control_dim
             for name, val in (("fallback_command", self.fallback_command), ("R_diag", self.R_diag)):
                 if val is not None and np.asarray(val).size != m:
@@ -233,7 +255,7 @@ class SafetyFilter:
         self.config = config or FilterConfig()
         self.config.validate()
         cfg = self.config
-        self._sys_dyn = make_system(cfg.system, cfg.system_params) if cfg.system is not None else None
+        self._sys_dyn = cfg.plant_system()
         self._sys_name = cfg.system
         if cfg.fallback_command is not None:
             self._blind = np.asarray(cfg.fallback_command, dtype=float).reshape(-1)
@@ -336,8 +358,10 @@ class SafetyFilter:
             raise ValueError(f"ValueGrid.shape: {vg.grid.ndim} axes, system {vg.system!r} has "
                              f"{dyn.state_dim} states")
         dyn.check_grid(vg.grid, "ValueGrid")  # its periodic axes, each over one period, whatever the mode
-        # robust to every disturbance the system declares: the first grid (system parameter empty) too
-        _contains_disturbance(dyn, own, "the system's own")
+        # robust to every disturbance the system declares (the first grid, system parameter empty, too),
+        # or to the box configured for the plant (checked by _match_system)
+        if cfg.disturbance_lo is None:
+            _contains_disturbance(dyn, own, "the system's own")
         if self._sys_dyn is not None:
             _match_system(vg, dyn, self._sys_dyn)
         if verified is not None and verified.get("disturbance", _box(vg)) != _box(vg):

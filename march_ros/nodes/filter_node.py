@@ -110,6 +110,11 @@ SCHEMA = ParameterSchema("cbf_filter", [
               "the system of the first grid received", applies="at configure"),
     Parameter("system_params_json", "{}", "Parameters of that system as a JSON object (they give the control "
               "bounds before any grid arrives)", check=_json_object, applies="at configure"),
+    Parameter("disturbance_lo", None, "Lower corner of the plant's disturbance box, one entry per disturbance "
+              "input; unset (with disturbance_hi) = the box the system declares. A grid refined for a box that "
+              "does not contain it is refused", kind="float_list", example=[-0.25], applies="at configure"),
+    Parameter("disturbance_hi", None, "Upper corner of the plant's disturbance box (see disturbance_lo)",
+              kind="float_list", example=[0.25], applies="at configure"),
     Parameter("gamma", 1.0, "Class-K gain of the CBF constraint gradV.(f + g u) >= -gamma (V - margin)",
               unit="1/s", minimum=0.0, applies="at once"),
     Parameter("R_diag", None, "Diagonal of the QP cost weight, one entry per control; unset = identity",
@@ -212,6 +217,8 @@ def parse_parameters(values: dict, whole_set: bool = False):
         lookahead_dt=v["lookahead_dt"],
         system=v["system"] or None,
         system_params=json.loads(v["system_params_json"] or "{}"),
+        disturbance_lo=tuple(v["disturbance_lo"]) if v["disturbance_lo"] is not None else None,
+        disturbance_hi=tuple(v["disturbance_hi"]) if v["disturbance_hi"] is not None else None,
     )
     try:
         cfg.validate()

@@ -105,3 +105,42 @@ def test_the_first_grids_periodic_axes_are_checked_without_a_system(tmp_path):
                    control_lo=dyn.control_lo, control_hi=dyn.control_hi, meta={"certified": True})
     with pytest.raises(ValueError, match=r"ValueGrid.hi - ValueGrid.lo along the periodic axis"):
         SafetyFilter(FilterConfig(system=None, require_certified=False, fallback_command=[0.0]), vg)
+
+
+def test_a_configured_plant_box_replaces_the_declared_one(grids):
+    """``disturbance_lo/hi`` configure the plant's box: a grid refined for |d| <= 0.1 is used by a filter
+    told the plant's disturbance is at most 0.1 (and enforced with that box), refused by one told 0.2."""
+    sf = SafetyFilter(FilterConfig(system="double_integrator", disturbance_lo=(-0.1,), disturbance_hi=(0.1,)),
+                      grids[0.1])
+    assert sf._active.dyn.disturbance_hi.tolist() == [0.1]
+    sf.set_grid(grids[0.4])  # a larger box holds too
+    with pytest.raises(ValueError, match=r"does not contain the filter's system's \[-0.2\]..\[0.2\]"):
+        SafetyFilter(FilterConfig(system="double_integrator", disturbance_lo=(-0.2,), disturbance_hi=(0.2,)),
+                     grids[0.1])
+
+
+@pytest.mark.parametrize("over, message", [
+    ({"disturbance_lo": (-0.1,)}, r"disturbance_lo/disturbance_hi: give both or neither"),
+    ({"disturbance_lo": (0.2,), "disturbance_hi": (0.1,)}, r"disturbance_lo/disturbance_hi: .*lo <= hi"),
+    ({"disturbance_lo": (-0.1, -0.1), "disturbance_hi": (0.1, 0.1)},
+     r"disturbance_lo/disturbance_hi: .*has 1 disturbance input"),
+    ({"system": "cruise", "disturbance_lo": (-0.1,), "disturbance_hi": (0.1,)},
+     r"disturbance_lo/disturbance_hi: .*no disturbance input"),
+    ({"system": None, "fallback_command": (0.0,), "disturbance_lo": (-0.1,), "disturbance_hi": (0.1,)},
+     r"disturbance_lo/disturbance_hi: need the system parameter"),
+])
+def test_a_bad_plant_box_is_refused_naming_the_field(over, message):
+    cfg = dict({"system": "double_integrator"}, **over)
+    with pytest.raises(ValueError, match=message):
+        FilterConfig(**cfg).validate()
+
+
+def test_the_node_parameters_reach_the_filter():
+    pytest.importorskip("rclpy")
+    from march_ros.nodes.filter_node import SCHEMA, parse_parameters
+
+    values = {p.name: p.default for p in SCHEMA.parameters}
+    values.update(system="double_integrator", disturbance_lo=[-0.1], disturbance_hi=[0.1])
+    cfg, _ = parse_parameters(values)
+    assert cfg.disturbance_lo == (-0.1,) and cfg.disturbance_hi == (0.1,)
+    assert cfg.plant_system().disturbance_lo.tolist() == [-0.1]

@@ -19,8 +19,8 @@ import math
 import numpy as np
 
 from .dilation import near_kernel_mask
-from .flat_leaks import zero_level_steepness
 from .dynamics import ControlAffineDynamics
+from .flat_leaks import zero_level_steepness
 from .grid import Grid
 from .hamiltonian import HamiltonianEvaluator
 from .result import TOL_RATE_FRACTION, Certificate
@@ -231,9 +231,8 @@ def _assemble(grid: Grid, v, flat, cells, ham, radius: int, scheme, eps, tol, be
             undecided = "some are excluded from the check: do not exclude kernel cells on the grid's edges"
     slope = boundary_slope(grid, np.where(np.isfinite(v), v, 0.0))
     needed = depth_cells(radius) * slope
-    scale = rate_scale(ev, np.where(np.isfinite(flat), flat, np.nan), slope)
-    finite_ham = np.where(np.isfinite(ham), ham, 0.0)
-    flat_leaky = flat_leaky_cells(grid, ev, flat, cells, finite_ham, tol) if cells.size else 0
+    scale = rate_scale(ev, flat, slope)  # (a NaN or infinite value is never within one slope of zero)
+    flat_leaky = flat_leaky_cells(grid, ev, flat, cells, ham, tol) if cells.size else 0
     unsafe = 0
     if constraint is not None:
         lc = np.broadcast_to(np.asarray(constraint, dtype=np.float64), v.shape)
@@ -691,7 +690,7 @@ def rate_scale(evaluator: HamiltonianEvaluator, flat: np.ndarray, slope: float) 
     part of it hides leaks (:data:`TOL_RATE_FRACTION`). 0 when no cell is that close to zero."""
     if not slope > 0:
         return 0.0
-    near = np.flatnonzero(np.abs(flat) <= slope)  # NaN compares false
+    near = np.flatnonzero(np.abs(flat) <= slope)  # NaN and inf compare false
     if near.size == 0:
         return 0.0
     return float(np.median(evaluator.cfl_rates(near)) * slope)
@@ -706,8 +705,9 @@ def flat_leaky_cells(grid: Grid, evaluator: HamiltonianEvaluator, flat: np.ndarr
     Where V is flat along part of its zero level, a Hamiltonian of ``-tol`` moves the boundary there
     many times faster than where V is steep, and an absolute tolerance hides those leaks (a candidate
     ``l exp(-3 v)`` on the double integrator ended with 283 cells more than one cell outside the exact
-    kernel, every Hamiltonian above ``-tol``). Only cells with ``-tol <= H < 0`` are looked at; the
-    march lowers the same cells (:mod:`march_ros.flat_leaks`)."""
+    kernel, every Hamiltonian above ``-tol``). Only cells with ``-tol <= H < 0`` are looked at (a NaN or
+    infinite H is not one); the steepness comes from :mod:`march_ros.flat_leaks`. The solvers do not use
+    this test (docs/numerics.md, "Leak tolerance")."""
     pick = np.flatnonzero((ham < 0) & (ham >= -tol))
     if pick.size == 0:
         return 0
@@ -717,8 +717,6 @@ def flat_leaky_cells(grid: Grid, evaluator: HamiltonianEvaluator, flat: np.ndarr
         return 0
     rate = evaluator.cfl_rates(cells[pick[sel]]) * steep[sel]
     return int(np.count_nonzero(ham[pick[sel]] < -TOL_RATE_FRACTION * rate))
-
-
 
 
 def _jumps_across_py(v, shape, strides, periodic, out):

@@ -25,40 +25,32 @@ except ImportError:  # pragma: no cover
 __all__ = ["zero_level_steepness"]
 
 
-def _steepness_one_py(values, c, shape, strides, periodic):
-    """The largest ``|V(c) - V(nb)|`` over the axis neighbours of flat cell ``c`` (periodic axes wrap),
-    or -1 when no neighbour lies on the other side of zero (``(a >= 0) != (b >= 0)``)."""
-    v = values[c]
-    top = 0.0
-    across = False
-    for d in range(shape.size):
-        n = shape[d]
-        st = strides[d]
-        i = (c // st) % n
-        for step in (-1, 1):
-            j = i + step
-            if j < 0 or j >= n:
-                if not periodic[d]:
-                    continue
-                j = j % n
-            w = values[c + (j - i) * st]
-            diff = abs(v - w)
-            if diff > top:
-                top = diff
-            if (v >= 0) != (w >= 0):
-                across = True
-    return top if across else -1.0
-
-
-if nb is not None:
-    _steepness_one = nb.njit(cache=True, inline="always")(_steepness_one_py)
-else:  # pragma: no cover
-    _steepness_one = _steepness_one_py
-
-
 def _steepness_py(values, cells, shape, strides, periodic, out):
+    """``out[t]``: the largest ``|V(c) - V(nb)|`` over the axis neighbours of flat cell ``c = cells[t]``
+    (periodic axes wrap), or -1 when no neighbour lies on the other side of zero
+    (``(a >= 0) != (b >= 0)``)."""
     for t in range(cells.size):
-        out[t] = _steepness_one(values, cells[t], shape, strides, periodic)
+        c = cells[t]
+        v = values[c]
+        top = 0.0
+        across = False
+        for d in range(shape.size):
+            n = shape[d]
+            st = strides[d]
+            i = (c // st) % n
+            for step in (-1, 1):
+                j = i + step
+                if j < 0 or j >= n:
+                    if not periodic[d]:
+                        continue
+                    j = j % n
+                w = values[c + (j - i) * st]
+                diff = abs(v - w)
+                if diff > top:
+                    top = diff
+                if (v >= 0) != (w >= 0):
+                    across = True
+        out[t] = top if across else -1.0
 
 
 if nb is not None:

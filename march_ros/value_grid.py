@@ -126,6 +126,12 @@ class ValueGrid:
                    control_hi=dynamics.control_hi, meta=m, stats=stats, system_name=str(dynamics.name),
                    disturbance_lo=dynamics.disturbance_lo, disturbance_hi=dynamics.disturbance_hi)
 
+    def disturbance_box(self) -> list | None:
+        """``[lo, hi]`` (lists of floats) of the recorded disturbance box; None when none is recorded."""
+        if self.disturbance_lo is None:
+            return None
+        return [self.disturbance_lo.tolist(), self.disturbance_hi.tolist()]
+
     def rebuild_system(self):
         """The system this grid was computed for, from what the file records (spec, parameters,
         disturbance box); ValueError when it cannot be imported or built."""

@@ -346,9 +346,8 @@ class SafetyFilter:
             own = make_system(vg.system, vg.system_params)  # the system with the class's own disturbance box
         except ValueError as exc:
             raise ValueError(f"ValueGrid.system/system_params_json: {exc}") from None
-        if (vg.disturbance_lo is not None and own.disturbance_dim
-                and np.atleast_1d(vg.disturbance_lo).size != own.disturbance_dim):
-            raise ValueError(f"ValueGrid.disturbance_lo/disturbance_hi: have {np.atleast_1d(vg.disturbance_lo).size} "
+        if vg.disturbance_lo is not None and own.disturbance_dim and vg.disturbance_lo.size != own.disturbance_dim:
+            raise ValueError(f"ValueGrid.disturbance_lo/disturbance_hi: have {vg.disturbance_lo.size} "
                              f"entries, system {vg.system!r} has {own.disturbance_dim} disturbance input(s)")
         try:
             dyn = vg.rebuild_system()  # with the disturbance box the grid was refined for
@@ -364,9 +363,10 @@ class SafetyFilter:
             _contains_disturbance(dyn, own, "the system's own")
         if self._sys_dyn is not None:
             _match_system(vg, dyn, self._sys_dyn)
-        if verified is not None and verified.get("disturbance", _box(vg)) != _box(vg):
+        box = vg.disturbance_box()
+        if verified is not None and verified.get("disturbance", box) != box:
             raise ValueError(f"ValueGrid.disturbance_lo/disturbance_hi: the certificate verdict handed over is "
-                             f"for the box {verified.get('disturbance')}, the grid carries {_box(vg)}")
+                             f"for the box {verified.get('disturbance')}, the grid carries {box}")
         m = dyn.control_dim
         lo = np.asarray(vg.control_lo, dtype=float).reshape(-1)
         hi = np.asarray(vg.control_hi, dtype=float).reshape(-1)
@@ -637,13 +637,6 @@ class SafetyFilter:
 def _close(a, b) -> bool:
     a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
     return a.shape == b.shape and bool(np.allclose(a, b, rtol=1e-9, atol=1e-12))
-
-
-def _box(vg: ValueGrid) -> list | None:
-    """``[lo, hi]`` of the disturbance box the grid records (lists), or None (the class's own)."""
-    if vg.disturbance_lo is None:
-        return None
-    return [[float(v) for v in np.atleast_1d(vg.disturbance_lo)], [float(v) for v in np.atleast_1d(vg.disturbance_hi)]]
 
 
 def _contains_disturbance(dyn, ref, whose: str) -> None:

@@ -33,9 +33,9 @@ def value_grid_to_msg(vg: ValueGrid, stamp=None, frame_id: str = "") -> ValueGri
     m.values = array.array("d", np.ascontiguousarray(vg.values, dtype=np.float64).tobytes())
     m.control_lo = [float(v) for v in vg.control_lo]
     m.control_hi = [float(v) for v in vg.control_hi]
-    if vg.disturbance_lo is not None:
-        m.disturbance_lo = [float(v) for v in np.atleast_1d(vg.disturbance_lo)]
-        m.disturbance_hi = [float(v) for v in np.atleast_1d(vg.disturbance_hi)]
+    box = vg.disturbance_box()
+    if box is not None:
+        m.disturbance_lo, m.disturbance_hi = box
     meta = vg.meta
     cert = meta.get("certificate") or {}
     m.kernel_cells = int(vg.kernel_cells)

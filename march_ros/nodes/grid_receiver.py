@@ -42,18 +42,11 @@ def write_handover(vg, base: str) -> str:
            "periodic": [bool(p) for p in g.periodic], "system": vg.system, "system_params": vg.system_params,
            "axis_names": list(vg.axis_names), "axis_units": list(vg.axis_units),
            "control_lo": [float(v) for v in vg.control_lo], "control_hi": [float(v) for v in vg.control_hi],
-           "meta": vg.meta, "disturbance": _box(vg)}
+           "meta": vg.meta, "disturbance": vg.disturbance_box()}
     with open(base + ".tmp.json", "w") as fh:
         json.dump(doc, fh)
     os.replace(base + ".tmp.json", base + ".json")
     return base
-
-
-def _box(vg) -> list | None:
-    """``[lo, hi]`` of the disturbance box ``vg`` was refined for (lists), or None (the class's own)."""
-    if vg.disturbance_lo is None:
-        return None
-    return [[float(v) for v in vg.disturbance_lo], [float(v) for v in vg.disturbance_hi]]
 
 
 def recertify(vg, max_tol: float | None = None, keep: dict | None = None) -> dict:
@@ -82,7 +75,7 @@ def recertify(vg, max_tol: float | None = None, keep: dict | None = None) -> dic
     c, s = certify_value_grid(vg, dyn, max_tol=MAX_CERTIFICATE_TOL if max_tol is None else max_tol,
                               certifier=certifier)
     return {"passed": bool(c.passed), "reasons": c.reasons(), "checked_cells": int(c.band_cells),
-            "tol": float(s["tol"]), "disturbance": _box(vg),
+            "tol": float(s["tol"]), "disturbance": vg.disturbance_box(),
             "evaluated": int(certifier.evaluated) if certifier is not None else int(c.band_cells)}
 
 

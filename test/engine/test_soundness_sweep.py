@@ -136,7 +136,7 @@ def test_the_failure_side_depth_is_five_slopes_for_the_first_order_scheme():
     from march_ros.grid import Grid
 
     grid = Grid([0.0, 0.0], [2.0, 1.0], [21, 5])
-    v = np.broadcast_to((grid.mesh()[0] - 1.05)[...], grid.shape).copy()
+    v = grid.mesh()[0] - 1.05
     got = [failure_side_depth(grid, v, r) for r in (1, 2, 3, 4)]
     np.testing.assert_allclose(got, [0.5, 0.3, 0.3, 0.4], rtol=1e-12)
 

@@ -1,7 +1,17 @@
 """How every node process runs: the executor choice and the one run/shutdown path (rclpy imported when called)."""
 from __future__ import annotations
 
-__all__ = ["make_executor", "run_node"]
+__all__ = ["StopSignal", "make_executor", "run_node"]
+
+
+class StopSignal(BaseException):
+    """What the first SIGINT or SIGTERM raises in a node's main thread (:func:`run_node`).
+
+    Not KeyboardInterrupt: CPython remembers a KeyboardInterrupt that ended a code object it ran, even one
+    that was caught later, and at exit kills its own process with SIGINT. A grid_server stopped by SIGTERM
+    while numba loaded its cached kernels exited -2 instead of 0 this way (1 run in 6). A BaseException of
+    its own is not caught by ``except Exception`` in callbacks and libraries, as KeyboardInterrupt is not.
+    """
 
 
 def make_executor(kind: str, node):
@@ -20,7 +30,7 @@ def make_executor(kind: str, node):
 def run_node(name: str, factory, argv=None, on_exit=None, executor_factory=None) -> int:
     """The one run and shutdown path of every node process; returns the exit code.
 
-    1. ``rclpy.init`` without rclpy's signal handlers; the first SIGINT or SIGTERM raises KeyboardInterrupt
+    1. ``rclpy.init`` without rclpy's signal handlers; the first SIGINT or SIGTERM raises :class:`StopSignal`
        in the main thread, so the shutdown below runs while the context is still valid; later signals
        (``ros2 launch`` forwards Ctrl-C and then sends SIGTERM) are ignored.
     2. ``factory()`` builds the node. A ValueError (a bad parameter) exits 2 with the message and no
@@ -29,7 +39,7 @@ def run_node(name: str, factory, argv=None, on_exit=None, executor_factory=None)
        configure is logged; the node stays up, unconfigured, for a lifecycle manager).
     4. The node spins on ``executor_factory()`` (default: the executor its ``executor`` parameter names,
        :func:`make_executor`) until a signal or an external shutdown. A signal that lands inside rclpy's
-       native code (e.g. while it converts a message taken from DDS) comes out of ``spin_once`` as some
+       native code (e.g. while it converts a message taken from DDS) can come out of ``spin_once`` as some
        other exception (pybind11's RuntimeError "Unable to convert call argument"): after a signal, any
        exception of the spin is the stop, exit 0; without one, it propagates.
     5. ``on_exit(node)`` (once), the executor's shutdown, ``destroy_node``, ``rclpy.try_shutdown``.
@@ -53,7 +63,7 @@ def run_node(name: str, factory, argv=None, on_exit=None, executor_factory=None)
     def _interrupt(signum, frame):
         if not stopping:  # the first signal ends the spin; later ones (launch forwards them) are ignored
             stopping.append(signum)
-            raise KeyboardInterrupt
+            raise StopSignal(signum)
 
     signal.signal(signal.SIGINT, _interrupt)
     signal.signal(signal.SIGTERM, _interrupt)
@@ -64,7 +74,7 @@ def run_node(name: str, factory, argv=None, on_exit=None, executor_factory=None)
               file=sys.stderr, flush=True)
         rclpy.try_shutdown()
         return 2
-    except KeyboardInterrupt:  # stopped while it was starting: a clean stop
+    except (StopSignal, KeyboardInterrupt):  # stopped while it was starting: a clean stop
         print(f"{name}: stopped while starting", file=sys.stderr, flush=True)
         rclpy.try_shutdown()
         return 0
@@ -82,12 +92,12 @@ def run_node(name: str, factory, argv=None, on_exit=None, executor_factory=None)
         _autostart(node)
         while rclpy.ok():
             executor.spin_once(timeout_sec=0.2)  # returns regularly, so a signal is seen at once
-    except (KeyboardInterrupt, ExternalShutdownException):
+    except (StopSignal, KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception as exc:
         if rclpy.ok() and not stopping:
             raise
-        # the context was shut down while a message was being taken, or the signal's KeyboardInterrupt
+        # the context was shut down while a message was being taken, or the signal's StopSignal
         # was raised inside rclpy's native code (while it built a Python message) and came out as another
         # exception: that is the shutdown too
         if stopping:
@@ -101,7 +111,7 @@ def run_node(name: str, factory, argv=None, on_exit=None, executor_factory=None)
                 continue
             try:
                 step()
-            except KeyboardInterrupt:  # a signal that arrived before the flag above
+            except (StopSignal, KeyboardInterrupt):  # a signal that arrived before the flag above
                 pass
         # the process is exiting: a late signal must not kill the interpreter's own finalisation (it
         # restores the default handlers of Python-level ones, not of ignored signals)

@@ -2,7 +2,7 @@
 that lands inside rclpy's native code ends the spin.
 
 rclpy converts a message taken from DDS into a Python object by calling back into Python; the
-KeyboardInterrupt that the node's SIGINT handler raises there comes out of ``spin_once`` as pybind11's
+StopSignal that the node's SIGINT handler raises there comes out of ``spin_once`` as pybind11's
 ``RuntimeError: Unable to convert call argument '0' to Python object`` (a closed-loop plant that is
 stopped while commands still arrive meets it). Each case runs ``run_node`` in a process of its own, with a real rclpy node
 and an executor whose ``spin_once`` stands in for that native call.
@@ -22,7 +22,7 @@ from march_ros.nodes.executors import run_node
 
 class Executor:
     # spin_once stands in for rclpy's: the signal lands while native code runs Python, which wraps the
-    # KeyboardInterrupt into a RuntimeError as pybind11 does
+    # StopSignal into a RuntimeError as pybind11 does
     def __init__(self):
         self.calls = 0
     def add_node(self, node):
@@ -35,7 +35,7 @@ class Executor:
             try:
                 os.kill(os.getpid(), signal.SIGINT)
                 time.sleep(5.0)
-            except KeyboardInterrupt:
+            except BaseException:
                 raise RuntimeError("Unable to convert call argument '0' to Python object")
             raise AssertionError("the signal did not interrupt")
         time.sleep(0.01)

@@ -7,7 +7,7 @@ for three state mixes: all (random states in the refined kernel, random nominal 
 qp (only calls where the QP had to be solved: reason ok) and fallback (states outside the kernel,
 where the fallback planner runs with the default lookahead horizon), plus the fallback mix once more with
 ``lookahead_horizon 0`` (one-step bang-bang, the fallback before the planner). Every mix runs with
-``hold_time`` (default 0.03 s, the node's default: the sampled-data check); the "all" mix runs once
+``hold_time`` (default 0.03 s: the sampled-data check over three periods of a 100 Hz plant); the "all" mix runs once
 more with ``hold_time 0`` (continuous-time constraint only), side by side.
 Target: p99 <= 0.5 ms. Times are measured, never asserted.
 

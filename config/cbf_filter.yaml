@@ -52,11 +52,14 @@ cbf_filter:
     # certified kernel). Unit: value units. Allowed: >= 0. Applies at once.
     margin: 0.0
 
-    # Longest time one command stays applied (plant period plus the worst loop latency). Above
-    # 0, every command is checked over that hold on the grid's model (the sampled-data
-    # condition of docs/filter.md); 0 = the continuous-time constraint only. Unit: s. Allowed:
-    # >= 0, <= 1. Applies at once.
-    hold_time: 0.03
+    # Longest time one command can drive the plant from the state it was computed from: the
+    # plant's command timeout (how long it keeps the last command when no new one comes) plus
+    # its period plus the worst loop latency; the default fits the shipped cruise and
+    # quadcopter plants (command_timeout 0.2 s at 100 Hz). Above 0, every command is checked
+    # over that hold on the grid's model (the sampled-data condition of docs/filter.md); 0 =
+    # the continuous-time constraint only. A hold shorter than the plant's is enough only
+    # while the loop never stalls. Unit: s. Allowed: >= 0, <= 1. Applies at once.
+    hold_time: 0.23
 
     # Horizon of the fallback planner (the best bang-bang sequence by min(l, V(T))), used when
     # the QP is infeasible or failed or the state is stale or outside; 0 = one-step bang-bang

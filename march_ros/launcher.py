@@ -42,6 +42,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from .filter.safety_filter import hold_time_for
 from .ros_env import loopback_env, source_root
 
 __all__ = ["LoopConfig", "ClosedLoop", "ChildProcess", "node_parameters", "grid_publisher_module",
@@ -75,8 +76,8 @@ class LoopConfig:
     use_filter: bool = True             # False: nominal_command goes straight to the plant
     gamma: float = 1.0
     state_timeout: float = 0.5
-    hold_time: float | None = None      # filter's sampled-data hold (s); None = 3 plant periods (the period
-                                        # plus up to two periods of loop latency)
+    hold_time: float | None = None      # filter's sampled-data hold (s); None = hold_time_for(command_timeout,
+                                        # rate): the longest one command can drive the plant
     fallback_command: tuple = ()        # blind fallback; () = unset: the filter publishes no unchecked
                                         # command (no grid / no state) and the plant's watchdog acts
     trigger: str = "nominal"
@@ -137,8 +138,8 @@ def node_parameters(cfg: LoopConfig, config_file: str, cache_dir: str, trajector
         "refiner": {"config_file": config_file, "output_dir": cache_dir, "publish_topic": "value_grid",
                     "autostart": True, "refine_on_startup": True},
         "cbf_filter": {"system": system, "gamma": cfg.gamma, "state_timeout": cfg.state_timeout,
-                       "hold_time": (3.0 / cfg.rate if getattr(cfg, "hold_time", None) is None
-                                     else float(cfg.hold_time)),
+                       "hold_time": (hold_time_for(cfg.command_timeout, cfg.rate)
+                                     if getattr(cfg, "hold_time", None) is None else float(cfg.hold_time)),
                        "trigger": cfg.trigger, "executor": getattr(cfg, "filter_executor", "single")},
         "nominal_controller": {"phase": cfg.nominal_phase, "period": cfg.nominal_period,
                                "executor": cfg.executor},

@@ -53,7 +53,21 @@ MAX_CERTIFICATE_TOL = 1e-3
 #: or overflow error upstream), not a QP to solve: the QP's numbers overflow far before the float range ends
 NOMINAL_LIMIT_FACTOR = 1e6
 
-__all__ = ["MAX_CERTIFICATE_TOL", "FilterConfig", "Decision", "SafetyFilter", "FAULT_REASONS", "NORMAL_REASONS"]
+__all__ = ["MAX_CERTIFICATE_TOL", "FilterConfig", "Decision", "SafetyFilter", "FAULT_REASONS", "NORMAL_REASONS",
+           "hold_time_for"]
+
+
+def hold_time_for(command_timeout: float, rate: float) -> float:
+    """The filter's ``hold_time`` for a plant that keeps its last command for ``command_timeout`` s.
+
+    When the loop stalls, the plant applies the last command until its watchdog takes over: for
+    ``command_timeout`` s after it arrived, then one more period, and the command arrived up to two
+    periods after the state it was computed from. So one command can drive the plant for
+    ``command_timeout + 3 / rate`` s from that state, and the filter checks it over that hold
+    (docs/filter.md, "Sampled data"). A shorter hold is enough only while the loop never stalls.
+    """
+    return float(command_timeout) + 3.0 / float(rate)
+
 
 #: Reasons of fail-closed outcomes (the fallback control is published).
 FAULT_REASONS = ("no_grid", "bad_input", "stale_state", "stale_nominal", "state_outside_grid", "qp_infeasible",
@@ -78,9 +92,9 @@ class FilterConfig:
         fallback_command: blind fallback control (see module docstring); None = bounds midpoint.
         fallback_mode: "safest" (bang-bang from the grid) or "command" (always fallback_command).
         margin: CBF offset; the filter keeps ``V - margin >= 0`` (same units as the values).
-        hold_time: the longest time (s) one published command stays applied: the plant's period plus
-            the worst loop latency (a command that arrives late is replaced a period later). > 0 turns
-            on the sampled-data condition (:meth:`SafetyFilter.hold_check`, docs/filter.md); 0 = the
+        hold_time: the longest time (s) one published command can drive the plant from the state it was
+            computed from: the plant's command timeout (it keeps the last command that long when the loop
+            stalls) plus its period plus the worst loop latency. > 0 turns on the sampled-data condition (:meth:`SafetyFilter.hold_check`, docs/filter.md); 0 = the
             continuous-time constraint only.
         backend: "osqp_cached" or "qpsolvers".
         system: expected system name (grids of another system are refused); None = the system of the

@@ -131,9 +131,12 @@ SCHEMA = ParameterSchema("cbf_filter", [
               applies="at configure"),
     Parameter("margin", 0.0, "CBF offset: keep V - margin >= 0 (a negative margin would let the state leave the "
               "certified kernel)", unit="value units", minimum=0.0, applies="at once"),
-    Parameter("hold_time", 0.03, "Longest time one command stays applied (plant period plus the worst loop "
-              "latency). Above 0, every command is checked over that hold on the grid's model (the sampled-data "
-              "condition of docs/filter.md); 0 = the continuous-time constraint only", unit="s", minimum=0.0,
+    Parameter("hold_time", 0.23, "Longest time one command can drive the plant from the state it was computed "
+              "from: the plant's command timeout (how long it keeps the last command when no new one comes) plus "
+              "its period plus the worst loop latency; the default fits the shipped cruise and quadcopter plants "
+              "(command_timeout 0.2 s at 100 Hz). Above 0, every command is checked over that hold on the grid's "
+              "model (the sampled-data condition of docs/filter.md); 0 = the continuous-time constraint only. A "
+              "hold shorter than the plant's is enough only while the loop never stalls", unit="s", minimum=0.0,
               maximum=1.0, applies="at once"),
     Parameter("lookahead_horizon", 0.3, "Horizon of the fallback planner (the best bang-bang sequence by "
               "min(l, V(T))), used when the QP is infeasible or failed or the state is stale or outside; "

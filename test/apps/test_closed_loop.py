@@ -90,7 +90,9 @@ def test_edge_start_never_leaves_the_exact_kernel(ros_env, tmp_path):
     finally:
         loop.stop()
     print(f"\nedge start {EDGE_START}: {summary}")
-    assert "hold_time=0.03" in flt_log, flt_log[-2000:]  # the launcher's default: 3 plant periods
+    # the launcher's default: the plant's command_timeout 0.2 s + 3 periods (a stall lets the plant keep
+    # one command that long; test/filter/test_loop_stall.py)
+    assert "hold_time=0.23" in flt_log, flt_log[-2000:]
     assert summary["steps"] == int(round(DURATION * cfg.rate)) and summary["violations"] == 0, summary
     t, v, r, _ = np.loadtxt(traj_file, delimiter=",", skiprows=1, unpack=True)
     assert len(t) == summary["steps"] + 1

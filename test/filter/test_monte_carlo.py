@@ -72,8 +72,8 @@ def _whole_kernel_starts(vg) -> tuple[np.ndarray, int]:
 
 
 def test_sampled_data_whole_kernel_with_its_edge(grid):
-    """hold_time 0.03 s (the node's default) and a one-period command delay: no start of the served kernel,
-    its edge nodes included, ever leaves the exact kernel; with hold_time 0 some do."""
+    """hold_time 0.03 s (3 periods) and 0.23 s (the node's default) with a one-period command delay: no start
+    of the served kernel, its edge nodes included, ever leaves the exact kernel; with hold_time 0 some do."""
     vg, path, dyn = grid
     starts, n_edge = _whole_kernel_starts(vg)
     assert len(starts) == N_STARTS and n_edge > 50
@@ -83,12 +83,18 @@ def test_sampled_data_whole_kernel_with_its_edge(grid):
                                       workers=2, delay_steps=1)
     cont = simulate_filtered_parallel(path, starts, phases, STEPS, DT, {"gamma": 1.0, "hold_time": 0.0},
                                       workers=2, delay_steps=1)
+    # the node's default, which covers a stall up to the plant's command_timeout (test_loop_stall.py)
+    long_hold = simulate_filtered_parallel(path, starts, phases, STEPS, DT, {"gamma": 1.0, "hold_time": 0.23},
+                                           workers=2, delay_steps=1)
     print(f"\n{N_STARTS} starts ({n_edge} edge nodes) x {STEPS} steps, command one period late: "
           f"hold_time 0.03: left the exact kernel {held['left_kernel_starts']}, violations "
           f"{held['violating_starts']}, min r {held['min_r'].min():.4f}, max r {held['max_r'].max():.4f}, "
           f"decisions {held['reasons']}; hold_time 0: left {cont['left_kernel_starts']} "
-          f"(starts {np.flatnonzero(cont['left_kernel']).tolist()[:10]}), violations {cont['violating_starts']}")
-    assert held["left_kernel_starts"] == 0 and held["violating_starts"] == 0
-    assert held["min_r"].min() >= 40.0 and held["max_r"].max() <= 60.0
-    assert set(held["reasons"]) <= {"ok", "inactive", "qp_infeasible"}, held["reasons"]
+          f"(starts {np.flatnonzero(cont['left_kernel']).tolist()[:10]}), violations {cont['violating_starts']}; "
+          f"hold_time 0.23: left {long_hold['left_kernel_starts']}, violations {long_hold['violating_starts']}, "
+          f"min r {long_hold['min_r'].min():.4f}, decisions {long_hold['reasons']}")
+    for res in (held, long_hold):
+        assert res["left_kernel_starts"] == 0 and res["violating_starts"] == 0
+        assert res["min_r"].min() >= 40.0 and res["max_r"].max() <= 60.0
+        assert set(res["reasons"]) <= {"ok", "inactive", "qp_infeasible"}, res["reasons"]
     assert cont["left_kernel_starts"] > 0   # the continuous-time constraint alone is not enough

@@ -242,7 +242,8 @@ def cmd_verify(args) -> int:
            "outside_cells": outside, "tol": tol, "passed": c.passed, "reasons": c.reasons(),
            "edge_kernel_cells": c.edge_kernel_cells, "edge_exit_cells": c.edge_exit_cells,
            "forced_exit_cells": c.forced_exit_cells, "edge_unverified_cells": c.edge_unverified_cells,
-           "edge_undecided": c.edge_undecided, "rate_scale": c.rate_scale}
+           "edge_undecided": c.edge_undecided, "rate_scale": c.rate_scale,
+           "flat_leaky_cells": c.flat_leaky_cells}
     region = (f"V >= 0 and -{below:g} < V < 0" + (f" within {outside} cells of the kernel" if outside is not None
                                                    else ""))
     print(json.dumps(out) if args.json else

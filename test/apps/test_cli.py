@@ -2,6 +2,7 @@
 import json
 
 import numpy as np
+import pytest
 
 from march_ros.cli import main
 
@@ -16,7 +17,11 @@ def test_refine_verify_compare_plot(tmp_path, capsys):
     assert main(["refine", "--solver", "global", "--grid", "41,41", "--out", g, "--json"]) == 0
     capsys.readouterr()
     assert main(["verify", r, "--json"]) == 0
-    assert json.loads(capsys.readouterr().out)["leaky_cells"] == 0
+    verified = json.loads(capsys.readouterr().out)
+    assert verified["leaky_cells"] == 0
+    # the file's certificate recomputed: the same rate scale and flat-leak count as the refinement's
+    assert verified["flat_leaky_cells"] == summary["certificate"]["flat_leaky_cells"]
+    assert verified["rate_scale"] == pytest.approx(summary["certificate"]["rate_scale"], rel=1e-12)
     assert main(["compare", r, g, "--json"]) == 0
     cmp = json.loads(capsys.readouterr().out)
     assert cmp["iou"] >= 0.98 and cmp["iou_a_exact"] >= 0.95

@@ -26,13 +26,16 @@ import sys
 import time
 from pathlib import Path
 
+from .filter.safety_filter import hold_time_for
 from .ros_env import default_domain_id, loopback_env, source_root
 
 __all__ = ["main", "CRATE"]
 
 #: the box that appears, on the straight line from the start to the goal, before the pillar
-#: plant rate (Hz); the filter's hold_time is 3 periods (the period plus up to two of loop latency)
+#: plant rate (Hz) and watchdog (s); the filter's hold_time covers the plant's whole hold,
+#: hold_time_for(COMMAND_TIMEOUT, PLANT_RATE) = 0.56 s (docs/filter.md, "How long a command is held")
 PLANT_RATE = 50.0
+COMMAND_TIMEOUT = 0.5
 CRATE = {"name": "crate", "box": {"lo": [-0.2, -0.15], "hi": [0.0, 0.15]}}
 GOAL = [1.6, 0.0]
 X0 = [-1.2, 0.0, 0.0]
@@ -117,9 +120,10 @@ def main(argv: list[str] | None = None) -> int:
         "cbf_filter": {"ros__parameters": {
             "system": "unicycle", "system_params_json": json.dumps(problem.dynamics.params),
             "state_message": "odometry", "command_message": "twist", "margin": float(args.margin),
-            "hold_time": 3.0 / PLANT_RATE, "kernel_slice_topic": "kernel_slice"}},
+            "hold_time": hold_time_for(COMMAND_TIMEOUT, PLANT_RATE), "kernel_slice_topic": "kernel_slice"}},
         "unicycle_plant": {"ros__parameters": {
             "config": config, "initial_state": X0, "wait_for_command": True, "rate": PLANT_RATE,
+            "command_timeout": COMMAND_TIMEOUT,
             "duration": float(args.duration), "log_file": str(traj_file), "extra_obstacles": json.dumps([CRATE])}},
         "unicycle_nominal": {"ros__parameters": {
             "waypoints": GOAL, "cmd_vel_topic": "cmd_vel" if args.no_filter else "cmd_vel_nominal"}},

@@ -113,6 +113,11 @@ class LoopConfig:
         if self.grid_shape and (not all(int(v) == v and v >= 2 for v in self.grid_shape)):
             raise ValueError(f"grid_shape: need integers >= 2, got {list(self.grid_shape)}")
         grid_publisher_module(self.grid_source)
+        if getattr(self, "hold_time", None) is None and hold_time_for(self.command_timeout, self.rate) > 1.0:
+            raise ValueError(f"command_timeout: the filter checks each command over the plant's whole hold, "
+                             f"command_timeout + 3 periods = {hold_time_for(self.command_timeout, self.rate):g} s, "
+                             f"more than its 1 s limit; give command_timeout <= {1.0 - 3.0 / self.rate:g} s or "
+                             "hold_time")
 
 
 def _p(name, value) -> list:

@@ -9,7 +9,7 @@ class StopSignal(BaseException):
 
     Not KeyboardInterrupt: CPython remembers a KeyboardInterrupt that ended a code object it ran, even one
     that was caught later, and at exit kills its own process with SIGINT. A grid_server stopped by SIGTERM
-    while numba loaded its cached kernels exited -2 instead of 0 this way (1 run in 6). A BaseException of
+    while numba loaded its cached kernels exited -2 instead of 0 this way (3 of 22 runs). A BaseException of
     its own is not caught by ``except Exception`` in callbacks and libraries, as KeyboardInterrupt is not.
     """
 

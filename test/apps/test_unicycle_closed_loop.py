@@ -18,6 +18,7 @@ import time
 import pytest
 import yaml
 
+from march_ros.filter.safety_filter import hold_time_for
 from ros_harness import assert_loopback
 from unicycle_loop import CONFIG, filter_parameters, start_refiner
 
@@ -29,8 +30,9 @@ DURATION = 14.0          # simulated s: 0.22 m/s reaches the pillar (1.5 m ahead
 X0 = "[-1.2, 0.0, 0.0]"  # heading straight at the pillar centre (0.6, 0)
 GOAL = "[1.6, 0.0]"      # behind the pillar
 MARGIN = 0.05            # CBF offset (m of V): the grid is coarse (0.147 m cells)
-#: the filter's sampled-data hold: 3 periods of the 50 Hz plant (the period plus two of latency)
-HOLD = 0.06
+COMMAND_TIMEOUT = 0.5    # the plant's watchdog
+#: the filter's sampled-data hold covers the plant's: command_timeout + 3 periods of the 50 Hz plant
+HOLD = hold_time_for(COMMAND_TIMEOUT, 50.0)
 
 
 @pytest.fixture(scope="module")
@@ -48,7 +50,7 @@ def grid_file(tmp_path_factory):
 def _plant(launch_node):
     return launch_node("march_ros.nodes.unicycle_plant", ros_args=[
         "-p", f"config:={CONFIG}", "-p", f"initial_state:={X0}", "-p", "wait_for_command:=true",
-        "-p", "rate:=50.0", "-p", f"duration:={DURATION}", "-p", "command_timeout:=0.5"])
+        "-p", "rate:=50.0", "-p", f"duration:={DURATION}", "-p", f"command_timeout:={COMMAND_TIMEOUT}"])
 
 
 def _nominal(launch_node, topic):

@@ -5,7 +5,8 @@ In process, the real SafetyFilter, the exact plant step and the aggressive nomin
 edge start of the DDS loop test (full braking keeps r >= 41.39; the nominal accelerates). A stall of 6 to
 30 periods, starting in the first 8 steps, is what a CI run of that DDS test met at start-up (r fell to
 39.926 m). With ``hold_time`` covering the plant's hold (``hold_time_for``: command_timeout + 3 periods)
-no stall loses the start; with the 3-period hold of a loop that never stalls, stalls do.
+no stall loses the start, also with 2 periods of latency; with the 3-period hold of a loop that never
+stalls, stalls do. (A state older than the 2 periods the hold budgets is not compensated: docs/filter.md.)
 """
 from __future__ import annotations
 
@@ -33,31 +34,38 @@ def grid():
     return problem.value_grid(problem.solve())
 
 
-def run_with_stall(vg, hold_time: float, stall: int, first: int) -> tuple[int, int, float]:
+def run_with_stall(vg, hold_time: float, stall: int, first: int, latency: int = 0) -> tuple[int, int, float]:
     """(steps outside the exact kernel, steps outside 40 <= r <= 60, min r) of one run: the commands of
     steps ``first .. first + stall - 1`` never arrive; the plant brakes once its last command is older
-    than COMMAND_TIMEOUT (measured from its arrival, as the node does)."""
+    than COMMAND_TIMEOUT (measured from its arrival, as the node does). ``latency``: each command is
+    computed from the state that many periods old (and the filter is told its age)."""
     sf = SafetyFilter(FilterConfig(hold_time=hold_time), vg)
     x, last_u, arrived = EDGE_START, None, 0.0
+    seen = [x] * (latency + 1)
     v, r = np.empty(STEPS), np.empty(STEPS)
     for k in range(STEPS):
         t = k * DT
         if not first <= k < first + stall:
-            d = sf.filter(np.array(x), np.array([nominal_control(x, t, {})]), 0.0)
+            xs = seen[0]
+            d = sf.filter(np.array(xs), np.array([nominal_control(xs, t, {})]), latency * DT)
             last_u, arrived = float(d.u_safe[0]), t
         stale = last_u is None or t - arrived > COMMAND_TIMEOUT + 1e-9
         x = cruise_step(x, brake_command(x[0], DT) if stale else last_u, DT)
+        seen = seen[1:] + [x]
         v[k], r[k] = x
     outside = ~cruise_exact_kernel(Cruise(), v, r)
     return int(outside.sum()), int(((r < 40.0) | (r > 60.0)).sum()), float(r.min())
 
 
-def test_a_hold_that_covers_the_plant_s_hold_keeps_the_edge_start_through_every_stall(grid):
+@pytest.mark.parametrize("latency", [0, 2])
+def test_a_hold_that_covers_the_plant_s_hold_keeps_the_edge_start_through_every_stall(grid, latency):
+    """Also with each command computed from the state 2 periods old, the latency the hold budgets."""
     hold = hold_time_for(COMMAND_TIMEOUT, 1.0 / DT)
     assert hold == pytest.approx(0.23)
-    lost = [(s, k0, *run_with_stall(grid, hold, s, k0)) for s, k0 in STALLS]
+    lost = [(s, k0, *run_with_stall(grid, hold, s, k0, latency)) for s, k0 in STALLS]
     lost = [row for row in lost if row[2] or row[3]]
-    print(f"\nhold_time {hold:g} s: {len(lost)} of {len(STALLS)} stalls lose the start {lost[:5]}")
+    print(f"\nhold_time {hold:g} s, latency {latency}: {len(lost)} of {len(STALLS)} stalls lose the start "
+          f"{lost[:5]}")
     assert not lost
 
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from march_ros.filter.safety_filter import hold_time_for
 from march_ros.filter.simulate_unicycle import simulate_unicycle_parallel
 from march_ros.filter.value_function import ValueFunction
 from march_ros.obstacles import parse_obstacles
@@ -23,7 +24,9 @@ SHAPE = [41, 41, 32]
 PER_OBSTACLE = 250
 STEPS, DT, SWITCH = 250, 0.02, 50           # 5 s at 50 Hz, the obstacle appears at 1 s
 MARGIN = 0.05                               # the filter's margin on this coarse grid (as in the DDS tests)
-FILTER = {"system": "unicycle", "margin": MARGIN, "hold_time": 0.06}
+#: the DDS loop's hold: the plant's 0.5 s watchdog + 3 periods (hold_time_for). 0.06 s (3 periods) measured the
+#: same: 0 collisions, least margin 0.0312 m against 0.0276 m
+FILTER = {"system": "unicycle", "margin": MARGIN, "hold_time": hold_time_for(0.5, 1.0 / DT)}
 
 
 def _obstacles(rng) -> list[dict]:

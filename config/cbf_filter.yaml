@@ -61,6 +61,12 @@ cbf_filter:
     # while the loop never stalls. Unit: s. Allowed: >= 0, <= 1. Applies at once.
     hold_time: 0.23
 
+    # Carry a state measured state_age > 0 s ago to the present on the grid's model with the
+    # commands this filter published since, before filtering (a state that arrives late is not
+    # what the plant is in now); false = filter the measured state as it is. Applies at
+    # configure.
+    predict_state: true
+
     # Horizon of the fallback planner (the best bang-bang sequence by min(l, V(T))), used when
     # the QP is infeasible or failed or the state is stale or outside; 0 = one-step bang-bang
     # argmax gradV.g u. Unit: s. Allowed: >= 0. Applies at configure.

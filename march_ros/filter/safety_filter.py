@@ -34,6 +34,7 @@ from __future__ import annotations
 import math
 import re
 import time
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -96,6 +97,11 @@ class FilterConfig:
             computed from: the plant's command timeout (it keeps the last command that long when the loop
             stalls) plus its period plus the worst loop latency. > 0 turns on the sampled-data condition (:meth:`SafetyFilter.hold_check`, docs/filter.md); 0 = the
             continuous-time constraint only.
+        predict_state: a state measured ``state_age`` > 0 s ago is first predicted to the present on
+            the grid's model (undisturbed) with the controls this filter returned since, each from the
+            time it returned it (:meth:`SafetyFilter.predicted_state`); the QP, the hold check and the
+            fallbacks then work from the prediction. Without a control returned before the state's time,
+            the earliest one returned stands for the plant's. False = the measured state as it is.
         backend: "osqp_cached" or "qpsolvers".
         system: expected system name (grids of another system are refused); None = the system of the
             first grid accepted (later grids of another system or other parameters are refused).
@@ -124,6 +130,7 @@ class FilterConfig:
     fallback_mode: str = "safest"
     margin: float = 0.0
     hold_time: float = 0.0
+    predict_state: bool = True
     backend: str = "osqp_cached"
     system: str | None = "cruise"
     system_params: dict = field(default_factory=dict)
@@ -157,6 +164,8 @@ class FilterConfig:
                 and 0 <= self.hold_time <= 1.0):
             raise ValueError(f"hold_time: must be 0 (off) or the longest time in seconds a command stays "
                              f"applied, at most 1 s, got {self.hold_time!r}")
+        if not isinstance(self.predict_state, (bool, np.bool_)):
+            raise ValueError(f"predict_state: must be true or false, got {self.predict_state!r}")
         if not (isinstance(self.lookahead_horizon, (int, float)) and math.isfinite(self.lookahead_horizon)
                 and self.lookahead_horizon >= 0):
             raise ValueError(f"lookahead_horizon: must be a finite number of seconds >= 0 (0 = off), "
@@ -285,6 +294,8 @@ class SafetyFilter:
         self._episode: dict[str, int] = {}
         self._logged: set = set()
         self._last_u: np.ndarray | None = None
+        #: (time, control) of the controls returned with a checked decision, oldest first
+        self._returned: deque = deque()
         if value_grid is not None:
             self.set_grid(value_grid)
 
@@ -424,26 +435,68 @@ class SafetyFilter:
         return _Active(vg, vf, dyn, lo, hi, tie, np.diag(R) if R is not None else np.eye(m), qp, planner)
 
     # ---- filtering ------------------------------------------------------
-    def filter(self, x, u_nom, state_age: float = 0.0, nominal_age: float = 0.0) -> Decision:
+    def filter(self, x, u_nom, state_age: float = 0.0, nominal_age: float = 0.0,
+               now: float | None = None) -> Decision:
         """Filter one nominal control at state ``x`` measured ``state_age`` seconds ago. Never raises.
 
         ``x=None`` means no state was received yet (stale_state), ``u_nom=None``
         no nominal command yet (bad_input). A nominal received more than
         ``nominal_timeout`` s ago (``nominal_age``) is never used: the blind
         fallback command is filtered in its place (``stale_nominal``, a fault).
+        ``now``: the present on the clock of the ages (the node's clock), for
+        ``predict_state``; None = ``time.monotonic()``.
         """
         t0 = time.perf_counter()
         act = self._active  # one read: a concurrent swap cannot mix two grids
         self.steps += 1
+        t_now = time.monotonic() if now is None else float(now)
         try:
-            return self._filter(act, x, u_nom, state_age, t0, nominal_age)
+            d = self._filter(act, x, u_nom, state_age, t0, nominal_age, t_now)
+            if d.checked and math.isfinite(t_now):
+                self._remember(t_now, d.u_safe)
+            return d
         except Exception as exc:  # a bug must not crash the node nor fail open
             u = self._blind.copy()
             return self._fault(act, "qp_failed", u, math.nan, math.nan, "exception",
                                f"internal error {type(exc).__name__}: {exc}", t0,
                                np.full(u.size, math.nan), float(state_age) if _isnum(state_age) else math.nan)
 
-    def _filter(self, act, x, u_nom, state_age, t0, nominal_age=0.0) -> Decision:
+    def _remember(self, t: float, u) -> None:
+        """Record a returned control; keep what a state up to ``state_timeout`` old can need."""
+        hist = self._returned
+        if hist and t < hist[-1][0]:  # a clock that went back: the old record no longer lines up
+            hist.clear()
+        hist.append((t, np.array(u, dtype=float)))
+        while len(hist) > 1 and hist[1][0] <= t - self.config.state_timeout:
+            hist.popleft()
+
+    #: largest step (s) of the state prediction (midpoint rule)
+    PREDICTION_STEP = 0.01
+
+    def predicted_state(self, dyn, x: np.ndarray, age: float, now: float) -> np.ndarray:
+        """``x``, measured ``age`` s before ``now``, carried to ``now`` on ``dyn`` (undisturbed, midpoint
+        steps of at most :data:`PREDICTION_STEP`) with the controls returned since: on each stretch the
+        last one returned before it (the earliest one where none was). ``x`` when none was returned."""
+        hist = self._returned
+        if not hist or not age > 0:
+            return x
+        start = now - age
+        times = [t for t, _ in hist]
+        edges = [start] + [t for t in times if start < t < now] + [now]
+        xp = np.array(x, dtype=float)
+        for a, b in zip(edges[:-1], edges[1:]):
+            k = max(0, np.searchsorted(times, a, side="right") - 1)
+            u = hist[k][1]
+            n = max(1, int(math.ceil((b - a) / self.PREDICTION_STEP - 1e-9)))
+            h = (b - a) / n
+            for _ in range(n):
+                f, g = dyn.drift_and_input(xp)
+                xm = xp + 0.5 * h * (f + g @ u)
+                fm, gm = dyn.drift_and_input(xm)
+                xp = xp + h * (fm + gm @ u)
+        return xp
+
+    def _filter(self, act, x, u_nom, state_age, t0, nominal_age=0.0, now=math.nan) -> Decision:
         cfg = self.config
         xa = _to_vec(x) if x is not None else None
         un = _to_vec(u_nom) if u_nom is not None else None
@@ -485,6 +538,8 @@ class SafetyFilter:
             u, val = self._safest(act, xa)
             return self._fault(act, "stale_state", u, val, math.nan, "",
                                f"state is {age:.3f} s old (state_timeout {cfg.state_timeout} s)", t0, un, age)
+        if cfg.predict_state and age > 0 and math.isfinite(now):
+            xa = self.predicted_state(act.dyn, xa, age, now)
         if not act.vf.contains(xa):
             u, val = self._safest(act, xa)
             return self._fault(act, "state_outside_grid", u, val, math.nan, "",

@@ -138,6 +138,10 @@ SCHEMA = ParameterSchema("cbf_filter", [
               "model (the sampled-data condition of docs/filter.md); 0 = the continuous-time constraint only. A "
               "hold shorter than the plant's is enough only while the loop never stalls", unit="s", minimum=0.0,
               maximum=1.0, applies="at once"),
+    Parameter("predict_state", True, "Carry a state measured state_age > 0 s ago to the present on the grid's "
+              "model with the commands this filter published since, before filtering (a state that arrives late "
+              "is not what the plant is in now); false = filter the measured state as it is",
+              applies="at configure"),
     Parameter("lookahead_horizon", 0.3, "Horizon of the fallback planner (the best bang-bang sequence by "
               "min(l, V(T))), used when the QP is infeasible or failed or the state is stale or outside; "
               "0 = one-step bang-bang argmax gradV.g u", unit="s", minimum=0.0, applies="at configure"),
@@ -215,6 +219,7 @@ def parse_parameters(values: dict, whole_set: bool = False):
         fallback_mode=v["fallback_mode"],
         margin=v["margin"],
         hold_time=v["hold_time"],
+        predict_state=v["predict_state"],
         lookahead_horizon=v["lookahead_horizon"],
         lookahead_segments=v["lookahead_segments"],
         lookahead_dt=v["lookahead_dt"],
@@ -662,7 +667,7 @@ class FilterNode(LifecycleNode):
             x, stamp, age = st[0], st[1], now_s - st[2]
         nom = self._nominal
         u_nom, nominal_age = (None, math.inf) if nom is None else (nom[0], now_s - nom[1])
-        d = flt.filter(x, u_nom, age, nominal_age)
+        d = flt.filter(x, u_nom, age, nominal_age, now=now_s)
         u_out = [float(v) for v in d.u_safe]
         if self._cmd_type is Control:
             cmd = Control()

@@ -106,7 +106,7 @@ def test_kill_nominal_filter_keeps_answering(ros_env, tmp_path, rclpy_node):
         assert s.fallback and -U_MAX <= s.u_safe[0] <= U_MAX
         # the published control is the QP-filtered fallback command (0 N here), checked against
         # the constraint; the bang-bang planner's answers (QP infeasible) carry no slack guarantee
-        if s.qp_status.startswith("solved") or s.qp_status == "inactive":
+        if s.qp_status.startswith("solved") or s.qp_status in ("inactive", "hold_check"):
             assert s.constraint_slack >= -1e-6
     counts = dict(zip(after[-1].fault_names, after[-1].fault_counts))
     assert counts["stale_nominal"] >= len(after)

@@ -128,7 +128,8 @@ def test_no_grid_publishes_configured_or_midpoint_fallback(cruise_grid):
 
 
 def test_normal_filtering_inactive_and_active(cruise_grid):
-    sf = SafetyFilter(FilterConfig(gamma=1.0), cruise_grid)
+    # the QP at the measured state (predict_state would carry the 0.01 s old state forward first)
+    sf = SafetyFilter(FilterConfig(gamma=1.0, predict_state=False), cruise_grid)
     d = sf.filter([0.0, 50.0], [100.0], 0.01)
     assert (d.reason, d.fallback, d.intervened, list(d.u_safe)) == ("inactive", False, False, [100.0])
     assert d.value > 0 and d.constraint_slack >= 0

@@ -34,12 +34,13 @@ def grid():
     return problem.value_grid(problem.solve())
 
 
-def run_with_stall(vg, hold_time: float, stall: int, first: int, latency: int = 0) -> tuple[int, int, float]:
+def run_with_stall(vg, hold_time: float, stall: int, first: int, latency: int = 0,
+                   predict_state: bool = True) -> tuple[int, int, float]:
     """(steps outside the exact kernel, steps outside 40 <= r <= 60, min r) of one run: the commands of
     steps ``first .. first + stall - 1`` never arrive; the plant brakes once its last command is older
     than COMMAND_TIMEOUT (measured from its arrival, as the node does). ``latency``: each command is
-    computed from the state that many periods old (and the filter is told its age)."""
-    sf = SafetyFilter(FilterConfig(hold_time=hold_time), vg)
+    computed from the state that many periods old (and the filter is told its age and the time)."""
+    sf = SafetyFilter(FilterConfig(hold_time=hold_time, predict_state=predict_state), vg)
     x, last_u, arrived = EDGE_START, None, 0.0
     seen = [x] * (latency + 1)
     v, r = np.empty(STEPS), np.empty(STEPS)
@@ -47,7 +48,7 @@ def run_with_stall(vg, hold_time: float, stall: int, first: int, latency: int = 
         t = k * DT
         if not first <= k < first + stall:
             xs = seen[0]
-            d = sf.filter(np.array(xs), np.array([nominal_control(xs, t, {})]), latency * DT)
+            d = sf.filter(np.array(xs), np.array([nominal_control(xs, t, {})]), latency * DT, now=t)
             last_u, arrived = float(d.u_safe[0]), t
         stale = last_u is None or t - arrived > COMMAND_TIMEOUT + 1e-9
         x = cruise_step(x, brake_command(x[0], DT) if stale else last_u, DT)
@@ -77,3 +78,18 @@ def test_a_three_period_hold_loses_the_edge_start_when_the_loop_stalls(grid):
     print(f"\nhold_time 0.03 s: {len(lost)} of {len(STALLS)} stalls lose the start, e.g. {lost[:3]}")
     assert all(row[2] == 0 for row in rows if row[0] == 0)      # no stall: kept
     assert len(lost) >= 10 and any(row[3] > 0 and row[4] < 40.0 for row in lost)
+
+
+def test_a_state_that_arrives_late_is_carried_to_the_present(grid):
+    """Every command computed from the state 30 or 45 periods old (a loop whose state messages arrive late;
+    the filter accepts states up to state_timeout 0.5 s): filtering the measured state as it is loses the
+    edge start and r falls below 40 m at 45 periods; carried to the present with the commands the filter
+    returned since (predict_state, the default), no run loses it."""
+    vg = grid
+    hold = hold_time_for(COMMAND_TIMEOUT, 1.0 / DT)
+    as_is = {lat: run_with_stall(vg, hold, 0, 0, lat, predict_state=False) for lat in (30, 45)}
+    carried = {(lat, s, k0): run_with_stall(vg, hold, s, k0, lat) for lat in (10, 30, 45)
+               for s, k0 in ((0, 0), (10, 3))}
+    print(f"\nmeasured state as it is {as_is}; carried to the present {carried}")
+    assert as_is[30][0] > 0 and as_is[45][1] > 0 and as_is[45][2] < 40.0
+    assert all(out == 0 and viol == 0 for out, viol, _ in carried.values()), carried

@@ -136,7 +136,9 @@ def test_filter_node_fail_closed_over_dds(launch_node, rclpy_node, ros_env, grid
     # 3. aggressive nominal near the boundary: the QP cuts the force
     s, c, _ = peer.exchange([5.0, 46.0], [U_MAX], lambda s: s.reason == "ok", proc=proc)
     assert s.intervened and not s.fallback and -U_MAX <= c.u[0] < U_MAX - 1.0
-    assert s.constraint_slack >= -1e-6 and s.qp_status.startswith("solved")
+    # the QP's answer, or a control between it and the safest that the hold check (default hold_time 0.23 s)
+    # passes; either satisfies the constraint
+    assert s.constraint_slack >= -1e-6 and (s.qp_status.startswith("solved") or s.qp_status == "hold_check")
 
     # 4. stale state -> bang-bang brake from the grid (safest control), reason stale_state
     s, c, _ = peer.exchange([5.0, 46.0], [U_MAX], lambda s: s.reason == "stale_state", age=2.0, proc=proc)

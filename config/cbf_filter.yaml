@@ -63,8 +63,9 @@ cbf_filter:
 
     # Carry a state measured state_age > 0 s ago to the present on the grid's model with the
     # commands this filter published since, before filtering (a state that arrives late is not
-    # what the plant is in now); false = filter the measured state as it is. Applies at
-    # configure.
+    # what the plant is in now). Where those are not all known (before the first, a command
+    # older than hold_time, nothing published) the measured state is used; false = always the
+    # measured state. Applies at configure.
     predict_state: true
 
     # Horizon of the fallback planner (the best bang-bang sequence by min(l, V(T))), used when

@@ -100,8 +100,9 @@ class FilterConfig:
         predict_state: a state measured ``state_age`` > 0 s ago is first predicted to the present on
             the grid's model (undisturbed) with the controls this filter returned since, each from the
             time it returned it (:meth:`SafetyFilter.predicted_state`); the QP, the hold check and the
-            fallbacks then work from the prediction. Without a control returned before the state's time,
-            the earliest one returned stands for the plant's. False = the measured state as it is.
+            fallbacks then work from the prediction. Where those controls are not all known (before the
+            first, a control older than ``hold_time``, nothing published), the measured state is used.
+            False = always the measured state.
         backend: "osqp_cached" or "qpsolvers".
         system: expected system name (grids of another system are refused); None = the system of the
             first grid accepted (later grids of another system or other parameters are refused).
@@ -449,11 +450,17 @@ class SafetyFilter:
         t0 = time.perf_counter()
         act = self._active  # one read: a concurrent swap cannot mix two grids
         self.steps += 1
-        t_now = time.monotonic() if now is None else float(now)
+        t_now = time.monotonic() if now is None else (float(now) if _isnum(now) else math.nan)
+        if self._returned and t_now < self._returned[-1][0]:  # a clock that went back: the record no longer
+            self._returned.clear()                              # lines up with the ages
         try:
             d = self._filter(act, x, u_nom, state_age, t0, nominal_age, t_now)
-            if d.checked and math.isfinite(t_now):
-                self._remember(t_now, d.u_safe)
+            if math.isfinite(t_now):
+                # what reaches the plant: a checked control, or the unchecked blind fallback when the user
+                # configured one (the node publishes it); else nothing is published (None: the plant's own
+                # watchdog acts, which the filter does not know)
+                published = d.checked or self.config.fallback_command is not None
+                self._remember(t_now, d.u_safe if published else None)
             return d
         except Exception as exc:  # a bug must not crash the node nor fail open
             u = self._blind.copy()
@@ -462,38 +469,54 @@ class SafetyFilter:
                                np.full(u.size, math.nan), float(state_age) if _isnum(state_age) else math.nan)
 
     def _remember(self, t: float, u) -> None:
-        """Record a returned control; keep what a state up to ``state_timeout`` old can need."""
+        """Record what reached the plant at ``t`` (None: unknown); keep what a state up to
+        ``state_timeout`` old can need."""
         hist = self._returned
-        if hist and t < hist[-1][0]:  # a clock that went back: the old record no longer lines up
-            hist.clear()
-        hist.append((t, np.array(u, dtype=float)))
+        hist.append((t, None if u is None else np.array(u, dtype=float)))
         while len(hist) > 1 and hist[1][0] <= t - self.config.state_timeout:
             hist.popleft()
 
-    #: largest step (s) of the state prediction (midpoint rule)
+    #: step (s) of the state prediction (midpoint rule on the time-averaged control of each step)
     PREDICTION_STEP = 0.01
 
-    def predicted_state(self, dyn, x: np.ndarray, age: float, now: float) -> np.ndarray:
-        """``x``, measured ``age`` s before ``now``, carried to ``now`` on ``dyn`` (undisturbed, midpoint
-        steps of at most :data:`PREDICTION_STEP`) with the controls returned since: on each stretch the
-        last one returned before it (the earliest one where none was). ``x`` when none was returned."""
+    def predicted_state(self, dyn, x: np.ndarray, age: float, now: float) -> np.ndarray | None:
+        """``x``, measured ``age`` s before ``now``, carried to ``now`` on ``dyn`` (undisturbed) with the
+        controls this filter returned since; None when they do not cover the whole stretch.
+
+        Each returned control drives the plant from the time it was returned until the next one, for at
+        most ``hold_time`` (``state_timeout`` when the hold check is off): after that the plant's watchdog
+        acts, unknown to the filter. Also unknown: the time before the first control recorded and a
+        stretch where nothing was published. The stretch is cut into equal steps of at most
+        :data:`PREDICTION_STEP`; each step is one midpoint-rule step with the time average of the controls
+        over it (exact for a control-affine system to second order in the step, whatever the rate of
+        the controls; exact on the double integrator when the controls change on step boundaries).
+        """
         hist = self._returned
-        if not hist or not age > 0:
+        if not (age > 0 and math.isfinite(age) and hist):
             return x
         start = now - age
-        times = [t for t, _ in hist]
-        edges = [start] + [t for t in times if start < t < now] + [now]
+        times = np.fromiter((t for t, _ in hist), float, len(hist))
+        i0 = int(np.searchsorted(times, start, side="right")) - 1
+        if i0 < 0:
+            return None
+        valid = self.config.hold_time if self.config.hold_time > 0 else self.config.state_timeout
+        ends = np.append(times[i0 + 1:], now)
+        if any(hist[i][1] is None for i in range(i0, len(hist))) or np.any(times[i0:] + valid < np.minimum(ends, now)):
+            return None
+        us = np.stack([hist[i][1] for i in range(i0, len(hist))])
+        knots = np.concatenate(([start], np.clip(times[i0 + 1:], start, now), [now]))
+        integral = np.concatenate((np.zeros((1, us.shape[1])), np.cumsum(us * np.diff(knots)[:, None], axis=0)))
+        n = max(1, int(math.ceil(age / self.PREDICTION_STEP - 1e-9)))
+        edges = np.linspace(start, now, n + 1)
+        cum = np.stack([np.interp(edges, knots, integral[:, j]) for j in range(us.shape[1])], axis=1)
+        mean_u = np.diff(cum, axis=0) / np.diff(edges)[:, None]
         xp = np.array(x, dtype=float)
-        for a, b in zip(edges[:-1], edges[1:]):
-            k = max(0, np.searchsorted(times, a, side="right") - 1)
-            u = hist[k][1]
-            n = max(1, int(math.ceil((b - a) / self.PREDICTION_STEP - 1e-9)))
-            h = (b - a) / n
-            for _ in range(n):
-                f, g = dyn.drift_and_input(xp)
-                xm = xp + 0.5 * h * (f + g @ u)
-                fm, gm = dyn.drift_and_input(xm)
-                xp = xp + h * (fm + gm @ u)
+        h = age / n
+        for u in mean_u:
+            f, g = dyn.drift_and_input(xp)
+            xm = xp + 0.5 * h * (f + g @ u)
+            fm, gm = dyn.drift_and_input(xm)
+            xp = xp + h * (fm + gm @ u)
         return xp
 
     def _filter(self, act, x, u_nom, state_age, t0, nominal_age=0.0, now=math.nan) -> Decision:
@@ -538,12 +561,17 @@ class SafetyFilter:
             u, val = self._safest(act, xa)
             return self._fault(act, "stale_state", u, val, math.nan, "",
                                f"state is {age:.3f} s old (state_timeout {cfg.state_timeout} s)", t0, un, age)
+        measured = xa
         if cfg.predict_state and age > 0 and math.isfinite(now):
-            xa = self.predicted_state(act.dyn, xa, age, now)
+            xp = self.predicted_state(act.dyn, xa, age, now)
+            if xp is not None:  # (None: the controls since are not all known; the measured state is used)
+                xa = xp
         if not act.vf.contains(xa):
             u, val = self._safest(act, xa)
+            seen = (f"state {xa.tolist()}" if xa is measured else
+                    f"state {measured.tolist()} carried {age:.3f} s to the present {xa.tolist()}")
             return self._fault(act, "state_outside_grid", u, val, math.nan, "",
-                               f"state {xa.tolist()} outside the grid box {list(act.vf.grid.lo)}.."
+                               f"{seen} outside the grid box {list(act.vf.grid.lo)}.."
                                f"{list(act.vf.grid.hi)}", t0, un, age)
         n_age = float(nominal_age) if _isnum(nominal_age) else math.inf
         stale_nominal = not abs(n_age) <= cfg.nominal_timeout

@@ -140,7 +140,9 @@ SCHEMA = ParameterSchema("cbf_filter", [
               maximum=1.0, applies="at once"),
     Parameter("predict_state", True, "Carry a state measured state_age > 0 s ago to the present on the grid's "
               "model with the commands this filter published since, before filtering (a state that arrives late "
-              "is not what the plant is in now); false = filter the measured state as it is",
+              "is not what the plant is in now). Where those are not all known (before the first, a command "
+              "older than hold_time, nothing published) the measured state is used; false = always the "
+              "measured state",
               applies="at configure"),
     Parameter("lookahead_horizon", 0.3, "Horizon of the fallback planner (the best bang-bang sequence by "
               "min(l, V(T))), used when the QP is infeasible or failed or the state is stale or outside; "

@@ -48,7 +48,8 @@ def run_with_stall(vg, hold_time: float, stall: int, first: int, latency: int = 
         t = k * DT
         if not first <= k < first + stall:
             xs = seen[0]
-            d = sf.filter(np.array(xs), np.array([nominal_control(xs, t, {})]), latency * DT, now=t)
+            # (before step ``latency`` the plant held its start: that state is ``k`` periods old)
+            d = sf.filter(np.array(xs), np.array([nominal_control(xs, t, {})]), min(k, latency) * DT, now=t)
             last_u, arrived = float(d.u_safe[0]), t
         stale = last_u is None or t - arrived > COMMAND_TIMEOUT + 1e-9
         x = cruise_step(x, brake_command(x[0], DT) if stale else last_u, DT)

@@ -105,7 +105,9 @@ def _filter_args(prefix, *extra):
             "-p", "state_timeout:=0.5", "-p", "diagnostics_period:=0.3",
             # this peer sends nominals sporadically (not at a loop rate): a long nominal timeout keeps
             # them fresh between exchanges (stale nominals: test/apps/test_fail_closed.py)
-            "-p", "nominal_timeout:=5.0", *extra]
+            "-p", "nominal_timeout:=5.0",
+            # the peer's states are not driven by the filter's commands: nothing to carry forward
+            "-p", "predict_state:=false", *extra]
 
 
 def test_filter_node_fail_closed_over_dds(launch_node, rclpy_node, ros_env, grid_msg):

@@ -82,13 +82,14 @@ def run_node(name: str, factory, argv=None, on_exit=None, executor_factory=None)
         print(f"{name}: cannot start: {type(exc).__name__}: {exc}", file=sys.stderr, flush=True)
         rclpy.try_shutdown()
         return 2
-    if executor_factory is None:
-        kind = node.get_parameter("executor").value if node.has_parameter("executor") else "single"
-        executor = make_executor(kind, node)
-    else:
-        executor = executor_factory()
-    executor.add_node(node)
-    try:
+    executor = None
+    try:  # (a signal while the executor is built is a stop like any other)
+        if executor_factory is None:
+            kind = node.get_parameter("executor").value if node.has_parameter("executor") else "single"
+            executor = make_executor(kind, node)
+        else:
+            executor = executor_factory()
+        executor.add_node(node)
         _autostart(node)
         while rclpy.ok():
             executor.spin_once(timeout_sec=0.2)  # returns regularly, so a signal is seen at once
@@ -105,8 +106,8 @@ def run_node(name: str, factory, argv=None, on_exit=None, executor_factory=None)
                   file=sys.stderr, flush=True)
     finally:
         stopping.append("cleanup")  # from here on signals are ignored: the shutdown below runs to its end
-        for step in ((lambda: on_exit(node)) if on_exit is not None else None, executor.shutdown,
-                     node.destroy_node, rclpy.try_shutdown):
+        for step in ((lambda: on_exit(node)) if on_exit is not None else None,
+                     executor.shutdown if executor is not None else None, node.destroy_node, rclpy.try_shutdown):
             if step is None:
                 continue
             try:

@@ -25,6 +25,10 @@ class Executor:
     # StopSignal into a RuntimeError as pybind11 does
     def __init__(self):
         self.calls = 0
+        if sys.argv[1] == "build":  # the signal lands while the executor is being built
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(5.0)
+            raise AssertionError("the signal did not interrupt")
     def add_node(self, node):
         pass
     def spin_once(self, timeout_sec=None):
@@ -70,3 +74,11 @@ def test_an_exception_of_the_spin_without_a_signal_is_not_swallowed(ros_env):
     assert out.returncode == 1, out.stdout + out.stderr
     assert "RuntimeError: a bug in a callback" in out.stderr and "Traceback" in out.stderr
     assert "on_exit ran" in out.stdout and "executor shut down" in out.stdout
+
+
+def test_a_signal_while_the_executor_is_built_is_a_clean_stop(ros_env):
+    """Exit 0 without a traceback; the node's shutdown steps run (there is no executor to shut down)."""
+    out = _run("build", ros_env)
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert "on_exit ran" in out.stdout and "executor shut down" not in out.stdout
+    assert "Traceback" not in out.stderr

@@ -113,11 +113,16 @@ class LoopConfig:
         if self.grid_shape and (not all(int(v) == v and v >= 2 for v in self.grid_shape)):
             raise ValueError(f"grid_shape: need integers >= 2, got {list(self.grid_shape)}")
         grid_publisher_module(self.grid_source)
-        if getattr(self, "hold_time", None) is None and hold_time_for(self.command_timeout, self.rate) > 1.0:
+        if self.hold_time is None and self.filter_hold_time() > 1.0:
             raise ValueError(f"command_timeout: the filter checks each command over the plant's whole hold, "
-                             f"command_timeout + 3 periods = {hold_time_for(self.command_timeout, self.rate):g} s, "
+                             f"command_timeout + 3 periods = {self.filter_hold_time():g} s, "
                              f"more than its 1 s limit; give command_timeout <= {1.0 - 3.0 / self.rate:g} s or "
                              "hold_time")
+
+    def filter_hold_time(self) -> float:
+        """The filter's ``hold_time``: the one given, else :func:`~march_ros.filter.hold_time_for` of the
+        plant's ``command_timeout`` and ``rate``."""
+        return hold_time_for(self.command_timeout, self.rate) if self.hold_time is None else float(self.hold_time)
 
 
 def _p(name, value) -> list:
@@ -143,8 +148,7 @@ def node_parameters(cfg: LoopConfig, config_file: str, cache_dir: str, trajector
         "refiner": {"config_file": config_file, "output_dir": cache_dir, "publish_topic": "value_grid",
                     "autostart": True, "refine_on_startup": True},
         "cbf_filter": {"system": system, "gamma": cfg.gamma, "state_timeout": cfg.state_timeout,
-                       "hold_time": (hold_time_for(cfg.command_timeout, cfg.rate)
-                                     if getattr(cfg, "hold_time", None) is None else float(cfg.hold_time)),
+                       "hold_time": cfg.filter_hold_time(),
                        "trigger": cfg.trigger, "executor": getattr(cfg, "filter_executor", "single")},
         "nominal_controller": {"phase": cfg.nominal_phase, "period": cfg.nominal_period,
                                "executor": cfg.executor},

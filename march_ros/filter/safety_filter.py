@@ -35,6 +35,7 @@ import math
 import re
 import time
 from collections import deque
+from itertools import islice
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -95,8 +96,8 @@ class FilterConfig:
         margin: CBF offset; the filter keeps ``V - margin >= 0`` (same units as the values).
         hold_time: the longest time (s) one published command can drive the plant from the state it was
             computed from: the plant's command timeout (it keeps the last command that long when the loop
-            stalls) plus its period plus the worst loop latency. > 0 turns on the sampled-data condition (:meth:`SafetyFilter.hold_check`, docs/filter.md); 0 = the
-            continuous-time constraint only.
+            stalls) plus its period plus the worst loop latency. > 0 turns on the sampled-data condition
+            (:meth:`SafetyFilter.hold_check`, docs/filter.md); 0 = the continuous-time constraint only.
         predict_state: a state measured ``state_age`` > 0 s ago is first predicted to the present on
             the grid's model (undisturbed) with the controls this filter returned since, each from the
             time it returned it (:meth:`SafetyFilter.predicted_state`); the QP, the hold check and the
@@ -295,7 +296,7 @@ class SafetyFilter:
         self._episode: dict[str, int] = {}
         self._logged: set = set()
         self._last_u: np.ndarray | None = None
-        #: (time, control) of the controls returned with a checked decision, oldest first
+        #: (time, control) of what reached the plant, oldest first (None: nothing was published)
         self._returned: deque = deque()
         if value_grid is not None:
             self.set_grid(value_grid)
@@ -500,11 +501,12 @@ class SafetyFilter:
         if i0 < 0:
             return None
         valid = self.config.hold_time if self.config.hold_time > 0 else self.config.state_timeout
-        ends = np.append(times[i0 + 1:], now)
-        if any(hist[i][1] is None for i in range(i0, len(hist))) or np.any(times[i0:] + valid < np.minimum(ends, now)):
+        window = [u for _, u in islice(hist, i0, None)]
+        # (times[i0 + 1:] lie in (start, now]: a clock that went back cleared the record)
+        if any(u is None for u in window) or np.any(times[i0:] + valid < np.append(times[i0 + 1:], now)):
             return None
-        us = np.stack([hist[i][1] for i in range(i0, len(hist))])
-        knots = np.concatenate(([start], np.clip(times[i0 + 1:], start, now), [now]))
+        us = np.stack(window)
+        knots = np.concatenate(([start], times[i0 + 1:], [now]))
         integral = np.concatenate((np.zeros((1, us.shape[1])), np.cumsum(us * np.diff(knots)[:, None], axis=0)))
         n = max(1, int(math.ceil(age / self.PREDICTION_STEP - 1e-9)))
         edges = np.linspace(start, now, n + 1)
